@@ -8,3 +8,4 @@
 
 pub mod rng;
 pub mod tt;
+pub mod manifold;

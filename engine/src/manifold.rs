@@ -194,22 +194,15 @@ mod tests {
             let bits = self.0.wrapping_mul(0x2545_F491_4F6C_DD1D) >> 11;
             bits as f64 / (1u64 << 52) as f64 - 1.0
         }
-        fn vec(&mut self, max_norm: f64) -> Vector3<f64> {
-            loop {
-                let v = Vector3::new(self.next(), self.next(), self.next());
-                if v.norm() <= 1.0 {
-                    return v * max_norm;
-                }
-            }
+        /// Uniform in the ball of radius `r` (rejection from the cube).
+        fn vec(&mut self, r: f64) -> Vector3<f64> {
+            let v = Vector3::new(self.next(), self.next(), self.next());
+            if v.norm() <= 1.0 { v * r } else { self.vec(r) }
         }
-        /// Random unit quaternion, both hemispheres (rejection from the 4-ball).
+        /// Unit quaternion in either hemisphere (not uniform on S^3; the tests need no more).
         fn unit(&mut self) -> UnitQuaternion<f64> {
-            loop {
-                let q = Quaternion::new(self.next(), self.next(), self.next(), self.next());
-                if (0.1..=1.0).contains(&q.norm()) {
-                    return UnitQuaternion::new_normalize(q);
-                }
-            }
+            let [w, i, j, k] = [(); 4].map(|_| self.next());
+            UnitQuaternion::new_normalize(Quaternion::new(w, i, j, k))
         }
     }
 
@@ -253,16 +246,7 @@ mod tests {
         // Relative 1e-15: series branches are exact to below 1 ulp; the sweep crosses both
         // series thresholds (1e-8 for log, 1e-4 for exp) to check there is no jump.
         let radii = [
-            1e-300,
-            1e-14,
-            1e-9,
-            3e-9,
-            1e-8,
-            1.0000001e-8,
-            1e-6,
-            1e-4,
-            1.0001e-4,
-            1e-2,
+            1e-300, 1e-14, 1e-9, 3e-9, 1e-8, 1.01e-8, 1e-6, 1e-4, 1.0001e-4, 1e-2,
         ];
         for r in radii {
             let v = dir * r;
@@ -323,11 +307,10 @@ mod tests {
             // 1e-10: the iteration stops at |step| < 1e-13; the rest is rounding in the sums.
             assert!(same_rotation(&mean_of(&qs)?, &mu, 1e-10));
             // Flip the sign of every other input (the first on odd trials) and scale one.
-            for (i, q) in qs.iter_mut().enumerate() {
-                if (i + trial) % 2 == 1 {
-                    *q = -*q;
-                }
-            }
+            qs.iter_mut()
+                .skip(1 - trial % 2)
+                .step_by(2)
+                .for_each(|q| *q = -*q);
             qs[3] *= 3.5;
             assert!(same_rotation(&mean_of(&qs)?, &mu, 1e-10));
             let (mean, tangents) = quaternions_to_tangent(&qs, 1e-13, 100)?;

@@ -5,12 +5,12 @@
 //! (TT-SVD), rounding and cross approximation live in the submodules.
 
 mod core;
-// mod cross;
+mod cross;
 mod full;
 mod round;
 
 pub use self::core::Core;
-// pub use cross::{CrossOptions, CrossReport, cross};
+pub use cross::{CrossOptions, CrossReport, cross};
 pub use round::{RoundWorkspace, Truncation};
 
 use thiserror::Error;
