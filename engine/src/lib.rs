@@ -4,8 +4,18 @@
 //! exploration using tensor train"), as pure computation: no I/O, no async, no network.
 //!
 //! - [`tt`]: tensor trains: algebra, TT-SVD, rounding and rank-adaptive cross approximation.
+//! - [`spectral`]: Gauss-Legendre quadrature, the cosine basis, Lambda and W-hat.
+//! - [`density`]: reference densities: mixtures (given or fitted by EM), uniform, closures.
+//! - [`control`]: the TT controller (Algorithm 2) and its dense reference (Algorithm 1).
+//! - [`manifold`]: unit-quaternion log/exp maps, Riemannian mean, 6D pose <-> R^6.
 //! - [`rng`]: a portable seeded generator, so seeded results are reproducible everywhere.
+//!
+//! Determinism: every computation is sequential and seeded, so the same inputs give the same
+//! bits on the same platform (replays and crash recovery rely on this).
 
-pub mod rng;
-pub mod tt;
+pub mod control;
+pub mod density;
 pub mod manifold;
+pub mod rng;
+pub mod spectral;
+pub mod tt;

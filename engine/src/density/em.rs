@@ -30,7 +30,13 @@ pub struct FitOptions {
 
 impl Default for FitOptions {
     fn default() -> Self {
-        Self { components: 8, regularization: 5e-3, seed: 0, max_iterations: 200, tolerance: 1e-8 }
+        Self {
+            components: 8,
+            regularization: 5e-3,
+            seed: 0,
+            max_iterations: 200,
+            tolerance: 1e-8,
+        }
     }
 }
 
@@ -64,15 +70,22 @@ fn validate(samples: &[Vec<f64>], options: &FitOptions) -> Result<usize, Density
         return Err(DensityError::Dimension { d });
     }
     for (index, s) in samples.iter().enumerate() {
-        if s.len() != d {
-            return Err(DensityError::SampleLength { index, got: s.len(), expected: d });
+        let (got, expected) = (s.len(), d);
+        if got != expected {
+            return Err(DensityError::SampleLength {
+                index,
+                got,
+                expected,
+            });
         }
         if s.iter().any(|v| !v.is_finite()) {
-            return Err(DensityError::NotFinite { what: "samples", index });
+            let what = "samples";
+            return Err(DensityError::NotFinite { what, index });
         }
     }
-    if samples.len() < k {
-        return Err(DensityError::TooFewSamples { n: samples.len(), k });
+    let n = samples.len();
+    if n < k {
+        return Err(DensityError::TooFewSamples { n, k });
     }
     Ok(d)
 }
@@ -181,8 +194,10 @@ fn initialise(
         }
     }
     let nearest = |x: &[f64], centers: &[Vec<f64>]| {
-        let dists = centers.iter().map(|c| sq_dist(x, c));
-        dists.enumerate().fold((0, f64::INFINITY), |b, (i, v)| if v < b.1 { (i, v) } else { b }).0
+        let dist = |c: &usize| sq_dist(x, &centers[*c]);
+        (0..k)
+            .min_by(|a, b| dist(a).total_cmp(&dist(b)))
+            .unwrap_or(0)
     };
     let mut assign = vec![usize::MAX; n];
     for _ in 0..LLOYD_ITERATIONS {
@@ -258,7 +273,7 @@ fn m_step(
     let mut collapsed = Vec::new();
     for c in 0..k {
         let (total, mean, cov) = moments(samples, |i| resp[i * k + c], d, reg);
-        if !(total >= COLLAPSE_FRACTION * n as f64) {
+        if total.is_nan() || total < COLLAPSE_FRACTION * n as f64 {
             collapsed.push(c);
         }
         weights.push(total);
@@ -294,7 +309,8 @@ impl Gmm {
         let mut rng = Rng::new(options.seed);
         let mut g = initialise(samples, k, reg, &global, &mut rng)?;
         let (mut resp, mut lse) = (vec![0.0; n * k], vec![0.0; n]);
-        let (mut prev, mut reseeded, mut iterations, mut converged) = (None::<f64>, false, 0, false);
+        let (mut prev, mut reseeded, mut iterations, mut converged) =
+            (None::<f64>, false, 0, false);
         let log_likelihood = loop {
             let ll = e_step(&g, samples, &mut resp, &mut lse);
             if let Some(p) = prev
@@ -311,35 +327,41 @@ impl Gmm {
             iterations += 1;
             prev = Some(ll);
         };
-        Ok((g, FitReport { iterations, log_likelihood, converged }))
+        let report = FitReport {
+            iterations,
+            log_likelihood,
+            converged,
+        };
+        Ok((g, report))
     }
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 
+    fn mixture(w: Vec<f64>, means: Vec<Vec<f64>>, covs: &[[f64; 3]]) -> Gmm {
+        let full = covs
+            .iter()
+            .map(|c| vec![vec![c[0], c[1]], vec![c[1], c[2]]])
+            .collect();
+        Gmm::new(w, means, full).unwrap()
+    }
+
     fn truth() -> Gmm {
-        Gmm::new(
-            vec![0.5, 0.3, 0.2],
-            vec![vec![0.0, 0.0], vec![6.0, 1.0], vec![1.0, 7.0]],
-            vec![
-                vec![vec![0.4, 0.1], vec![0.1, 0.3]],
-                vec![vec![0.3, -0.1], vec![-0.1, 0.5]],
-                vec![vec![0.5, 0.0], vec![0.0, 0.2]],
-            ],
-        )
-        .unwrap()
+        let means = vec![vec![0.0, 0.0], vec![6.0, 1.0], vec![1.0, 7.0]];
+        let covs = [[0.4, 0.1, 0.3], [0.3, -0.1, 0.5], [0.5, 0.0, 0.2]];
+        mixture(vec![0.5, 0.3, 0.2], means, &covs)
     }
 
     fn opts(components: usize, regularization: f64) -> FitOptions {
-        FitOptions { components, regularization, ..FitOptions::default() }
-    }
-
-    fn min_eigenvalue(cov: &[Vec<f64>]) -> f64 {
-        let d = cov.len();
-        let m = nalgebra::DMatrix::from_fn(d, d, |i, j| cov[i][j]);
-        m.symmetric_eigen().eigenvalues.min()
+        let o = FitOptions::default();
+        FitOptions {
+            components,
+            regularization,
+            ..o
+        }
     }
 
     #[test]
@@ -347,31 +369,33 @@ mod tests {
         let t = truth();
         let xs = t.sample(&mut Rng::new(3), 30_000);
         let (g, report) = Gmm::fit(&xs, &opts(3, 5e-3)).unwrap();
-        assert!(report.converged && report.log_likelihood.is_finite(), "{report:?}");
+        assert!(report.converged, "{report:?}");
         for (c, m) in t.means().iter().enumerate() {
-            let (best, dist) = (0..3)
-                .map(|f| (f, sq_dist(&g.means()[f], m).sqrt()))
-                .fold((0, f64::INFINITY), |b, x| if x.1 < b.1 { x } else { b });
+            let dist = |f: &usize| sq_dist(&g.means()[*f], m);
+            let best = (0..3).min_by(|a, b| dist(a).total_cmp(&dist(b))).unwrap();
             // Standard error of a fitted mean is sqrt(var / (n w)) <= sqrt(0.5 / 6000) ~ 0.009,
             // of a weight sqrt(w (1 - w) / n) <= 0.003: the bounds are > 5 standard errors.
-            assert!(dist < 0.05, "mean {c}: {:?} at {dist}", g.means()[best]);
-            assert!((g.weights()[best] - t.weights()[c]).abs() < 0.03, "weight {c}");
+            assert!(dist(&best).sqrt() < 0.05, "mean {c}: {:?}", g.means()[best]);
+            let dw = g.weights()[best] - t.weights()[c];
+            assert!(dw.abs() < 0.03, "weight {c}: off by {dw}");
         }
     }
 
     #[test]
     fn em_fit_is_bit_for_bit_deterministic_for_a_seed() {
         let xs = truth().sample(&mut Rng::new(5), 2_000);
-        let o = FitOptions { seed: 11, ..opts(4, 1e-3) };
-        let (a, ra) = Gmm::fit(&xs, &o).unwrap();
-        let (b, rb) = Gmm::fit(&xs, &o).unwrap();
+        let o = FitOptions {
+            seed: 11,
+            ..opts(4, 1e-3)
+        };
+        let ((a, ra), (b, rb)) = (Gmm::fit(&xs, &o).unwrap(), Gmm::fit(&xs, &o).unwrap());
         assert_eq!(ra, rb);
         let bits = |g: &Gmm| {
             let mut v: Vec<u64> = g.weights().iter().map(|w| w.to_bits()).collect();
             v.extend(g.means().iter().flatten().map(|x| x.to_bits()));
-            (0..g.n_components()).for_each(|c| {
+            for c in 0..g.n_components() {
                 v.extend(g.covariance(c).iter().flatten().map(|x| x.to_bits()));
-            });
+            }
             v
         };
         assert_eq!(bits(&a), bits(&b));
@@ -380,18 +404,15 @@ mod tests {
     #[test]
     fn every_fitted_covariance_has_smallest_eigenvalue_at_least_the_regularization() {
         // One cluster is nearly flat (variance 1e-10 across), so the prior sets its floor.
-        let flat = Gmm::new(
-            vec![0.6, 0.4],
-            vec![vec![0.0, 0.0], vec![5.0, 5.0]],
-            vec![vec![vec![1.0, 0.0], vec![0.0, 1e-10]], vec![vec![0.3, 0.1], vec![0.1, 0.2]]],
-        )
-        .unwrap();
+        let means = vec![vec![0.0, 0.0], vec![5.0, 5.0]];
+        let flat = mixture(vec![0.6, 0.4], means, &[[1.0, 0.0, 1e-10], [0.3, 0.1, 0.2]]);
         let xs = flat.sample(&mut Rng::new(8), 3_000);
         for r in [1e-3, 0.25] {
             let (g, _) = Gmm::fit(&xs, &opts(3, r)).unwrap();
             for c in 0..g.n_components() {
+                let m = nalgebra::DMatrix::from_fn(2, 2, |i, j| g.covariance(c)[i][j]);
+                let lmin = m.symmetric_eigen().eigenvalues.min();
                 // cov = S + r I with S PSD, so lambda_min >= r up to eigen-solver rounding.
-                let lmin = min_eigenvalue(g.covariance(c));
                 assert!(lmin >= r - 1e-12, "r = {r}, component {c}: {lmin}");
             }
         }
@@ -400,12 +421,15 @@ mod tests {
     #[test]
     fn six_d_fit_of_8_components_on_204_points_runs_and_converges() {
         let mut rng = Rng::new(17);
-        let means: Vec<Vec<f64>> = (0..4).map(|_| (0..6).map(|_| rng.uniform()).collect()).collect();
-        let xs = Gmm::isotropic(vec![0.25; 4], means, 0.02).unwrap().sample(&mut rng, 204);
+        let means = (0..4)
+            .map(|_| (0..6).map(|_| rng.uniform()).collect())
+            .collect();
+        let truth = Gmm::isotropic(vec![0.25; 4], means, 0.02).unwrap();
+        let xs = truth.sample(&mut rng, 204);
         let o = FitOptions::default();
         let (g, report) = Gmm::fit(&xs, &o).unwrap();
-        assert!(report.converged || report.iterations == o.max_iterations, "{report:?}");
-        assert!(report.log_likelihood.is_finite());
+        let stopped = report.converged || report.iterations == o.max_iterations;
+        assert!(stopped && report.log_likelihood.is_finite(), "{report:?}");
         assert_eq!((g.dim(), g.n_components()), (6, 8));
         // Weights are renormalised: the sum is 1 to rounding (8 terms, 1e-12 is generous).
         assert!((g.weights().iter().sum::<f64>() - 1.0).abs() < 1e-12);
@@ -416,23 +440,32 @@ mod tests {
         let xs = vec![vec![1.0, 2.0]; 20];
         let (g, report) = Gmm::fit(&xs, &opts(3, 1e-3)).unwrap();
         assert!(report.log_likelihood.is_finite() && g.weights().iter().all(|w| *w > 0.0));
-        assert_eq!(Gmm::fit(&xs, &opts(3, 0.0)).unwrap_err(), DensityError::DegenerateSamples);
+        let e = Gmm::fit(&xs, &opts(3, 0.0)).unwrap_err();
+        assert_eq!(e, DensityError::DegenerateSamples);
     }
 
     #[test]
     fn bad_fit_inputs_give_errors() {
         let xs = vec![vec![0.0, 1.0], vec![1.0, 0.0]];
-        let e = |s: &[Vec<f64>], o: FitOptions| Gmm::fit(s, &o).unwrap_err();
-        assert_eq!(e(&xs, opts(3, 1e-3)), DensityError::TooFewSamples { n: 2, k: 3 });
-        let ragged = vec![vec![0.0, 1.0], vec![1.0]];
+        let e = |s: &[Vec<f64>], o: FitOptions| Gmm::fit(s, &o).unwrap_err().to_string();
+        assert_eq!(e(&xs, opts(3, 1e-3)), "2 samples cannot fit 3 components");
+        let ragged = [vec![0.0, 1.0], vec![1.0]];
         assert_eq!(
             e(&ragged, opts(1, 1e-3)),
-            DensityError::SampleLength { index: 1, got: 1, expected: 2 }
+            "samples[1] has 1 entries, expected 2"
         );
-        let nan = vec![vec![0.0, 1.0], vec![f64::NAN, 0.0]];
-        assert_eq!(e(&nan, opts(1, 1e-3)), DensityError::NotFinite { what: "samples", index: 1 });
-        assert_eq!(e(&[], opts(1, 1e-3)), DensityError::NoSamples);
-        assert_eq!(e(&xs, opts(0, 1e-3)), DensityError::NoComponents);
-        assert_eq!(e(&xs, opts(1, -1.0)), DensityError::Regularization { value: -1.0 });
+        let nan = [vec![0.0, 1.0], vec![f64::NAN, 0.0]];
+        assert_eq!(e(&nan, opts(1, 1e-3)), "samples[1] is not finite");
+        assert_eq!(e(&[], opts(1, 1e-3)), "no samples");
+        assert_eq!(e(&xs, opts(0, 1e-3)), "no components");
+        assert_eq!(
+            e(&xs, opts(1, -1.0)),
+            "regularization -1 must be finite and >= 0"
+        );
+        let o = FitOptions {
+            tolerance: f64::NAN,
+            ..opts(1, 0.0)
+        };
+        assert_eq!(e(&xs, o), "tolerance NaN must be finite and >= 0");
     }
 }

@@ -11,7 +11,7 @@ const PIVOT_RTOL: f64 = 1e-13;
 /// Tolerance on the sum of the weights.
 const WEIGHT_SUM_TOL: f64 = 1e-9;
 
-/// A Gaussian mixture `sum_c w_c N(mu_c, Sigma_c)`, the usual reference density for ergodic control.
+/// A Gaussian mixture `sum_c w_c N(mu_c, Sigma_c)`: the usual ergodic-control reference density.
 #[derive(Debug, Clone)]
 pub struct Gmm {
     d: usize,
@@ -89,31 +89,50 @@ impl Gmm {
         }
         for (component, m) in means.iter().enumerate() {
             if m.len() != d {
-                return Err(DensityError::MeanLength { component, got: m.len(), expected: d });
+                return Err(DensityError::MeanLength {
+                    component,
+                    got: m.len(),
+                    expected: d,
+                });
             }
             if m.iter().any(|v| !v.is_finite()) {
-                return Err(DensityError::NotFinite { what: "means", index: component });
+                return Err(DensityError::NotFinite {
+                    what: "means",
+                    index: component,
+                });
             }
         }
         let tri = d * (d + 1) / 2;
         let mut chol = Vec::with_capacity(k * tri);
         let mut inv_diag = Vec::with_capacity(k * d);
-        let mut log_norm = Vec::with_capacity(k);
+        let (mut log_norm, mut log_term0) = (Vec::with_capacity(k), Vec::with_capacity(k));
         let ln_2pi = (2.0 * std::f64::consts::PI).ln();
         for (component, cov) in covariances.iter().enumerate() {
             let bad_row = cov.iter().find(|r| r.len() != d);
             if cov.len() != d || bad_row.is_some() {
                 let cols = bad_row.or(cov.first()).map_or(0, Vec::len);
-                return Err(DensityError::CovarianceShape { component, rows: cov.len(), cols, d });
+                return Err(DensityError::CovarianceShape {
+                    component,
+                    rows: cov.len(),
+                    cols,
+                    d,
+                });
             }
             if cov.iter().flatten().any(|v| !v.is_finite()) {
-                return Err(DensityError::NotFinite { what: "covariances", index: component });
+                return Err(DensityError::NotFinite {
+                    what: "covariances",
+                    index: component,
+                });
             }
             let scale = cov.iter().flatten().fold(0.0f64, |a, v| a.max(v.abs()));
             for row in 0..d {
                 for col in row + 1..d {
                     if (cov[row][col] - cov[col][row]).abs() > SYM_RTOL * scale {
-                        return Err(DensityError::NotSymmetric { component, row, col });
+                        return Err(DensityError::NotSymmetric {
+                            component,
+                            row,
+                            col,
+                        });
                     }
                 }
             }
@@ -128,8 +147,8 @@ impl Gmm {
                 inv_diag.push(1.0 / lii);
             }
             log_norm.push(-0.5 * (d as f64 * ln_2pi + log_det));
+            log_term0.push(weights[component].ln() + log_norm[component]);
         }
-        let log_term0 = weights.iter().zip(&log_norm).map(|(w, n)| w.ln() + n).collect();
         Ok(Self {
             d,
             flat_means: means.iter().flatten().copied().collect(),
@@ -153,8 +172,8 @@ impl Gmm {
             return Err(DensityError::Variance { value: variance });
         }
         let d = means.first().map_or(0, Vec::len);
-        let cov: Vec<Vec<f64>> =
-            (0..d).map(|i| (0..d).map(|j| if i == j { variance } else { 0.0 }).collect()).collect();
+        let mut cov = vec![vec![0.0; d]; d];
+        (0..d).for_each(|i| cov[i][i] = variance);
         let covariances = vec![cov; means.len()];
         Self::new(weights, means, covariances)
     }
@@ -188,7 +207,7 @@ impl Gmm {
     #[inline]
     fn half_quad(&self, c: usize, x: &[f64]) -> f64 {
         let d = self.d;
-        assert_eq!(x.len(), d, "Gmm: point has the wrong dimension");
+        debug_assert_eq!(x.len(), d, "Gmm: point has the wrong dimension");
         let tri = d * (d + 1) / 2;
         let mu = &self.flat_means[c * d..(c + 1) * d];
         let l = &self.chol[c * tri..(c + 1) * tri];
@@ -217,12 +236,14 @@ impl Gmm {
 
     /// Density of component `c` alone at `x` (without its weight).
     pub fn component_pdf(&self, c: usize, x: &[f64]) -> f64 {
+        assert_eq!(x.len(), self.d, "Gmm::component_pdf: wrong dimension");
         (self.log_norm[c] + self.half_quad(c, x)).exp()
     }
 
     /// Log of the mixture density, by a streaming log-sum-exp (`-inf` in far tails, never NaN
     /// for finite `x`); allocation-free.
     pub fn log_pdf(&self, x: &[f64]) -> f64 {
+        assert_eq!(x.len(), self.d, "Gmm::log_pdf: wrong dimension");
         let mut m = f64::NEG_INFINITY;
         let mut s = 0.0;
         for c in 0..self.weights.len() {
@@ -237,42 +258,36 @@ impl Gmm {
                 m = t;
             }
         }
-        if s > 0.0 { m + s.ln() } else { f64::NEG_INFINITY }
+        if s > 0.0 {
+            m + s.ln()
+        } else {
+            f64::NEG_INFINITY
+        }
     }
 
     /// `n` independent draws: a component by weight, then `mu + L z` with `z ~ N(0, I)`.
     pub fn sample(&self, rng: &mut Rng, n: usize) -> Vec<Vec<f64>> {
-        let d = self.d;
-        let tri = d * (d + 1) / 2;
+        let (d, tri) = (self.d, self.d * (self.d + 1) / 2);
         let last = self.weights.iter().rposition(|&w| w > 0.0).unwrap_or(0);
         let mut z = [0.0f64; MAX_DIM];
-        (0..n)
-            .map(|_| {
-                let u = rng.uniform();
-                let mut acc = 0.0;
-                let mut c = last;
-                for (i, &w) in self.weights.iter().enumerate() {
-                    acc += w;
-                    if u < acc && w > 0.0 {
-                        c = i;
-                        break;
-                    }
-                }
-                for zi in z.iter_mut().take(d) {
-                    *zi = rng.normal();
-                }
-                let l = &self.chol[c * tri..(c + 1) * tri];
-                let mut row = 0;
-                (0..d)
-                    .map(|i| {
-                        let v = self.means[c][i]
-                            + l[row..=row + i].iter().zip(&z).map(|(a, b)| a * b).sum::<f64>();
-                        row += i + 1;
-                        v
-                    })
-                    .collect()
-            })
-            .collect()
+        let mut out = Vec::with_capacity(n);
+        for _ in 0..n {
+            let (u, mut acc) = (rng.uniform(), 0.0);
+            let picked = self.weights.iter().position(|&w| {
+                acc += w;
+                u < acc && w > 0.0
+            });
+            let c = picked.unwrap_or(last);
+            z[..d].iter_mut().for_each(|zi| *zi = rng.normal());
+            let l = &self.chol[c * tri..(c + 1) * tri];
+            let mut x = self.means[c].clone();
+            for (i, xi) in x.iter_mut().enumerate() {
+                let row = &l[i * (i + 1) / 2..=i * (i + 1) / 2 + i];
+                *xi += row.iter().zip(&z).map(|(a, b)| a * b).sum::<f64>();
+            }
+            out.push(x);
+        }
+        out
     }
 
     /// The same mixture after the affine change of variables y_i = (x_i - offset_i) / scale_i
@@ -282,27 +297,35 @@ impl Gmm {
         let d = self.d;
         for (what, v) in [("offset", offset), ("scale", scale)] {
             if v.len() != d {
-                return Err(DensityError::Length { what, got: v.len(), expected: d });
+                let got = v.len();
+                return Err(DensityError::Length {
+                    what,
+                    got,
+                    expected: d,
+                });
             }
         }
         if let Some(index) = offset.iter().position(|v| !v.is_finite()) {
-            return Err(DensityError::NotFinite { what: "offset", index });
+            return Err(DensityError::NotFinite {
+                what: "offset",
+                index,
+            });
         }
         if let Some(axis) = scale.iter().position(|s| !(s.is_finite() && *s > 0.0)) {
-            return Err(DensityError::Scale { axis, value: scale[axis] });
+            return Err(DensityError::Scale {
+                axis,
+                value: scale[axis],
+            });
         }
-        let means = self
-            .means
-            .iter()
-            .map(|m| m.iter().zip(offset.iter().zip(scale)).map(|(v, (o, s))| (v - o) / s).collect())
-            .collect();
-        let covariances = self
-            .covariances
-            .iter()
-            .map(|cov| {
-                (0..d).map(|i| (0..d).map(|j| cov[i][j] / (scale[i] * scale[j])).collect()).collect()
-            })
-            .collect();
+        let (mut means, mut covariances) = (self.means.clone(), self.covariances.clone());
+        for m in &mut means {
+            (0..d).for_each(|i| m[i] = (m[i] - offset[i]) / scale[i]);
+        }
+        for cov in &mut covariances {
+            for i in 0..d {
+                (0..d).for_each(|j| cov[i][j] /= scale[i] * scale[j]);
+            }
+        }
         Gmm::new(self.weights.clone(), means, covariances)
     }
 }
@@ -318,16 +341,15 @@ impl Density for Gmm {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 
     fn two_component() -> Gmm {
-        Gmm::new(
-            vec![0.3, 0.7],
-            vec![vec![-1.0, 0.5], vec![2.0, -1.0]],
-            vec![vec![vec![0.5, 0.2], vec![0.2, 0.8]], vec![vec![1.5, -0.6], vec![-0.6, 0.7]]],
-        )
-        .unwrap()
+        let c0 = vec![vec![0.5, 0.2], vec![0.2, 0.8]];
+        let c1 = vec![vec![1.5, -0.6], vec![-0.6, 0.7]];
+        let means = vec![vec![-1.0, 0.5], vec![2.0, -1.0]];
+        Gmm::new(vec![0.3, 0.7], means, vec![c0, c1]).unwrap()
     }
 
     #[test]
@@ -335,16 +357,24 @@ mod tests {
         let (m1, m2, s1, s2, rho) = (0.3, -0.7, 1.3, 0.6, 0.45);
         let cov = vec![vec![s1 * s1, rho * s1 * s2], vec![rho * s1 * s2, s2 * s2]];
         let g = Gmm::new(vec![1.0], vec![vec![m1, m2]], vec![cov]).unwrap();
-        for &(x, y) in &[(0.3, -0.7), (1.0, 0.0), (-2.0, -1.5), (2.5, 0.4), (-1.0, 0.2)] {
-            let (u, v) = ((x - m1) / s1, (y - m2) / s2);
-            let r = 1.0 - rho * rho;
+        for (x, y) in [
+            (0.3, -0.7),
+            (1.0, 0.0),
+            (-2.0, -1.5),
+            (2.5, 0.4),
+            (-1.0, 0.2),
+        ] {
+            let (u, v, r) = ((x - m1) / s1, (y - m2) / s2, 1.0 - rho * rho);
             let q = (u * u - 2.0 * rho * u * v + v * v) / r;
             let exact = (-0.5 * q).exp() / (2.0 * std::f64::consts::PI * s1 * s2 * r.sqrt());
-            let got = g.pdf(&[x, y]);
             // Both sides round a handful of operations on O(1) values; with q <= ~12 the
             // exponent's rounding error (~q * 1e-16) stays far below 1e-14 relative.
-            assert!((got - exact).abs() <= 1e-14 * exact, "({x},{y}): {got} vs {exact}");
-            assert!((g.component_pdf(0, &[x, y]) - exact).abs() <= 1e-14 * exact);
+            for got in [g.pdf(&[x, y]), g.component_pdf(0, &[x, y])] {
+                assert!(
+                    (got - exact).abs() <= 1e-14 * exact,
+                    "({x},{y}): {got} vs {exact}"
+                );
+            }
         }
     }
 
@@ -352,31 +382,30 @@ mod tests {
     fn pdf_integrates_to_one_over_a_wide_box_by_midpoint_rule() {
         let g = two_component();
         // Box [-8, 10] x [-7, 7] covers every component by > 7 standard deviations (tail
-        // mass < 1e-11); h = 0.03 on unit-scale Gaussians gives a midpoint error bound
-        // h^2/24 * int|f''| ~ 1e-4 (in practice far smaller: the rule is spectrally accurate).
+        // mass < 1e-11); h = 0.03 with standard deviations >= 0.5 bounds the midpoint error
+        // by h^2/24 * int|f''| ~ 1e-4 (in practice far smaller: the rule is spectrally accurate).
         let (n1, n2) = (600, 467);
         let (h1, h2) = (18.0 / n1 as f64, 14.0 / n2 as f64);
         let mut total = 0.0;
         for i in 0..n1 {
             for j in 0..n2 {
                 let x = [-8.0 + (i as f64 + 0.5) * h1, -7.0 + (j as f64 + 0.5) * h2];
-                total += g.pdf(&x);
+                total += g.pdf(&x) * h1 * h2;
             }
         }
-        total *= h1 * h2;
         assert!((total - 1.0).abs() < 1e-4, "integral {total}");
     }
 
     #[test]
     fn far_tails_give_zero_or_tiny_finite_never_nan() {
         let g = two_component();
-        for &v in &[40.0, 1e3, 1e10, 1e160, 1e300, f64::MAX, -f64::MAX] {
+        for v in [40.0, 1e3, 1e10, 1e160, 1e300, f64::MAX, -f64::MAX] {
             for x in [[v, 0.0], [0.0, v], [v, -v]] {
                 let p = g.pdf(&x);
                 assert!(!p.is_nan() && !g.log_pdf(&x).is_nan(), "NaN at {x:?}");
-                // Beyond ~40 standard deviations the density is below 1e-300 or exactly 0.
-                assert!(p == 0.0 || (p.is_finite() && p > 0.0 && p < 1e-300), "{p} at {x:?}");
-                assert!(!g.component_pdf(1, &x).is_nan());
+                assert!(!g.component_pdf(1, &x).is_nan(), "NaN at {x:?}");
+                // 40 units out every quadratic form exceeds 1500, so p < e^-750 < 1e-300.
+                assert!(p == 0.0 || (p > 0.0 && p < 1e-300), "{p} at {x:?}");
             }
         }
     }
@@ -393,50 +422,48 @@ mod tests {
             // Same algebra on rescaled inputs: agreement to rounding, 1e-12 relative.
             assert!((py - px * jac).abs() <= 1e-12 * py, "{py} vs {}", px * jac);
         }
-        assert_eq!(
-            g.affine(&offset, &[1.0, 0.0]).unwrap_err(),
-            DensityError::Scale { axis: 1, value: 0.0 }
-        );
+        let e = g.affine(&offset, &[1.0, 0.0]).unwrap_err();
+        assert_eq!(e.to_string(), "scale[1] = 0 must be finite and > 0");
     }
 
     #[test]
     fn sample_mean_and_covariance_of_200k_match_the_mixture() {
         let g = two_component();
-        let n = 200_000;
+        let (n, nf) = (200_000, 200_000.0);
         let xs = g.sample(&mut Rng::new(42), n);
-        // Exact mixture moments.
-        let mut mean = [0.0; 2];
-        let mut second = [[0.0; 2]; 2];
+        assert!(xs.iter().all(|x| x.len() == 2));
+        // Exact mixture moments: mean and E[x x^T].
+        let (mut mean, mut second) = ([0.0; 2], [[0.0; 2]; 2]);
         for c in 0..2 {
             let (w, m, s) = (g.weights()[c], &g.means()[c], g.covariance(c));
             for i in 0..2 {
                 mean[i] += w * m[i];
-                for j in 0..2 {
-                    second[i][j] += w * (s[i][j] + m[i] * m[j]);
-                }
-            }
-        }
-        let nf = n as f64;
-        let mut smean = [0.0; 2];
-        for x in &xs {
-            for i in 0..2 {
-                smean[i] += x[i] / nf;
+                (0..2).for_each(|j| second[i][j] += w * (s[i][j] + m[i] * m[j]));
             }
         }
         for i in 0..2 {
+            let smean = xs.iter().map(|x| x[i]).sum::<f64>() / nf;
             let var = second[i][i] - mean[i] * mean[i];
             // 6 standard errors of the mean: a false failure has probability ~1e-9.
-            assert!((smean[i] - mean[i]).abs() < 6.0 * (var / nf).sqrt(), "mean[{i}]");
+            assert!(
+                (smean - mean[i]).abs() < 6.0 * (var / nf).sqrt(),
+                "mean[{i}]"
+            );
             for j in 0..2 {
                 let cov = second[i][j] - mean[i] * mean[j];
-                let p: Vec<f64> = xs.iter().map(|x| (x[i] - mean[i]) * (x[j] - mean[j])).collect();
+                let p: Vec<f64> = xs
+                    .iter()
+                    .map(|x| (x[i] - mean[i]) * (x[j] - mean[j]))
+                    .collect();
                 let pm = p.iter().sum::<f64>() / nf;
                 let pv = p.iter().map(|v| (v - pm) * (v - pm)).sum::<f64>() / nf;
                 // Standard error of the covariance estimate, estimated from the samples; 6 se.
                 let se = (pv / nf).sqrt();
-                assert!((pm - cov).abs() < 6.0 * se, "cov[{i}][{j}] {pm} vs {cov} (se {se})");
+                assert!(
+                    (pm - cov).abs() < 6.0 * se,
+                    "cov[{i}][{j}] {pm} vs {cov} (se {se})"
+                );
             }
         }
-        assert!(xs.iter().all(|x| x.len() == 2));
     }
 }

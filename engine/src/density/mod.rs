@@ -20,7 +20,7 @@ pub const MAX_DIM: usize = 32;
 pub trait Density: Send + Sync {
     /// Number of coordinates `x` must have.
     fn dim(&self) -> usize;
-    /// The density at `x` (`x.len() == self.dim()`); never NaN for finite `x`.
+    /// The density at `x`, never NaN for finite `x`; `x.len()` must equal `dim()` (may panic).
     fn pdf(&self, x: &[f64]) -> f64;
 }
 
@@ -42,9 +42,7 @@ pub enum DensityError {
         sum: f64,
     },
     /// Weights, means and covariances disagree on the number of components.
-    #[error(
-        "weights has {weights} entries, means {means} and covariances {covariances}; they must agree"
-    )]
+    #[error("weights has {weights} entries, means {means}, covariances {covariances}")]
     ComponentCount {
         /// Number of weights.
         weights: usize,
@@ -139,8 +137,10 @@ pub enum DensityError {
         /// Length of `samples[0]`.
         expected: usize,
     },
-    /// The samples' covariance plus the regularization is singular, so EM has nothing to fall back on.
-    #[error("the samples are degenerate: their covariance plus regularization is not positive-definite")]
+    /// The samples' covariance plus the regularization is singular: EM has no fallback covariance.
+    #[error(
+        "the samples are degenerate: their covariance plus regularization is not positive-definite"
+    )]
     DegenerateSamples,
     /// A box bound pair is not strictly increasing.
     #[error("lower[{axis}] = {lo} is not below upper = {hi}")]
@@ -209,10 +209,16 @@ impl Uniform {
         }
         for (axis, (&l, &h)) in lo.iter().zip(&hi).enumerate() {
             if !l.is_finite() {
-                return Err(DensityError::NotFinite { what: "lower", index: axis });
+                return Err(DensityError::NotFinite {
+                    what: "lower",
+                    index: axis,
+                });
             }
             if !h.is_finite() {
-                return Err(DensityError::NotFinite { what: "upper", index: axis });
+                return Err(DensityError::NotFinite {
+                    what: "upper",
+                    index: axis,
+                });
             }
             if l >= h {
                 return Err(DensityError::InvalidBound { axis, lo: l, hi: h });
@@ -277,15 +283,17 @@ impl<F: Fn(&[f64]) -> f64 + Send + Sync> Density for FnDensity<F> {
 }
 
 #[cfg(test)]
+#[allow(clippy::unwrap_used)]
 mod tests {
     use super::*;
 
     #[test]
     fn uniform_is_inverse_volume_inside_and_zero_outside() {
         let u = Uniform::new(vec![0.0, -1.0], vec![2.0, 3.0]).unwrap();
-        assert_eq!(u.dim(), 2);
-        assert_eq!(u.lower(), &[0.0, -1.0]);
-        assert_eq!(u.upper(), &[2.0, 3.0]);
+        assert_eq!(
+            (u.dim(), u.lower(), u.upper()),
+            (2, &[0.0, -1.0][..], &[2.0, 3.0][..])
+        );
         // Volume 2 * 4 = 8 is exact in binary, so 1/8 is exact: compare exactly.
         assert_eq!(u.pdf(&[1.0, 0.0]), 0.125);
         assert_eq!(u.pdf(&[0.0, 3.0]), 0.125); // closed box: boundary counts as inside
@@ -295,19 +303,24 @@ mod tests {
 
     #[test]
     fn invalid_uniform_box_is_an_error() {
+        let e = |lo: Vec<f64>, hi: Vec<f64>| Uniform::new(lo, hi).unwrap_err().to_string();
         assert_eq!(
-            Uniform::new(vec![0.0, 1.0], vec![1.0, 1.0]),
-            Err(DensityError::InvalidBound { axis: 1, lo: 1.0, hi: 1.0 })
+            e(vec![0.0, 1.0], vec![1.0, 1.0]),
+            "lower[1] = 1 is not below upper = 1"
         );
         assert_eq!(
-            Uniform::new(vec![0.0], vec![1.0, 2.0]),
-            Err(DensityError::Length { what: "upper", got: 2, expected: 1 })
+            e(vec![0.0], vec![1.0, 2.0]),
+            "upper has 2 entries, expected 1"
         );
         assert_eq!(
-            Uniform::new(vec![0.0, f64::NAN], vec![1.0, 2.0]),
-            Err(DensityError::NotFinite { what: "lower", index: 1 })
+            e(vec![0.0, f64::NAN], vec![1.0, 2.0]),
+            "lower[1] is not finite"
         );
-        assert_eq!(Uniform::new(vec![], vec![]), Err(DensityError::Dimension { d: 0 }));
+        assert_eq!(e(vec![], vec![]), "dimension 0 is outside 1..=32");
+        assert!(matches!(
+            Uniform::new(vec![0.0, 0.0], vec![1e-200, 1e-200]),
+            Err(DensityError::BoxVolume { .. })
+        ));
     }
 
     #[test]
@@ -319,65 +332,104 @@ mod tests {
         assert_eq!(boxed.pdf(&[0.0, 0.0, 0.25]), 0.25);
     }
 
-    // Gmm::new validation: each error names the offending component.
-    fn eye2() -> Vec<Vec<f64>> {
+    // Gmm::new validation. Component 0 is always valid and component 1 carries the defect;
+    // each test checks the variant and that its message names component 1.
+    fn eye() -> Vec<Vec<f64>> {
         vec![vec![1.0, 0.0], vec![0.0, 1.0]]
     }
 
-    fn two(w: [f64; 2], m1: Vec<f64>, c1: Vec<Vec<f64>>) -> Result<Gmm, DensityError> {
-        Gmm::new(w.to_vec(), vec![vec![0.0, 0.0], m1], vec![eye2(), c1])
+    fn two(w: [f64; 2], m1: Vec<f64>, c1: Vec<Vec<f64>>) -> DensityError {
+        Gmm::new(w.to_vec(), vec![vec![0.0, 0.0], m1], vec![eye(), c1]).unwrap_err()
     }
 
     #[test]
     fn negative_weight_is_rejected_with_its_index() {
-        let e = two([1.5, -0.5], vec![1.0, 1.0], eye2()).unwrap_err();
-        assert_eq!(e, DensityError::InvalidWeight { index: 1, value: -0.5 });
+        let e = two([1.5, -0.5], vec![1.0, 1.0], eye());
+        assert!(
+            matches!(e, DensityError::InvalidWeight { index: 1, .. }),
+            "{e:?}"
+        );
+        assert_eq!(e.to_string(), "weights[1] = -0.5 is negative or not finite");
     }
 
     #[test]
     fn weights_not_summing_to_one_are_rejected() {
-        let e = two([0.5, 0.6], vec![1.0, 1.0], eye2()).unwrap_err();
-        assert!(matches!(e, DensityError::WeightSum { sum } if (sum - 1.1).abs() < 1e-12));
+        let e = two([0.5, 0.625], vec![1.0, 1.0], eye());
+        assert_eq!(e, DensityError::WeightSum { sum: 1.125 }); // exact in binary
+        assert_eq!(
+            e.to_string(),
+            "weights sum to 1.125, not 1 (tolerance 1e-9)"
+        );
     }
 
     #[test]
     fn non_symmetric_covariance_is_rejected_with_its_index() {
-        let c = vec![vec![1.0, 0.3], vec![0.2, 1.0]];
-        let e = two([0.5, 0.5], vec![1.0, 1.0], c).unwrap_err();
-        assert_eq!(e, DensityError::NotSymmetric { component: 1, row: 0, col: 1 });
+        let e = two(
+            [0.5, 0.5],
+            vec![1.0, 1.0],
+            vec![vec![1.0, 0.3], vec![0.2, 1.0]],
+        );
+        assert!(
+            matches!(e, DensityError::NotSymmetric { component: 1, .. }),
+            "{e:?}"
+        );
+        assert_eq!(
+            e.to_string(),
+            "covariances[1] is not symmetric (entry [0][1])"
+        );
     }
 
     #[test]
     fn non_positive_definite_covariance_is_rejected_with_its_index() {
-        let c = vec![vec![1.0, 2.0], vec![2.0, 1.0]];
-        let e = two([0.5, 0.5], vec![1.0, 1.0], c).unwrap_err();
+        let e = two(
+            [0.5, 0.5],
+            vec![1.0, 1.0],
+            vec![vec![1.0, 2.0], vec![2.0, 1.0]],
+        );
         assert_eq!(e, DensityError::NotPositiveDefinite { component: 1 });
+        assert_eq!(e.to_string(), "covariances[1] is not positive-definite");
     }
 
     #[test]
     fn nan_in_a_mean_is_rejected_with_its_index() {
-        let e = two([0.5, 0.5], vec![1.0, f64::NAN], eye2()).unwrap_err();
-        assert_eq!(e, DensityError::NotFinite { what: "means", index: 1 });
+        let e = two([0.5, 0.5], vec![1.0, f64::NAN], eye());
+        assert!(
+            matches!(e, DensityError::NotFinite { index: 1, .. }),
+            "{e:?}"
+        );
+        assert_eq!(e.to_string(), "means[1] is not finite");
     }
 
     #[test]
     fn wrong_mean_length_is_rejected_with_its_index() {
-        let e = two([0.5, 0.5], vec![1.0, 1.0, 1.0], eye2()).unwrap_err();
-        assert_eq!(e, DensityError::MeanLength { component: 1, got: 3, expected: 2 });
+        let e = two([0.5, 0.5], vec![1.0, 1.0, 1.0], eye());
+        assert!(
+            matches!(e, DensityError::MeanLength { component: 1, .. }),
+            "{e:?}"
+        );
+        assert_eq!(e.to_string(), "means[1] has 3 entries, expected 2");
     }
 
     #[test]
     fn wrong_covariance_shape_is_rejected_with_its_index() {
-        let c = vec![vec![1.0, 0.0, 0.0], vec![0.0, 1.0, 0.0]];
-        let e = two([0.5, 0.5], vec![1.0, 1.0], c).unwrap_err();
-        assert_eq!(e, DensityError::CovarianceShape { component: 1, rows: 2, cols: 3, d: 2 });
-        let e = two([0.5, 0.5], vec![1.0, 1.0], vec![vec![1.0]]).unwrap_err();
-        assert_eq!(e, DensityError::CovarianceShape { component: 1, rows: 1, cols: 1, d: 2 });
+        let e = two(
+            [0.5, 0.5],
+            vec![1.0, 1.0],
+            vec![vec![1.0, 0.0, 0.0], vec![0.0, 1.0, 0.0]],
+        );
+        assert!(
+            matches!(e, DensityError::CovarianceShape { component: 1, .. }),
+            "{e:?}"
+        );
+        assert_eq!(e.to_string(), "covariances[1] is 2x3, expected 2x2");
+        let e = two([0.5, 0.5], vec![1.0, 1.0], vec![vec![1.0]]);
+        assert_eq!(e.to_string(), "covariances[1] is 1x1, expected 2x2");
     }
 
     #[test]
     fn no_components_is_rejected() {
-        assert_eq!(Gmm::new(vec![], vec![], vec![]).unwrap_err(), DensityError::NoComponents);
+        let e = Gmm::new(vec![], vec![], vec![]).unwrap_err();
+        assert_eq!(e, DensityError::NoComponents);
     }
 
     #[test]

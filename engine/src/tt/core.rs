@@ -71,11 +71,6 @@ impl Core {
         &mut self.data
     }
 
-    /// Mutable entries.
-    pub(crate) fn data_mut(&mut self) -> &mut [f64] {
-        &mut self.data
-    }
-
     /// Reserves room for a core of up to `len` entries without reallocating later.
     pub(crate) fn reserve_total(&mut self, len: usize) {
         if self.data.capacity() < len {

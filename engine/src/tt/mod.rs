@@ -11,6 +11,7 @@ mod round;
 
 pub use self::core::Core;
 pub use cross::{CrossOptions, CrossReport, cross};
+pub use full::{ravel, unravel};
 pub use round::{RoundWorkspace, Truncation};
 
 use thiserror::Error;
@@ -387,6 +388,111 @@ impl TensorTrain {
     }
 }
 
+impl TensorTrain {
+    /// In place, `self <- a * self + b * (v_0 o ... o v_{d-1})`: the rank grows by one.
+    /// With cores reserved for the new ranks ([`TensorTrain::reserve_ranks`]) and a scratch
+    /// of that size, nothing is allocated (the control loop's update).
+    pub fn axpby_rank1(&mut self, a: f64, b: f64, vectors: &[Vec<f64>], scratch: &mut Vec<f64>) {
+        let d = self.ndim();
+        for (j, (core, v)) in self.cores.iter_mut().zip(vectors).enumerate() {
+            let (r0, n, r1) = (core.r0(), core.n(), core.r1());
+            let (first, last) = (j == 0, j == d - 1);
+            let s0 = if first { 1 } else { r0 + 1 };
+            let s1 = if last { 1 } else { r1 + 1 };
+            scratch.clear();
+            scratch.extend_from_slice(core.data());
+            let scale = if first { a } else { 1.0 };
+            let g = core.reset(s0, n, s1);
+            for p in 0..r0 {
+                for i in 0..n {
+                    let src = &scratch[(p * n + i) * r1..(p * n + i + 1) * r1];
+                    let dst = &mut g[(p * n + i) * s1..(p * n + i) * s1 + r1];
+                    for (o, x) in dst.iter_mut().zip(src) {
+                        *o = scale * x;
+                    }
+                }
+            }
+            // the new rank-1 term sits in the last row/column block
+            let p = if first { 0 } else { r0 };
+            let q = if last { 0 } else { r1 };
+            let coef = if first { b } else { 1.0 };
+            for i in 0..n {
+                g[(p * n + i) * s1 + q] += coef * v[i];
+            }
+        }
+    }
+
+    /// Reserves every core's storage for bond ranks up to `rank` (so that updates and
+    /// rounding up to that rank never reallocate).
+    pub fn reserve_ranks(&mut self, rank: usize) {
+        let d = self.ndim();
+        for (j, c) in self.cores.iter_mut().enumerate() {
+            let r0 = if j == 0 { 1 } else { rank };
+            let r1 = if j == d - 1 { 1 } else { rank };
+            c.reserve_total(r0 * c.n() * r1);
+        }
+    }
+
+    /// The weighted inner product sum_k L_k X_k Y_k of three trains (L = self), in
+    /// O(d n r^3 r_L) without forming the Hadamard product.
+    pub fn weighted_dot(&self, x: &Self, y: &Self) -> Result<f64, TtError> {
+        self.check_same_shape(x)?;
+        self.check_same_shape(y)?;
+        // state m[(a, l, b)] over x's, self's and y's ranks
+        let mut m = vec![1.0];
+        let (mut ra, mut rl, mut rb) = (1, 1, 1);
+        for ((lc, xc), yc) in self.cores.iter().zip(&x.cores).zip(&y.cores) {
+            let n = lc.n();
+            let (na, nl, nb) = (xc.r1(), lc.r1(), yc.r1());
+            let mut next = vec![0.0; na * nl * nb];
+            // t1[(i, a1, l0, b0)] = sum_a0 m[a0, l0, b0] X[a0, i, a1]
+            let mut t1 = vec![0.0; n * na * rl * rb];
+            for a0 in 0..ra {
+                for l0 in 0..rl {
+                    for b0 in 0..rb {
+                        let mv = m[(a0 * rl + l0) * rb + b0];
+                        if mv == 0.0 {
+                            continue;
+                        }
+                        for i in 0..n {
+                            for (a1, xv) in xc.fiber(a0, i).iter().enumerate() {
+                                t1[((i * na + a1) * rl + l0) * rb + b0] += mv * xv;
+                            }
+                        }
+                    }
+                }
+            }
+            // next[(a1, l1, b1)] = sum_{i, l0, b0} t1[i, a1, l0, b0] L[l0, i, l1] Y[b0, i, b1]
+            for i in 0..n {
+                for a1 in 0..na {
+                    for l0 in 0..rl {
+                        let lf = lc.fiber(l0, i);
+                        for b0 in 0..rb {
+                            let tv = t1[((i * na + a1) * rl + l0) * rb + b0];
+                            if tv == 0.0 {
+                                continue;
+                            }
+                            let yf = yc.fiber(b0, i);
+                            for (l1, lv) in lf.iter().enumerate() {
+                                let w = tv * lv;
+                                let dst = &mut next[(a1 * nl + l1) * nb..(a1 * nl + l1 + 1) * nb];
+                                for (o, yv) in dst.iter_mut().zip(yf) {
+                                    *o += w * yv;
+                                }
+                            }
+                        }
+                    }
+                }
+            }
+            m = next;
+            ra = na;
+            rl = nl;
+            rb = nb;
+        }
+        Ok(m[0])
+    }
+}
+
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
@@ -502,6 +608,29 @@ pub(crate) mod tests {
                 assert!((got - want).abs() < 1e-12);
             }
         }
+    }
+
+    #[test]
+    fn rank1_update_and_weighted_dot_match_full() {
+        let mut rng = Rng::new(31);
+        let shape = [3, 4, 3, 2];
+        let mut a = random_tt(&mut rng, &shape, &[2, 3, 2]);
+        let before = a.to_full();
+        let vs: Vec<Vec<f64>> = shape
+            .iter()
+            .map(|&n| (0..n).map(|_| rng.normal()).collect())
+            .collect();
+        a.reserve_ranks(4);
+        let mut scratch = Vec::new();
+        a.axpby_rank1(0.7, -1.3, &vs, &mut scratch);
+        let r1 = TensorTrain::rank1(&vs).unwrap().to_full();
+        let want: Vec<f64> = before.iter().zip(&r1).map(|(x, y)| 0.7 * x - 1.3 * y).collect();
+        assert!(max_abs_diff(&a.to_full(), &want) < 1e-12);
+        let l = random_tt(&mut rng, &shape, &[2, 2, 2]);
+        let y = random_tt(&mut rng, &shape, &[1, 3, 2]);
+        let (fl, fy, fa) = (l.to_full(), y.to_full(), a.to_full());
+        let want: f64 = fl.iter().zip(&fa).zip(&fy).map(|((p, q), r)| p * q * r).sum();
+        assert!((l.weighted_dot(&a, &y).unwrap() - want).abs() < 1e-11 * (1.0 + want.abs()));
     }
 
     #[test]

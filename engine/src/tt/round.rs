@@ -173,6 +173,15 @@ impl RoundWorkspace {
     }
 }
 
+impl std::fmt::Debug for RoundWorkspace {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RoundWorkspace")
+            .field("max_rank", &self.max_rank)
+            .field("max_n", &self.max_n)
+            .finish_non_exhaustive()
+    }
+}
+
 fn default<T: Default>() -> T {
     T::default()
 }

@@ -1,0 +1,443 @@
+//! Paper Algorithm 2: W-hat, Lambda and W(t) as tensor trains.
+//!
+//! A step adds the rank-1 Phi(x) to W(t) and rounds back under the rank cap (in place, on a
+//! workspace sized at construction), then computes every b_i with one left and one right
+//! sweep of partial contractions of Lambda (.) W with the basis vectors: O(d K r^2 r_L)
+//! instead of O(d K^d). Nothing is allocated after construction.
+
+use super::{ControlError, Controller, Kinematics, Motion, Step};
+use crate::spectral::{CosineBasis, lambda_tt};
+use crate::tt::{Core, CrossReport, RoundWorkspace, TensorTrain, Truncation};
+
+/// Accuracy and size settings of the TT controller.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TtControllerOptions {
+    /// Rank cap of W(t); `None` picks [`default_w_rank`].
+    pub w_max_rank: Option<usize>,
+    /// Relative tolerance of each rounding of W(t).
+    pub w_tolerance: f64,
+    /// Cross tolerance of Lambda.
+    pub lambda_tolerance: f64,
+    /// Rounding tolerance of the product Lambda (.) W-hat.
+    pub product_tolerance: f64,
+}
+
+impl Default for TtControllerOptions {
+    fn default() -> Self {
+        Self {
+            w_max_rank: None,
+            w_tolerance: 1e-6,
+            lambda_tolerance: 1e-4,
+            product_tolerance: 1e-6,
+        }
+    }
+}
+
+/// The default rank cap of W(t): the paper's d x rank(W-hat) starves rank-1 references (a
+/// uniform one: the metric then stalls several times above the dense controller's), so the
+/// cap is never below 2d + 4 nor below twice rank(W-hat).
+pub fn default_w_rank(d: usize, what_rank: usize) -> usize {
+    (2 * d + 4).max(2 * what_rank).min(64)
+}
+
+/// The TT ergodic controller.
+#[derive(Debug)]
+pub struct TtController {
+    kin: Kinematics,
+    what: TensorTrain,
+    lambda: TensorTrain,
+    lambda_report: CrossReport,
+    ones: TensorTrain,
+    g: TensorTrain,
+    c0: f64,
+    w: TensorTrain,
+    trunc: Truncation,
+    ws: RoundWorkspace,
+    buf: Buffers,
+    metric: f64,
+}
+
+/// Preallocated sweep storage.
+#[derive(Debug)]
+struct Buffers {
+    scratch: Vec<f64>,
+    left: Vec<Vec<f64>>,
+    right: Vec<Vec<f64>>,
+    tmp: Vec<f64>,
+    mid: Vec<f64>,
+    m3: Vec<f64>,
+    m3_next: Vec<f64>,
+    t3: Vec<f64>,
+}
+
+impl Buffers {
+    fn new(d: usize, r: usize, rl: usize, n: usize) -> Self {
+        let mat = r * rl;
+        Self {
+            scratch: Vec::with_capacity(n * r * rl * r),
+            left: vec![Vec::with_capacity(mat); d + 1],
+            right: vec![Vec::with_capacity(mat); d + 1],
+            tmp: Vec::with_capacity(n * mat),
+            mid: Vec::with_capacity(mat),
+            m3: Vec::with_capacity(r * rl * r),
+            m3_next: Vec::with_capacity(r * rl * r),
+            t3: Vec::with_capacity(n * r * rl * r),
+        }
+    }
+}
+
+impl TtController {
+    /// A controller from W-hat in TT form (orthonormal cosine basis on the unit box).
+    pub fn new(
+        motion: Motion,
+        basis: &CosineBasis,
+        what: TensorTrain,
+        options: &TtControllerOptions,
+    ) -> Result<Self, ControlError> {
+        let d = basis.dim();
+        if motion.domain.dim() != d || what.shape() != basis.sizes() {
+            return Err(ControlError::Dimension {
+                expected: d,
+                got: what.ndim(),
+            });
+        }
+        for (field, v) in [
+            ("controller.w_tolerance", options.w_tolerance),
+            ("basis.lambda_tolerance", options.lambda_tolerance),
+            ("controller.product_tolerance", options.product_tolerance),
+        ] {
+            if !(v.is_finite() && (0.0..1.0).contains(&v)) {
+                return Err(ControlError::Setting {
+                    field,
+                    value: v,
+                    why: "must be in [0, 1)",
+                });
+            }
+        }
+        let cap = options
+            .w_max_rank
+            .unwrap_or_else(|| default_w_rank(d, what.max_rank()));
+        if cap == 0 || cap > 512 {
+            return Err(ControlError::Setting {
+                field: "controller.max_rank",
+                value: cap as f64,
+                why: "must be in 1..=512",
+            });
+        }
+        let (lambda, lambda_report) = lambda_tt(basis.sizes(), options.lambda_tolerance.max(1e-14), 32)?;
+        let g = lambda
+            .hadamard(&what)
+            .and_then(|p| p.round(Truncation::tolerance(options.product_tolerance)))
+            .map_err(crate::spectral::SpectralError::from)?;
+        let c0 = lambda
+            .weighted_dot(&what, &what)
+            .map_err(crate::spectral::SpectralError::from)?;
+        let ones = TensorTrain::rank1(
+            &basis.sizes().iter().map(|&k| vec![1.0; k]).collect::<Vec<_>>(),
+        )
+        .map_err(crate::spectral::SpectralError::from)?;
+        let n = basis.sizes().iter().copied().max().unwrap_or(1);
+        let r = (cap + 1).max(g.max_rank());
+        let rl = lambda.max_rank();
+        let mut w = TensorTrain::zeros(basis.sizes()).map_err(crate::spectral::SpectralError::from)?;
+        w.reserve_ranks(cap + 1);
+        Ok(Self {
+            kin: Kinematics::new(motion, basis.sizes()),
+            ws: RoundWorkspace::new(cap + 1, n),
+            buf: Buffers::new(d, r, rl, n),
+            trunc: Truncation::new(options.w_tolerance, cap),
+            what,
+            lambda,
+            lambda_report,
+            ones,
+            g,
+            c0,
+            w,
+            metric: f64::NAN,
+        })
+    }
+
+    /// The running average W(t).
+    pub fn w(&self) -> &TensorTrain {
+        &self.w
+    }
+
+    /// Replaces W(t) and the step count (restoring a snapshot); ranks above the cap are
+    /// rounded away.
+    pub fn restore(&mut self, w: TensorTrain, steps: u64) -> Result<(), ControlError> {
+        if w.shape() != self.what.shape() {
+            return Err(ControlError::Dimension {
+                expected: self.what.ndim(),
+                got: w.ndim(),
+            });
+        }
+        self.w = w;
+        self.w.reserve_ranks(self.trunc.max_rank + 1);
+        self.w
+            .round_in_place(self.trunc, &mut self.ws)
+            .map_err(crate::spectral::SpectralError::from)?;
+        self.kin.set_steps(steps);
+        self.metric = self.exact_metric();
+        Ok(())
+    }
+
+    /// W-hat.
+    pub fn what(&self) -> &TensorTrain {
+        &self.what
+    }
+
+    /// Lambda in TT form and the cross report that states its error.
+    pub fn lambda(&self) -> (&TensorTrain, &CrossReport) {
+        (&self.lambda, &self.lambda_report)
+    }
+
+    /// The rank cap of W(t).
+    pub fn w_max_rank(&self) -> usize {
+        self.trunc.max_rank
+    }
+
+    /// sum Lambda (W - W-hat)^2 = <L W, W> - 2 <W, L W-hat> + <L W-hat, W-hat>.
+    fn exact_metric(&mut self) -> f64 {
+        let ww = weighted_dot3(&self.lambda, &self.w, &self.w, &mut self.buf);
+        let wg = weighted_dot3(&self.ones, &self.w, &self.g, &mut self.buf);
+        ww - 2.0 * wg + self.c0
+    }
+}
+
+impl Controller for TtController {
+    fn dim(&self) -> usize {
+        self.kin.phi.len()
+    }
+
+    fn step(&mut self, x: &[f64]) -> Result<Step<'_>, ControlError> {
+        let alpha = self.kin.observe(x)?;
+        self.w
+            .axpby_rank1(1.0 - alpha, alpha, &self.kin.phi, &mut self.buf.scratch);
+        self.w
+            .round_in_place(self.trunc, &mut self.ws)
+            .map_err(crate::spectral::SpectralError::from)?;
+        let kin = &mut self.kin;
+        kin.b.iter_mut().for_each(|v| *v = 0.0);
+        let buf = &mut self.buf;
+        gradient(&self.w, &self.lambda, &kin.phi, &kin.dphi, &mut kin.b, 1.0, buf);
+        gradient(&self.g, &self.ones, &kin.phi, &kin.dphi, &mut kin.b, -1.0, buf);
+        self.metric = self.exact_metric();
+        Ok(self.kin.command(self.metric))
+    }
+
+    fn time(&self) -> f64 {
+        self.kin.time()
+    }
+
+    fn metric(&self) -> f64 {
+        self.metric
+    }
+
+    fn reset(&mut self) {
+        self.kin.reset();
+        let _ = self.w.axpby_rank1(0.0, 0.0, &self.kin.phi, &mut self.buf.scratch);
+        let _ = self.w.round_in_place(self.trunc, &mut self.ws);
+        self.metric = f64::NAN;
+    }
+
+    fn w_ranks(&self) -> Vec<usize> {
+        self.w.ranks()
+    }
+}
+
+/// Adds `sign * <L (.) A, d Phi / dy_i>` to b_i for every i: a right sweep of partial
+/// contractions with phi, then a left sweep in which core i takes dphi for term i.
+fn gradient(
+    a: &TensorTrain,
+    l: &TensorTrain,
+    phi: &[Vec<f64>],
+    dphi: &[Vec<f64>],
+    b: &mut [f64],
+    sign: f64,
+    buf: &mut Buffers,
+) {
+    let d = a.ndim();
+    let (ac, lc) = (a.cores(), l.cores());
+    buf.right[d].clear();
+    buf.right[d].push(1.0);
+    for j in (1..d).rev() {
+        let (head, tail) = buf.right.split_at_mut(j + 1);
+        right_step(&ac[j], &lc[j], &phi[j], &tail[0], &mut buf.tmp, &mut head[j]);
+    }
+    buf.left[0].clear();
+    buf.left[0].push(1.0);
+    for j in 0..d {
+        let (head, tail) = buf.left.split_at_mut(j + 1);
+        stage1(&head[j], &ac[j], lc[j].r0(), &mut buf.tmp);
+        stage2(&buf.tmp, &ac[j], &lc[j], &dphi[j], &mut buf.mid);
+        let val: f64 = buf.mid.iter().zip(&buf.right[j + 1]).map(|(x, y)| x * y).sum();
+        b[j] += sign * val;
+        if j + 1 < d {
+            stage2(&buf.tmp, &ac[j], &lc[j], &phi[j], &mut tail[0]);
+        }
+    }
+}
+
+/// tmp[(k, b, al)] = sum_a left[a, al] A[a, k, b]   (left: r_A x r_L).
+fn stage1(left: &[f64], a: &Core, rl: usize, tmp: &mut Vec<f64>) {
+    let (ra, n, na) = (a.r0(), a.n(), a.r1());
+    tmp.clear();
+    tmp.resize(n * na * rl, 0.0);
+    for p in 0..ra {
+        let lrow = &left[p * rl..(p + 1) * rl];
+        for k in 0..n {
+            for (q, &av) in a.fiber(p, k).iter().enumerate() {
+                if av == 0.0 {
+                    continue;
+                }
+                let dst = &mut tmp[(k * na + q) * rl..(k * na + q + 1) * rl];
+                for (o, lv) in dst.iter_mut().zip(lrow) {
+                    *o += lv * av;
+                }
+            }
+        }
+    }
+}
+
+/// out[b, be] = sum_k v[k] sum_al tmp[k, b, al] L[al, k, be].
+fn stage2(tmp: &[f64], a: &Core, l: &Core, v: &[f64], out: &mut Vec<f64>) {
+    let (n, na) = (a.n(), a.r1());
+    let (rl, nl) = (l.r0(), l.r1());
+    out.clear();
+    out.resize(na * nl, 0.0);
+    for k in 0..n {
+        let vk = v[k];
+        if vk == 0.0 {
+            continue;
+        }
+        for q in 0..na {
+            let dst = &mut out[q * nl..(q + 1) * nl];
+            for al in 0..rl {
+                let t = vk * tmp[(k * na + q) * rl + al];
+                if t == 0.0 {
+                    continue;
+                }
+                for (o, lv) in dst.iter_mut().zip(l.fiber(al, k)) {
+                    *o += t * lv;
+                }
+            }
+        }
+    }
+}
+
+/// out[a, al] = sum_k v[k] sum_{b, be} A[a, k, b] L[al, k, be] right[b, be].
+fn right_step(a: &Core, l: &Core, v: &[f64], right: &[f64], tmp: &mut Vec<f64>, out: &mut Vec<f64>) {
+    let (ra, n) = (a.r0(), a.n());
+    let (rl, nl) = (l.r0(), l.r1());
+    // tmp[(a, k, be)] = sum_b A[a, k, b] right[b, be]
+    tmp.clear();
+    tmp.resize(ra * n * nl, 0.0);
+    for p in 0..ra {
+        for k in 0..n {
+            if v[k] == 0.0 {
+                continue;
+            }
+            let dst = &mut tmp[(p * n + k) * nl..(p * n + k + 1) * nl];
+            for (q, &av) in a.fiber(p, k).iter().enumerate() {
+                if av == 0.0 {
+                    continue;
+                }
+                for (o, rv) in dst.iter_mut().zip(&right[q * nl..(q + 1) * nl]) {
+                    *o += av * rv;
+                }
+            }
+        }
+    }
+    out.clear();
+    out.resize(ra * rl, 0.0);
+    for p in 0..ra {
+        for k in 0..n {
+            let vk = v[k];
+            if vk == 0.0 {
+                continue;
+            }
+            let trow = &tmp[(p * n + k) * nl..(p * n + k + 1) * nl];
+            for al in 0..rl {
+                let s: f64 = trow.iter().zip(l.fiber(al, k)).map(|(x, y)| x * y).sum();
+                out[p * rl + al] += vk * s;
+            }
+        }
+    }
+}
+
+/// sum_k L_k X_k Y_k on the preallocated buffers (same result as
+/// [`TensorTrain::weighted_dot`], without allocating).
+fn weighted_dot3(l: &TensorTrain, x: &TensorTrain, y: &TensorTrain, buf: &mut Buffers) -> f64 {
+    let m = &mut buf.m3;
+    m.clear();
+    m.push(1.0);
+    let (mut ra, mut rl, mut rb) = (1, 1, 1);
+    for ((lc, xc), yc) in l.cores().iter().zip(x.cores()).zip(y.cores()) {
+        let n = lc.n();
+        let (na, nl, nb) = (xc.r1(), lc.r1(), yc.r1());
+        // s1[(i, a1, l0, b0)] = sum_a0 m[a0, l0, b0] X[a0, i, a1]
+        let s1 = &mut buf.t3;
+        s1.clear();
+        s1.resize(n * na * rl * rb, 0.0);
+        let inner = rl * rb;
+        for a0 in 0..ra {
+            let mrow = &m[a0 * inner..(a0 + 1) * inner];
+            for i in 0..n {
+                for (a1, &xv) in xc.fiber(a0, i).iter().enumerate() {
+                    if xv == 0.0 {
+                        continue;
+                    }
+                    let dst = &mut s1[(i * na + a1) * inner..(i * na + a1 + 1) * inner];
+                    for (o, mv) in dst.iter_mut().zip(mrow) {
+                        *o += xv * mv;
+                    }
+                }
+            }
+        }
+        // s2[(i, a1, l1, b0)] = sum_l0 s1[i, a1, l0, b0] L[l0, i, l1]
+        let s2 = &mut buf.scratch;
+        s2.clear();
+        s2.resize(n * na * nl * rb, 0.0);
+        for i in 0..n {
+            for a1 in 0..na {
+                for l0 in 0..rl {
+                    let src = &s1[((i * na + a1) * rl + l0) * rb..((i * na + a1) * rl + l0 + 1) * rb];
+                    for (l1, &lv) in lc.fiber(l0, i).iter().enumerate() {
+                        if lv == 0.0 {
+                            continue;
+                        }
+                        let dst = &mut s2[((i * na + a1) * nl + l1) * rb..((i * na + a1) * nl + l1 + 1) * rb];
+                        for (o, sv) in dst.iter_mut().zip(src) {
+                            *o += lv * sv;
+                        }
+                    }
+                }
+            }
+        }
+        // m'[(a1, l1, b1)] = sum_{i, b0} s2[i, a1, l1, b0] Y[b0, i, b1]
+        let next = &mut buf.m3_next;
+        next.clear();
+        next.resize(na * nl * nb, 0.0);
+        for i in 0..n {
+            for a1 in 0..na {
+                for l1 in 0..nl {
+                    let src = &s2[((i * na + a1) * nl + l1) * rb..((i * na + a1) * nl + l1 + 1) * rb];
+                    let dst = &mut next[(a1 * nl + l1) * nb..(a1 * nl + l1 + 1) * nb];
+                    for (b0, &sv) in src.iter().enumerate() {
+                        if sv == 0.0 {
+                            continue;
+                        }
+                        for (o, yv) in dst.iter_mut().zip(yc.fiber(b0, i)) {
+                            *o += sv * yv;
+                        }
+                    }
+                }
+            }
+        }
+        std::mem::swap(m, next);
+        ra = na;
+        rl = nl;
+        rb = nb;
+    }
+    m[0]
+}

@@ -1,0 +1,68 @@
+//! The spectral side of ergodic control: Gauss-Legendre quadrature, the cosine basis on a
+//! box, the weights Lambda and the reference coefficients W-hat (dense and in TT form).
+
+mod basis;
+mod coeffs;
+mod lambda;
+mod quadrature;
+
+pub use basis::{CosineBasis, Domain};
+pub use coeffs::{
+    CoefficientReport, closed_form_coefficient, dense_closed_form, dense_quadrature,
+    method1_closed_form, method2_quadrature, unnormalised_cores,
+};
+pub use lambda::{lambda_dense, lambda_entry, lambda_tt};
+pub use quadrature::{gauss_legendre, gauss_legendre_unit};
+
+use thiserror::Error;
+
+/// What can go wrong setting up the spectral objects.
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum SpectralError {
+    /// A size is zero or too large.
+    #[error("{what} = {value} is out of range ({range})")]
+    OutOfRange {
+        /// The quantity.
+        what: &'static str,
+        /// Its value.
+        value: usize,
+        /// The allowed range.
+        range: &'static str,
+    },
+    /// The box is degenerate or not finite.
+    #[error("domain axis {axis}: lower {lo} must be finite and below upper {hi}")]
+    BadDomain {
+        /// Axis index.
+        axis: usize,
+        /// Lower bound.
+        lo: f64,
+        /// Upper bound.
+        hi: f64,
+    },
+    /// Dimensions of two inputs disagree.
+    #[error("{what}: expected {expected} dimensions, got {got}")]
+    Dimension {
+        /// What disagrees.
+        what: &'static str,
+        /// Expected dimension.
+        expected: usize,
+        /// Given dimension.
+        got: usize,
+    },
+    /// The density has no mass on the box (at the quadrature nodes).
+    #[error("the reference density has no mass on the domain (integral {0:e})")]
+    NoMass(f64),
+    /// A dense computation would need more memory than allowed.
+    #[error("a dense {what} needs {needed} bytes, over the limit of {limit} bytes")]
+    TooLarge {
+        /// What would be allocated.
+        what: &'static str,
+        /// Bytes needed.
+        needed: u128,
+        /// Bytes allowed.
+        limit: u128,
+    },
+    /// A tensor-train operation failed.
+    #[error(transparent)]
+    Tt(#[from] crate::tt::TtError),
+}
