@@ -8,6 +8,7 @@
 //! - [`density`]: reference densities: mixtures (given or fitted by EM), uniform, closures.
 //! - [`control`]: the TT controller (Algorithm 2) and its dense reference (Algorithm 1).
 //! - [`manifold`]: unit-quaternion log/exp maps, Riemannian mean, 6D pose <-> R^6.
+//! - [`spec`], [`preprocess`]: the exploration spec, its validation, and what it builds.
 //! - [`rng`]: a portable seeded generator, so seeded results are reproducible everywhere.
 //!
 //! Determinism: every computation is sequential and seeded, so the same inputs give the same
@@ -16,6 +17,8 @@
 pub mod control;
 pub mod density;
 pub mod manifold;
+pub mod preprocess;
 pub mod rng;
+pub mod spec;
 pub mod spectral;
 pub mod tt;

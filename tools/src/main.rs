@@ -1,1 +1,78 @@
-fn main(){}
+//! `ergodic`: the command line for tensor-train ergodic control.
+//!
+//! `explore` runs a controller offline and writes its trajectory; `preprocess` writes W-hat as
+//! NumPy arrays; `bench` prints the paper's tables next to ours.
+
+mod bench;
+mod explore;
+mod npz;
+mod specfile;
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+/// Tensor-train ergodic control: explore, preprocess, benchmark.
+#[derive(Parser)]
+#[command(name = "ergodic", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Run the controller offline from a spec and write the trajectory as CSV.
+    Explore {
+        /// The exploration spec (TOML).
+        spec: PathBuf,
+        /// Number of control steps.
+        #[arg(long, default_value_t = 10_000)]
+        steps: usize,
+        /// Output CSV: step,t,x0,...,x{d-1},metric.
+        #[arg(long, default_value = "traj.csv")]
+        out: PathBuf,
+        /// Run the dense Algorithm 1 instead of the TT controller (d <= 7).
+        #[arg(long)]
+        dense: bool,
+        /// Memory limit for the dense controller, in MiB.
+        #[arg(long, default_value_t = 4096)]
+        dense_limit_mib: u64,
+    },
+    /// Compute W-hat and write its TT cores (unnormalised cosine transform) as .npz.
+    Preprocess {
+        /// The exploration spec (TOML).
+        spec: PathBuf,
+        /// Output .npz with arrays core_0 .. core_{d-1}, each (r_{i-1}, K_i, r_i).
+        #[arg(long, default_value = "coeffs.npz")]
+        out: PathBuf,
+    },
+    /// Benchmarks that reproduce the paper's tables.
+    Bench {
+        #[command(subcommand)]
+        which: bench::Which,
+    },
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Command::Explore {
+            spec,
+            steps,
+            out,
+            dense,
+            dense_limit_mib,
+        } => explore::run(&spec, steps, &out, dense, dense_limit_mib),
+        Command::Preprocess { spec, out } => explore::preprocess(&spec, &out),
+        Command::Bench { which } => bench::run(which),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -9,8 +9,8 @@
 mod dense;
 mod tt;
 
-pub use dense::DenseController;
-pub use tt::{TtController, TtControllerOptions};
+pub use dense::{DENSE_MAX_DIM, DenseController};
+pub use tt::{TtController, TtControllerOptions, default_w_rank};
 
 use thiserror::Error;
 
@@ -105,7 +105,8 @@ pub struct Step<'a> {
 pub trait Controller: Send {
     /// Dimension of the state.
     fn dim(&self) -> usize;
-    /// Adds the observed state `x` (domain coordinates; clamped into the box) to W(t) and
+    /// Adds the observed state `x` (domain coordinates; clamped into the box, [`FACE_MARGIN`]
+    /// off its faces) to W(t) and
     /// returns the command. Checks the state's size and finiteness, nothing else.
     fn step(&mut self, x: &[f64]) -> Result<Step<'_>, ControlError>;
     /// Time covered so far (steps x dt).
@@ -117,6 +118,11 @@ pub trait Controller: Send {
     /// Bond ranks of W(t) (empty for the dense controller).
     fn w_ranks(&self) -> Vec<usize>;
 }
+
+/// Margin, as a fraction of each side, that keeps the state off the box's faces. Every cosine
+/// has zero normal derivative on a face, so a state exactly on one (a start at z = 0, say)
+/// would get no push inward and slide along the face forever.
+pub const FACE_MARGIN: f64 = 1e-3;
 
 /// Shared per-step arithmetic: maps x into the unit box and turns a unit-box gradient into a
 /// velocity and the next point.
@@ -162,7 +168,7 @@ impl Kinematics {
         }
         self.motion.domain.to_unit(x, &mut self.y);
         for i in 0..d {
-            self.y[i] = self.y[i].clamp(0.0, 1.0);
+            self.y[i] = self.y[i].clamp(FACE_MARGIN, 1.0 - FACE_MARGIN);
             crate::spectral::CosineBasis::eval_with_derivative(
                 self.y[i],
                 &mut self.phi[i],
@@ -187,8 +193,10 @@ impl Kinematics {
         let scale = if norm > 0.0 { -self.motion.u_max / norm } else { 0.0 };
         for i in 0..d {
             self.velocity[i] *= scale;
-            let x = dom.lower()[i] + self.y[i] * dom.length(i);
-            self.next[i] = (x + self.velocity[i] * self.motion.dt).clamp(dom.lower()[i], dom.upper()[i]);
+            let (lo, len) = (dom.lower()[i], dom.length(i));
+            let x = lo + self.y[i] * len;
+            let (a, b) = (lo + FACE_MARGIN * len, lo + (1.0 - FACE_MARGIN) * len);
+            self.next[i] = (x + self.velocity[i] * self.motion.dt).clamp(a, b);
         }
         Step {
             velocity: &self.velocity,
@@ -199,6 +207,10 @@ impl Kinematics {
 
     pub(crate) fn time(&self) -> f64 {
         self.steps as f64 * self.motion.dt
+    }
+
+    pub(crate) fn steps(&self) -> u64 {
+        self.steps
     }
 
     pub(crate) fn set_steps(&mut self, steps: u64) {

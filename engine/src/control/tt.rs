@@ -1,12 +1,16 @@
 //! Paper Algorithm 2: W-hat, Lambda and W(t) as tensor trains.
 //!
-//! A step adds the rank-1 Phi(x) to W(t) and rounds back under the rank cap (in place, on a
-//! workspace sized at construction), then computes every b_i with one left and one right
-//! sweep of partial contractions of Lambda (.) W with the basis vectors: O(d K r^2 r_L)
-//! instead of O(d K^d). Nothing is allocated after construction.
+//! W(t) is kept as the train Y(t) = Lambda^(1/2) (.) W(t): the coefficients in the metric's
+//! own coordinates, where the metric is a plain squared distance, ||Y - Y-hat||^2. Rounding Y
+//! under a rank cap therefore drops what matters least to the metric; rounding W itself would
+//! spend the rank on high frequencies that Lambda all but ignores and starve the controller.
+//! A step adds Lambda^(1/2) (.) Phi(x) (rank r_L) to Y and rounds back under the cap in place,
+//! then computes every b_i with one right and one left sweep of partial contractions:
+//! O(d K r^2 r_L) for the gradient, O(d K r^3) for the rounding, instead of O(d K^d).
+//! Nothing is allocated after construction.
 
 use super::{ControlError, Controller, Kinematics, Motion, Step};
-use crate::spectral::{CosineBasis, lambda_tt};
+use crate::spectral::{CosineBasis, SpectralError, lambda_power_tt};
 use crate::tt::{Core, CrossReport, RoundWorkspace, TensorTrain, Truncation};
 
 /// Accuracy and size settings of the TT controller.
@@ -16,9 +20,9 @@ pub struct TtControllerOptions {
     pub w_max_rank: Option<usize>,
     /// Relative tolerance of each rounding of W(t).
     pub w_tolerance: f64,
-    /// Cross tolerance of Lambda.
+    /// Cross tolerance of Lambda^(1/2).
     pub lambda_tolerance: f64,
-    /// Rounding tolerance of the product Lambda (.) W-hat.
+    /// Rounding tolerance of the products Lambda^(1/2) (.) W-hat and Lambda (.) W-hat.
     pub product_tolerance: f64,
 }
 
@@ -33,11 +37,11 @@ impl Default for TtControllerOptions {
     }
 }
 
-/// The default rank cap of W(t): the paper's d x rank(W-hat) starves rank-1 references (a
-/// uniform one: the metric then stalls several times above the dense controller's), so the
-/// cap is never below 2d + 4 nor below twice rank(W-hat).
-pub fn default_w_rank(d: usize, what_rank: usize) -> usize {
-    (2 * d + 4).max(2 * what_rank).min(64)
+/// The default rank cap of W(t). The paper's d x rank(W-hat) starves rank-1 references (a
+/// uniform one) and explodes for rich ones; with W(t) rounded in the metric's coordinates a
+/// cap of 2d + 4 is enough for every reference we measured (docs/BENCHMARKS.md).
+pub fn default_w_rank(d: usize, _what_rank: usize) -> usize {
+    2 * d + 4
 }
 
 /// The TT ergodic controller.
@@ -45,12 +49,17 @@ pub fn default_w_rank(d: usize, what_rank: usize) -> usize {
 pub struct TtController {
     kin: Kinematics,
     what: TensorTrain,
-    lambda: TensorTrain,
-    lambda_report: CrossReport,
+    /// Lambda^(1/2), and the report stating its error.
+    half: TensorTrain,
+    half_report: CrossReport,
     ones: TensorTrain,
+    /// Y-hat = Lambda^(1/2) (.) W-hat and G = Lambda (.) W-hat, rounded.
+    yhat: TensorTrain,
     g: TensorTrain,
-    c0: f64,
-    w: TensorTrain,
+    yhat_norm2: f64,
+    /// Y(t) = Lambda^(1/2) (.) W(t).
+    y: TensorTrain,
+    y_norm: f64,
     trunc: Truncation,
     ws: RoundWorkspace,
     buf: Buffers,
@@ -86,6 +95,10 @@ impl Buffers {
     }
 }
 
+fn tt_err(e: crate::tt::TtError) -> ControlError {
+    ControlError::Spectral(SpectralError::from(e))
+}
+
 impl TtController {
     /// A controller from W-hat in TT form (orthonormal cosine basis on the unit box).
     pub fn new(
@@ -103,7 +116,7 @@ impl TtController {
         }
         for (field, v) in [
             ("controller.w_tolerance", options.w_tolerance),
-            ("basis.lambda_tolerance", options.lambda_tolerance),
+            ("controller.lambda_tolerance", options.lambda_tolerance),
             ("controller.product_tolerance", options.product_tolerance),
         ] {
             if !(v.is_finite() && (0.0..1.0).contains(&v)) {
@@ -124,60 +137,68 @@ impl TtController {
                 why: "must be in 1..=512",
             });
         }
-        let (lambda, lambda_report) = lambda_tt(basis.sizes(), options.lambda_tolerance.max(1e-14), 32)?;
-        let g = lambda
-            .hadamard(&what)
-            .and_then(|p| p.round(Truncation::tolerance(options.product_tolerance)))
-            .map_err(crate::spectral::SpectralError::from)?;
-        let c0 = lambda
-            .weighted_dot(&what, &what)
-            .map_err(crate::spectral::SpectralError::from)?;
+        let (half, half_report) =
+            lambda_power_tt(basis.sizes(), 0.5, options.lambda_tolerance.max(1e-14), 32)?;
+        let prod = Truncation::tolerance(options.product_tolerance);
+        let yhat = half.hadamard(&what).and_then(|p| p.round(prod)).map_err(tt_err)?;
+        let g = half.hadamard(&yhat).and_then(|p| p.round(prod)).map_err(tt_err)?;
+        let yhat_norm2 = yhat.dot(&yhat).map_err(tt_err)?;
         let ones = TensorTrain::rank1(
             &basis.sizes().iter().map(|&k| vec![1.0; k]).collect::<Vec<_>>(),
         )
-        .map_err(crate::spectral::SpectralError::from)?;
+        .map_err(tt_err)?;
         let n = basis.sizes().iter().copied().max().unwrap_or(1);
-        let r = (cap + 1).max(g.max_rank());
-        let rl = lambda.max_rank();
-        let mut w = TensorTrain::zeros(basis.sizes()).map_err(crate::spectral::SpectralError::from)?;
-        w.reserve_ranks(cap + 1);
+        let rl = half.max_rank();
+        let r = (cap + rl).max(g.max_rank()).max(yhat.max_rank());
+        let mut y = TensorTrain::zeros(basis.sizes()).map_err(tt_err)?;
+        y.reserve_ranks(cap + rl);
         Ok(Self {
             kin: Kinematics::new(motion, basis.sizes()),
-            ws: RoundWorkspace::new(cap + 1, n),
+            ws: RoundWorkspace::new(cap + rl, n),
             buf: Buffers::new(d, r, rl, n),
             trunc: Truncation::new(options.w_tolerance, cap),
             what,
-            lambda,
-            lambda_report,
+            half,
+            half_report,
             ones,
+            yhat,
             g,
-            c0,
-            w,
+            yhat_norm2,
+            y,
+            y_norm: 0.0,
             metric: f64::NAN,
         })
     }
 
-    /// The running average W(t).
-    pub fn w(&self) -> &TensorTrain {
-        &self.w
+    /// W(t) as a train: Lambda^(-1/2) (.) Y(t), rounded to `tolerance` (for display and
+    /// export; allocates).
+    pub fn w(&self, tolerance: f64) -> Result<TensorTrain, ControlError> {
+        let sizes = self.what.shape();
+        let (inv, _) = lambda_power_tt(&sizes, -0.5, tolerance.max(1e-12), 64)?;
+        inv.hadamard(&self.y)
+            .and_then(|p| p.round(Truncation::tolerance(tolerance)))
+            .map_err(tt_err)
     }
 
-    /// Replaces W(t) and the step count (restoring a snapshot); ranks above the cap are
-    /// rounded away.
-    pub fn restore(&mut self, w: TensorTrain, steps: u64) -> Result<(), ControlError> {
-        if w.shape() != self.what.shape() {
+    /// The state the controller keeps, Y(t) = Lambda^(1/2) (.) W(t), and the step count:
+    /// everything a snapshot needs.
+    pub fn state(&self) -> (&TensorTrain, u64) {
+        (&self.y, self.kin.steps())
+    }
+
+    /// Restores a state taken with [`Self::state`]; ranks above the cap are rounded away.
+    pub fn restore(&mut self, y: TensorTrain, steps: u64) -> Result<(), ControlError> {
+        if y.shape() != self.what.shape() {
             return Err(ControlError::Dimension {
                 expected: self.what.ndim(),
-                got: w.ndim(),
+                got: y.ndim(),
             });
         }
-        self.w = w;
-        self.w.reserve_ranks(self.trunc.max_rank + 1);
-        self.w
-            .round_in_place(self.trunc, &mut self.ws)
-            .map_err(crate::spectral::SpectralError::from)?;
+        self.y = y;
+        self.y.reserve_ranks(self.trunc.max_rank + self.half.max_rank());
+        self.y_norm = self.y.round_in_place(self.trunc, &mut self.ws).map_err(tt_err)?;
         self.kin.set_steps(steps);
-        self.metric = self.exact_metric();
+        self.metric = if steps == 0 { f64::NAN } else { self.current_metric() };
         Ok(())
     }
 
@@ -186,9 +207,9 @@ impl TtController {
         &self.what
     }
 
-    /// Lambda in TT form and the cross report that states its error.
-    pub fn lambda(&self) -> (&TensorTrain, &CrossReport) {
-        (&self.lambda, &self.lambda_report)
+    /// Lambda^(1/2) in TT form and the cross report that states its error.
+    pub fn lambda_half(&self) -> (&TensorTrain, &CrossReport) {
+        (&self.half, &self.half_report)
     }
 
     /// The rank cap of W(t).
@@ -196,11 +217,10 @@ impl TtController {
         self.trunc.max_rank
     }
 
-    /// sum Lambda (W - W-hat)^2 = <L W, W> - 2 <W, L W-hat> + <L W-hat, W-hat>.
-    fn exact_metric(&mut self) -> f64 {
-        let ww = weighted_dot3(&self.lambda, &self.w, &self.w, &mut self.buf);
-        let wg = weighted_dot3(&self.ones, &self.w, &self.g, &mut self.buf);
-        ww - 2.0 * wg + self.c0
+    /// ||Y - Y-hat||^2 = ||Y||^2 - 2 <Y, Y-hat> + ||Y-hat||^2 (allocation-free).
+    fn current_metric(&mut self) -> f64 {
+        let cross = weighted_dot3(&self.ones, &self.y, &self.yhat, &mut self.buf);
+        (self.y_norm * self.y_norm - 2.0 * cross + self.yhat_norm2).max(0.0)
     }
 }
 
@@ -211,17 +231,20 @@ impl Controller for TtController {
 
     fn step(&mut self, x: &[f64]) -> Result<Step<'_>, ControlError> {
         let alpha = self.kin.observe(x)?;
-        self.w
-            .axpby_rank1(1.0 - alpha, alpha, &self.kin.phi, &mut self.buf.scratch);
-        self.w
-            .round_in_place(self.trunc, &mut self.ws)
-            .map_err(crate::spectral::SpectralError::from)?;
+        self.y.axpby_weighted(
+            1.0 - alpha,
+            alpha,
+            Some(&self.half),
+            &self.kin.phi,
+            &mut self.buf.scratch,
+        );
+        self.y_norm = self.y.round_in_place(self.trunc, &mut self.ws).map_err(tt_err)?;
         let kin = &mut self.kin;
         kin.b.iter_mut().for_each(|v| *v = 0.0);
         let buf = &mut self.buf;
-        gradient(&self.w, &self.lambda, &kin.phi, &kin.dphi, &mut kin.b, 1.0, buf);
+        gradient(&self.y, &self.half, &kin.phi, &kin.dphi, &mut kin.b, 1.0, buf);
         gradient(&self.g, &self.ones, &kin.phi, &kin.dphi, &mut kin.b, -1.0, buf);
-        self.metric = self.exact_metric();
+        self.metric = self.current_metric();
         Ok(self.kin.command(self.metric))
     }
 
@@ -235,13 +258,14 @@ impl Controller for TtController {
 
     fn reset(&mut self) {
         self.kin.reset();
-        let _ = self.w.axpby_rank1(0.0, 0.0, &self.kin.phi, &mut self.buf.scratch);
-        let _ = self.w.round_in_place(self.trunc, &mut self.ws);
+        self.y.axpby_rank1(0.0, 0.0, &self.kin.phi, &mut self.buf.scratch);
+        // Rounding an all-zero train cannot fail: it has no SVD to do.
+        self.y_norm = self.y.round_in_place(self.trunc, &mut self.ws).unwrap_or(0.0);
         self.metric = f64::NAN;
     }
 
     fn w_ranks(&self) -> Vec<usize> {
-        self.w.ranks()
+        self.y.ranks()
     }
 }
 

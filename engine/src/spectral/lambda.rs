@@ -16,6 +16,16 @@ pub fn lambda_tt(
     tolerance: f64,
     max_rank: usize,
 ) -> Result<(TensorTrain, CrossReport), SpectralError> {
+    lambda_power_tt(sizes, 1.0, tolerance, max_rank)
+}
+
+/// Lambda^p as a TT by cross (the controller keeps W(t) scaled by Lambda^(1/2)).
+pub fn lambda_power_tt(
+    sizes: &[usize],
+    power: f64,
+    tolerance: f64,
+    max_rank: usize,
+) -> Result<(TensorTrain, CrossReport), SpectralError> {
     let d = sizes.len();
     let opts = CrossOptions {
         tolerance,
@@ -28,7 +38,7 @@ pub fn lambda_tt(
         sizes,
         |pts, out| {
             for (o, k) in out.iter_mut().zip(pts.chunks_exact(d)) {
-                *o = lambda_entry(k);
+                *o = lambda_entry(k).powf(power);
             }
         },
         &opts,

@@ -11,7 +11,7 @@ pub use coeffs::{
     CoefficientReport, closed_form_coefficient, dense_closed_form, dense_quadrature,
     method1_closed_form, method2_quadrature, unnormalised_cores,
 };
-pub use lambda::{lambda_dense, lambda_entry, lambda_tt};
+pub use lambda::{lambda_dense, lambda_entry, lambda_power_tt, lambda_tt};
 pub use quadrature::{gauss_legendre, gauss_legendre_unit};
 
 use thiserror::Error;
@@ -62,6 +62,9 @@ pub enum SpectralError {
         /// Bytes allowed.
         limit: u128,
     },
+    /// The reference density could not be mapped to the unit box.
+    #[error("reference: {0}")]
+    Reference(String),
     /// A tensor-train operation failed.
     #[error(transparent)]
     Tt(#[from] crate::tt::TtError),

@@ -393,12 +393,26 @@ impl TensorTrain {
     /// With cores reserved for the new ranks ([`TensorTrain::reserve_ranks`]) and a scratch
     /// of that size, nothing is allocated (the control loop's update).
     pub fn axpby_rank1(&mut self, a: f64, b: f64, vectors: &[Vec<f64>], scratch: &mut Vec<f64>) {
+        self.axpby_weighted(a, b, None, vectors, scratch);
+    }
+
+    /// In place, `self <- a * self + b * (L (.) (v_0 o ... o v_{d-1}))` with L a train (or all
+    /// ones when `None`): the rank grows by rank(L). Allocation-free like [`Self::axpby_rank1`].
+    pub fn axpby_weighted(
+        &mut self,
+        a: f64,
+        b: f64,
+        weight: Option<&TensorTrain>,
+        vectors: &[Vec<f64>],
+        scratch: &mut Vec<f64>,
+    ) {
         let d = self.ndim();
         for (j, (core, v)) in self.cores.iter_mut().zip(vectors).enumerate() {
             let (r0, n, r1) = (core.r0(), core.n(), core.r1());
+            let (l0, l1) = weight.map_or((1, 1), |w| (w.cores[j].r0(), w.cores[j].r1()));
             let (first, last) = (j == 0, j == d - 1);
-            let s0 = if first { 1 } else { r0 + 1 };
-            let s1 = if last { 1 } else { r1 + 1 };
+            let s0 = if first { 1 } else { r0 + l0 };
+            let s1 = if last { 1 } else { r1 + l1 };
             scratch.clear();
             scratch.extend_from_slice(core.data());
             let scale = if first { a } else { 1.0 };
@@ -412,12 +426,22 @@ impl TensorTrain {
                     }
                 }
             }
-            // the new rank-1 term sits in the last row/column block
-            let p = if first { 0 } else { r0 };
-            let q = if last { 0 } else { r1 };
+            // the new term sits in the last row/column block
+            let p0 = if first { 0 } else { r0 };
+            let q0 = if last { 0 } else { r1 };
             let coef = if first { b } else { 1.0 };
-            for i in 0..n {
-                g[(p * n + i) * s1 + q] += coef * v[i];
+            for p in 0..l0 {
+                for i in 0..n {
+                    let o = ((p0 + p) * n + i) * s1 + q0;
+                    match weight {
+                        Some(w) => {
+                            for (q, lv) in w.cores[j].fiber(p, i).iter().enumerate() {
+                                g[o + q] += coef * v[i] * lv;
+                            }
+                        }
+                        None => g[o] += coef * v[i],
+                    }
+                }
             }
         }
     }
@@ -627,6 +651,13 @@ pub(crate) mod tests {
         let want: Vec<f64> = before.iter().zip(&r1).map(|(x, y)| 0.7 * x - 1.3 * y).collect();
         assert!(max_abs_diff(&a.to_full(), &want) < 1e-12);
         let l = random_tt(&mut rng, &shape, &[2, 2, 2]);
+        // weighted update: b * (L (.) rank1)
+        let mut c = a.clone();
+        let before_c = c.to_full();
+        c.axpby_weighted(0.5, 2.0, Some(&l), &vs, &mut scratch);
+        let lr: Vec<f64> = l.to_full().iter().zip(&r1).map(|(x, y)| x * y).collect();
+        let want: Vec<f64> = before_c.iter().zip(&lr).map(|(x, y)| 0.5 * x + 2.0 * y).collect();
+        assert!(max_abs_diff(&c.to_full(), &want) < 1e-12);
         let y = random_tt(&mut rng, &shape, &[1, 3, 2]);
         let (fl, fy, fa) = (l.to_full(), y.to_full(), a.to_full());
         let want: f64 = fl.iter().zip(&fa).zip(&fy).map(|((p, q), r)| p * q * r).sum();

@@ -196,7 +196,7 @@ impl TensorTrain {
     }
 
     /// Rounds in place. With cores that have capacity for the workspace's ranks, this does not
-    /// touch the heap. Returns the train's norm (computed on the way, for free).
+    /// touch the heap. Returns the norm of the rounded train (read off its last core, for free).
     pub fn round_in_place(
         &mut self,
         trunc: Truncation,
@@ -218,7 +218,8 @@ impl TensorTrain {
         for j in 0..d - 1 {
             self.truncate_bond(j, trunc, delta, ws)?;
         }
-        Ok(norm)
+        // Cores 0..d-2 are now left-orthonormal: the last core carries the whole norm.
+        Ok(self.cores()[d - 1].data().iter().map(|x| x * x).sum::<f64>().sqrt())
     }
 
     /// Makes cores 1..d-1 right-orthonormal (their right unfoldings have orthonormal rows).

@@ -1,0 +1,363 @@
+//! The exploration spec (the TOML a user writes, and what a session is created from) and its
+//! validation into a [`ValidSpec`]: parse, don't validate. Every error names the field and
+//! the value, in the spec's own terms (`reference.covariances[2]`, `controller.x0[1]`).
+
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use crate::density::{DensityError, FitOptions, Gmm};
+use crate::spectral::{CosineBasis, Domain};
+
+/// Caps that keep any spec (from a file or the network) from allocating without bound.
+pub mod limits {
+    /// Largest dimension.
+    pub const MAX_DIM: usize = crate::density::MAX_DIM;
+    /// Largest number of basis functions per axis.
+    pub const MAX_K: usize = 256;
+    /// Largest number of quadrature nodes per axis.
+    pub const MAX_NODES: usize = 512;
+    /// Largest TT rank anywhere.
+    pub const MAX_RANK: usize = 512;
+    /// Largest number of mixture components.
+    pub const MAX_COMPONENTS: usize = 64;
+    /// Largest number of demonstration samples.
+    pub const MAX_SAMPLES: usize = 1_000_000;
+}
+
+/// One value for every axis, or one per axis.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum PerAxis {
+    /// The same for every axis.
+    One(usize),
+    /// One per axis.
+    Many(Vec<usize>),
+}
+
+/// `[domain]`: the box explored, in the user's units.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct DomainSpec {
+    /// Lower corner.
+    pub lower: Vec<f64>,
+    /// Upper corner.
+    pub upper: Vec<f64>,
+}
+
+/// How W-hat is computed.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "snake_case")]
+pub enum Method {
+    /// Method 2: cross of the density at Gauss-Legendre nodes (any density).
+    #[default]
+    Quadrature,
+    /// Method 1: cross of a mixture's closed-form cosine transform.
+    ClosedForm,
+}
+
+/// `[basis]`: the cosine basis and the accuracy of the TT approximations.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct BasisSpec {
+    /// Basis functions per axis (K).
+    pub k: PerAxis,
+    /// Gauss-Legendre nodes per axis (N) for method 2; default max(2K, 16).
+    #[serde(default)]
+    pub quadrature: Option<usize>,
+    /// Relative tolerance of the cross and roundings of W-hat; default 1e-3.
+    #[serde(default)]
+    pub tolerance: Option<f64>,
+    /// Rank cap of W-hat; default 64.
+    #[serde(default)]
+    pub max_rank: Option<usize>,
+    /// `quadrature` (default) or `closed_form`.
+    #[serde(default)]
+    pub method: Method,
+}
+
+/// `[reference]`: the density to match.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+pub enum ReferenceSpec {
+    /// A Gaussian mixture, in domain coordinates.
+    Gmm {
+        /// Component weights (>= 0, summing to 1).
+        weights: Vec<f64>,
+        /// Component means.
+        means: Vec<Vec<f64>>,
+        /// Full covariance matrices.
+        covariances: Vec<Vec<Vec<f64>>>,
+    },
+    /// Uniform over the whole domain.
+    Uniform,
+    /// A mixture fitted by EM to demonstration samples.
+    Samples {
+        /// CSV file of samples, one point a row (read by the caller, not the engine).
+        #[serde(default)]
+        file: Option<String>,
+        /// The samples themselves (inline, or filled in from `file`).
+        #[serde(default)]
+        samples: Option<Vec<Vec<f64>>>,
+        /// Mixture components; default 8.
+        #[serde(default)]
+        components: Option<usize>,
+        /// Isotropic covariance prior; default 5e-3 (in unit-box coordinates).
+        #[serde(default)]
+        regularization: Option<f64>,
+        /// EM seed; default 0.
+        #[serde(default)]
+        seed: Option<u64>,
+    },
+}
+
+/// `[controller]`: the point mass.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ControllerSpec {
+    /// Speed, domain units per second.
+    pub u_max: f64,
+    /// Time step, seconds.
+    pub dt: f64,
+    /// Start point, inside the domain.
+    pub x0: Vec<f64>,
+    /// Rank cap of W(t); default see `control::default_w_rank`.
+    #[serde(default)]
+    pub max_rank: Option<usize>,
+}
+
+/// The whole spec, as written.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Spec {
+    /// The box.
+    pub domain: DomainSpec,
+    /// The basis.
+    pub basis: BasisSpec,
+    /// The reference density.
+    pub reference: ReferenceSpec,
+    /// The point mass.
+    pub controller: ControllerSpec,
+}
+
+/// A spec that failed validation: which field, with what value, and why.
+#[derive(Debug, Error, Clone, PartialEq)]
+#[error("{field} = {value}: {why}")]
+pub struct SpecError {
+    /// Dotted path of the field, as in the TOML.
+    pub field: String,
+    /// The offending value, printed.
+    pub value: String,
+    /// What is wrong.
+    pub why: String,
+}
+
+fn err(field: impl Into<String>, value: impl std::fmt::Display, why: impl Into<String>) -> SpecError {
+    SpecError {
+        field: field.into(),
+        value: value.to_string(),
+        why: why.into(),
+    }
+}
+
+/// The reference after validation (samples already fitted), in domain coordinates.
+#[derive(Debug, Clone)]
+pub enum ValidReference {
+    /// A validated mixture (given, or fitted with the report).
+    Gmm(Gmm),
+    /// Uniform on the domain.
+    Uniform,
+}
+
+/// A spec that passed validation; the engine builds from this only.
+#[derive(Debug, Clone)]
+pub struct ValidSpec {
+    /// The box.
+    pub domain: Domain,
+    /// The basis.
+    pub basis: CosineBasis,
+    /// Quadrature nodes per axis.
+    pub nodes: usize,
+    /// Tolerance of W-hat.
+    pub tolerance: f64,
+    /// Rank cap of W-hat.
+    pub max_rank: usize,
+    /// Method for W-hat.
+    pub method: Method,
+    /// The density.
+    pub reference: ValidReference,
+    /// Speed.
+    pub u_max: f64,
+    /// Time step.
+    pub dt: f64,
+    /// Start point.
+    pub x0: Vec<f64>,
+    /// Rank cap of W(t), if set.
+    pub w_max_rank: Option<usize>,
+}
+
+fn check_finite(field: &str, v: &[f64]) -> Result<(), SpecError> {
+    for (i, x) in v.iter().enumerate() {
+        if !x.is_finite() {
+            return Err(err(format!("{field}[{i}]"), x, "must be a finite number"));
+        }
+    }
+    Ok(())
+}
+
+impl Spec {
+    /// Checks every field and fits the mixture for `kind = "samples"`.
+    pub fn validate(&self) -> Result<ValidSpec, SpecError> {
+        let d = self.domain.lower.len();
+        if d == 0 || d > limits::MAX_DIM {
+            return Err(err("domain.lower", format!("{} entries", d), format!("need 1..={} dimensions", limits::MAX_DIM)));
+        }
+        if self.domain.upper.len() != d {
+            return Err(err("domain.upper", format!("{} entries", self.domain.upper.len()), format!("domain.lower has {d}")));
+        }
+        check_finite("domain.lower", &self.domain.lower)?;
+        check_finite("domain.upper", &self.domain.upper)?;
+        for i in 0..d {
+            if self.domain.lower[i] >= self.domain.upper[i] {
+                return Err(err(format!("domain.upper[{i}]"), self.domain.upper[i], format!("must be above domain.lower[{i}] = {}", self.domain.lower[i])));
+            }
+        }
+        let domain = Domain::new(self.domain.lower.clone(), self.domain.upper.clone())
+            .map_err(|e| err("domain", "", e.to_string()))?;
+        let k = match &self.basis.k {
+            PerAxis::One(k) => vec![*k; d],
+            PerAxis::Many(v) => v.clone(),
+        };
+        if k.len() != d {
+            return Err(err("basis.k", format!("{} entries", k.len()), format!("the domain has {d} dimensions")));
+        }
+        for (i, &ki) in k.iter().enumerate() {
+            if ki == 0 || ki > limits::MAX_K {
+                return Err(err(format!("basis.k[{i}]"), ki, format!("must be in 1..={}", limits::MAX_K)));
+            }
+        }
+        let basis = CosineBasis::new(k.clone()).map_err(|e| err("basis.k", "", e.to_string()))?;
+        let kmax = k.iter().copied().max().unwrap_or(1);
+        let nodes = self.basis.quadrature.unwrap_or((2 * kmax).max(16));
+        if nodes == 0 || nodes > limits::MAX_NODES {
+            return Err(err("basis.quadrature", nodes, format!("must be in 1..={}", limits::MAX_NODES)));
+        }
+        let tolerance = self.basis.tolerance.unwrap_or(1e-3);
+        if !(tolerance.is_finite() && tolerance > 0.0 && tolerance < 1.0) {
+            return Err(err("basis.tolerance", tolerance, "must be in (0, 1)"));
+        }
+        let max_rank = self.basis.max_rank.unwrap_or(64);
+        if max_rank == 0 || max_rank > limits::MAX_RANK {
+            return Err(err("basis.max_rank", max_rank, format!("must be in 1..={}", limits::MAX_RANK)));
+        }
+        let reference = self.validate_reference(d, &domain)?;
+        if self.basis.method == Method::ClosedForm && !matches!(reference, ValidReference::Gmm(_)) {
+            return Err(err("basis.method", "closed_form", "needs a mixture reference (kind = \"gmm\" or \"samples\")"));
+        }
+        let c = &self.controller;
+        if !(c.u_max.is_finite() && c.u_max > 0.0) {
+            return Err(err("controller.u_max", c.u_max, "must be finite and > 0"));
+        }
+        if !(c.dt.is_finite() && c.dt > 0.0) {
+            return Err(err("controller.dt", c.dt, "must be finite and > 0"));
+        }
+        if c.x0.len() != d {
+            return Err(err("controller.x0", format!("{} entries", c.x0.len()), format!("the domain has {d} dimensions")));
+        }
+        check_finite("controller.x0", &c.x0)?;
+        for i in 0..d {
+            if c.x0[i] < domain.lower()[i] || c.x0[i] > domain.upper()[i] {
+                return Err(err(format!("controller.x0[{i}]"), c.x0[i], format!("is outside the domain [{}, {}]", domain.lower()[i], domain.upper()[i])));
+            }
+        }
+        if let Some(r) = c.max_rank {
+            if r == 0 || r > limits::MAX_RANK {
+                return Err(err("controller.max_rank", r, format!("must be in 1..={}", limits::MAX_RANK)));
+            }
+        }
+        Ok(ValidSpec {
+            domain,
+            basis,
+            nodes,
+            tolerance,
+            max_rank,
+            method: self.basis.method,
+            reference,
+            u_max: c.u_max,
+            dt: c.dt,
+            x0: c.x0.clone(),
+            w_max_rank: c.max_rank,
+        })
+    }
+
+    fn validate_reference(&self, d: usize, domain: &Domain) -> Result<ValidReference, SpecError> {
+        match &self.reference {
+            ReferenceSpec::Uniform => Ok(ValidReference::Uniform),
+            ReferenceSpec::Gmm { weights, means, covariances } => {
+                if weights.len() > limits::MAX_COMPONENTS {
+                    return Err(err("reference.weights", format!("{} entries", weights.len()), format!("at most {} components", limits::MAX_COMPONENTS)));
+                }
+                if means.len() != weights.len() || covariances.len() != weights.len() {
+                    return Err(err("reference.means", format!("{} means, {} covariances", means.len(), covariances.len()), format!("need one per weight ({})", weights.len())));
+                }
+                for (c, m) in means.iter().enumerate() {
+                    if m.len() != d {
+                        return Err(err(format!("reference.means[{c}]"), format!("{} entries", m.len()), format!("the domain has {d} dimensions")));
+                    }
+                }
+                let gmm = Gmm::new(weights.clone(), means.clone(), covariances.clone())
+                    .map_err(|e| density_err(e, weights, means, covariances))?;
+                Ok(ValidReference::Gmm(gmm))
+            }
+            ReferenceSpec::Samples { file, samples, components, regularization, seed } => {
+                let samples = samples.as_ref().ok_or_else(|| {
+                    err("reference.samples", file.as_deref().unwrap_or("(none)"), "no samples: give `file` (read by the command line) or inline `samples`")
+                })?;
+                if samples.is_empty() || samples.len() > limits::MAX_SAMPLES {
+                    return Err(err("reference.samples", format!("{} rows", samples.len()), format!("need 1..={} rows", limits::MAX_SAMPLES)));
+                }
+                for (i, s) in samples.iter().enumerate() {
+                    if s.len() != d {
+                        return Err(err(format!("reference.samples[{i}]"), format!("{} values", s.len()), format!("the domain has {d} dimensions")));
+                    }
+                    check_finite(&format!("reference.samples[{i}]"), s)?;
+                }
+                let k = components.unwrap_or(8);
+                if k == 0 || k > limits::MAX_COMPONENTS {
+                    return Err(err("reference.components", k, format!("must be in 1..={}", limits::MAX_COMPONENTS)));
+                }
+                let reg = regularization.unwrap_or(5e-3);
+                if !(reg.is_finite() && reg >= 0.0) {
+                    return Err(err("reference.regularization", reg, "must be finite and >= 0"));
+                }
+                // Fit in unit-box coordinates (where the prior is stated), then map back.
+                let lens = domain.lengths();
+                let unit: Vec<Vec<f64>> = samples
+                    .iter()
+                    .map(|s| s.iter().enumerate().map(|(i, v)| (v - domain.lower()[i]) / lens[i]).collect())
+                    .collect();
+                let opts = FitOptions { components: k, regularization: reg, seed: seed.unwrap_or(0), ..FitOptions::default() };
+                let (fit, _) = Gmm::fit(&unit, &opts).map_err(|e| err("reference.samples", format!("{} rows", samples.len()), e.to_string()))?;
+                let inv: Vec<f64> = lens.iter().map(|l| 1.0 / l).collect();
+                let neg: Vec<f64> = domain.lower().iter().zip(&lens).map(|(lo, l)| -lo / l).collect();
+                let gmm = fit.affine(&neg, &inv).map_err(|e| err("reference", "", e.to_string()))?;
+                Ok(ValidReference::Gmm(gmm))
+            }
+        }
+    }
+}
+
+/// Translates a mixture error into the spec's field names.
+fn density_err(e: DensityError, weights: &[f64], means: &[Vec<f64>], covs: &[Vec<Vec<f64>>]) -> SpecError {
+    use DensityError as E;
+    match &e {
+        E::InvalidWeight { index, value } => err(format!("reference.weights[{index}]"), value, e.to_string()),
+        E::WeightSum { sum } => err("reference.weights", format!("{weights:?} (sum {sum})"), "must sum to 1"),
+        E::NotSymmetric { component, .. } | E::NotPositiveDefinite { component } => {
+            err(format!("reference.covariances[{component}]"), format!("{:?}", covs.get(*component)), e.to_string())
+        }
+        E::CovarianceShape { component, .. } => err(format!("reference.covariances[{component}]"), format!("{:?}", covs.get(*component)), e.to_string()),
+        E::MeanLength { component, .. } => err(format!("reference.means[{component}]"), format!("{:?}", means.get(*component)), e.to_string()),
+        E::NotFinite { what, index } => err(format!("reference.{what}[{index}]"), "NaN or infinite", e.to_string()),
+        _ => err("reference", "", e.to_string()),
+    }
+}

@@ -1,0 +1,88 @@
+//! `ergodic explore` and `ergodic preprocess`.
+
+use std::io::{BufWriter, Write};
+use std::path::Path;
+use std::time::Instant;
+
+use anyhow::{Context, Result};
+use ergodic_engine::control::Controller;
+use ergodic_engine::preprocess::{dense_controller, preprocess as compute_what, tt_controller};
+use ergodic_engine::spectral::unnormalised_cores;
+
+use crate::{npz, specfile};
+
+/// Runs `steps` control steps from the spec's x0 and writes the trajectory.
+pub fn run(spec_path: &Path, steps: usize, out: &Path, dense: bool, limit_mib: u64) -> Result<()> {
+    let spec = specfile::load(spec_path)?;
+    let d = spec.basis.dim();
+    let k = spec.basis.sizes();
+    let mut ctrl: Box<dyn Controller> = if dense {
+        let t = Instant::now();
+        let c = dense_controller(&spec, limit_mib as u128 * 1024 * 1024)?;
+        let n: usize = k.iter().product();
+        println!("dense controller: {n} coefficients per tensor (W-hat, Lambda, W(t), grad Phi)");
+        println!("preprocessing (dense quadrature, {} nodes per axis): {:.3} s", spec.nodes, t.elapsed().as_secs_f64());
+        Box::new(c)
+    } else {
+        let pre = compute_what(&spec)?;
+        let c = tt_controller(&spec, pre.what.clone())?;
+        let (lambda, lrep) = c.lambda_half();
+        println!("W-hat: ranks {:?}, {} parameters (cross: {} evaluations, estimated error {:.1e})",
+            pre.what.ranks(), pre.what.num_params(), pre.report.cross.evaluations, pre.report.cross.estimated_error);
+        println!("Lambda^(1/2): ranks {:?}, {} parameters (estimated error {:.1e})", lambda.ranks(), lambda.num_params(), lrep.estimated_error);
+        println!("grad Phi: rank 1, {} parameters; W(t) rank cap {}", k.iter().sum::<usize>(), c.w_max_rank());
+        println!("dense equivalent: {} coefficients per tensor", k.iter().map(|&v| v as f64).product::<f64>());
+        println!("preprocessing: {:.3} s", pre.elapsed.as_secs_f64());
+        Box::new(c)
+    };
+    let file = std::fs::File::create(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let mut w = BufWriter::new(file);
+    let mut header = String::from("step,t");
+    for i in 0..d {
+        header.push_str(&format!(",x{i}"));
+    }
+    header.push_str(",metric\n");
+    w.write_all(header.as_bytes())?;
+    let mut x = spec.x0.clone();
+    let mut times = Vec::with_capacity(steps);
+    let mut line = String::new();
+    for s in 0..steps {
+        let t0 = Instant::now();
+        let step = ctrl.step(&x)?;
+        times.push(t0.elapsed().as_secs_f64());
+        line.clear();
+        line.push_str(&format!("{s},{:.6}", s as f64 * spec.dt));
+        for v in &x {
+            line.push_str(&format!(",{v:.9}"));
+        }
+        line.push_str(&format!(",{:.9e}\n", step.metric));
+        x.copy_from_slice(step.next);
+        w.write_all(line.as_bytes())?;
+    }
+    w.flush()?;
+    if !times.is_empty() {
+        let mean = times.iter().sum::<f64>() / times.len() as f64;
+        let mut sorted = times.clone();
+        sorted.sort_by(f64::total_cmp);
+        println!("{} steps: mean step {:.1} us, median {:.1} us; final metric {:.3e}; W(t) ranks {:?}",
+            steps, mean * 1e6, sorted[sorted.len() / 2] * 1e6, ctrl.metric(), ctrl.w_ranks());
+    }
+    println!("trajectory written to {}", out.display());
+    Ok(())
+}
+
+/// Writes W-hat's cores as `core_i` arrays of shape (r_{i-1}, K_i, r_i).
+pub fn preprocess(spec_path: &Path, out: &Path) -> Result<()> {
+    let spec = specfile::load(spec_path)?;
+    let pre = compute_what(&spec)?;
+    let un = unnormalised_cores(&pre.what)?;
+    let arrays: Vec<(String, Vec<usize>, Vec<f64>)> = un
+        .cores()
+        .iter()
+        .enumerate()
+        .map(|(i, c)| (format!("core_{i}"), vec![c.r0(), c.n(), c.r1()], c.data().to_vec()))
+        .collect();
+    npz::write(out, &arrays)?;
+    println!("W-hat: ranks {:?}, {} parameters, {:.3} s; written to {}", pre.what.ranks(), pre.what.num_params(), pre.elapsed.as_secs_f64(), out.display());
+    Ok(())
+}
