@@ -130,3 +130,114 @@ pub fn dense_controller(spec: &ValidSpec, limit_bytes: u128) -> Result<DenseCont
     let what = preprocess_dense(spec, limit_bytes)?;
     DenseController::new(motion(spec)?, &spec.basis, what, limit_bytes)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::density::Gmm;
+    use crate::spectral::{CosineBasis, Domain};
+    use crate::tt::cross;
+
+    fn spec_for(gmm: Gmm, d: usize, nodes: usize, tol: f64) -> ValidSpec {
+        ValidSpec {
+            domain: Domain::unit(d),
+            basis: CosineBasis::new(vec![6; d]).unwrap(),
+            nodes,
+            tolerance: tol,
+            max_rank: 64,
+            method: Method::Quadrature,
+            reference: ValidReference::Gmm(gmm),
+            u_max: 0.1,
+            dt: 0.01,
+            x0: vec![0.5; d],
+            w_max_rank: None,
+        }
+    }
+
+    /// The exact N^d-point quadrature of an isotropic mixture: each component factorises.
+    fn exact_quadrature_mass(g: &Gmm, var: f64, nodes: usize) -> f64 {
+        let (x, w) = gauss_legendre_unit(nodes);
+        let sd = var.sqrt();
+        let norm = 1.0 / (sd * (2.0 * std::f64::consts::PI).sqrt());
+        g.weights()
+            .iter()
+            .zip(g.means())
+            .map(|(wc, m)| {
+                wc * m
+                    .iter()
+                    .map(|&mi| {
+                        x.iter()
+                            .zip(&w)
+                            .map(|(xj, wj)| wj * norm * (-(xj - mi).powi(2) / (2.0 * var)).exp())
+                            .sum::<f64>()
+                    })
+                    .product::<f64>()
+            })
+            .sum()
+    }
+
+    fn check_cross(g: Gmm, var: f64, d: usize, nodes: usize, tol: f64) {
+        let spec = spec_for(g.clone(), d, nodes, tol);
+        let opts = cross_options(&spec);
+        let f = unit_density(&spec);
+        let (x, w) = gauss_legendre_unit(nodes);
+        let mut y = vec![0.0; d];
+        let (tt, rep) = cross(
+            &vec![nodes; d],
+            |pts, out| {
+                for (o, j) in out.iter_mut().zip(pts.chunks_exact(d)) {
+                    for i in 0..d {
+                        y[i] = x[j[i]];
+                    }
+                    *o = f(&y);
+                }
+            },
+            &opts,
+        )
+        .unwrap();
+        assert!(rep.converged, "{rep:?}");
+        assert!(rep.estimated_error <= tol, "{rep:?}");
+        // Every component is captured: the TT's quadrature mass equals the exact one.
+        let mass = tt.contract_all(&vec![w.clone(); d]).unwrap();
+        let want = exact_quadrature_mass(&g, var, nodes);
+        assert!((mass - want).abs() <= tol * want, "mass {mass} vs {want}");
+        // An independent check on fresh random indices and around each mean: error relative
+        // to the largest value, within the tolerance.
+        let mut rng = crate::rng::Rng::new(99);
+        let mut worst = 0.0f64;
+        let mut fmax = 0.0f64;
+        let mut pts: Vec<Vec<usize>> = (0..2000).map(|_| (0..d).map(|_| rng.below(nodes)).collect()).collect();
+        for s in &opts.seeds {
+            for _ in 0..200 {
+                pts.push(s.iter().map(|&i| (i + rng.below(3)).saturating_sub(1).min(nodes - 1)).collect());
+            }
+        }
+        for p in &pts {
+            for i in 0..d {
+                y[i] = x[p[i]];
+            }
+            let v = f(&y);
+            fmax = fmax.max(v.abs());
+            worst = worst.max((tt.eval(p).unwrap() - v).abs());
+        }
+        assert!(worst <= tol * fmax, "max error {worst:.3e} of {fmax:.3e}");
+    }
+
+    #[test]
+    fn cross_finds_two_narrow_far_apart_components_in_7d() {
+        let d = 7;
+        let var = 0.002;
+        let g = Gmm::isotropic(vec![0.5, 0.5], vec![vec![0.2; d], vec![0.8; d]], var).unwrap();
+        check_cross(g, var, d, 16, 1e-3);
+    }
+
+    #[test]
+    fn cross_of_a_multimodal_mixture_in_5d() {
+        let d = 5;
+        let var = 0.01;
+        let mut rng = crate::rng::Rng::new(5);
+        let means: Vec<Vec<f64>> = (0..6).map(|_| (0..d).map(|_| rng.uniform_in(0.25, 0.75)).collect()).collect();
+        let g = Gmm::isotropic(vec![1.0 / 6.0; 6], means, var).unwrap();
+        check_cross(g, var, d, 12, 1e-3);
+    }
+}

@@ -30,6 +30,8 @@ pub fn run(spec_path: &Path, steps: usize, out: &Path, dense: bool, limit_mib: u
         println!("W-hat: ranks {:?}, {} parameters (cross: {} evaluations, estimated error {:.1e})",
             pre.what.ranks(), pre.what.num_params(), pre.report.cross.evaluations, pre.report.cross.estimated_error);
         println!("Lambda^(1/2): ranks {:?}, {} parameters (estimated error {:.1e})", lambda.ranks(), lambda.num_params(), lrep.estimated_error);
+        let (rl, ry, rg) = c.reference_ranks();
+        println!("max ranks: Lambda^(1/2) {rl}, Lambda^(1/2) W-hat {ry}, Lambda W-hat {rg}");
         println!("grad Phi: rank 1, {} parameters; W(t) rank cap {}", k.iter().sum::<usize>(), c.w_max_rank());
         println!("dense equivalent: {} coefficients per tensor", k.iter().map(|&v| v as f64).product::<f64>());
         println!("preprocessing: {:.3} s", pre.elapsed.as_secs_f64());

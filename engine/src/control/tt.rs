@@ -31,8 +31,8 @@ impl Default for TtControllerOptions {
         Self {
             w_max_rank: None,
             w_tolerance: 1e-6,
-            lambda_tolerance: 1e-4,
-            product_tolerance: 1e-6,
+            lambda_tolerance: 1e-3,
+            product_tolerance: 1e-4,
         }
     }
 }
@@ -196,7 +196,14 @@ impl TtController {
         }
         self.y = y;
         self.y.reserve_ranks(self.trunc.max_rank + self.half.max_rank());
-        self.y_norm = self.y.round_in_place(self.trunc, &mut self.ws).map_err(tt_err)?;
+        // A state within the cap is taken as it is, so the next steps are bit for bit those
+        // of the controller it came from.
+        self.y_norm = if self.y.max_rank() > self.trunc.max_rank {
+            self.y.round_in_place(self.trunc, &mut self.ws).map_err(tt_err)?
+        } else {
+            let last = &self.y.cores()[self.y.ndim() - 1];
+            last.data().iter().map(|x| x * x).sum::<f64>().sqrt()
+        };
         self.kin.set_steps(steps);
         self.metric = if steps == 0 { f64::NAN } else { self.current_metric() };
         Ok(())
@@ -210,6 +217,11 @@ impl TtController {
     /// Lambda^(1/2) in TT form and the cross report that states its error.
     pub fn lambda_half(&self) -> (&TensorTrain, &CrossReport) {
         (&self.half, &self.half_report)
+    }
+
+    /// Max ranks of Lambda^(1/2), Y-hat and G = Lambda (.) W-hat: what a step contracts with.
+    pub fn reference_ranks(&self) -> (usize, usize, usize) {
+        (self.half.max_rank(), self.yhat.max_rank(), self.g.max_rank())
     }
 
     /// The rank cap of W(t).
@@ -258,9 +270,8 @@ impl Controller for TtController {
 
     fn reset(&mut self) {
         self.kin.reset();
-        self.y.axpby_rank1(0.0, 0.0, &self.kin.phi, &mut self.buf.scratch);
-        // Rounding an all-zero train cannot fail: it has no SVD to do.
-        self.y_norm = self.y.round_in_place(self.trunc, &mut self.ws).unwrap_or(0.0);
+        self.y.set_zero();
+        self.y_norm = 0.0;
         self.metric = f64::NAN;
     }
 

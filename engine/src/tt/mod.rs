@@ -446,6 +446,14 @@ impl TensorTrain {
         }
     }
 
+    /// Sets the train to zero with all ranks 1, keeping the cores' storage.
+    pub fn set_zero(&mut self) {
+        for c in &mut self.cores {
+            let n = c.n();
+            c.reset(1, n, 1);
+        }
+    }
+
     /// Reserves every core's storage for bond ranks up to `rank` (so that updates and
     /// rounding up to that rank never reallocate).
     pub fn reserve_ranks(&mut self, rank: usize) {

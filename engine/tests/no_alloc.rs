@@ -1,0 +1,69 @@
+//! The control step allocates nothing after construction (a counting global allocator).
+//! A global allocator needs `unsafe`; this test file is the one place the workspace allows it.
+#![allow(unsafe_code)]
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+
+use ergodic_engine::control::{Controller, DenseController, Motion, TtController, TtControllerOptions};
+use ergodic_engine::density::{Density, Gmm};
+use ergodic_engine::spectral::{CosineBasis, Domain, dense_quadrature, method2_quadrature};
+use ergodic_engine::tt::CrossOptions;
+
+struct Counting;
+
+thread_local! {
+    static COUNT: Cell<u64> = const { Cell::new(0) };
+}
+
+// SAFETY: forwards every call unchanged to the system allocator; it only counts them.
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+        COUNT.with(|c| c.set(c.get() + 1));
+        unsafe { System.alloc(l) }
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+        unsafe { System.dealloc(p, l) }
+    }
+    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
+        COUNT.with(|c| c.set(c.get() + 1));
+        unsafe { System.realloc(p, l, n) }
+    }
+}
+
+#[global_allocator]
+static A: Counting = Counting;
+
+fn allocations() -> u64 {
+    COUNT.with(|c| c.get())
+}
+
+fn steps_allocate(c: &mut dyn Controller, x0: &[f64], n: usize) -> u64 {
+    let mut x = x0.to_vec();
+    // warm-up: ranks grow to the cap in the first steps
+    for _ in 0..50 {
+        let s = c.step(&x).unwrap();
+        x.copy_from_slice(s.next);
+    }
+    let before = allocations();
+    for _ in 0..n {
+        let s = c.step(&x).unwrap();
+        x.copy_from_slice(s.next);
+    }
+    allocations() - before
+}
+
+#[test]
+fn tt_and_dense_steps_do_not_allocate() {
+    let d = 4;
+    let g = Gmm::isotropic(vec![0.5, 0.5], vec![vec![0.3; d], vec![0.7; d]], 0.01).unwrap();
+    let pdf = |y: &[f64]| g.pdf(y);
+    let basis = CosineBasis::new(vec![8; d]).unwrap();
+    let (what, _) = method2_quadrature(&pdf, &basis, 16, &CrossOptions::default()).unwrap();
+    let motion = Motion::new(Domain::unit(d), 0.2, 0.01).unwrap();
+    let mut tt = TtController::new(motion.clone(), &basis, what, &TtControllerOptions::default()).unwrap();
+    assert_eq!(steps_allocate(&mut tt, &[0.5; 4], 500), 0, "TT step allocated");
+    let dw = dense_quadrature(&pdf, &basis, 16, 1 << 30).unwrap();
+    let mut dense = DenseController::new(motion, &basis, dw, 1 << 30).unwrap();
+    assert_eq!(steps_allocate(&mut dense, &[0.5; 4], 50), 0, "dense step allocated");
+}
