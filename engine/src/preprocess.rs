@@ -23,8 +23,11 @@ pub struct Preprocessed {
     pub elapsed: Duration,
 }
 
+/// A density on the unit box, as the quadrature and cross routines take it.
+pub type UnitDensity<'a> = Box<dyn Fn(&[f64]) -> f64 + Sync + 'a>;
+
 /// The reference density mapped to the unit box (times the Jacobian, so it integrates the same).
-pub fn unit_density(spec: &ValidSpec) -> Box<dyn Fn(&[f64]) -> f64 + Sync + '_> {
+pub fn unit_density(spec: &ValidSpec) -> UnitDensity<'_> {
     match &spec.reference {
         ValidReference::Uniform => Box::new(|_: &[f64]| 1.0),
         ValidReference::Gmm(g) => {
@@ -119,7 +122,10 @@ pub fn tt_controller(spec: &ValidSpec, what: TensorTrain) -> Result<TtController
 }
 
 /// The dense controller for a spec (d <= 7, within `limit_bytes`).
-pub fn dense_controller(spec: &ValidSpec, limit_bytes: u128) -> Result<DenseController, ControlError> {
+pub fn dense_controller(
+    spec: &ValidSpec,
+    limit_bytes: u128,
+) -> Result<DenseController, ControlError> {
     let d = spec.basis.dim();
     if d > crate::control::DENSE_MAX_DIM {
         return Err(ControlError::TooManyDimensions {
@@ -206,10 +212,16 @@ mod tests {
         let mut rng = crate::rng::Rng::new(99);
         let mut worst = 0.0f64;
         let mut fmax = 0.0f64;
-        let mut pts: Vec<Vec<usize>> = (0..2000).map(|_| (0..d).map(|_| rng.below(nodes)).collect()).collect();
+        let mut pts: Vec<Vec<usize>> = (0..2000)
+            .map(|_| (0..d).map(|_| rng.below(nodes)).collect())
+            .collect();
         for s in &opts.seeds {
             for _ in 0..200 {
-                pts.push(s.iter().map(|&i| (i + rng.below(3)).saturating_sub(1).min(nodes - 1)).collect());
+                pts.push(
+                    s.iter()
+                        .map(|&i| (i + rng.below(3)).saturating_sub(1).min(nodes - 1))
+                        .collect(),
+                );
             }
         }
         for p in &pts {
@@ -236,7 +248,9 @@ mod tests {
         let d = 5;
         let var = 0.01;
         let mut rng = crate::rng::Rng::new(5);
-        let means: Vec<Vec<f64>> = (0..6).map(|_| (0..d).map(|_| rng.uniform_in(0.25, 0.75)).collect()).collect();
+        let means: Vec<Vec<f64>> = (0..6)
+            .map(|_| (0..d).map(|_| rng.uniform_in(0.25, 0.75)).collect())
+            .collect();
         let g = Gmm::isotropic(vec![1.0 / 6.0; 6], means, var).unwrap();
         check_cross(g, var, d, 12, 1e-3);
     }

@@ -151,7 +151,11 @@ pub struct SpecError {
     pub why: String,
 }
 
-fn err(field: impl Into<String>, value: impl std::fmt::Display, why: impl Into<String>) -> SpecError {
+fn err(
+    field: impl Into<String>,
+    value: impl std::fmt::Display,
+    why: impl Into<String>,
+) -> SpecError {
     SpecError {
         field: field.into(),
         value: value.to_string(),
@@ -209,16 +213,28 @@ impl Spec {
     pub fn validate(&self) -> Result<ValidSpec, SpecError> {
         let d = self.domain.lower.len();
         if d == 0 || d > limits::MAX_DIM {
-            return Err(err("domain.lower", format!("{} entries", d), format!("need 1..={} dimensions", limits::MAX_DIM)));
+            return Err(err(
+                "domain.lower",
+                format!("{} entries", d),
+                format!("need 1..={} dimensions", limits::MAX_DIM),
+            ));
         }
         if self.domain.upper.len() != d {
-            return Err(err("domain.upper", format!("{} entries", self.domain.upper.len()), format!("domain.lower has {d}")));
+            return Err(err(
+                "domain.upper",
+                format!("{} entries", self.domain.upper.len()),
+                format!("domain.lower has {d}"),
+            ));
         }
         check_finite("domain.lower", &self.domain.lower)?;
         check_finite("domain.upper", &self.domain.upper)?;
         for i in 0..d {
             if self.domain.lower[i] >= self.domain.upper[i] {
-                return Err(err(format!("domain.upper[{i}]"), self.domain.upper[i], format!("must be above domain.lower[{i}] = {}", self.domain.lower[i])));
+                return Err(err(
+                    format!("domain.upper[{i}]"),
+                    self.domain.upper[i],
+                    format!("must be above domain.lower[{i}] = {}", self.domain.lower[i]),
+                ));
             }
         }
         let domain = Domain::new(self.domain.lower.clone(), self.domain.upper.clone())
@@ -228,18 +244,30 @@ impl Spec {
             PerAxis::Many(v) => v.clone(),
         };
         if k.len() != d {
-            return Err(err("basis.k", format!("{} entries", k.len()), format!("the domain has {d} dimensions")));
+            return Err(err(
+                "basis.k",
+                format!("{} entries", k.len()),
+                format!("the domain has {d} dimensions"),
+            ));
         }
         for (i, &ki) in k.iter().enumerate() {
             if ki == 0 || ki > limits::MAX_K {
-                return Err(err(format!("basis.k[{i}]"), ki, format!("must be in 1..={}", limits::MAX_K)));
+                return Err(err(
+                    format!("basis.k[{i}]"),
+                    ki,
+                    format!("must be in 1..={}", limits::MAX_K),
+                ));
             }
         }
         let basis = CosineBasis::new(k.clone()).map_err(|e| err("basis.k", "", e.to_string()))?;
         let kmax = k.iter().copied().max().unwrap_or(1);
         let nodes = self.basis.quadrature.unwrap_or((2 * kmax).max(16));
         if nodes == 0 || nodes > limits::MAX_NODES {
-            return Err(err("basis.quadrature", nodes, format!("must be in 1..={}", limits::MAX_NODES)));
+            return Err(err(
+                "basis.quadrature",
+                nodes,
+                format!("must be in 1..={}", limits::MAX_NODES),
+            ));
         }
         let tolerance = self.basis.tolerance.unwrap_or(1e-3);
         if !(tolerance.is_finite() && tolerance > 0.0 && tolerance < 1.0) {
@@ -247,11 +275,19 @@ impl Spec {
         }
         let max_rank = self.basis.max_rank.unwrap_or(64);
         if max_rank == 0 || max_rank > limits::MAX_RANK {
-            return Err(err("basis.max_rank", max_rank, format!("must be in 1..={}", limits::MAX_RANK)));
+            return Err(err(
+                "basis.max_rank",
+                max_rank,
+                format!("must be in 1..={}", limits::MAX_RANK),
+            ));
         }
         let reference = self.validate_reference(d, &domain)?;
         if self.basis.method == Method::ClosedForm && !matches!(reference, ValidReference::Gmm(_)) {
-            return Err(err("basis.method", "closed_form", "needs a mixture reference (kind = \"gmm\" or \"samples\")"));
+            return Err(err(
+                "basis.method",
+                "closed_form",
+                "needs a mixture reference (kind = \"gmm\" or \"samples\")",
+            ));
         }
         let c = &self.controller;
         if !(c.u_max.is_finite() && c.u_max > 0.0) {
@@ -261,18 +297,34 @@ impl Spec {
             return Err(err("controller.dt", c.dt, "must be finite and > 0"));
         }
         if c.x0.len() != d {
-            return Err(err("controller.x0", format!("{} entries", c.x0.len()), format!("the domain has {d} dimensions")));
+            return Err(err(
+                "controller.x0",
+                format!("{} entries", c.x0.len()),
+                format!("the domain has {d} dimensions"),
+            ));
         }
         check_finite("controller.x0", &c.x0)?;
         for i in 0..d {
             if c.x0[i] < domain.lower()[i] || c.x0[i] > domain.upper()[i] {
-                return Err(err(format!("controller.x0[{i}]"), c.x0[i], format!("is outside the domain [{}, {}]", domain.lower()[i], domain.upper()[i])));
+                return Err(err(
+                    format!("controller.x0[{i}]"),
+                    c.x0[i],
+                    format!(
+                        "is outside the domain [{}, {}]",
+                        domain.lower()[i],
+                        domain.upper()[i]
+                    ),
+                ));
             }
         }
-        if let Some(r) = c.max_rank {
-            if r == 0 || r > limits::MAX_RANK {
-                return Err(err("controller.max_rank", r, format!("must be in 1..={}", limits::MAX_RANK)));
-            }
+        if let Some(r) = c.max_rank
+            && (r == 0 || r > limits::MAX_RANK)
+        {
+            return Err(err(
+                "controller.max_rank",
+                r,
+                format!("must be in 1..={}", limits::MAX_RANK),
+            ));
         }
         Ok(ValidSpec {
             domain,
@@ -292,54 +344,119 @@ impl Spec {
     fn validate_reference(&self, d: usize, domain: &Domain) -> Result<ValidReference, SpecError> {
         match &self.reference {
             ReferenceSpec::Uniform => Ok(ValidReference::Uniform),
-            ReferenceSpec::Gmm { weights, means, covariances } => {
+            ReferenceSpec::Gmm {
+                weights,
+                means,
+                covariances,
+            } => {
                 if weights.len() > limits::MAX_COMPONENTS {
-                    return Err(err("reference.weights", format!("{} entries", weights.len()), format!("at most {} components", limits::MAX_COMPONENTS)));
+                    return Err(err(
+                        "reference.weights",
+                        format!("{} entries", weights.len()),
+                        format!("at most {} components", limits::MAX_COMPONENTS),
+                    ));
                 }
                 if means.len() != weights.len() || covariances.len() != weights.len() {
-                    return Err(err("reference.means", format!("{} means, {} covariances", means.len(), covariances.len()), format!("need one per weight ({})", weights.len())));
+                    return Err(err(
+                        "reference.means",
+                        format!("{} means, {} covariances", means.len(), covariances.len()),
+                        format!("need one per weight ({})", weights.len()),
+                    ));
                 }
                 for (c, m) in means.iter().enumerate() {
                     if m.len() != d {
-                        return Err(err(format!("reference.means[{c}]"), format!("{} entries", m.len()), format!("the domain has {d} dimensions")));
+                        return Err(err(
+                            format!("reference.means[{c}]"),
+                            format!("{} entries", m.len()),
+                            format!("the domain has {d} dimensions"),
+                        ));
                     }
                 }
                 let gmm = Gmm::new(weights.clone(), means.clone(), covariances.clone())
                     .map_err(|e| density_err(e, weights, means, covariances))?;
                 Ok(ValidReference::Gmm(gmm))
             }
-            ReferenceSpec::Samples { file, samples, components, regularization, seed } => {
+            ReferenceSpec::Samples {
+                file,
+                samples,
+                components,
+                regularization,
+                seed,
+            } => {
                 let samples = samples.as_ref().ok_or_else(|| {
-                    err("reference.samples", file.as_deref().unwrap_or("(none)"), "no samples: give `file` (read by the command line) or inline `samples`")
+                    err(
+                        "reference.samples",
+                        file.as_deref().unwrap_or("(none)"),
+                        "no samples: give `file` (read by the command line) or inline `samples`",
+                    )
                 })?;
                 if samples.is_empty() || samples.len() > limits::MAX_SAMPLES {
-                    return Err(err("reference.samples", format!("{} rows", samples.len()), format!("need 1..={} rows", limits::MAX_SAMPLES)));
+                    return Err(err(
+                        "reference.samples",
+                        format!("{} rows", samples.len()),
+                        format!("need 1..={} rows", limits::MAX_SAMPLES),
+                    ));
                 }
                 for (i, s) in samples.iter().enumerate() {
                     if s.len() != d {
-                        return Err(err(format!("reference.samples[{i}]"), format!("{} values", s.len()), format!("the domain has {d} dimensions")));
+                        return Err(err(
+                            format!("reference.samples[{i}]"),
+                            format!("{} values", s.len()),
+                            format!("the domain has {d} dimensions"),
+                        ));
                     }
                     check_finite(&format!("reference.samples[{i}]"), s)?;
                 }
                 let k = components.unwrap_or(8);
                 if k == 0 || k > limits::MAX_COMPONENTS {
-                    return Err(err("reference.components", k, format!("must be in 1..={}", limits::MAX_COMPONENTS)));
+                    return Err(err(
+                        "reference.components",
+                        k,
+                        format!("must be in 1..={}", limits::MAX_COMPONENTS),
+                    ));
                 }
                 let reg = regularization.unwrap_or(5e-3);
                 if !(reg.is_finite() && reg >= 0.0) {
-                    return Err(err("reference.regularization", reg, "must be finite and >= 0"));
+                    return Err(err(
+                        "reference.regularization",
+                        reg,
+                        "must be finite and >= 0",
+                    ));
                 }
                 // Fit in unit-box coordinates (where the prior is stated), then map back.
                 let lens = domain.lengths();
                 let unit: Vec<Vec<f64>> = samples
                     .iter()
-                    .map(|s| s.iter().enumerate().map(|(i, v)| (v - domain.lower()[i]) / lens[i]).collect())
+                    .map(|s| {
+                        s.iter()
+                            .enumerate()
+                            .map(|(i, v)| (v - domain.lower()[i]) / lens[i])
+                            .collect()
+                    })
                     .collect();
-                let opts = FitOptions { components: k, regularization: reg, seed: seed.unwrap_or(0), ..FitOptions::default() };
-                let (fit, _) = Gmm::fit(&unit, &opts).map_err(|e| err("reference.samples", format!("{} rows", samples.len()), e.to_string()))?;
+                let opts = FitOptions {
+                    components: k,
+                    regularization: reg,
+                    seed: seed.unwrap_or(0),
+                    ..FitOptions::default()
+                };
+                let (fit, _) = Gmm::fit(&unit, &opts).map_err(|e| {
+                    err(
+                        "reference.samples",
+                        format!("{} rows", samples.len()),
+                        e.to_string(),
+                    )
+                })?;
                 let inv: Vec<f64> = lens.iter().map(|l| 1.0 / l).collect();
-                let neg: Vec<f64> = domain.lower().iter().zip(&lens).map(|(lo, l)| -lo / l).collect();
-                let gmm = fit.affine(&neg, &inv).map_err(|e| err("reference", "", e.to_string()))?;
+                let neg: Vec<f64> = domain
+                    .lower()
+                    .iter()
+                    .zip(&lens)
+                    .map(|(lo, l)| -lo / l)
+                    .collect();
+                let gmm = fit
+                    .affine(&neg, &inv)
+                    .map_err(|e| err("reference", "", e.to_string()))?;
                 Ok(ValidReference::Gmm(gmm))
             }
         }
@@ -347,17 +464,42 @@ impl Spec {
 }
 
 /// Translates a mixture error into the spec's field names.
-fn density_err(e: DensityError, weights: &[f64], means: &[Vec<f64>], covs: &[Vec<Vec<f64>>]) -> SpecError {
+fn density_err(
+    e: DensityError,
+    weights: &[f64],
+    means: &[Vec<f64>],
+    covs: &[Vec<Vec<f64>>],
+) -> SpecError {
     use DensityError as E;
     match &e {
-        E::InvalidWeight { index, value } => err(format!("reference.weights[{index}]"), value, e.to_string()),
-        E::WeightSum { sum } => err("reference.weights", format!("{weights:?} (sum {sum})"), "must sum to 1"),
-        E::NotSymmetric { component, .. } | E::NotPositiveDefinite { component } => {
-            err(format!("reference.covariances[{component}]"), format!("{:?}", covs.get(*component)), e.to_string())
+        E::InvalidWeight { index, value } => {
+            err(format!("reference.weights[{index}]"), value, e.to_string())
         }
-        E::CovarianceShape { component, .. } => err(format!("reference.covariances[{component}]"), format!("{:?}", covs.get(*component)), e.to_string()),
-        E::MeanLength { component, .. } => err(format!("reference.means[{component}]"), format!("{:?}", means.get(*component)), e.to_string()),
-        E::NotFinite { what, index } => err(format!("reference.{what}[{index}]"), "NaN or infinite", e.to_string()),
+        E::WeightSum { sum } => err(
+            "reference.weights",
+            format!("{weights:?} (sum {sum})"),
+            "must sum to 1",
+        ),
+        E::NotSymmetric { component, .. } | E::NotPositiveDefinite { component } => err(
+            format!("reference.covariances[{component}]"),
+            format!("{:?}", covs.get(*component)),
+            e.to_string(),
+        ),
+        E::CovarianceShape { component, .. } => err(
+            format!("reference.covariances[{component}]"),
+            format!("{:?}", covs.get(*component)),
+            e.to_string(),
+        ),
+        E::MeanLength { component, .. } => err(
+            format!("reference.means[{component}]"),
+            format!("{:?}", means.get(*component)),
+            e.to_string(),
+        ),
+        E::NotFinite { what, index } => err(
+            format!("reference.{what}[{index}]"),
+            "NaN or infinite",
+            e.to_string(),
+        ),
         _ => err("reference", "", e.to_string()),
     }
 }

@@ -1,11 +1,13 @@
 //! The control step allocates nothing after construction (a counting global allocator).
 //! A global allocator needs `unsafe`; this test file is the one place the workspace allows it.
-#![allow(unsafe_code)]
+#![allow(unsafe_code, clippy::unwrap_used)]
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
-use ergodic_engine::control::{Controller, DenseController, Motion, TtController, TtControllerOptions};
+use ergodic_engine::control::{
+    Controller, DenseController, Motion, TtController, TtControllerOptions,
+};
 use ergodic_engine::density::{Density, Gmm};
 use ergodic_engine::spectral::{CosineBasis, Domain, dense_quadrature, method2_quadrature};
 use ergodic_engine::tt::CrossOptions;
@@ -61,9 +63,23 @@ fn tt_and_dense_steps_do_not_allocate() {
     let basis = CosineBasis::new(vec![8; d]).unwrap();
     let (what, _) = method2_quadrature(&pdf, &basis, 16, &CrossOptions::default()).unwrap();
     let motion = Motion::new(Domain::unit(d), 0.2, 0.01).unwrap();
-    let mut tt = TtController::new(motion.clone(), &basis, what, &TtControllerOptions::default()).unwrap();
-    assert_eq!(steps_allocate(&mut tt, &[0.5; 4], 500), 0, "TT step allocated");
+    let mut tt = TtController::new(
+        motion.clone(),
+        &basis,
+        what,
+        &TtControllerOptions::default(),
+    )
+    .unwrap();
+    assert_eq!(
+        steps_allocate(&mut tt, &[0.5; 4], 500),
+        0,
+        "TT step allocated"
+    );
     let dw = dense_quadrature(&pdf, &basis, 16, 1 << 30).unwrap();
     let mut dense = DenseController::new(motion, &basis, dw, 1 << 30).unwrap();
-    assert_eq!(steps_allocate(&mut dense, &[0.5; 4], 50), 0, "dense step allocated");
+    assert_eq!(
+        steps_allocate(&mut dense, &[0.5; 4], 50),
+        0,
+        "dense step allocated"
+    );
 }

@@ -21,23 +21,45 @@ pub fn run(spec_path: &Path, steps: usize, out: &Path, dense: bool, limit_mib: u
         let c = dense_controller(&spec, limit_mib as u128 * 1024 * 1024)?;
         let n: usize = k.iter().product();
         println!("dense controller: {n} coefficients per tensor (W-hat, Lambda, W(t), grad Phi)");
-        println!("preprocessing (dense quadrature, {} nodes per axis): {:.3} s", spec.nodes, t.elapsed().as_secs_f64());
+        println!(
+            "preprocessing (dense quadrature, {} nodes per axis): {:.3} s",
+            spec.nodes,
+            t.elapsed().as_secs_f64()
+        );
         Box::new(c)
     } else {
         let pre = compute_what(&spec)?;
         let c = tt_controller(&spec, pre.what.clone())?;
         let (lambda, lrep) = c.lambda_half();
-        println!("W-hat: ranks {:?}, {} parameters (cross: {} evaluations, estimated error {:.1e})",
-            pre.what.ranks(), pre.what.num_params(), pre.report.cross.evaluations, pre.report.cross.estimated_error);
-        println!("Lambda^(1/2): ranks {:?}, {} parameters (estimated error {:.1e})", lambda.ranks(), lambda.num_params(), lrep.estimated_error);
+        println!(
+            "W-hat: ranks {:?}, {} parameters (cross: {} evaluations, estimated error {:.1e})",
+            pre.what.ranks(),
+            pre.what.num_params(),
+            pre.report.cross.evaluations,
+            pre.report.cross.estimated_error
+        );
+        println!(
+            "Lambda^(1/2): ranks {:?}, {} parameters (estimated error {:.1e})",
+            lambda.ranks(),
+            lambda.num_params(),
+            lrep.estimated_error
+        );
         let (rl, ry, rg) = c.reference_ranks();
         println!("max ranks: Lambda^(1/2) {rl}, Lambda^(1/2) W-hat {ry}, Lambda W-hat {rg}");
-        println!("grad Phi: rank 1, {} parameters; W(t) rank cap {}", k.iter().sum::<usize>(), c.w_max_rank());
-        println!("dense equivalent: {} coefficients per tensor", k.iter().map(|&v| v as f64).product::<f64>());
+        println!(
+            "grad Phi: rank 1, {} parameters; W(t) rank cap {}",
+            k.iter().sum::<usize>(),
+            c.w_max_rank()
+        );
+        println!(
+            "dense equivalent: {} coefficients per tensor",
+            k.iter().map(|&v| v as f64).product::<f64>()
+        );
         println!("preprocessing: {:.3} s", pre.elapsed.as_secs_f64());
         Box::new(c)
     };
-    let file = std::fs::File::create(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let file =
+        std::fs::File::create(out).with_context(|| format!("cannot create {}", out.display()))?;
     let mut w = BufWriter::new(file);
     let mut header = String::from("step,t");
     for i in 0..d {
@@ -66,8 +88,14 @@ pub fn run(spec_path: &Path, steps: usize, out: &Path, dense: bool, limit_mib: u
         let mean = times.iter().sum::<f64>() / times.len() as f64;
         let mut sorted = times.clone();
         sorted.sort_by(f64::total_cmp);
-        println!("{} steps: mean step {:.1} us, median {:.1} us; final metric {:.3e}; W(t) ranks {:?}",
-            steps, mean * 1e6, sorted[sorted.len() / 2] * 1e6, ctrl.metric(), ctrl.w_ranks());
+        println!(
+            "{} steps: mean step {:.1} us, median {:.1} us; final metric {:.3e}; W(t) ranks {:?}",
+            steps,
+            mean * 1e6,
+            sorted[sorted.len() / 2] * 1e6,
+            ctrl.metric(),
+            ctrl.w_ranks()
+        );
     }
     println!("trajectory written to {}", out.display());
     Ok(())
@@ -82,9 +110,21 @@ pub fn preprocess(spec_path: &Path, out: &Path) -> Result<()> {
         .cores()
         .iter()
         .enumerate()
-        .map(|(i, c)| (format!("core_{i}"), vec![c.r0(), c.n(), c.r1()], c.data().to_vec()))
+        .map(|(i, c)| {
+            (
+                format!("core_{i}"),
+                vec![c.r0(), c.n(), c.r1()],
+                c.data().to_vec(),
+            )
+        })
         .collect();
     npz::write(out, &arrays)?;
-    println!("W-hat: ranks {:?}, {} parameters, {:.3} s; written to {}", pre.what.ranks(), pre.what.num_params(), pre.elapsed.as_secs_f64(), out.display());
+    println!(
+        "W-hat: ranks {:?}, {} parameters, {:.3} s; written to {}",
+        pre.what.ranks(),
+        pre.what.num_params(),
+        pre.elapsed.as_secs_f64(),
+        out.display()
+    );
     Ok(())
 }

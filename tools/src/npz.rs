@@ -10,7 +10,11 @@ use zip::write::SimpleFileOptions;
 /// One `.npy` file's bytes.
 pub fn npy_bytes(shape: &[usize], data: &[f64]) -> Vec<u8> {
     let dims: Vec<String> = shape.iter().map(|n| n.to_string()).collect();
-    let shape_txt = if dims.len() == 1 { format!("({},)", dims[0]) } else { format!("({})", dims.join(", ")) };
+    let shape_txt = if dims.len() == 1 {
+        format!("({},)", dims[0])
+    } else {
+        format!("({})", dims.join(", "))
+    };
     let mut header = format!("{{'descr': '<f8', 'fortran_order': False, 'shape': {shape_txt}, }}");
     // magic (6) + version (2) + header length (2) + header, padded to 64 bytes, ending in \n
     let total = 10 + header.len() + 1;
@@ -28,7 +32,8 @@ pub fn npy_bytes(shape: &[usize], data: &[f64]) -> Vec<u8> {
 
 /// Writes named arrays to an `.npz` file.
 pub fn write(path: &Path, arrays: &[(String, Vec<usize>, Vec<f64>)]) -> Result<()> {
-    let file = std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+    let file =
+        std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
     let mut zip = zip::ZipWriter::new(file);
     let opts = SimpleFileOptions::default().compression_method(zip::CompressionMethod::Stored);
     for (name, shape, data) in arrays {
@@ -53,6 +58,9 @@ mod tests {
         assert!(header.contains("'shape': (1, 3, 2)"));
         assert!(header.ends_with('\n'));
         assert_eq!(b.len(), 10 + hlen + 48);
-        assert_eq!(f64::from_le_bytes(b[10 + hlen..18 + hlen].try_into().unwrap()), 1.0);
+        assert_eq!(
+            f64::from_le_bytes(b[10 + hlen..18 + hlen].try_into().unwrap()),
+            1.0
+        );
     }
 }

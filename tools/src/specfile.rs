@@ -9,15 +9,19 @@ use ergodic_engine::spec::{ReferenceSpec, Spec, ValidSpec};
 pub fn load(path: &Path) -> Result<ValidSpec> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("cannot read spec {}", path.display()))?;
-    let mut spec: Spec = toml::from_str(&text)
-        .map_err(|e| anyhow!("{}: {}", path.display(), e))?;
-    if let ReferenceSpec::Samples { file: Some(f), samples, .. } = &mut spec.reference {
-        if samples.is_none() {
-            let p = path.parent().unwrap_or(Path::new(".")).join(f.as_str());
-            *samples = Some(read_samples(&p).map_err(|e| anyhow!("reference.file = {f:?}: {e:#}"))?);
-        }
+    let mut spec: Spec = toml::from_str(&text).map_err(|e| anyhow!("{}: {}", path.display(), e))?;
+    if let ReferenceSpec::Samples {
+        file: Some(f),
+        samples,
+        ..
+    } = &mut spec.reference
+        && samples.is_none()
+    {
+        let p = path.parent().unwrap_or(Path::new(".")).join(f.as_str());
+        *samples = Some(read_samples(&p).map_err(|e| anyhow!("reference.file = {f:?}: {e:#}"))?);
     }
-    spec.validate().map_err(|e| anyhow!("{}: {e}", path.display()))
+    spec.validate()
+        .map_err(|e| anyhow!("{}: {e}", path.display()))
 }
 
 /// A CSV of points, one per row; a first row that does not parse is taken as a header.
@@ -30,11 +34,18 @@ pub fn read_samples(path: &Path) -> Result<Vec<Vec<f64>>> {
         if line.is_empty() || line.starts_with('#') {
             continue;
         }
-        let parsed: Result<Vec<f64>, _> = line.split(',').map(|v| v.trim().parse::<f64>()).collect();
+        let parsed: Result<Vec<f64>, _> =
+            line.split(',').map(|v| v.trim().parse::<f64>()).collect();
         match parsed {
             Ok(v) => rows.push(v),
             Err(_) if rows.is_empty() && n == 0 => continue, // header
-            Err(e) => return Err(anyhow!("{}: line {}: {e} in {line:?}", path.display(), n + 1)),
+            Err(e) => {
+                return Err(anyhow!(
+                    "{}: line {}: {e} in {line:?}",
+                    path.display(),
+                    n + 1
+                ));
+            }
         }
     }
     if rows.is_empty() {

@@ -119,7 +119,13 @@ impl Controller for DenseController {
             self.kin.b[i] = contract_all(
                 &self.diff,
                 &self.sizes,
-                |j| if j == i { &self.kin.dphi[j] } else { &self.kin.phi[j] },
+                |j| {
+                    if j == i {
+                        &self.kin.dphi[j]
+                    } else {
+                        &self.kin.phi[j]
+                    }
+                },
                 &mut self.buf,
             );
         }
@@ -147,7 +153,12 @@ impl Controller for DenseController {
 
 /// sum_k T_k prod_j v_j[k_j], contracting the last mode first; `buf` holds the partial
 /// results in place (entry p is written only after the row that holds it has been read).
-fn contract_all<'a>(t: &[f64], sizes: &[usize], v: impl Fn(usize) -> &'a [f64], buf: &mut [f64]) -> f64 {
+fn contract_all<'a>(
+    t: &[f64],
+    sizes: &[usize],
+    v: impl Fn(usize) -> &'a [f64],
+    buf: &mut [f64],
+) -> f64 {
     let d = sizes.len();
     let mut len: usize = sizes.iter().product();
     for j in (0..d).rev() {
@@ -155,7 +166,11 @@ fn contract_all<'a>(t: &[f64], sizes: &[usize], v: impl Fn(usize) -> &'a [f64], 
         let vj = v(j);
         len /= n;
         for p in 0..len {
-            let row = if j == d - 1 { &t[p * n..(p + 1) * n] } else { &buf[p * n..(p + 1) * n] };
+            let row = if j == d - 1 {
+                &t[p * n..(p + 1) * n]
+            } else {
+                &buf[p * n..(p + 1) * n]
+            };
             let s: f64 = row.iter().zip(vj).map(|(a, b)| a * b).sum();
             buf[p] = s;
         }

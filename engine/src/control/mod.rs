@@ -190,7 +190,11 @@ impl Kinematics {
             norm += g * g;
         }
         let norm = norm.sqrt();
-        let scale = if norm > 0.0 { -self.motion.u_max / norm } else { 0.0 };
+        let scale = if norm > 0.0 {
+            -self.motion.u_max / norm
+        } else {
+            0.0
+        };
         for i in 0..d {
             self.velocity[i] *= scale;
             let (lo, len) = (dom.lower()[i], dom.length(i));

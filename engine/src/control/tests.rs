@@ -10,7 +10,9 @@ fn mixture(d: usize) -> Gmm {
     let means = vec![
         (0..d).map(|i| 0.3 + 0.05 * i as f64).collect::<Vec<_>>(),
         (0..d).map(|i| 0.7 - 0.1 * i as f64).collect(),
-        (0..d).map(|i| if i % 2 == 0 { 0.25 } else { 0.75 }).collect(),
+        (0..d)
+            .map(|i| if i % 2 == 0 { 0.25 } else { 0.75 })
+            .collect(),
     ];
     Gmm::isotropic(vec![0.4, 0.35, 0.25], means, 0.01).unwrap()
 }
@@ -59,14 +61,17 @@ fn tight_tt_and_dense_trajectories_agree_step_by_step() {
         let g = mixture(d);
         let pdf = |y: &[f64]| g.pdf(y);
         let s = setup(d, 8, &pdf, 1e-12);
-        let mut dense = DenseController::new(s.motion.clone(), &s.basis, s.dense_what.clone(), 1 << 30).unwrap();
+        let mut dense =
+            DenseController::new(s.motion.clone(), &s.basis, s.dense_what.clone(), 1 << 30)
+                .unwrap();
         let opts = TtControllerOptions {
             w_max_rank: Some(64),
             w_tolerance: 1e-14,
             lambda_tolerance: 1e-13,
             product_tolerance: 1e-14,
         };
-        let mut tt = TtController::new(s.motion.clone(), &s.basis, s.tt_what.clone(), &opts).unwrap();
+        let mut tt =
+            TtController::new(s.motion.clone(), &s.basis, s.tt_what.clone(), &opts).unwrap();
         let x0 = vec![0.5; d];
         let steps = 2000;
         let (pd, md) = run(&mut dense, &x0, steps);
@@ -82,7 +87,10 @@ fn tight_tt_and_dense_trajectories_agree_step_by_step() {
         // steps (20 s at speed 0.2 in a unit box) means the two paths are the same path.
         assert!(worst < 1e-6, "d {d}: paths differ by {worst}");
         for (a, b) in md.iter().zip(&mt) {
-            assert!((a - b).abs() <= 1e-8 * (1.0 + a.abs()), "d {d}: metric {a} vs {b}");
+            assert!(
+                (a - b).abs() <= 1e-8 * (1.0 + a.abs()),
+                "d {d}: metric {a} vs {b}"
+            );
         }
     }
 }
@@ -103,8 +111,16 @@ fn default_tt_metric_curve_follows_the_dense_one() {
         let g = mixture(d);
         let pdf = |y: &[f64]| g.pdf(y);
         let s = setup(d, 10, &pdf, 1e-3);
-        let mut dense = DenseController::new(s.motion.clone(), &s.basis, s.dense_what.clone(), 1 << 30).unwrap();
-        let mut tt = TtController::new(s.motion.clone(), &s.basis, s.tt_what.clone(), &TtControllerOptions::default()).unwrap();
+        let mut dense =
+            DenseController::new(s.motion.clone(), &s.basis, s.dense_what.clone(), 1 << 30)
+                .unwrap();
+        let mut tt = TtController::new(
+            s.motion.clone(),
+            &s.basis,
+            s.tt_what.clone(),
+            &TtControllerOptions::default(),
+        )
+        .unwrap();
         let x0 = vec![0.5; d];
         let steps = 4000;
         let md = metric_curve(&mut dense, &x0, steps);
@@ -115,7 +131,10 @@ fn default_tt_metric_curve_follows_the_dense_one() {
         // 2-13x above (DESIGN.md), so this bound separates the two cases.
         for w in (0..steps).step_by(500).skip(1) {
             let (a, b) = (mean(&md[w..w + 500]), mean(&mt[w..w + 500]));
-            assert!(b / a < 2.0 && a / b < 2.0, "d {d} window {w}: dense {a:.3e} tt {b:.3e}");
+            assert!(
+                b / a < 2.0 && a / b < 2.0,
+                "d {d} window {w}: dense {a:.3e} tt {b:.3e}"
+            );
         }
     }
 }
@@ -136,12 +155,24 @@ fn metric_decays_for_every_reference_kind() {
     let (fitted, _) = Gmm::fit(&samples, &fit_opts).unwrap();
     let fit_pdf = |y: &[f64]| fitted.pdf(y);
     let uniform = |_: &[f64]| 1.0;
-    let kinds: [(&str, &(dyn Fn(&[f64]) -> f64 + Sync)); 3] =
-        [("gmm", &gmm_pdf), ("samples", &fit_pdf), ("uniform", &uniform)];
+    type Pdf<'a> = &'a (dyn Fn(&[f64]) -> f64 + Sync);
+    let kinds: [(&str, Pdf); 3] = [
+        ("gmm", &gmm_pdf),
+        ("samples", &fit_pdf),
+        ("uniform", &uniform),
+    ];
     for (name, pdf) in kinds {
         let s = setup(d, 10, pdf, 1e-3);
-        let mut tt = TtController::new(s.motion.clone(), &s.basis, s.tt_what.clone(), &TtControllerOptions::default()).unwrap();
-        let mut dense = DenseController::new(s.motion.clone(), &s.basis, s.dense_what.clone(), 1 << 30).unwrap();
+        let mut tt = TtController::new(
+            s.motion.clone(),
+            &s.basis,
+            s.tt_what.clone(),
+            &TtControllerOptions::default(),
+        )
+        .unwrap();
+        let mut dense =
+            DenseController::new(s.motion.clone(), &s.basis, s.dense_what.clone(), 1 << 30)
+                .unwrap();
         // The paper's 3D start, on the face z = 0.
         let x0 = [0.5, 0.5, 0.0];
         let steps = 20_000;
@@ -153,7 +184,10 @@ fn metric_decays_for_every_reference_kind() {
         // a factor 4 is a conservative bound for "decays". It must keep decaying, not stall
         // after the first seconds: the last tenth below the window at 15-25 % of the run (the
         // curve fluctuates by tens of percent from one window to the next, for dense too).
-        assert!(late < early / 4.0, "{name}: early {early:.3e} late {late:.3e}");
+        assert!(
+            late < early / 4.0,
+            "{name}: early {early:.3e} late {late:.3e}"
+        );
         let mid = mean(&mt[3000..5000]);
         assert!(late < mid, "{name}: stalled at {mid:.3e} -> {late:.3e}");
         // Not starved: within 2x of the dense controller at the end.
@@ -165,16 +199,32 @@ fn metric_decays_for_every_reference_kind() {
 #[test]
 fn time_fractions_approach_the_reference_masses() {
     // Two components, one in each half of the unit square along x: masses 0.7 and 0.3.
-    let g = Gmm::isotropic(vec![0.7, 0.3], vec![vec![0.25, 0.5], vec![0.75, 0.5]], 0.006).unwrap();
+    let g = Gmm::isotropic(
+        vec![0.7, 0.3],
+        vec![vec![0.25, 0.5], vec![0.75, 0.5]],
+        0.006,
+    )
+    .unwrap();
     let pdf = |y: &[f64]| g.pdf(y);
     let s = setup(2, 12, &pdf, 1e-4);
-    let mut tt = TtController::new(s.motion.clone(), &s.basis, s.tt_what.clone(), &TtControllerOptions::default()).unwrap();
+    let mut tt = TtController::new(
+        s.motion.clone(),
+        &s.basis,
+        s.tt_what.clone(),
+        &TtControllerOptions::default(),
+    )
+    .unwrap();
     let (path, _) = run(&mut tt, &[0.5, 0.5], 30_000);
     let left = path.iter().filter(|p| p[0] < 0.5).count() as f64 / path.len() as f64;
     // The reference's mass left of x = 0.5 (the tails across the line are < 1e-4).
     // 300 s of exploration at 0.2 units/s: time fractions within 0.03 of the mass.
     assert!((left - 0.7).abs() < 0.03, "time left of x = 0.5: {left}");
-    let near = |c: &[f64]| path.iter().filter(|p| (p[0] - c[0]).hypot(p[1] - c[1]) < 0.1).count() as f64 / path.len() as f64;
+    let near = |c: &[f64]| {
+        path.iter()
+            .filter(|p| (p[0] - c[0]).hypot(p[1] - c[1]) < 0.1)
+            .count() as f64
+            / path.len() as f64
+    };
     // Mass of a disc of radius 0.1 around each mean: 1 - exp(-0.1^2 / (2 * 0.006)) = 0.565.
     let disc = 1.0 - (-0.01f64 / 0.012).exp();
     assert!((near(&[0.25, 0.5]) - 0.7 * disc).abs() < 0.05);
@@ -186,7 +236,10 @@ fn dense_controller_refuses_more_than_seven_dimensions() {
     let basis = CosineBasis::new(vec![2; 8]).unwrap();
     let motion = Motion::new(Domain::unit(8), 0.1, 0.01).unwrap();
     let err = DenseController::new(motion, &basis, vec![0.0; 256], 1 << 30).unwrap_err();
-    assert!(matches!(err, ControlError::TooManyDimensions { d: 8, max: 7 }));
+    assert!(matches!(
+        err,
+        ControlError::TooManyDimensions { d: 8, max: 7 }
+    ));
     assert!(err.to_string().contains("d <= 7"));
 }
 
@@ -195,11 +248,26 @@ fn bad_states_are_errors_and_change_nothing() {
     let g = mixture(2);
     let pdf = |y: &[f64]| g.pdf(y);
     let s = setup(2, 6, &pdf, 1e-3);
-    let mut tt = TtController::new(s.motion.clone(), &s.basis, s.tt_what.clone(), &TtControllerOptions::default()).unwrap();
+    let mut tt = TtController::new(
+        s.motion.clone(),
+        &s.basis,
+        s.tt_what.clone(),
+        &TtControllerOptions::default(),
+    )
+    .unwrap();
     tt.step(&[0.3, 0.3]).unwrap();
     let t = tt.time();
-    assert!(matches!(tt.step(&[0.3]), Err(ControlError::Dimension { expected: 2, got: 1 })));
-    assert!(matches!(tt.step(&[f64::NAN, 0.3]), Err(ControlError::NonFinite { index: 0, .. })));
+    assert!(matches!(
+        tt.step(&[0.3]),
+        Err(ControlError::Dimension {
+            expected: 2,
+            got: 1
+        })
+    ));
+    assert!(matches!(
+        tt.step(&[f64::NAN, 0.3]),
+        Err(ControlError::NonFinite { index: 0, .. })
+    ));
     assert_eq!(tt.time(), t);
 }
 

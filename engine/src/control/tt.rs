@@ -140,11 +140,21 @@ impl TtController {
         let (half, half_report) =
             lambda_power_tt(basis.sizes(), 0.5, options.lambda_tolerance.max(1e-14), 32)?;
         let prod = Truncation::tolerance(options.product_tolerance);
-        let yhat = half.hadamard(&what).and_then(|p| p.round(prod)).map_err(tt_err)?;
-        let g = half.hadamard(&yhat).and_then(|p| p.round(prod)).map_err(tt_err)?;
+        let yhat = half
+            .hadamard(&what)
+            .and_then(|p| p.round(prod))
+            .map_err(tt_err)?;
+        let g = half
+            .hadamard(&yhat)
+            .and_then(|p| p.round(prod))
+            .map_err(tt_err)?;
         let yhat_norm2 = yhat.dot(&yhat).map_err(tt_err)?;
         let ones = TensorTrain::rank1(
-            &basis.sizes().iter().map(|&k| vec![1.0; k]).collect::<Vec<_>>(),
+            &basis
+                .sizes()
+                .iter()
+                .map(|&k| vec![1.0; k])
+                .collect::<Vec<_>>(),
         )
         .map_err(tt_err)?;
         let n = basis.sizes().iter().copied().max().unwrap_or(1);
@@ -195,17 +205,24 @@ impl TtController {
             });
         }
         self.y = y;
-        self.y.reserve_ranks(self.trunc.max_rank + self.half.max_rank());
+        self.y
+            .reserve_ranks(self.trunc.max_rank + self.half.max_rank());
         // A state within the cap is taken as it is, so the next steps are bit for bit those
         // of the controller it came from.
         self.y_norm = if self.y.max_rank() > self.trunc.max_rank {
-            self.y.round_in_place(self.trunc, &mut self.ws).map_err(tt_err)?
+            self.y
+                .round_in_place(self.trunc, &mut self.ws)
+                .map_err(tt_err)?
         } else {
             let last = &self.y.cores()[self.y.ndim() - 1];
             last.data().iter().map(|x| x * x).sum::<f64>().sqrt()
         };
         self.kin.set_steps(steps);
-        self.metric = if steps == 0 { f64::NAN } else { self.current_metric() };
+        self.metric = if steps == 0 {
+            f64::NAN
+        } else {
+            self.current_metric()
+        };
         Ok(())
     }
 
@@ -221,7 +238,11 @@ impl TtController {
 
     /// Max ranks of Lambda^(1/2), Y-hat and G = Lambda (.) W-hat: what a step contracts with.
     pub fn reference_ranks(&self) -> (usize, usize, usize) {
-        (self.half.max_rank(), self.yhat.max_rank(), self.g.max_rank())
+        (
+            self.half.max_rank(),
+            self.yhat.max_rank(),
+            self.g.max_rank(),
+        )
     }
 
     /// The rank cap of W(t).
@@ -250,12 +271,19 @@ impl Controller for TtController {
             &self.kin.phi,
             &mut self.buf.scratch,
         );
-        self.y_norm = self.y.round_in_place(self.trunc, &mut self.ws).map_err(tt_err)?;
+        self.y_norm = self
+            .y
+            .round_in_place(self.trunc, &mut self.ws)
+            .map_err(tt_err)?;
         let kin = &mut self.kin;
         kin.b.iter_mut().for_each(|v| *v = 0.0);
         let buf = &mut self.buf;
-        gradient(&self.y, &self.half, &kin.phi, &kin.dphi, &mut kin.b, 1.0, buf);
-        gradient(&self.g, &self.ones, &kin.phi, &kin.dphi, &mut kin.b, -1.0, buf);
+        gradient(
+            &self.y, &self.half, &kin.phi, &kin.dphi, &mut kin.b, 1.0, buf,
+        );
+        gradient(
+            &self.g, &self.ones, &kin.phi, &kin.dphi, &mut kin.b, -1.0, buf,
+        );
         self.metric = self.current_metric();
         Ok(self.kin.command(self.metric))
     }
@@ -297,7 +325,14 @@ fn gradient(
     buf.right[d].push(1.0);
     for j in (1..d).rev() {
         let (head, tail) = buf.right.split_at_mut(j + 1);
-        right_step(&ac[j], &lc[j], &phi[j], &tail[0], &mut buf.tmp, &mut head[j]);
+        right_step(
+            &ac[j],
+            &lc[j],
+            &phi[j],
+            &tail[0],
+            &mut buf.tmp,
+            &mut head[j],
+        );
     }
     buf.left[0].clear();
     buf.left[0].push(1.0);
@@ -305,7 +340,12 @@ fn gradient(
         let (head, tail) = buf.left.split_at_mut(j + 1);
         stage1(&head[j], &ac[j], lc[j].r0(), &mut buf.tmp);
         stage2(&buf.tmp, &ac[j], &lc[j], &dphi[j], &mut buf.mid);
-        let val: f64 = buf.mid.iter().zip(&buf.right[j + 1]).map(|(x, y)| x * y).sum();
+        let val: f64 = buf
+            .mid
+            .iter()
+            .zip(&buf.right[j + 1])
+            .map(|(x, y)| x * y)
+            .sum();
         b[j] += sign * val;
         if j + 1 < d {
             stage2(&buf.tmp, &ac[j], &lc[j], &phi[j], &mut tail[0]);
@@ -361,7 +401,14 @@ fn stage2(tmp: &[f64], a: &Core, l: &Core, v: &[f64], out: &mut Vec<f64>) {
 }
 
 /// out[a, al] = sum_k v[k] sum_{b, be} A[a, k, b] L[al, k, be] right[b, be].
-fn right_step(a: &Core, l: &Core, v: &[f64], right: &[f64], tmp: &mut Vec<f64>, out: &mut Vec<f64>) {
+fn right_step(
+    a: &Core,
+    l: &Core,
+    v: &[f64],
+    right: &[f64],
+    tmp: &mut Vec<f64>,
+    out: &mut Vec<f64>,
+) {
     let (ra, n) = (a.r0(), a.n());
     let (rl, nl) = (l.r0(), l.r1());
     // tmp[(a, k, be)] = sum_b A[a, k, b] right[b, be]
@@ -436,12 +483,14 @@ fn weighted_dot3(l: &TensorTrain, x: &TensorTrain, y: &TensorTrain, buf: &mut Bu
         for i in 0..n {
             for a1 in 0..na {
                 for l0 in 0..rl {
-                    let src = &s1[((i * na + a1) * rl + l0) * rb..((i * na + a1) * rl + l0 + 1) * rb];
+                    let src =
+                        &s1[((i * na + a1) * rl + l0) * rb..((i * na + a1) * rl + l0 + 1) * rb];
                     for (l1, &lv) in lc.fiber(l0, i).iter().enumerate() {
                         if lv == 0.0 {
                             continue;
                         }
-                        let dst = &mut s2[((i * na + a1) * nl + l1) * rb..((i * na + a1) * nl + l1 + 1) * rb];
+                        let dst = &mut s2
+                            [((i * na + a1) * nl + l1) * rb..((i * na + a1) * nl + l1 + 1) * rb];
                         for (o, sv) in dst.iter_mut().zip(src) {
                             *o += lv * sv;
                         }
@@ -456,7 +505,8 @@ fn weighted_dot3(l: &TensorTrain, x: &TensorTrain, y: &TensorTrain, buf: &mut Bu
         for i in 0..n {
             for a1 in 0..na {
                 for l1 in 0..nl {
-                    let src = &s2[((i * na + a1) * nl + l1) * rb..((i * na + a1) * nl + l1 + 1) * rb];
+                    let src =
+                        &s2[((i * na + a1) * nl + l1) * rb..((i * na + a1) * nl + l1 + 1) * rb];
                     let dst = &mut next[(a1 * nl + l1) * nb..(a1 * nl + l1 + 1) * nb];
                     for (b0, &sv) in src.iter().enumerate() {
                         if sv == 0.0 {

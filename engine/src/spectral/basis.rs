@@ -87,8 +87,7 @@ impl Domain {
     /// Whether x lies in the box (boundary included).
     pub fn contains(&self, x: &[f64]) -> bool {
         x.len() == self.dim()
-            && x
-                .iter()
+            && x.iter()
                 .zip(self.lower.iter().zip(&self.upper))
                 .all(|(v, (lo, hi))| v >= lo && v <= hi)
     }
@@ -134,7 +133,11 @@ impl CosineBasis {
 
     /// Normalisation h_k making the basis orthonormal on [0, 1].
     pub fn h(k: usize) -> f64 {
-        if k == 0 { 1.0 } else { std::f64::consts::SQRT_2 }
+        if k == 0 {
+            1.0
+        } else {
+            std::f64::consts::SQRT_2
+        }
     }
 
     /// f_k(y) for k = 0..phi.len() (allocation-free, Chebyshev recurrence).

@@ -100,7 +100,11 @@ pub fn closed_form_coefficient(gmm: &Gmm, k: &[usize]) -> f64 {
         let mut acc = 0.0;
         for signs in 0..(1usize << (m - 1)) {
             for (t, &i) in nz.iter().enumerate() {
-                let s = if t > 0 && (signs >> (t - 1)) & 1 == 1 { -1.0 } else { 1.0 };
+                let s = if t > 0 && (signs >> (t - 1)) & 1 == 1 {
+                    -1.0
+                } else {
+                    1.0
+                };
                 omega[t] = s * pi * k[i] as f64;
             }
             let mut phase = 0.0;
@@ -143,7 +147,13 @@ pub fn method1_closed_form(
         },
         &opts,
     )?;
-    Ok((tt, CoefficientReport { cross: rep, mass: 1.0 }))
+    Ok((
+        tt,
+        CoefficientReport {
+            cross: rep,
+            mass: 1.0,
+        },
+    ))
 }
 
 /// Bytes of a dense tensor with these mode sizes, refused over `limit`.
@@ -155,7 +165,11 @@ pub(crate) fn dense_bytes(
     let n: u128 = shape.iter().map(|&v| v as u128).product();
     let needed = n * 8;
     if needed > limit {
-        return Err(SpectralError::TooLarge { what, needed, limit });
+        return Err(SpectralError::TooLarge {
+            what,
+            needed,
+            limit,
+        });
     }
     Ok(n as usize)
 }
@@ -258,7 +272,13 @@ pub fn unnormalised_cores(what: &TensorTrain) -> Result<TensorTrain, SpectralErr
     let mut out = what.clone();
     for (i, n) in what.shape().into_iter().enumerate() {
         let diag: Vec<f64> = (0..n * n)
-            .map(|e| if e / n == e % n { 1.0 / CosineBasis::h(e % n) } else { 0.0 })
+            .map(|e| {
+                if e / n == e % n {
+                    1.0 / CosineBasis::h(e % n)
+                } else {
+                    0.0
+                }
+            })
             .collect();
         out = out.apply_mode_matrix(i, &diag, n)?;
     }
@@ -270,7 +290,12 @@ mod tests {
     use super::*;
 
     fn rel(a: &[f64], b: &[f64]) -> f64 {
-        let e: f64 = a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum::<f64>().sqrt();
+        let e: f64 = a
+            .iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).powi(2))
+            .sum::<f64>()
+            .sqrt();
         e / b.iter().map(|y| y * y).sum::<f64>().sqrt()
     }
 
@@ -310,7 +335,10 @@ mod tests {
             let (m2, _) = method2_quadrature(&pdf, &basis, 40, &opts).unwrap();
             let (m1, _) = method1_closed_form(&gmm, &basis, &opts).unwrap();
             // The bar is 1e-3 relative; these settings reach 1e-5.
-            assert!(rel(&dense_q, &dense_c) < 1e-5, "d {d}: dense quad vs closed form");
+            assert!(
+                rel(&dense_q, &dense_c) < 1e-5,
+                "d {d}: dense quad vs closed form"
+            );
             assert!(rel(&m2.to_full(), &dense_c) < 1e-5, "d {d}: method 2");
             assert!(rel(&m1.to_full(), &dense_c) < 1e-5, "d {d}: method 1");
             assert!((dense_c[0] - 1.0).abs() < 1e-12);

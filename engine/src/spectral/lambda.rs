@@ -75,7 +75,12 @@ mod tests {
             let dense = lambda_dense(&sizes);
             let (tt, rep) = lambda_tt(&sizes, 1e-3, 32).unwrap();
             let full = tt.to_full();
-            let err: f64 = full.iter().zip(&dense).map(|(a, b)| (a - b).powi(2)).sum::<f64>().sqrt();
+            let err: f64 = full
+                .iter()
+                .zip(&dense)
+                .map(|(a, b)| (a - b).powi(2))
+                .sum::<f64>()
+                .sqrt();
             let nrm: f64 = dense.iter().map(|v| v * v).sum::<f64>().sqrt();
             // Cross targets 1e-3 on held-out points; the true error may exceed the estimate by a
             // small factor, so allow 3x.

@@ -72,12 +72,24 @@ mod tests {
             // roundoff for N <= 200. Beyond degree ~60 monomials lose precision by
             // cancellation, so high degrees use Legendre polynomials instead, orthogonal to 1.
             for p in 0..(2 * n).min(40) {
-                let q: f64 = x.iter().zip(&w).map(|(xi, wi)| wi * xi.powi(p as i32)).sum();
-                let want = if p % 2 == 0 { 2.0 / (p as f64 + 1.0) } else { 0.0 };
+                let q: f64 = x
+                    .iter()
+                    .zip(&w)
+                    .map(|(xi, wi)| wi * xi.powi(p as i32))
+                    .sum();
+                let want = if p % 2 == 0 {
+                    2.0 / (p as f64 + 1.0)
+                } else {
+                    0.0
+                };
                 assert!((q - want).abs() < 1e-13, "n {n} p {p}: {q} vs {want}");
             }
             for p in (1..2 * n).step_by(7) {
-                let q: f64 = x.iter().zip(&w).map(|(xi, wi)| wi * legendre(p, *xi).0).sum();
+                let q: f64 = x
+                    .iter()
+                    .zip(&w)
+                    .map(|(xi, wi)| wi * legendre(p, *xi).0)
+                    .sum();
                 assert!(q.abs() < 1e-13, "n {n} P_{p}: {q}");
             }
             assert!(x.windows(2).all(|v| v[0] < v[1]));

@@ -111,11 +111,14 @@ where
     }
 
     let mut rng = Rng::new(opts.seed);
-    let random_index = |rng: &mut Rng| -> Vec<usize> { shape.iter().map(|&n| rng.below(n)).collect() };
+    let random_index =
+        |rng: &mut Rng| -> Vec<usize> { shape.iter().map(|&n| rng.below(n)).collect() };
     let max_rank = opts.max_rank.max(1);
 
     // Held-out indices (random) and probes (seeds and their neighbours), evaluated once.
-    let holdout: Vec<Vec<usize>> = (0..opts.holdout.max(1)).map(|_| random_index(&mut rng)).collect();
+    let holdout: Vec<Vec<usize>> = (0..opts.holdout.max(1))
+        .map(|_| random_index(&mut rng))
+        .collect();
     let mut probes: Vec<Vec<usize>> = Vec::new();
     for s in &opts.seeds {
         probes.push(s.clone());
@@ -170,7 +173,11 @@ where
         // Cost of this half sweep, to stay within budget.
         let cost: usize = (0..d - 1)
             .map(|k| {
-                let rl = if forward { left[k].len().max(1) } else { left[k].len() };
+                let rl = if forward {
+                    left[k].len().max(1)
+                } else {
+                    left[k].len()
+                };
                 rl * shape[k] * shape[k + 1] * right[k + 2].len()
             })
             .sum();
@@ -260,7 +267,11 @@ where
             / holdout.len() as f64)
             .sqrt();
         let rms_tt = tt.norm() / total.sqrt();
-        report.estimated_error = if rms_tt > 0.0 { rms_err / rms_tt } else { rms_err };
+        report.estimated_error = if rms_tt > 0.0 {
+            rms_err / rms_tt
+        } else {
+            rms_err
+        };
         let mut worst: Vec<(f64, Vec<usize>)> = holdout
             .iter()
             .zip(f_hold.iter().zip(&t_hold))
@@ -271,7 +282,10 @@ where
         report.max_error = if fmax > 0.0 { max_abs / fmax } else { max_abs };
         best = Some(tt);
         // A full sweep at least, then stop once both checks pass.
-        if half >= 1 && report.estimated_error <= opts.tolerance && report.max_error <= opts.tolerance.sqrt().min(10.0 * opts.tolerance) {
+        if half >= 1
+            && report.estimated_error <= opts.tolerance
+            && report.max_error <= opts.tolerance.sqrt().min(10.0 * opts.tolerance)
+        {
             report.converged = true;
             break;
         }
@@ -288,7 +302,9 @@ where
             }
         }
     }
-    let tt = best.ok_or_else(|| TtError::Numerical("cross: evaluation budget too small for one sweep".into()))?;
+    let tt = best.ok_or_else(|| {
+        TtError::Numerical("cross: evaluation budget too small for one sweep".into())
+    })?;
     report.ranks = tt.ranks();
     report.evaluations = evals;
     Ok((tt, report))
@@ -421,7 +437,10 @@ pub(crate) fn maxvol(a: &[f64], m: usize, r: usize) -> (Vec<usize>, Vec<f64>) {
 /// `a * a[piv]^{-1}` by Gauss-Jordan on the r x r pivot block (a singular block gives zeros).
 fn solve_right(a: &[f64], m: usize, r: usize, piv: &[usize]) -> Vec<f64> {
     // inv = a[piv]^{-1}
-    let mut blk: Vec<f64> = piv.iter().flat_map(|&p| a[p * r..(p + 1) * r].to_vec()).collect();
+    let mut blk: Vec<f64> = piv
+        .iter()
+        .flat_map(|&p| a[p * r..(p + 1) * r].to_vec())
+        .collect();
     let mut inv = vec![0.0; r * r];
     for i in 0..r {
         inv[i * r + i] = 1.0;
@@ -500,11 +519,15 @@ mod tests {
             tolerance: 1e-8,
             ..Default::default()
         };
-        let (tt, rep) = cross(&shape, |p, o| {
-            for (v, idx) in o.iter_mut().zip(p.chunks_exact(5)) {
-                *v = want.eval(idx).unwrap();
-            }
-        }, &opts)
+        let (tt, rep) = cross(
+            &shape,
+            |p, o| {
+                for (v, idx) in o.iter_mut().zip(p.chunks_exact(5)) {
+                    *v = want.eval(idx).unwrap();
+                }
+            },
+            &opts,
+        )
         .unwrap();
         assert!(rep.converged, "{rep:?}");
         assert_eq!(tt.ranks(), vec![2, 3, 3, 2]);

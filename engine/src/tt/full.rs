@@ -132,7 +132,11 @@ mod tests {
                 .map(|(x, y)| (x - y).powi(2))
                 .sum::<f64>()
                 .sqrt();
-            assert!(err <= tol * nrm * (1.0 + 1e-12), "tol {tol}: err {}", err / nrm);
+            assert!(
+                err <= tol * nrm * (1.0 + 1e-12),
+                "tol {tol}: err {}",
+                err / nrm
+            );
         }
         let capped = TensorTrain::from_full(&full, &shape, Truncation::rank(2)).unwrap();
         assert!(capped.max_rank() <= 2);

@@ -31,7 +31,9 @@ pub enum TtError {
     #[error("invalid shape {0:?}: need at least one mode, each of size >= 1")]
     BadShape(Vec<usize>),
     /// Neighbouring cores disagree on the rank between them.
-    #[error("core {index}: left rank {got} does not match the previous core's right rank {expected}")]
+    #[error(
+        "core {index}: left rank {got} does not match the previous core's right rank {expected}"
+    )]
     RankMismatch {
         /// Index of the offending core.
         index: usize,
@@ -156,7 +158,7 @@ impl TensorTrain {
     /// Entries at many multi-indices, given flat (`idx.len() = npoints * d`).
     pub fn eval_batch(&self, idx: &[usize]) -> Result<Vec<f64>, TtError> {
         let d = self.ndim();
-        if idx.len() % d != 0 {
+        if !idx.len().is_multiple_of(d) {
             return Err(TtError::BadMode {
                 mode: 0,
                 what: format!("{} indices is not a multiple of d = {d}", idx.len()),
@@ -182,7 +184,11 @@ impl TensorTrain {
         if idx.len() != self.ndim() {
             return Err(TtError::BadMode {
                 mode: 0,
-                what: format!("index has {} entries, tensor has {} modes", idx.len(), self.ndim()),
+                what: format!(
+                    "index has {} entries, tensor has {} modes",
+                    idx.len(),
+                    self.ndim()
+                ),
             });
         }
         for (mode, (&i, c)) in idx.iter().zip(&self.cores).enumerate() {
@@ -546,7 +552,10 @@ pub(crate) mod tests {
     }
 
     fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
-        a.iter().zip(b).map(|(x, y)| (x - y).abs()).fold(0.0, f64::max)
+        a.iter()
+            .zip(b)
+            .map(|(x, y)| (x - y).abs())
+            .fold(0.0, f64::max)
     }
 
     #[test]
@@ -656,7 +665,11 @@ pub(crate) mod tests {
         let mut scratch = Vec::new();
         a.axpby_rank1(0.7, -1.3, &vs, &mut scratch);
         let r1 = TensorTrain::rank1(&vs).unwrap().to_full();
-        let want: Vec<f64> = before.iter().zip(&r1).map(|(x, y)| 0.7 * x - 1.3 * y).collect();
+        let want: Vec<f64> = before
+            .iter()
+            .zip(&r1)
+            .map(|(x, y)| 0.7 * x - 1.3 * y)
+            .collect();
         assert!(max_abs_diff(&a.to_full(), &want) < 1e-12);
         let l = random_tt(&mut rng, &shape, &[2, 2, 2]);
         // weighted update: b * (L (.) rank1)
@@ -664,11 +677,20 @@ pub(crate) mod tests {
         let before_c = c.to_full();
         c.axpby_weighted(0.5, 2.0, Some(&l), &vs, &mut scratch);
         let lr: Vec<f64> = l.to_full().iter().zip(&r1).map(|(x, y)| x * y).collect();
-        let want: Vec<f64> = before_c.iter().zip(&lr).map(|(x, y)| 0.5 * x + 2.0 * y).collect();
+        let want: Vec<f64> = before_c
+            .iter()
+            .zip(&lr)
+            .map(|(x, y)| 0.5 * x + 2.0 * y)
+            .collect();
         assert!(max_abs_diff(&c.to_full(), &want) < 1e-12);
         let y = random_tt(&mut rng, &shape, &[1, 3, 2]);
         let (fl, fy, fa) = (l.to_full(), y.to_full(), a.to_full());
-        let want: f64 = fl.iter().zip(&fa).zip(&fy).map(|((p, q), r)| p * q * r).sum();
+        let want: f64 = fl
+            .iter()
+            .zip(&fa)
+            .zip(&fy)
+            .map(|((p, q), r)| p * q * r)
+            .sum();
         assert!((l.weighted_dot(&a, &y).unwrap() - want).abs() < 1e-11 * (1.0 + want.abs()));
     }
 

@@ -132,7 +132,13 @@ impl RoundWorkspace {
         for &m in &ms {
             for n in 1..=cols.min(m) {
                 let bs = qr::recommended_block_size::<f64>(m, n);
-                reqs.push(qr::qr_in_place_scratch::<f64>(m, n, bs, Par::Seq, default()));
+                reqs.push(qr::qr_in_place_scratch::<f64>(
+                    m,
+                    n,
+                    bs,
+                    Par::Seq,
+                    default(),
+                ));
                 reqs.push(
                     householder::apply_block_householder_sequence_on_the_left_in_place_scratch::<
                         f64,
@@ -190,7 +196,10 @@ impl TensorTrain {
     /// Rounds to within `trunc` (allocating a workspace for this call).
     pub fn round(&self, trunc: Truncation) -> Result<Self, TtError> {
         let mut out = self.clone();
-        let mut ws = RoundWorkspace::new(self.max_rank().max(1), self.shape().into_iter().max().unwrap_or(1));
+        let mut ws = RoundWorkspace::new(
+            self.max_rank().max(1),
+            self.shape().into_iter().max().unwrap_or(1),
+        );
         out.round_in_place(trunc, &mut ws)?;
         Ok(out)
     }
@@ -210,7 +219,12 @@ impl TensorTrain {
         }
         let d = self.ndim();
         self.orthogonalize_right_to_left(ws)?;
-        let norm = self.cores()[0].data().iter().map(|x| x * x).sum::<f64>().sqrt();
+        let norm = self.cores()[0]
+            .data()
+            .iter()
+            .map(|x| x * x)
+            .sum::<f64>()
+            .sqrt();
         if d == 1 || norm == 0.0 {
             return Ok(norm);
         }
@@ -219,7 +233,12 @@ impl TensorTrain {
             self.truncate_bond(j, trunc, delta, ws)?;
         }
         // Cores 0..d-2 are now left-orthonormal: the last core carries the whole norm.
-        Ok(self.cores()[d - 1].data().iter().map(|x| x * x).sum::<f64>().sqrt())
+        Ok(self.cores()[d - 1]
+            .data()
+            .iter()
+            .map(|x| x * x)
+            .sum::<f64>()
+            .sqrt())
     }
 
     /// Makes cores 1..d-1 right-orthonormal (their right unfoldings have orthonormal rows).
@@ -242,12 +261,12 @@ impl TensorTrain {
                 }
             }
             let bs = qr::recommended_block_size::<f64>(m, k);
-            let mut stack = MemStack::new(&mut ws.mem);
+            let stack = MemStack::new(&mut ws.mem);
             qr::qr_in_place(
                 ws.a.as_mut().submatrix_mut(0, 0, m, k),
                 ws.q_coeff.as_mut().submatrix_mut(0, 0, bs, size),
                 Par::Seq,
-                &mut stack,
+                stack,
                 default(),
             );
             let mut q = ws.q.as_mut().submatrix_mut(0, 0, m, size);
@@ -258,7 +277,7 @@ impl TensorTrain {
                 Conj::No,
                 q.as_mut(),
                 Par::Seq,
-                &mut stack,
+                stack,
             );
             // core j <- Q^T as size x n x r1
             let g = cores[j].reset(size, n, r1);
@@ -304,17 +323,19 @@ impl TensorTrain {
         let (m, k) = (r0 * n, r1);
         let size = m.min(k);
         let a = MatRef::from_row_major_slice(cores[j].data(), m, k);
-        let mut stack = MemStack::new(&mut ws.mem);
+        let stack = MemStack::new(&mut ws.mem);
         svd::svd(
             a,
             faer::diag::DiagMut::from_slice_mut(&mut ws.s[..size]),
             Some(ws.u.as_mut().submatrix_mut(0, 0, m, size)),
             Some(ws.v.as_mut().submatrix_mut(0, 0, k, size)),
             Par::Seq,
-            &mut stack,
+            stack,
             default(),
         )
-        .map_err(|e| TtError::Numerical(format!("SVD of a {m}x{k} unfolding at bond {j}: {e:?}")))?;
+        .map_err(|e| {
+            TtError::Numerical(format!("SVD of a {m}x{k} unfolding at bond {j}: {e:?}"))
+        })?;
         let rank = trunc.rank_for(&ws.s[..size], delta);
         let u = ws.u.as_ref();
         let g = cores[j].reset(r0, n, rank);
@@ -379,7 +400,11 @@ mod tests {
             // a + a + a has doubled-up ranks but the same content as 3a.
             let s = a.add(&a).unwrap().add(&a).unwrap();
             let r = s.round(Truncation::tolerance(1e-12)).unwrap();
-            assert!(r.ranks().iter().zip(&a.ranks()).all(|(x, y)| x <= y), "{:?}", r.ranks());
+            assert!(
+                r.ranks().iter().zip(&a.ranks()).all(|(x, y)| x <= y),
+                "{:?}",
+                r.ranks()
+            );
             // Exact up to floating point; 1e-12 relative allows for the QR/SVD roundoff.
             assert!(rel_err(&r, &a.scaled(3.0)) < 1e-12);
         }
@@ -409,7 +434,9 @@ mod tests {
         let a = random_tt(&mut rng, &[5, 5, 5], &[3, 3]);
         let mut ws = RoundWorkspace::new(7, 5);
         let mut b = a.add(&a).unwrap();
-        let norm = b.round_in_place(Truncation::tolerance(1e-12), &mut ws).unwrap();
+        let norm = b
+            .round_in_place(Truncation::tolerance(1e-12), &mut ws)
+            .unwrap();
         assert!((norm - 2.0 * a.norm()).abs() < 1e-10 * norm);
         assert!(rel_err(&b, &a.scaled(2.0)) < 1e-12);
     }
