@@ -1,18 +1,296 @@
-//! `ergodic bench`: the paper's Table II and Fig. 4, measured here.
+//! `ergodic bench`: the paper's Table II and Fig. 4, and the project's speed targets, measured
+//! here with the TT controller and the dense one in the same run.
 
-use anyhow::Result;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use anyhow::{Context, Result};
 use clap::Subcommand;
+use ergodic_engine::control::{Controller, DenseController, Motion, TtController, TtControllerOptions};
+use ergodic_engine::density::{Density, Gmm};
+use ergodic_engine::rng::Rng;
+use ergodic_engine::spectral::{CosineBasis, Domain, lambda_tt, method2_quadrature};
+use ergodic_engine::tt::{CrossOptions, TensorTrain};
+use indicatif::{ProgressBar, ProgressStyle};
 
 /// Which benchmark.
 #[derive(Subcommand)]
 pub enum Which {
-    /// Table II: d = 5, 6, 7, K = 10, GMMs of 2/4/6 components and uniform.
-    Table2,
-    /// Fig. 4: K = 5, N = 10, a centred Gaussian of variance 0.015, d = 2..20.
-    Scaling,
+    /// Table II: d = 5, 6, 7, K = 10, GMMs of 2/4/6 spherical components (variance 0.005)
+    /// and uniform; parameters, time per loop with and without TT, preprocessing time.
+    Table2 {
+        /// CSV output.
+        #[arg(long, default_value = "bench-table2.csv")]
+        out: PathBuf,
+        /// TT control steps timed per case.
+        #[arg(long, default_value_t = 2000)]
+        steps: usize,
+    },
+    /// Fig. 4: K = 5, N = 10, a centred Gaussian of variance 0.015; d = 2..20 with TT,
+    /// 2..7 dense.
+    Scaling {
+        /// CSV output.
+        #[arg(long, default_value = "bench-scaling.csv")]
+        out: PathBuf,
+        /// Largest d.
+        #[arg(long, default_value_t = 20)]
+        max_dim: usize,
+        /// TT control steps timed per d.
+        #[arg(long, default_value_t = 2000)]
+        steps: usize,
+    },
+    /// The project's targets: the 6D insertion spec (8 full-covariance components, K = 10)
+    /// and 15D with K = 5.
+    Targets {
+        /// The 6D spec.
+        #[arg(long, default_value = "examples/insertion-6d.toml")]
+        spec: PathBuf,
+        /// TT control steps timed.
+        #[arg(long, default_value_t = 5000)]
+        steps: usize,
+    },
 }
 
 /// Runs one benchmark.
-pub fn run(_which: Which) -> Result<()> {
-    anyhow::bail!("not yet")
+pub fn run(which: Which) -> Result<()> {
+    match which {
+        Which::Table2 { out, steps } => table2(&out, steps),
+        Which::Scaling {
+            out,
+            max_dim,
+            steps,
+        } => scaling(&out, max_dim, steps),
+        Which::Targets { spec, steps } => targets(&spec, steps),
+    }
+}
+
+/// Mean and median seconds per step over `steps` closed-loop steps (after a warm-up).
+fn time_steps(c: &mut dyn Controller, x0: &[f64], steps: usize) -> Result<(f64, f64)> {
+    let mut x = x0.to_vec();
+    for _ in 0..steps.min(50) {
+        let s = c.step(&x)?;
+        x.copy_from_slice(s.next);
+    }
+    let mut t = Vec::with_capacity(steps);
+    for _ in 0..steps {
+        let t0 = Instant::now();
+        let s = c.step(&x)?;
+        t.push(t0.elapsed().as_secs_f64());
+        x.copy_from_slice(s.next);
+    }
+    let mean = t.iter().sum::<f64>() / t.len() as f64;
+    t.sort_by(f64::total_cmp);
+    Ok((mean, t[t.len() / 2]))
+}
+
+fn progress(len: u64, what: &str) -> ProgressBar {
+    let pb = ProgressBar::new(len);
+    if let Ok(style) = ProgressStyle::with_template("{msg:>28} [{bar:30}] {pos}/{len} {elapsed}") {
+        pb.set_style(style.progress_chars("=> "));
+    }
+    pb.set_message(what.to_string());
+    pb
+}
+
+/// W-hat by method 2 and the time it took.
+fn preprocess(pdf: &(dyn Fn(&[f64]) -> f64 + Sync), basis: &CosineBasis, nodes: usize, seeds: Vec<Vec<usize>>) -> Result<(TensorTrain, f64)> {
+    let opts = CrossOptions {
+        tolerance: 1e-2,
+        seeds,
+        ..CrossOptions::default()
+    };
+    let t0 = Instant::now();
+    let (what, _) = method2_quadrature(pdf, basis, nodes, &opts)?;
+    Ok((what, t0.elapsed().as_secs_f64()))
+}
+
+fn seeds_for(means: &[Vec<f64>], nodes: usize) -> Vec<Vec<usize>> {
+    let (x, _) = ergodic_engine::spectral::gauss_legendre_unit(nodes);
+    means
+        .iter()
+        .map(|m| {
+            m.iter()
+                .map(|&v| {
+                    (0..nodes)
+                        .min_by(|&a, &b| (x[a] - v).abs().total_cmp(&(x[b] - v).abs()))
+                        .unwrap_or(0)
+                })
+                .collect()
+        })
+        .collect()
+}
+
+/// Controller options of the paper's benchmarks: every TT approximation at 1e-2.
+fn paper_options() -> TtControllerOptions {
+    TtControllerOptions {
+        lambda_tolerance: 1e-2,
+        ..TtControllerOptions::default()
+    }
+}
+
+fn fmt_s(v: f64) -> String {
+    if v >= 1.0 {
+        format!("{v:.2} s")
+    } else if v >= 1e-3 {
+        format!("{:.2} ms", v * 1e3)
+    } else {
+        format!("{:.1} us", v * 1e6)
+    }
+}
+
+/// The paper's Table II (with TT): time per loop and preprocessing, seconds.
+const PAPER_TABLE2: [(usize, &str, f64, f64); 12] = [
+    (5, "gmm2", 2e-3, 0.2),
+    (5, "gmm4", 3e-3, 0.87),
+    (5, "gmm6", 3.6e-3, 2.4),
+    (5, "uniform", 2e-3, 33e-3),
+    (6, "gmm2", 3.2e-3, 30e-3),
+    (6, "gmm4", 4.6e-3, 1.26),
+    (6, "gmm6", 5.4e-3, 3.6),
+    (6, "uniform", 3e-3, 40e-3),
+    (7, "gmm2", 4.8e-3, 35e-3),
+    (7, "gmm4", 6.8e-3, 1.53),
+    (7, "gmm6", 7.5e-3, 4.9),
+    (7, "uniform", 3.6e-3, 43e-3),
+];
+
+fn table2(out: &Path, steps: usize) -> Result<()> {
+    let k = 10;
+    let nodes = 16;
+    let mut csv = String::from("dims,reference,what_params,lambda_params,grad_params,dense_params,tt_step_mean_s,tt_step_median_s,dense_step_mean_s,speedup,preprocess_s,paper_tt_step_s,paper_preprocess_s,final_metric_tt,final_metric_dense\n");
+    println!("| d | reference | W-hat params (TT) | Lambda params (TT) | grad Phi params | params without TT | step with TT (mean / median) | step without TT | speed-up | preprocessing | paper: step with TT | paper: preprocessing |");
+    println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
+    let pb = progress(12, "Table II");
+    for d in [5, 6, 7] {
+        let basis = CosineBasis::new(vec![k; d])?;
+        let (lambda, _) = lambda_tt(basis.sizes(), 1e-2, 32)?;
+        let motion = Motion::new(Domain::unit(d), 0.1, 0.01)?;
+        let x0 = vec![0.5; d];
+        for (name, comps) in [("gmm2", 2usize), ("gmm4", 4), ("gmm6", 6), ("uniform", 0)] {
+            let mut rng = Rng::new(1000 + d as u64 * 10 + comps as u64);
+            let means: Vec<Vec<f64>> = (0..comps).map(|_| (0..d).map(|_| rng.uniform_in(0.2, 0.8)).collect()).collect();
+            let (what, pre) = if comps == 0 {
+                preprocess(&|_: &[f64]| 1.0, &basis, nodes, vec![])?
+            } else {
+                let g = Gmm::isotropic(vec![1.0 / comps as f64; comps], means.clone(), 0.005)?;
+                preprocess(&|y: &[f64]| g.pdf(y), &basis, nodes, seeds_for(&means, nodes))?
+            };
+            let mut tt = TtController::new(motion.clone(), &basis, what.clone(), &paper_options())?;
+            let (tt_mean, tt_med) = time_steps(&mut tt, &x0, steps)?;
+            let mut dense = DenseController::new(motion.clone(), &basis, what.to_full(), 8 << 30)?;
+            let dense_steps = if d == 7 { 10 } else { 50 };
+            let (dense_mean, _) = time_steps(&mut dense, &x0, dense_steps)?;
+            let paper = PAPER_TABLE2.iter().find(|p| p.0 == d && p.1 == name).map(|p| (p.2, p.3)).unwrap_or((f64::NAN, f64::NAN));
+            let dense_params = (k as f64).powi(d as i32);
+            println!(
+                "| {d} | {name} | {} | {} | {} | {dense_params:.0e} | {} / {} | {} | {:.0}x | {} | {} | {} |",
+                what.num_params(),
+                lambda.num_params(),
+                k * d,
+                fmt_s(tt_mean),
+                fmt_s(tt_med),
+                fmt_s(dense_mean),
+                dense_mean / tt_mean,
+                fmt_s(pre),
+                fmt_s(paper.0),
+                fmt_s(paper.1)
+            );
+            csv.push_str(&format!(
+                "{d},{name},{},{},{},{dense_params},{tt_mean:e},{tt_med:e},{dense_mean:e},{:.2},{pre:e},{:e},{:e},{:e},{:e}\n",
+                what.num_params(),
+                lambda.num_params(),
+                k * d,
+                dense_mean / tt_mean,
+                paper.0,
+                paper.1,
+                tt.metric(),
+                dense.metric()
+            ));
+            pb.inc(1);
+        }
+    }
+    pb.finish_and_clear();
+    write_csv(out, &csv)
+}
+
+fn scaling(out: &Path, max_dim: usize, steps: usize) -> Result<()> {
+    let k = 5;
+    let nodes = 10;
+    let mut csv = String::from("dims,what_params,what_max_rank,preprocess_s,tt_step_mean_s,tt_step_median_s,dense_step_mean_s\n");
+    println!("| d | W-hat params | W-hat max rank | preprocessing | step with TT (mean / median) | step without TT |");
+    println!("|---|---|---|---|---|---|");
+    let pb = progress((max_dim.max(2) - 1) as u64, "Fig. 4 scaling");
+    for d in 2..=max_dim.max(2) {
+        let basis = CosineBasis::new(vec![k; d])?;
+        let g = Gmm::isotropic(vec![1.0], vec![vec![0.5; d]], 0.015)?;
+        let (what, pre) = preprocess(&|y: &[f64]| g.pdf(y), &basis, nodes, seeds_for(&[vec![0.5; d]], nodes))?;
+        let motion = Motion::new(Domain::unit(d), 0.1, 0.01)?;
+        let x0: Vec<f64> = (0..d).map(|i| 0.3 + 0.4 * (i % 2) as f64).collect();
+        let mut tt = TtController::new(motion.clone(), &basis, what.clone(), &paper_options())?;
+        let (tt_mean, tt_med) = time_steps(&mut tt, &x0, steps)?;
+        let dense_mean = if d <= 7 {
+            let mut dense = DenseController::new(motion, &basis, what.to_full(), 8 << 30)?;
+            time_steps(&mut dense, &x0, if d == 7 { 50 } else { 200 })?.0
+        } else {
+            f64::NAN
+        };
+        let dense_txt = if dense_mean.is_nan() { "-".to_string() } else { fmt_s(dense_mean) };
+        println!("| {d} | {} | {} | {} | {} / {} | {dense_txt} |", what.num_params(), what.max_rank(), fmt_s(pre), fmt_s(tt_mean), fmt_s(tt_med));
+        csv.push_str(&format!("{d},{},{},{pre:e},{tt_mean:e},{tt_med:e},{dense_mean:e}\n", what.num_params(), what.max_rank()));
+        pb.inc(1);
+    }
+    pb.finish_and_clear();
+    write_csv(out, &csv)
+}
+
+fn targets(spec_path: &Path, steps: usize) -> Result<()> {
+    use ergodic_engine::preprocess::{dense_controller, preprocess as spec_preprocess, tt_controller};
+    let spec = crate::specfile::load(spec_path)?;
+    let mut best = f64::INFINITY;
+    let mut pre = None;
+    for _ in 0..5 {
+        let p = spec_preprocess(&spec)?;
+        best = best.min(p.elapsed.as_secs_f64());
+        pre = Some(p);
+    }
+    let pre = pre.context("no preprocessing run")?;
+    let mut tt = tt_controller(&spec, pre.what.clone())?;
+    let (tt_mean, tt_med) = time_steps(&mut tt, &spec.x0, steps)?;
+    let mut dense = dense_controller(&spec, 8 << 30)?;
+    let (dense_mean, dense_med) = time_steps(&mut dense, &spec.x0, 200)?;
+    println!("| case | preprocessing (best of 5) | step with TT (mean / median) | dense step (mean / median) | speed-up (median) | W-hat ranks | W(t) cap |");
+    println!("|---|---|---|---|---|---|---|");
+    println!(
+        "| {} (d = {}, K = {:?}) | {} | {} / {} | {} / {} | {:.0}x | {:?} | {} |",
+        spec_path.display(),
+        spec.basis.dim(),
+        spec.basis.sizes()[0],
+        fmt_s(best),
+        fmt_s(tt_mean),
+        fmt_s(tt_med),
+        fmt_s(dense_mean),
+        fmt_s(dense_med),
+        dense_med / tt_med,
+        pre.what.ranks(),
+        tt.w_max_rank()
+    );
+    // 15D, K = 5: no dense reference exists (5^15 coefficients); an 8-component mixture.
+    let d = 15;
+    let basis = CosineBasis::new(vec![5; d])?;
+    let mut rng = Rng::new(15);
+    let means: Vec<Vec<f64>> = (0..8).map(|_| (0..d).map(|_| rng.uniform_in(0.3, 0.7)).collect()).collect();
+    let g = Gmm::isotropic(vec![1.0 / 8.0; 8], means.clone(), 0.01)?;
+    let (what, pre15) = preprocess(&|y: &[f64]| g.pdf(y), &basis, 10, seeds_for(&means, 10))?;
+    let mut tt15 = TtController::new(Motion::new(Domain::unit(d), 0.1, 0.01)?, &basis, what.clone(), &TtControllerOptions::default())?;
+    let (m15, med15) = time_steps(&mut tt15, &vec![0.5; d], steps)?;
+    println!("| 15D, K = 5, 8 spherical components | {} | {} / {} | - | - | {:?} | {} |", fmt_s(pre15), fmt_s(m15), fmt_s(med15), what.ranks(), tt15.w_max_rank());
+    Ok(())
+}
+
+fn write_csv(out: &Path, csv: &str) -> Result<()> {
+    let mut f = std::fs::File::create(out).with_context(|| format!("cannot create {}", out.display()))?;
+    f.write_all(csv.as_bytes())?;
+    println!("\nwritten to {}", out.display());
+    Ok(())
 }

@@ -31,17 +31,18 @@ impl Default for TtControllerOptions {
         Self {
             w_max_rank: None,
             w_tolerance: 1e-6,
-            lambda_tolerance: 1e-3,
-            product_tolerance: 1e-4,
+            lambda_tolerance: 1e-2,
+            product_tolerance: 1e-3,
         }
     }
 }
 
 /// The default rank cap of W(t). The paper's d x rank(W-hat) starves rank-1 references (a
-/// uniform one) and explodes for rich ones; with W(t) rounded in the metric's coordinates a
-/// cap of 2d + 4 is enough for every reference we measured (docs/BENCHMARKS.md).
+/// uniform one) and explodes for rich ones. With W(t) rounded in the metric's coordinates,
+/// d + 2 keeps the metric within a factor 2 of the dense controller's for every reference we
+/// measured, uniform included (see the controller tests and docs/BENCHMARKS.md).
 pub fn default_w_rank(d: usize, _what_rank: usize) -> usize {
-    2 * d + 4
+    (d + 2).max(4)
 }
 
 /// The TT ergodic controller.
