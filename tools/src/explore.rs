@@ -29,6 +29,7 @@ pub fn run(spec_path: &Path, steps: usize, out: &Path, dense: bool, limit_mib: u
         Box::new(c)
     } else {
         let pre = compute_what(&spec)?;
+        if std::env::var_os("ERGODIC_DEBUG_CROSS").is_some() { eprintln!("{:?}", pre.report.cross); }
         let c = tt_controller(&spec, pre.what.clone())?;
         let (lambda, lrep) = c.lambda_half();
         println!(

@@ -43,6 +43,8 @@ pub fn lambda_power_tt(
         },
         &opts,
     )?;
+    // Cross overshoots ranks a little; rounding at the same tolerance trims them.
+    let tt = tt.round(crate::tt::Truncation::tolerance(tolerance))?;
     Ok((tt, rep))
 }
 

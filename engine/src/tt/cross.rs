@@ -155,7 +155,11 @@ where
     let mut left: Vec<Vec<Vec<usize>>> = vec![Vec::new(); d];
     left[0] = vec![vec![]];
 
-    let bond_tol = opts.tolerance / ((d - 1) as f64).sqrt();
+    // Per-bond SVD tolerance; tightened when a sweep stops improving the held-out error.
+    let mut bond_tol = opts.tolerance / ((d - 1) as f64).sqrt();
+    let min_bond_tol = bond_tol * 1e-3;
+    let mut last_full_err = f64::INFINITY;
+    let mut stalls = 0;
     let mut report = CrossReport {
         ranks: vec![],
         evaluations: 0,
@@ -288,6 +292,16 @@ where
         {
             report.converged = true;
             break;
+        }
+        if half % 2 == 1 {
+            if report.estimated_error > 0.8 * last_full_err {
+                stalls += 1;
+                if stalls >= 3 || bond_tol <= min_bond_tol {
+                    break;
+                }
+                bond_tol = (bond_tol * 0.25).max(min_bond_tol);
+            }
+            last_full_err = report.estimated_error;
         }
         // Badly approximated held-out or probe points become pivots for the next sweep.
         worst.sort_by(|a, b| b.0.total_cmp(&a.0));
