@@ -7,7 +7,9 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use clap::Subcommand;
-use ergodic_engine::control::{Controller, DenseController, Motion, TtController, TtControllerOptions};
+use ergodic_engine::control::{
+    Controller, DenseController, Motion, TtController, TtControllerOptions,
+};
 use ergodic_engine::density::{Density, Gmm};
 use ergodic_engine::rng::Rng;
 use ergodic_engine::spectral::{CosineBasis, Domain, lambda_tt, method2_quadrature};
@@ -94,7 +96,12 @@ fn progress(len: u64, what: &str) -> ProgressBar {
 }
 
 /// W-hat by method 2 and the time it took.
-fn preprocess(pdf: &(dyn Fn(&[f64]) -> f64 + Sync), basis: &CosineBasis, nodes: usize, seeds: Vec<Vec<usize>>) -> Result<(TensorTrain, f64)> {
+fn preprocess(
+    pdf: &(dyn Fn(&[f64]) -> f64 + Sync),
+    basis: &CosineBasis,
+    nodes: usize,
+    seeds: Vec<Vec<usize>>,
+) -> Result<(TensorTrain, f64)> {
     let opts = CrossOptions {
         tolerance: 1e-2,
         seeds,
@@ -158,8 +165,12 @@ const PAPER_TABLE2: [(usize, &str, f64, f64); 12] = [
 fn table2(out: &Path, steps: usize) -> Result<()> {
     let k = 10;
     let nodes = 16;
-    let mut csv = String::from("dims,reference,what_params,lambda_params,grad_params,dense_params,tt_step_mean_s,tt_step_median_s,dense_step_mean_s,speedup,preprocess_s,paper_tt_step_s,paper_preprocess_s,final_metric_tt,final_metric_dense\n");
-    println!("| d | reference | W-hat params (TT) | Lambda params (TT) | grad Phi params | params without TT | step with TT (mean / median) | step without TT | speed-up | preprocessing | paper: step with TT | paper: preprocessing |");
+    let mut csv = String::from(
+        "dims,reference,what_params,lambda_params,grad_params,dense_params,tt_step_mean_s,tt_step_median_s,dense_step_mean_s,speedup,preprocess_s,paper_tt_step_s,paper_preprocess_s\n",
+    );
+    println!(
+        "| d | reference | W-hat params (TT) | Lambda params (TT) | grad Phi params | params without TT | step with TT (mean / median) | step without TT | speed-up | preprocessing | paper: step with TT | paper: preprocessing |"
+    );
     println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
     let pb = progress(12, "Table II");
     for d in [5, 6, 7] {
@@ -169,19 +180,30 @@ fn table2(out: &Path, steps: usize) -> Result<()> {
         let x0 = vec![0.5; d];
         for (name, comps) in [("gmm2", 2usize), ("gmm4", 4), ("gmm6", 6), ("uniform", 0)] {
             let mut rng = Rng::new(1000 + d as u64 * 10 + comps as u64);
-            let means: Vec<Vec<f64>> = (0..comps).map(|_| (0..d).map(|_| rng.uniform_in(0.2, 0.8)).collect()).collect();
+            let means: Vec<Vec<f64>> = (0..comps)
+                .map(|_| (0..d).map(|_| rng.uniform_in(0.2, 0.8)).collect())
+                .collect();
             let (what, pre) = if comps == 0 {
                 preprocess(&|_: &[f64]| 1.0, &basis, nodes, vec![])?
             } else {
                 let g = Gmm::isotropic(vec![1.0 / comps as f64; comps], means.clone(), 0.005)?;
-                preprocess(&|y: &[f64]| g.pdf(y), &basis, nodes, seeds_for(&means, nodes))?
+                preprocess(
+                    &|y: &[f64]| g.pdf(y),
+                    &basis,
+                    nodes,
+                    seeds_for(&means, nodes),
+                )?
             };
             let mut tt = TtController::new(motion.clone(), &basis, what.clone(), &paper_options())?;
             let (tt_mean, tt_med) = time_steps(&mut tt, &x0, steps)?;
             let mut dense = DenseController::new(motion.clone(), &basis, what.to_full(), 8 << 30)?;
             let dense_steps = if d == 7 { 10 } else { 50 };
             let (dense_mean, _) = time_steps(&mut dense, &x0, dense_steps)?;
-            let paper = PAPER_TABLE2.iter().find(|p| p.0 == d && p.1 == name).map(|p| (p.2, p.3)).unwrap_or((f64::NAN, f64::NAN));
+            let paper = PAPER_TABLE2
+                .iter()
+                .find(|p| p.0 == d && p.1 == name)
+                .map(|p| (p.2, p.3))
+                .unwrap_or((f64::NAN, f64::NAN));
             let dense_params = (k as f64).powi(d as i32);
             println!(
                 "| {d} | {name} | {} | {} | {} | {dense_params:.0e} | {} / {} | {} | {:.0}x | {} | {} | {} |",
@@ -197,15 +219,13 @@ fn table2(out: &Path, steps: usize) -> Result<()> {
                 fmt_s(paper.1)
             );
             csv.push_str(&format!(
-                "{d},{name},{},{},{},{dense_params},{tt_mean:e},{tt_med:e},{dense_mean:e},{:.2},{pre:e},{:e},{:e},{:e},{:e}\n",
+                "{d},{name},{},{},{},{dense_params},{tt_mean:e},{tt_med:e},{dense_mean:e},{:.2},{pre:e},{:e},{:e}\n",
                 what.num_params(),
                 lambda.num_params(),
                 k * d,
                 dense_mean / tt_mean,
                 paper.0,
-                paper.1,
-                tt.metric(),
-                dense.metric()
+                paper.1
             ));
             pb.inc(1);
         }
@@ -217,14 +237,23 @@ fn table2(out: &Path, steps: usize) -> Result<()> {
 fn scaling(out: &Path, max_dim: usize, steps: usize) -> Result<()> {
     let k = 5;
     let nodes = 10;
-    let mut csv = String::from("dims,what_params,what_max_rank,preprocess_s,tt_step_mean_s,tt_step_median_s,dense_step_mean_s\n");
-    println!("| d | W-hat params | W-hat max rank | preprocessing | step with TT (mean / median) | step without TT |");
+    let mut csv = String::from(
+        "dims,what_params,what_max_rank,preprocess_s,tt_step_mean_s,tt_step_median_s,dense_step_mean_s\n",
+    );
+    println!(
+        "| d | W-hat params | W-hat max rank | preprocessing | step with TT (mean / median) | step without TT |"
+    );
     println!("|---|---|---|---|---|---|");
     let pb = progress((max_dim.max(2) - 1) as u64, "Fig. 4 scaling");
     for d in 2..=max_dim.max(2) {
         let basis = CosineBasis::new(vec![k; d])?;
         let g = Gmm::isotropic(vec![1.0], vec![vec![0.5; d]], 0.015)?;
-        let (what, pre) = preprocess(&|y: &[f64]| g.pdf(y), &basis, nodes, seeds_for(&[vec![0.5; d]], nodes))?;
+        let (what, pre) = preprocess(
+            &|y: &[f64]| g.pdf(y),
+            &basis,
+            nodes,
+            seeds_for(&[vec![0.5; d]], nodes),
+        )?;
         let motion = Motion::new(Domain::unit(d), 0.1, 0.01)?;
         let x0: Vec<f64> = (0..d).map(|i| 0.3 + 0.4 * (i % 2) as f64).collect();
         let mut tt = TtController::new(motion.clone(), &basis, what.clone(), &paper_options())?;
@@ -235,9 +264,24 @@ fn scaling(out: &Path, max_dim: usize, steps: usize) -> Result<()> {
         } else {
             f64::NAN
         };
-        let dense_txt = if dense_mean.is_nan() { "-".to_string() } else { fmt_s(dense_mean) };
-        println!("| {d} | {} | {} | {} | {} / {} | {dense_txt} |", what.num_params(), what.max_rank(), fmt_s(pre), fmt_s(tt_mean), fmt_s(tt_med));
-        csv.push_str(&format!("{d},{},{},{pre:e},{tt_mean:e},{tt_med:e},{dense_mean:e}\n", what.num_params(), what.max_rank()));
+        let dense_txt = if dense_mean.is_nan() {
+            "-".to_string()
+        } else {
+            fmt_s(dense_mean)
+        };
+        println!(
+            "| {d} | {} | {} | {} | {} / {} | {dense_txt} |",
+            what.num_params(),
+            what.max_rank(),
+            fmt_s(pre),
+            fmt_s(tt_mean),
+            fmt_s(tt_med)
+        );
+        csv.push_str(&format!(
+            "{d},{},{},{pre:e},{tt_mean:e},{tt_med:e},{dense_mean:e}\n",
+            what.num_params(),
+            what.max_rank()
+        ));
         pb.inc(1);
     }
     pb.finish_and_clear();
@@ -245,7 +289,9 @@ fn scaling(out: &Path, max_dim: usize, steps: usize) -> Result<()> {
 }
 
 fn targets(spec_path: &Path, steps: usize) -> Result<()> {
-    use ergodic_engine::preprocess::{dense_controller, preprocess as spec_preprocess, tt_controller};
+    use ergodic_engine::preprocess::{
+        dense_controller, preprocess as spec_preprocess, tt_controller,
+    };
     let spec = crate::specfile::load(spec_path)?;
     let mut best = f64::INFINITY;
     let mut pre = None;
@@ -259,7 +305,9 @@ fn targets(spec_path: &Path, steps: usize) -> Result<()> {
     let (tt_mean, tt_med) = time_steps(&mut tt, &spec.x0, steps)?;
     let mut dense = dense_controller(&spec, 8 << 30)?;
     let (dense_mean, dense_med) = time_steps(&mut dense, &spec.x0, 200)?;
-    println!("| case | preprocessing (best of 5) | step with TT (mean / median) | dense step (mean / median) | speed-up (median) | W-hat ranks | W(t) cap |");
+    println!(
+        "| case | preprocessing (best of 5) | step with TT (mean / median) | dense step (mean / median) | speed-up (median) | W-hat ranks | W(t) cap |"
+    );
     println!("|---|---|---|---|---|---|---|");
     println!(
         "| {} (d = {}, K = {:?}) | {} | {} / {} | {} / {} | {:.0}x | {:?} | {} |",
@@ -279,17 +327,32 @@ fn targets(spec_path: &Path, steps: usize) -> Result<()> {
     let d = 15;
     let basis = CosineBasis::new(vec![5; d])?;
     let mut rng = Rng::new(15);
-    let means: Vec<Vec<f64>> = (0..8).map(|_| (0..d).map(|_| rng.uniform_in(0.3, 0.7)).collect()).collect();
+    let means: Vec<Vec<f64>> = (0..8)
+        .map(|_| (0..d).map(|_| rng.uniform_in(0.3, 0.7)).collect())
+        .collect();
     let g = Gmm::isotropic(vec![1.0 / 8.0; 8], means.clone(), 0.01)?;
     let (what, pre15) = preprocess(&|y: &[f64]| g.pdf(y), &basis, 10, seeds_for(&means, 10))?;
-    let mut tt15 = TtController::new(Motion::new(Domain::unit(d), 0.1, 0.01)?, &basis, what.clone(), &TtControllerOptions::default())?;
+    let mut tt15 = TtController::new(
+        Motion::new(Domain::unit(d), 0.1, 0.01)?,
+        &basis,
+        what.clone(),
+        &TtControllerOptions::default(),
+    )?;
     let (m15, med15) = time_steps(&mut tt15, &vec![0.5; d], steps)?;
-    println!("| 15D, K = 5, 8 spherical components | {} | {} / {} | - | - | {:?} | {} |", fmt_s(pre15), fmt_s(m15), fmt_s(med15), what.ranks(), tt15.w_max_rank());
+    println!(
+        "| 15D, K = 5, 8 spherical components | {} | {} / {} | - | - | {:?} | {} |",
+        fmt_s(pre15),
+        fmt_s(m15),
+        fmt_s(med15),
+        what.ranks(),
+        tt15.w_max_rank()
+    );
     Ok(())
 }
 
 fn write_csv(out: &Path, csv: &str) -> Result<()> {
-    let mut f = std::fs::File::create(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let mut f =
+        std::fs::File::create(out).with_context(|| format!("cannot create {}", out.display()))?;
     f.write_all(csv.as_bytes())?;
     println!("\nwritten to {}", out.display());
     Ok(())

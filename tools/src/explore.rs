@@ -29,15 +29,21 @@ pub fn run(spec_path: &Path, steps: usize, out: &Path, dense: bool, limit_mib: u
         Box::new(c)
     } else {
         let pre = compute_what(&spec)?;
-        if std::env::var_os("ERGODIC_DEBUG_CROSS").is_some() { eprintln!("{:?}", pre.report.cross); }
         let c = tt_controller(&spec, pre.what.clone())?;
         let (lambda, lrep) = c.lambda_half();
+        let cr = &pre.report.cross;
         println!(
-            "W-hat: ranks {:?}, {} parameters (cross: {} evaluations, estimated error {:.1e})",
+            "W-hat: ranks {:?}, {} parameters (cross: {} evaluations, {} half sweeps, estimated error {:.1e}, {})",
             pre.what.ranks(),
             pre.what.num_params(),
-            pre.report.cross.evaluations,
-            pre.report.cross.estimated_error
+            cr.evaluations,
+            cr.half_sweeps,
+            cr.estimated_error,
+            if cr.converged {
+                "converged"
+            } else {
+                "NOT converged: raise basis.max_rank or the tolerance"
+            }
         );
         println!(
             "Lambda^(1/2): ranks {:?}, {} parameters (estimated error {:.1e})",
