@@ -75,23 +75,23 @@ struct Buffers {
     right: Vec<Vec<f64>>,
     tmp: Vec<f64>,
     mid: Vec<f64>,
-    m3: Vec<f64>,
-    m3_next: Vec<f64>,
-    t3: Vec<f64>,
+    m: Vec<f64>,
+    m_next: Vec<f64>,
+    t: Vec<f64>,
 }
 
 impl Buffers {
     fn new(d: usize, r: usize, rl: usize, n: usize) -> Self {
         let mat = r * rl;
         Self {
-            scratch: Vec::with_capacity(n * r * rl * r),
+            scratch: Vec::with_capacity(n * r * r),
             left: vec![Vec::with_capacity(mat); d + 1],
             right: vec![Vec::with_capacity(mat); d + 1],
             tmp: Vec::with_capacity(n * mat),
             mid: Vec::with_capacity(mat),
-            m3: Vec::with_capacity(r * rl * r),
-            m3_next: Vec::with_capacity(r * rl * r),
-            t3: Vec::with_capacity(n * r * rl * r),
+            m: Vec::with_capacity(r * r),
+            m_next: Vec::with_capacity(r * r),
+            t: Vec::with_capacity(n * r * r),
         }
     }
 }
@@ -253,7 +253,7 @@ impl TtController {
 
     /// ||Y - Y-hat||^2 = ||Y||^2 - 2 <Y, Y-hat> + ||Y-hat||^2 (allocation-free).
     fn current_metric(&mut self) -> f64 {
-        let cross = weighted_dot3(&self.ones, &self.y, &self.yhat, &mut self.buf);
+        let cross = dot2(&self.y, &self.yhat, &mut self.buf);
         (self.y_norm * self.y_norm - 2.0 * cross + self.yhat_norm2).max(0.0)
     }
 }
@@ -448,81 +448,55 @@ fn right_step(
     }
 }
 
-/// sum_k L_k X_k Y_k on the preallocated buffers (same result as
-/// [`TensorTrain::weighted_dot`], without allocating).
-fn weighted_dot3(l: &TensorTrain, x: &TensorTrain, y: &TensorTrain, buf: &mut Buffers) -> f64 {
-    let m = &mut buf.m3;
+/// <X, Y> on the preallocated buffers (same as [`TensorTrain::dot`], without allocating).
+fn dot2(x: &TensorTrain, y: &TensorTrain, buf: &mut Buffers) -> f64 {
+    let m = &mut buf.m;
     m.clear();
     m.push(1.0);
-    let (mut ra, mut rl, mut rb) = (1, 1, 1);
-    for ((lc, xc), yc) in l.cores().iter().zip(x.cores()).zip(y.cores()) {
-        let n = lc.n();
-        let (na, nl, nb) = (xc.r1(), lc.r1(), yc.r1());
-        // s1[(i, a1, l0, b0)] = sum_a0 m[a0, l0, b0] X[a0, i, a1]
-        let s1 = &mut buf.t3;
-        s1.clear();
-        s1.resize(n * na * rl * rb, 0.0);
-        let inner = rl * rb;
+    let (mut ra, mut rb) = (1, 1);
+    for (xc, yc) in x.cores().iter().zip(y.cores()) {
+        let n = xc.n();
+        let (na, nb) = (xc.r1(), yc.r1());
+        // t[(i, a1, b0)] = sum_a0 m[a0, b0] X[a0, i, a1]
+        let t = &mut buf.t;
+        t.clear();
+        t.resize(n * na * rb, 0.0);
         for a0 in 0..ra {
-            let mrow = &m[a0 * inner..(a0 + 1) * inner];
+            let mrow = &m[a0 * rb..(a0 + 1) * rb];
             for i in 0..n {
                 for (a1, &xv) in xc.fiber(a0, i).iter().enumerate() {
                     if xv == 0.0 {
                         continue;
                     }
-                    let dst = &mut s1[(i * na + a1) * inner..(i * na + a1 + 1) * inner];
+                    let dst = &mut t[(i * na + a1) * rb..(i * na + a1 + 1) * rb];
                     for (o, mv) in dst.iter_mut().zip(mrow) {
                         *o += xv * mv;
                     }
                 }
             }
         }
-        // s2[(i, a1, l1, b0)] = sum_l0 s1[i, a1, l0, b0] L[l0, i, l1]
-        let s2 = &mut buf.scratch;
-        s2.clear();
-        s2.resize(n * na * nl * rb, 0.0);
-        for i in 0..n {
-            for a1 in 0..na {
-                for l0 in 0..rl {
-                    let src =
-                        &s1[((i * na + a1) * rl + l0) * rb..((i * na + a1) * rl + l0 + 1) * rb];
-                    for (l1, &lv) in lc.fiber(l0, i).iter().enumerate() {
-                        if lv == 0.0 {
-                            continue;
-                        }
-                        let dst = &mut s2
-                            [((i * na + a1) * nl + l1) * rb..((i * na + a1) * nl + l1 + 1) * rb];
-                        for (o, sv) in dst.iter_mut().zip(src) {
-                            *o += lv * sv;
-                        }
-                    }
-                }
-            }
-        }
-        // m'[(a1, l1, b1)] = sum_{i, b0} s2[i, a1, l1, b0] Y[b0, i, b1]
-        let next = &mut buf.m3_next;
+        // m'[(a1, b1)] = sum_{i, b0} t[i, a1, b0] Y[b0, i, b1]
+        let next = &mut buf.m_next;
         next.clear();
-        next.resize(na * nl * nb, 0.0);
+        next.resize(na * nb, 0.0);
         for i in 0..n {
             for a1 in 0..na {
-                for l1 in 0..nl {
-                    let src =
-                        &s2[((i * na + a1) * nl + l1) * rb..((i * na + a1) * nl + l1 + 1) * rb];
-                    let dst = &mut next[(a1 * nl + l1) * nb..(a1 * nl + l1 + 1) * nb];
-                    for (b0, &sv) in src.iter().enumerate() {
-                        if sv == 0.0 {
-                            continue;
-                        }
-                        for (o, yv) in dst.iter_mut().zip(yc.fiber(b0, i)) {
-                            *o += sv * yv;
-                        }
+                let dst = &mut next[a1 * nb..(a1 + 1) * nb];
+                for (b0, &tv) in t[(i * na + a1) * rb..(i * na + a1 + 1) * rb]
+                    .iter()
+                    .enumerate()
+                {
+                    if tv == 0.0 {
+                        continue;
+                    }
+                    for (o, yv) in dst.iter_mut().zip(yc.fiber(b0, i)) {
+                        *o += tv * yv;
                     }
                 }
             }
         }
         std::mem::swap(m, next);
         ra = na;
-        rl = nl;
         rb = nb;
     }
     m[0]
