@@ -100,6 +100,18 @@ fn metric_curve(c: &mut dyn Controller, x0: &[f64], steps: usize) -> Vec<f64> {
     run(c, x0, steps).1
 }
 
+/// The true metric of a path (exact Lambda, no truncation): the path's states fed through a
+/// fresh dense controller, whose metric is computed on full tensors. The TT controller's own
+/// metric is that of its rounded W(t), which can read lower than the path deserves.
+fn true_metric(s: &Setup, x0: &[f64], path: &[Vec<f64>]) -> Vec<f64> {
+    let mut dense = DenseController::new(s.motion.clone(), &s.basis, s.dense_what.clone(), 1 << 30).unwrap();
+    std::iter::once(x0)
+        .chain(path.iter().map(|p| p.as_slice()))
+        .take(path.len())
+        .map(|x| dense.step(x).unwrap().metric)
+        .collect()
+}
+
 /// Mean of a slice of the curve.
 fn mean(v: &[f64]) -> f64 {
     v.iter().sum::<f64>() / v.len() as f64
@@ -124,10 +136,11 @@ fn default_tt_metric_curve_follows_the_dense_one() {
         let x0 = vec![0.5; d];
         let steps = 4000;
         let md = metric_curve(&mut dense, &x0, steps);
-        let mt = metric_curve(&mut tt, &x0, steps);
+        let (path, _) = run(&mut tt, &x0, steps);
+        let mt = true_metric(&s, &x0, &path);
         // With default tolerances the paths part after a few hundred steps (the loop is
-        // chaotic), so compare the curves window by window: each window's mean metric of the
-        // TT controller within a factor 2 of the dense one's. A starved TT controller sits
+        // chaotic), so compare the curves window by window: each window's mean true metric of
+        // the TT path within a factor 2 of the dense one's. A starved TT controller sits
         // 2-13x above (DESIGN.md), so this bound separates the two cases.
         for w in (0..steps).step_by(500).skip(1) {
             let (a, b) = (mean(&md[w..w + 500]), mean(&mt[w..w + 500]));
@@ -176,7 +189,8 @@ fn metric_decays_for_every_reference_kind() {
         // The paper's 3D start, on the face z = 0.
         let x0 = [0.5, 0.5, 0.0];
         let steps = 20_000;
-        let mt = metric_curve(&mut tt, &x0, steps);
+        let (path, _) = run(&mut tt, &x0, steps);
+        let mt = true_metric(&s, &x0, &path);
         let md = metric_curve(&mut dense, &x0, steps);
         let early = mean(&mt[900..1100]);
         let late = mean(&mt[steps - 2000..]);
