@@ -245,6 +245,8 @@ fn scaling(out: &Path, max_dim: usize, steps: usize) -> Result<()> {
     );
     println!("|---|---|---|---|---|---|");
     let pb = progress((max_dim.max(2) - 1) as u64, "Fig. 4 scaling");
+    // (d, preprocessing, TT median step, dense mean step) for the plots
+    let mut rows: Vec<[f64; 4]> = Vec::new();
     for d in 2..=max_dim.max(2) {
         let basis = CosineBasis::new(vec![k; d])?;
         let g = Gmm::isotropic(vec![1.0], vec![vec![0.5; d]], 0.015)?;
@@ -282,10 +284,55 @@ fn scaling(out: &Path, max_dim: usize, steps: usize) -> Result<()> {
             what.num_params(),
             what.max_rank()
         ));
+        rows.push([d as f64, pre, tt_med, dense_mean]);
         pb.inc(1);
     }
     pb.finish_and_clear();
-    write_csv(out, &csv)
+    write_csv(out, &csv)?;
+    let png = |suffix: &str| {
+        out.with_file_name(format!(
+            "{}-{suffix}.png",
+            out.file_stem()
+                .map(|s| s.to_string_lossy().into_owned())
+                .unwrap_or_default()
+        ))
+    };
+    use crate::plot::{Series, lines};
+    let col = |c: usize| -> Vec<(f64, f64)> { rows.iter().map(|r| (r[0], r[c])).collect() };
+    lines(
+        &png("step"),
+        "Time per control step (K = 5)",
+        "d",
+        "seconds",
+        &[
+            Series {
+                label: "with TT (median)".into(),
+                points: col(2),
+            },
+            Series {
+                label: "without TT (dense)".into(),
+                points: col(3),
+            },
+        ],
+        true,
+    )?;
+    lines(
+        &png("preprocess"),
+        "Computing W-hat (K = 5, N = 10)",
+        "d",
+        "seconds",
+        &[Series {
+            label: "TT cross, method 2".into(),
+            points: col(1),
+        }],
+        false,
+    )?;
+    println!(
+        "plots written to {} and {}",
+        png("step").display(),
+        png("preprocess").display()
+    );
+    Ok(())
 }
 
 fn targets(spec_path: &Path, steps: usize) -> Result<()> {

@@ -12,7 +12,14 @@ use ergodic_engine::spectral::unnormalised_cores;
 use crate::{npz, specfile};
 
 /// Runs `steps` control steps from the spec's x0 and writes the trajectory.
-pub fn run(spec_path: &Path, steps: usize, out: &Path, dense: bool, limit_mib: u64) -> Result<()> {
+pub fn run(
+    spec_path: &Path,
+    steps: usize,
+    out: &Path,
+    dense: bool,
+    limit_mib: u64,
+    plot: bool,
+) -> Result<()> {
     let spec = specfile::load(spec_path)?;
     let d = spec.basis.dim();
     let k = spec.basis.sizes();
@@ -76,6 +83,8 @@ pub fn run(spec_path: &Path, steps: usize, out: &Path, dense: bool, limit_mib: u
     w.write_all(header.as_bytes())?;
     let mut x = spec.x0.clone();
     let mut times = Vec::with_capacity(steps);
+    let mut path2 = Vec::with_capacity(if plot { steps } else { 0 });
+    let mut metrics = Vec::with_capacity(if plot { steps } else { 0 });
     let mut line = String::new();
     for s in 0..steps {
         let t0 = Instant::now();
@@ -87,6 +96,10 @@ pub fn run(spec_path: &Path, steps: usize, out: &Path, dense: bool, limit_mib: u
             line.push_str(&format!(",{v:.9}"));
         }
         line.push_str(&format!(",{:.9e}\n", step.metric));
+        if plot {
+            path2.push((x[0], x.get(1).copied().unwrap_or(0.0)));
+            metrics.push((s as f64 * spec.dt, step.metric));
+        }
         x.copy_from_slice(step.next);
         w.write_all(line.as_bytes())?;
     }
@@ -105,7 +118,44 @@ pub fn run(spec_path: &Path, steps: usize, out: &Path, dense: bool, limit_mib: u
         );
     }
     println!("trajectory written to {}", out.display());
+    if plot {
+        let stem = out.with_extension("");
+        let path_png = stem.with_file_name(format!("{}-path.png", file_stem(&stem)));
+        let metric_png = stem.with_file_name(format!("{}-metric.png", file_stem(&stem)));
+        let dom = &spec.domain;
+        let b = |i: usize| (dom.lower()[i.min(d - 1)], dom.upper()[i.min(d - 1)]);
+        crate::plot::path2d(
+            &path_png,
+            &format!("{} steps, axes x0 and x1", steps),
+            ("x0", "x1"),
+            [b(0), b(1)],
+            &path2,
+        )?;
+        let series = [crate::plot::Series {
+            label: "ergodic metric".into(),
+            points: metrics,
+        }];
+        crate::plot::lines(
+            &metric_png,
+            "Ergodic metric",
+            "t (s)",
+            "metric",
+            &series,
+            true,
+        )?;
+        println!(
+            "plots written to {} and {}",
+            path_png.display(),
+            metric_png.display()
+        );
+    }
     Ok(())
+}
+
+fn file_stem(p: &Path) -> String {
+    p.file_name()
+        .map(|s| s.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "traj".into())
 }
 
 /// Writes W-hat's cores as `core_i` arrays of shape (r_{i-1}, K_i, r_i).

@@ -6,6 +6,7 @@
 mod bench;
 mod explore;
 mod npz;
+mod plot;
 mod specfile;
 
 use std::path::PathBuf;
@@ -39,6 +40,9 @@ enum Command {
         /// Memory limit for the dense controller, in MiB.
         #[arg(long, default_value_t = 4096)]
         dense_limit_mib: u64,
+        /// Also draw the path (first two axes) and the metric curve as PNGs beside the CSV.
+        #[arg(long)]
+        plot: bool,
     },
     /// Compute W-hat and write its TT cores (unnormalised cosine transform) as .npz.
     Preprocess {
@@ -64,7 +68,8 @@ fn main() -> ExitCode {
             out,
             dense,
             dense_limit_mib,
-        } => explore::run(&spec, steps, &out, dense, dense_limit_mib),
+            plot,
+        } => explore::run(&spec, steps, &out, dense, dense_limit_mib, plot),
         Command::Preprocess { spec, out } => explore::preprocess(&spec, &out),
         Command::Bench { which } => bench::run(which),
     };

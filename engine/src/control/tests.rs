@@ -104,7 +104,8 @@ fn metric_curve(c: &mut dyn Controller, x0: &[f64], steps: usize) -> Vec<f64> {
 /// fresh dense controller, whose metric is computed on full tensors. The TT controller's own
 /// metric is that of its rounded W(t), which can read lower than the path deserves.
 fn true_metric(s: &Setup, x0: &[f64], path: &[Vec<f64>]) -> Vec<f64> {
-    let mut dense = DenseController::new(s.motion.clone(), &s.basis, s.dense_what.clone(), 1 << 30).unwrap();
+    let mut dense =
+        DenseController::new(s.motion.clone(), &s.basis, s.dense_what.clone(), 1 << 30).unwrap();
     std::iter::once(x0)
         .chain(path.iter().map(|p| p.as_slice()))
         .take(path.len())
