@@ -86,6 +86,23 @@ fn time_steps(c: &mut dyn Controller, x0: &[f64], steps: usize) -> Result<(f64, 
     Ok((mean, t[t.len() / 2]))
 }
 
+/// Runs `steps` closed-loop steps; returns the states observed and the controller's metrics.
+fn closed_loop(
+    c: &mut dyn Controller,
+    x0: &[f64],
+    steps: usize,
+) -> Result<(Vec<Vec<f64>>, Vec<f64>)> {
+    let mut x = x0.to_vec();
+    let (mut path, mut metric) = (Vec::with_capacity(steps), Vec::with_capacity(steps));
+    for _ in 0..steps {
+        path.push(x.clone());
+        let s = c.step(&x)?;
+        metric.push(s.metric);
+        x.copy_from_slice(s.next);
+    }
+    Ok((path, metric))
+}
+
 fn progress(len: u64, what: &str) -> ProgressBar {
     let pb = ProgressBar::new(len);
     if let Ok(style) = ProgressStyle::with_template("{msg:>28} [{bar:30}] {pos}/{len} {elapsed}") {
@@ -241,9 +258,9 @@ fn scaling(out: &Path, max_dim: usize, steps: usize) -> Result<()> {
         "dims,what_params,what_max_rank,preprocess_s,tt_step_mean_s,tt_step_median_s,dense_step_mean_s\n",
     );
     println!(
-        "| d | W-hat params | W-hat max rank | preprocessing | step with TT (mean / median) | step without TT |"
+        "| d | W-hat params | W-hat max rank | W(t) max rank (cap) | preprocessing | step with TT (mean / median) | step without TT |"
     );
-    println!("|---|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|---|");
     let pb = progress((max_dim.max(2) - 1) as u64, "Fig. 4 scaling");
     // (d, preprocessing, TT median step, dense mean step) for the plots
     let mut rows: Vec<[f64; 4]> = Vec::new();
@@ -260,6 +277,7 @@ fn scaling(out: &Path, max_dim: usize, steps: usize) -> Result<()> {
         let x0: Vec<f64> = (0..d).map(|i| 0.3 + 0.4 * (i % 2) as f64).collect();
         let mut tt = TtController::new(motion.clone(), &basis, what.clone(), &paper_options())?;
         let (tt_mean, tt_med) = time_steps(&mut tt, &x0, steps)?;
+        let w_rank = tt.w_ranks().into_iter().max().unwrap_or(1);
         let dense_mean = if d <= 7 {
             let mut dense = DenseController::new(motion, &basis, what.to_full(), 8 << 30)?;
             time_steps(&mut dense, &x0, if d == 7 { 50 } else { 200 })?.0
@@ -272,15 +290,17 @@ fn scaling(out: &Path, max_dim: usize, steps: usize) -> Result<()> {
             fmt_s(dense_mean)
         };
         println!(
-            "| {d} | {} | {} | {} | {} / {} | {dense_txt} |",
+            "| {d} | {} | {} | {} ({}) | {} | {} / {} | {dense_txt} |",
             what.num_params(),
             what.max_rank(),
+            w_rank,
+            tt.w_max_rank(),
             fmt_s(pre),
             fmt_s(tt_mean),
             fmt_s(tt_med)
         );
         csv.push_str(&format!(
-            "{d},{},{},{pre:e},{tt_mean:e},{tt_med:e},{dense_mean:e}\n",
+            "{d},{},{},{w_rank},{pre:e},{tt_mean:e},{tt_med:e},{dense_mean:e}\n",
             what.num_params(),
             what.max_rank()
         ));
@@ -394,6 +414,35 @@ fn targets(spec_path: &Path, steps: usize) -> Result<()> {
         what.ranks(),
         tt15.w_max_rank()
     );
+    // Quality: the true metric (full tensors, exact Lambda) of TT paths at several caps against
+    // the dense controller's own path, each run `steps` steps from x0.
+    let mut dense_run = dense_controller(&spec, 8 << 30)?;
+    let dense_curve = closed_loop(&mut dense_run, &spec.x0, steps)?.1;
+    let tail =
+        |v: &[f64]| v[v.len() - v.len() / 10..].iter().sum::<f64>() / (v.len() / 10).max(1) as f64;
+    let dense_tail = tail(&dense_curve);
+    println!(
+        "\n| W(t) cap | TT path's true metric, last 10 % of {steps} steps | dense controller's | ratio | TT's own (rounded) metric |"
+    );
+    println!("|---|---|---|---|---|");
+    for cap in [4, 8, 16] {
+        let mut s2 = spec.clone();
+        s2.w_max_rank = Some(cap);
+        let mut t = tt_controller(&s2, pre.what.clone())?;
+        let (path, own) = closed_loop(&mut t, &spec.x0, steps)?;
+        let mut judge = dense_controller(&spec, 8 << 30)?;
+        let mut truth = Vec::with_capacity(path.len());
+        for x in &path {
+            truth.push(judge.step(x)?.metric);
+        }
+        let tt_tail = tail(&truth);
+        println!(
+            "| {cap} | {tt_tail:.3e} | {dense_tail:.3e} | {:.2} | {:.3e} |",
+            tt_tail / dense_tail,
+            tail(&own)
+        );
+    }
+    println!();
     Ok(())
 }
 
