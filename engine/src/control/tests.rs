@@ -42,6 +42,22 @@ fn setup(d: usize, k: usize, density: &(dyn Fn(&[f64]) -> f64 + Sync), tol: f64)
     }
 }
 
+impl Setup {
+    fn dense(&self) -> DenseController {
+        DenseController::new(
+            self.motion.clone(),
+            &self.basis,
+            self.dense_what.clone(),
+            1 << 30,
+        )
+        .unwrap()
+    }
+
+    fn tt(&self, opts: &TtControllerOptions) -> TtController {
+        TtController::new(self.motion.clone(), &self.basis, self.tt_what.clone(), opts).unwrap()
+    }
+}
+
 fn run(c: &mut dyn Controller, x0: &[f64], steps: usize) -> (Vec<Vec<f64>>, Vec<f64>) {
     let mut x = x0.to_vec();
     let mut path = Vec::with_capacity(steps);
@@ -61,17 +77,14 @@ fn tight_tt_and_dense_trajectories_agree_step_by_step() {
         let g = mixture(d);
         let pdf = |y: &[f64]| g.pdf(y);
         let s = setup(d, 8, &pdf, 1e-12);
-        let mut dense =
-            DenseController::new(s.motion.clone(), &s.basis, s.dense_what.clone(), 1 << 30)
-                .unwrap();
+        let mut dense = s.dense();
         let opts = TtControllerOptions {
             w_max_rank: Some(64),
             w_tolerance: 1e-14,
             lambda_tolerance: 1e-13,
             product_tolerance: 1e-14,
         };
-        let mut tt =
-            TtController::new(s.motion.clone(), &s.basis, s.tt_what.clone(), &opts).unwrap();
+        let mut tt = s.tt(&opts);
         let x0 = vec![0.5; d];
         let steps = 2000;
         let (pd, md) = run(&mut dense, &x0, steps);
@@ -86,6 +99,14 @@ fn tight_tt_and_dense_trajectories_agree_step_by_step() {
         // per-step difference is roundoff, which the chaotic loop amplifies. 1e-6 over 2000
         // steps (20 s at speed 0.2 in a unit box) means the two paths are the same path.
         assert!(worst < 1e-6, "d {d}: paths differ by {worst}");
+        // W(t) recovered from the TT controller's scaled state equals the dense W(t).
+        let wt = tt.w(1e-12).unwrap().to_full();
+        let err = wt
+            .iter()
+            .zip(dense.w())
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        assert!(err < 1e-8, "d {d}: W(t) differs by {err}");
         for (a, b) in md.iter().zip(&mt) {
             assert!(
                 (a - b).abs() <= 1e-8 * (1.0 + a.abs()),
@@ -104,8 +125,7 @@ fn metric_curve(c: &mut dyn Controller, x0: &[f64], steps: usize) -> Vec<f64> {
 /// fresh dense controller, whose metric is computed on full tensors. The TT controller's own
 /// metric is that of its rounded W(t), which can read lower than the path deserves.
 fn true_metric(s: &Setup, x0: &[f64], path: &[Vec<f64>]) -> Vec<f64> {
-    let mut dense =
-        DenseController::new(s.motion.clone(), &s.basis, s.dense_what.clone(), 1 << 30).unwrap();
+    let mut dense = s.dense();
     std::iter::once(x0)
         .chain(path.iter().map(|p| p.as_slice()))
         .take(path.len())
@@ -124,16 +144,8 @@ fn default_tt_metric_curve_follows_the_dense_one() {
         let g = mixture(d);
         let pdf = |y: &[f64]| g.pdf(y);
         let s = setup(d, 10, &pdf, 1e-3);
-        let mut dense =
-            DenseController::new(s.motion.clone(), &s.basis, s.dense_what.clone(), 1 << 30)
-                .unwrap();
-        let mut tt = TtController::new(
-            s.motion.clone(),
-            &s.basis,
-            s.tt_what.clone(),
-            &TtControllerOptions::default(),
-        )
-        .unwrap();
+        let mut dense = s.dense();
+        let mut tt = s.tt(&TtControllerOptions::default());
         let x0 = vec![0.5; d];
         let steps = 4000;
         let md = metric_curve(&mut dense, &x0, steps);
@@ -177,16 +189,8 @@ fn metric_decays_for_every_reference_kind() {
     ];
     for (name, pdf) in kinds {
         let s = setup(d, 10, pdf, 1e-3);
-        let mut tt = TtController::new(
-            s.motion.clone(),
-            &s.basis,
-            s.tt_what.clone(),
-            &TtControllerOptions::default(),
-        )
-        .unwrap();
-        let mut dense =
-            DenseController::new(s.motion.clone(), &s.basis, s.dense_what.clone(), 1 << 30)
-                .unwrap();
+        let mut tt = s.tt(&TtControllerOptions::default());
+        let mut dense = s.dense();
         // The paper's 3D start, on the face z = 0.
         let x0 = [0.5, 0.5, 0.0];
         let steps = 20_000;
@@ -222,13 +226,7 @@ fn time_fractions_approach_the_reference_masses() {
     .unwrap();
     let pdf = |y: &[f64]| g.pdf(y);
     let s = setup(2, 12, &pdf, 1e-4);
-    let mut tt = TtController::new(
-        s.motion.clone(),
-        &s.basis,
-        s.tt_what.clone(),
-        &TtControllerOptions::default(),
-    )
-    .unwrap();
+    let mut tt = s.tt(&TtControllerOptions::default());
     let (path, _) = run(&mut tt, &[0.5, 0.5], 30_000);
     let left = path.iter().filter(|p| p[0] < 0.5).count() as f64 / path.len() as f64;
     // The reference's mass left of x = 0.5 (the tails across the line are < 1e-4).
@@ -263,13 +261,7 @@ fn bad_states_are_errors_and_change_nothing() {
     let g = mixture(2);
     let pdf = |y: &[f64]| g.pdf(y);
     let s = setup(2, 6, &pdf, 1e-3);
-    let mut tt = TtController::new(
-        s.motion.clone(),
-        &s.basis,
-        s.tt_what.clone(),
-        &TtControllerOptions::default(),
-    )
-    .unwrap();
+    let mut tt = s.tt(&TtControllerOptions::default());
     tt.step(&[0.3, 0.3]).unwrap();
     let t = tt.time();
     assert!(matches!(
@@ -292,10 +284,10 @@ fn restoring_a_state_reproduces_the_next_commands_exactly() {
     let pdf = |y: &[f64]| g.pdf(y);
     let s = setup(3, 8, &pdf, 1e-3);
     let opts = TtControllerOptions::default();
-    let mut a = TtController::new(s.motion.clone(), &s.basis, s.tt_what.clone(), &opts).unwrap();
+    let mut a = s.tt(&opts);
     let (path, _) = run(&mut a, &[0.2, 0.4, 0.6], 500);
     let (y, steps) = a.state();
-    let mut b = TtController::new(s.motion.clone(), &s.basis, s.tt_what.clone(), &opts).unwrap();
+    let mut b = s.tt(&opts);
     b.restore(y.clone(), steps).unwrap();
     let mut x = path[path.len() - 1].clone();
     for _ in 0..200 {
