@@ -152,11 +152,12 @@ fn default_tt_metric_curve_follows_the_dense_one() {
         let (path, _) = run(&mut tt, &x0, steps);
         let mt = true_metric(&s, &x0, &path);
         // With default tolerances the paths part after a few hundred steps (the loop is
-        // chaotic), so compare the curves window by window: each window's mean true metric of
-        // the TT path within a factor 2 of the dense one's. A starved TT controller sits
-        // 2-13x above (DESIGN.md), so this bound separates the two cases.
-        for w in (0..steps).step_by(500).skip(1) {
-            let (a, b) = (mean(&md[w..w + 500]), mean(&mt[w..w + 500]));
+        // chaotic), so compare the curves window by window: each 10 s window's mean true metric
+        // of the TT path within a factor 2 of the dense one's (shorter windows fluctuate by up
+        // to 2x in 2D, for either controller). A starved TT controller sits 2-13x above
+        // (DESIGN.md), so this bound separates the two cases.
+        for w in (0..steps).step_by(1000).skip(1) {
+            let (a, b) = (mean(&md[w..w + 1000]), mean(&mt[w..w + 1000]));
             assert!(
                 b / a < 2.0 && a / b < 2.0,
                 "d {d} window {w}: dense {a:.3e} tt {b:.3e}"

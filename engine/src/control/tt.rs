@@ -20,7 +20,10 @@ pub struct TtControllerOptions {
     pub w_max_rank: Option<usize>,
     /// Relative tolerance of each rounding of W(t).
     pub w_tolerance: f64,
-    /// Cross tolerance of Lambda^(1/2).
+    /// Cross tolerance of Lambda^(1/2). The controller minimises the metric whose weights are
+    /// the square of this approximation; at the default 5e-2 (rank 3) the paths it makes are
+    /// as good, judged with the exact Lambda, as with 1e-2 (rank 4-6) and the step is cheaper
+    /// (docs/BENCHMARKS.md).
     pub lambda_tolerance: f64,
     /// Rounding tolerance of the products Lambda^(1/2) (.) W-hat and Lambda (.) W-hat.
     pub product_tolerance: f64,
@@ -31,7 +34,7 @@ impl Default for TtControllerOptions {
         Self {
             w_max_rank: None,
             w_tolerance: 1e-6,
-            lambda_tolerance: 1e-2,
+            lambda_tolerance: 5e-2,
             product_tolerance: 1e-3,
         }
     }
