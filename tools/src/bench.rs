@@ -422,12 +422,13 @@ fn targets(spec_path: &Path, steps: usize) -> Result<()> {
         |v: &[f64]| v[v.len() - v.len() / 10..].iter().sum::<f64>() / (v.len() / 10).max(1) as f64;
     let dense_tail = tail(&dense_curve);
     println!(
-        "\n| W(t) cap | TT path's true metric, last 10 % of {steps} steps | dense controller's | ratio | TT's own (rounded) metric |"
+        "\n| W(t) cap | median step | TT path's true metric, last 10 % of {steps} steps | dense controller's | ratio | TT's own (rounded) metric |"
     );
-    println!("|---|---|---|---|---|");
+    println!("|---|---|---|---|---|---|");
     for cap in [4, 8, 16] {
         let mut s2 = spec.clone();
         s2.w_max_rank = Some(cap);
+        let (_, med) = time_steps(&mut tt_controller(&s2, pre.what.clone())?, &spec.x0, steps)?;
         let mut t = tt_controller(&s2, pre.what.clone())?;
         let (path, own) = closed_loop(&mut t, &spec.x0, steps)?;
         let mut judge = dense_controller(&spec, 8 << 30)?;
@@ -437,7 +438,8 @@ fn targets(spec_path: &Path, steps: usize) -> Result<()> {
         }
         let tt_tail = tail(&truth);
         println!(
-            "| {cap} | {tt_tail:.3e} | {dense_tail:.3e} | {:.2} | {:.3e} |",
+            "| {cap} | {} | {tt_tail:.3e} | {dense_tail:.3e} | {:.2} | {:.3e} |",
+            fmt_s(med),
             tt_tail / dense_tail,
             tail(&own)
         );
