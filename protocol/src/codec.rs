@@ -1,0 +1,152 @@
+//! The two encodings, in one place. Decoding is strict: a size cap first, then the version,
+//! then the message, then no trailing bytes.
+
+use thiserror::Error;
+
+use crate::message::{Envelope, ErrorCode, ErrorReply, VERSION};
+
+/// Largest message accepted, in bytes (a spec with 10^5 6D samples fits in about 10 MiB).
+pub const MAX_MESSAGE_BYTES: usize = 16 << 20;
+
+/// How a message is encoded; chosen per sample by its Zenoh encoding.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Encoding {
+    /// bincode 2, little-endian, fixed-width integers (for Rust peers).
+    Bincode,
+    /// UTF-8 JSON (for everyone else).
+    Json,
+}
+
+impl Encoding {
+    /// The Zenoh encoding string of bincode samples.
+    pub const BINCODE_MIME: &'static str = "application/x-ergodic-bincode";
+    /// The Zenoh encoding string of JSON samples.
+    pub const JSON_MIME: &'static str = "application/json";
+
+    /// The encoding named by a Zenoh encoding string (parameters after `;` ignored).
+    pub fn from_mime(mime: &str) -> Option<Self> {
+        match mime.split(';').next().map(str::trim) {
+            Some(Self::BINCODE_MIME) => Some(Self::Bincode),
+            Some(Self::JSON_MIME) => Some(Self::Json),
+            _ => None,
+        }
+    }
+
+    /// The Zenoh encoding string of this encoding.
+    pub fn mime(self) -> &'static str {
+        match self {
+            Self::Bincode => Self::BINCODE_MIME,
+            Self::Json => Self::JSON_MIME,
+        }
+    }
+}
+
+/// Why bytes could not be read or written.
+#[derive(Debug, Error, Clone, PartialEq)]
+pub enum CodecError {
+    /// The message is over [`MAX_MESSAGE_BYTES`].
+    #[error("message of {len} bytes is over the limit of {max}")]
+    TooLarge {
+        /// Its size.
+        len: usize,
+        /// The limit.
+        max: usize,
+    },
+    /// The version is not the one this side speaks.
+    #[error("protocol version {got} is not supported (this side speaks {VERSION})")]
+    UnsupportedVersion {
+        /// The version found.
+        got: u64,
+    },
+    /// The bytes are not a message.
+    #[error("malformed message: {0}")]
+    Malformed(String),
+    /// A message decoded but bytes were left over.
+    #[error("{extra} trailing bytes after the message")]
+    TrailingBytes {
+        /// Bytes left.
+        extra: usize,
+    },
+}
+
+impl From<&CodecError> for ErrorReply {
+    fn from(e: &CodecError) -> Self {
+        let code = match e {
+            CodecError::TooLarge { .. } => ErrorCode::TooLarge,
+            CodecError::UnsupportedVersion { .. } => ErrorCode::UnsupportedVersion,
+            CodecError::Malformed(_) | CodecError::TrailingBytes { .. } => ErrorCode::Malformed,
+        };
+        ErrorReply::new(code, e.to_string())
+    }
+}
+
+fn config() -> impl bincode::config::Config {
+    bincode::config::standard()
+        .with_little_endian()
+        .with_fixed_int_encoding()
+        .with_limit::<MAX_MESSAGE_BYTES>()
+}
+
+/// Encodes an envelope.
+pub fn encode(env: &Envelope, encoding: Encoding) -> Result<Vec<u8>, CodecError> {
+    let bytes = match encoding {
+        Encoding::Bincode => bincode::serde::encode_to_vec(env, config())
+            .map_err(|e| CodecError::Malformed(e.to_string()))?,
+        Encoding::Json => {
+            serde_json::to_vec(env).map_err(|e| CodecError::Malformed(e.to_string()))?
+        }
+    };
+    if bytes.len() > MAX_MESSAGE_BYTES {
+        return Err(CodecError::TooLarge {
+            len: bytes.len(),
+            max: MAX_MESSAGE_BYTES,
+        });
+    }
+    Ok(bytes)
+}
+
+/// Decodes an envelope strictly.
+pub fn decode(bytes: &[u8], encoding: Encoding) -> Result<Envelope, CodecError> {
+    if bytes.len() > MAX_MESSAGE_BYTES {
+        return Err(CodecError::TooLarge {
+            len: bytes.len(),
+            max: MAX_MESSAGE_BYTES,
+        });
+    }
+    match encoding {
+        Encoding::Bincode => {
+            let head: [u8; 2] = bytes
+                .get(..2)
+                .and_then(|b| b.try_into().ok())
+                .ok_or_else(|| CodecError::Malformed("shorter than the 2-byte version".into()))?;
+            let version = u16::from_le_bytes(head);
+            if version != VERSION {
+                return Err(CodecError::UnsupportedVersion {
+                    got: version.into(),
+                });
+            }
+            let (env, used): (Envelope, usize) = bincode::serde::decode_from_slice(bytes, config())
+                .map_err(|e| CodecError::Malformed(e.to_string()))?;
+            if used != bytes.len() {
+                return Err(CodecError::TrailingBytes {
+                    extra: bytes.len() - used,
+                });
+            }
+            Ok(env)
+        }
+        Encoding::Json => {
+            let value: serde_json::Value =
+                serde_json::from_slice(bytes).map_err(|e| CodecError::Malformed(e.to_string()))?;
+            match value.get("version").and_then(serde_json::Value::as_u64) {
+                Some(v) if v == u64::from(VERSION) => {}
+                Some(v) => return Err(CodecError::UnsupportedVersion { got: v }),
+                None => {
+                    return Err(CodecError::Malformed(
+                        "no unsigned integer field \"version\"".into(),
+                    ));
+                }
+            }
+            serde_json::from_value(value).map_err(|e| CodecError::Malformed(e.to_string()))
+        }
+    }
+}

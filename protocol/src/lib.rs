@@ -1,0 +1,20 @@
+//! # ergodic-protocol
+//!
+//! Every message between `ergodicd` and its clients, with no Zenoh session code: the key
+//! expressions ([`keys`]), the messages ([`message`]), their two encodings ([`codec`]:
+//! bincode for Rust peers, JSON for everyone else, strict decoding, a version in every
+//! message), and the checks that turn untrusted input into values the engine may take
+//! ([`validate`]). `README.md` beside this crate specifies all of it for other languages.
+
+pub mod codec;
+pub mod keys;
+pub mod message;
+pub mod validate;
+
+pub use codec::{CodecError, Encoding, decode, encode};
+pub use keys::{AdminOp, KeyError, Keys};
+pub use message::*;
+pub use validate::{CheckedCreate, Limits, check_create, check_state};
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,298 @@
+//! The messages. Every one travels inside an [`Envelope`] that carries the protocol version.
+
+use ergodic_engine::spec::Spec;
+use serde::{Deserialize, Serialize};
+
+/// The protocol version this crate speaks; a message with any other is refused.
+pub const VERSION: u16 = 1;
+
+/// What crosses the wire: a version and one message.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Envelope {
+    /// Always [`VERSION`] for messages this crate writes.
+    pub version: u16,
+    /// The message.
+    pub message: Message,
+}
+
+impl Envelope {
+    /// A message in an envelope of the current version.
+    pub fn new(message: Message) -> Self {
+        Self {
+            version: VERSION,
+            message,
+        }
+    }
+}
+
+/// Every message, requests and replies alike.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Message {
+    /// Create a session (admin, request).
+    CreateSession(CreateSession),
+    /// A session's description (reply to create and info).
+    SessionInfo(SessionInfo),
+    /// An observed state (robot -> daemon).
+    State(State),
+    /// The command answering a state (daemon -> robot).
+    Command(Command),
+    /// Ask for a session's description (admin, request).
+    Info(SessionRef),
+    /// Forget a session's trajectory: W(t) = 0, t = 0 (admin, request).
+    Reset(SessionRef),
+    /// Write a session's snapshot now (admin, request).
+    Snapshot(SessionRef),
+    /// Delete a session (admin, request).
+    Delete(SessionRef),
+    /// List the sessions (admin, request).
+    List,
+    /// The sessions (reply to list).
+    Sessions(Vec<SessionSummary>),
+    /// Ask for the daemon's counters (admin, request).
+    GetStats,
+    /// The daemon's counters (reply to get_stats).
+    Stats(Stats),
+    /// A request that changed something succeeded (reply to reset, snapshot, delete).
+    Done(SessionRef),
+    /// A request failed, or an input was refused.
+    Error(ErrorReply),
+}
+
+/// Names a session.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SessionRef {
+    /// Session id: 1-64 of `[A-Za-z0-9_-]`.
+    pub session: String,
+}
+
+/// Which three consecutive dimensions hold an orientation, as the tangent vector
+/// `Log_base(q)` (paper eqs. 9-14), and the base quaternion.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Orientation {
+    /// Index of the first of the three tangent dimensions.
+    pub first_dim: u32,
+    /// The base (mean) quaternion, `[w, x, y, z]`.
+    pub base: [f64; 4],
+}
+
+/// Create a session from a spec (the engine's spec: domain, basis, reference, controller).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CreateSession {
+    /// Session id: 1-64 of `[A-Za-z0-9_-]`.
+    pub session: String,
+    /// The exploration spec. In JSON an object with the TOML's tables; in bincode, that
+    /// object's JSON text as a string.
+    #[serde(with = "spec_field")]
+    pub spec: Spec,
+    /// Set when three dimensions are an orientation; states and commands may then carry poses.
+    pub orientation: Option<Orientation>,
+}
+
+/// What a session holds and what it cost to build.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SessionInfo {
+    /// Session id.
+    pub session: String,
+    /// Dimension.
+    pub dims: u32,
+    /// Bond ranks of W-hat.
+    pub what_ranks: Vec<u32>,
+    /// Parameters of W-hat in TT form.
+    pub what_params: u64,
+    /// Rank cap of W(t).
+    pub w_max_rank: u32,
+    /// Current bond ranks of W(t).
+    pub w_ranks: Vec<u32>,
+    /// Preprocessing wall time, microseconds.
+    pub preprocess_us: u64,
+    /// Steps taken so far.
+    pub steps: u64,
+}
+
+/// A short line per session.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SessionSummary {
+    /// Session id.
+    pub session: String,
+    /// Dimension.
+    pub dims: u32,
+    /// Steps taken so far.
+    pub steps: u64,
+}
+
+/// A 6D pose: position and unit quaternion `[w, x, y, z]`.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Pose {
+    /// Position.
+    pub position: [f64; 3],
+    /// Orientation, `[w, x, y, z]` (q and -q are the same rotation).
+    pub orientation: [f64; 4],
+}
+
+/// What the robot observed: a point of the domain, or (for sessions with an orientation) a
+/// pose that the daemon maps to the domain.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Observation {
+    /// A point in the domain's own units, one coordinate per dimension.
+    Point(Vec<f64>),
+    /// A pose (6D sessions with an orientation).
+    Pose(Pose),
+}
+
+/// An observed state.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct State {
+    /// Session id.
+    pub session: String,
+    /// Which robot of the session (several may share one W(t)).
+    pub agent: u32,
+    /// The robot's sequence number; the command answering it carries the same.
+    pub seq: u64,
+    /// The robot's timestamp, nanoseconds (any epoch; echoed, never interpreted).
+    pub stamp_ns: u64,
+    /// The observation.
+    pub observation: Observation,
+}
+
+/// The command answering a state.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Command {
+    /// Session id.
+    pub session: String,
+    /// The agent the state came from.
+    pub agent: u32,
+    /// Sequence number of the state answered.
+    pub seq: u64,
+    /// Timestamp of the state answered, echoed.
+    pub stamp_ns: u64,
+    /// Velocity, domain units per second.
+    pub velocity: Vec<f64>,
+    /// Next desired point, in the domain.
+    pub next: Vec<f64>,
+    /// Next desired pose, for sessions with an orientation.
+    pub pose: Option<Pose>,
+    /// Ergodic metric after this state.
+    pub metric: f64,
+    /// Time the daemon spent on the step, microseconds.
+    pub compute_us: u32,
+}
+
+/// Counters of a daemon.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Stats {
+    /// Sessions alive.
+    pub sessions: u64,
+    /// States accepted.
+    pub states: u64,
+    /// Commands sent.
+    pub commands: u64,
+    /// Inputs refused, all reasons.
+    pub rejected: u64,
+    /// Inputs that did not decode.
+    pub malformed: u64,
+    /// States dropped because a queue was full.
+    pub dropped: u64,
+}
+
+/// Why something was refused, by kind.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ErrorCode {
+    /// The bytes are not a message (bad encoding, trailing bytes, wrong sizes).
+    Malformed,
+    /// The message's version is not [`VERSION`].
+    UnsupportedVersion,
+    /// No session has this id.
+    UnknownSession,
+    /// A session with this id exists already.
+    SessionExists,
+    /// The spec of a create request is invalid.
+    InvalidSpec,
+    /// A state is invalid (size, non-finite, far outside the domain).
+    InvalidState,
+    /// A size is over the daemon's limits.
+    TooLarge,
+    /// The daemon is overloaded or shutting down; try again.
+    Unavailable,
+    /// The message is valid but not a request on this key.
+    WrongKey,
+    /// A failure inside the daemon.
+    Internal,
+}
+
+/// A structured error.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ErrorReply {
+    /// What kind of failure.
+    pub code: ErrorCode,
+    /// What was wrong and where, for a person.
+    pub message: String,
+    /// The offending field, dotted (`controller.x0[1]`, `observation[2]`), when there is one.
+    pub field: Option<String>,
+    /// Sequence number of the offending state, when there is one.
+    pub seq: Option<u64>,
+}
+
+impl ErrorReply {
+    /// An error without field or sequence number.
+    pub fn new(code: ErrorCode, message: impl Into<String>) -> Self {
+        Self {
+            code,
+            message: message.into(),
+            field: None,
+            seq: None,
+        }
+    }
+
+    /// Names the offending field.
+    pub fn with_field(mut self, field: impl Into<String>) -> Self {
+        self.field = Some(field.into());
+        self
+    }
+
+    /// Names the offending state's sequence number.
+    pub fn with_seq(mut self, seq: u64) -> Self {
+        self.seq = Some(seq);
+        self
+    }
+}
+
+/// The spec as an object in human-readable formats (JSON) and as its JSON text in binary ones
+/// (bincode cannot carry the spec's tagged and untagged enums directly).
+mod spec_field {
+    use ergodic_engine::spec::Spec;
+    use serde::{
+        Deserialize, Deserializer, Serialize, Serializer, de::Error as _, ser::Error as _,
+    };
+
+    pub fn serialize<S: Serializer>(spec: &Spec, s: S) -> Result<S::Ok, S::Error> {
+        if s.is_human_readable() {
+            spec.serialize(s)
+        } else {
+            let text = serde_json::to_string(spec).map_err(S::Error::custom)?;
+            text.serialize(s)
+        }
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Spec, D::Error> {
+        if d.is_human_readable() {
+            Spec::deserialize(d)
+        } else {
+            let text = String::deserialize(d)?;
+            serde_json::from_str(&text).map_err(D::Error::custom)
+        }
+    }
+}

@@ -1,0 +1,439 @@
+//! Round trips of every message in both encodings, strict decoding, keys and validation.
+
+use ergodic_engine::rng::Rng;
+use ergodic_engine::spec::{
+    BasisSpec, ControllerSpec, DomainSpec, Method, PerAxis, ReferenceSpec, Spec,
+};
+
+use crate::*;
+
+fn spec(d: usize) -> Spec {
+    Spec {
+        domain: DomainSpec {
+            lower: vec![0.0; d],
+            upper: vec![1.0; d],
+        },
+        basis: BasisSpec {
+            k: PerAxis::One(6),
+            quadrature: Some(12),
+            tolerance: Some(1e-2),
+            max_rank: None,
+            method: Method::Quadrature,
+        },
+        reference: ReferenceSpec::Gmm {
+            weights: vec![1.0],
+            means: vec![vec![0.5; d]],
+            covariances: vec![
+                (0..d)
+                    .map(|i| (0..d).map(|j| if i == j { 0.01 } else { 0.0 }).collect())
+                    .collect(),
+            ],
+        },
+        controller: ControllerSpec {
+            u_max: 0.1,
+            dt: 0.01,
+            x0: vec![0.5; d],
+            max_rank: Some(6),
+        },
+    }
+}
+
+fn vecf(rng: &mut Rng, n: usize) -> Vec<f64> {
+    (0..n).map(|_| rng.normal() * 1e3).collect()
+}
+
+fn name(rng: &mut Rng) -> String {
+    (0..1 + rng.below(20))
+        .map(|_| b"abcXYZ09_-"[rng.below(10)] as char)
+        .collect()
+}
+
+/// One random instance of every message.
+fn samples(rng: &mut Rng) -> Vec<Message> {
+    let d = 1 + rng.below(7);
+    let pose = Pose {
+        position: [rng.normal(), rng.normal(), rng.normal()],
+        orientation: [rng.normal(), rng.normal(), rng.normal(), rng.normal()],
+    };
+    let opt = |rng: &mut Rng, v: u64| if rng.below(2) == 0 { None } else { Some(v) };
+    vec![
+        Message::CreateSession(CreateSession {
+            session: name(rng),
+            spec: spec(d),
+            orientation: (rng.below(2) == 0).then_some(Orientation {
+                first_dim: 3,
+                base: pose.orientation,
+            }),
+        }),
+        Message::SessionInfo(SessionInfo {
+            session: name(rng),
+            dims: d as u32,
+            what_ranks: vec![3; d - 1],
+            what_params: rng.next_u64(),
+            w_max_rank: 8,
+            w_ranks: vec![2; d - 1],
+            preprocess_us: rng.next_u64(),
+            steps: rng.next_u64(),
+        }),
+        Message::State(State {
+            session: name(rng),
+            agent: rng.next_u64() as u32,
+            seq: rng.next_u64(),
+            stamp_ns: rng.next_u64(),
+            observation: if rng.below(2) == 0 {
+                Observation::Point(vecf(rng, d))
+            } else {
+                Observation::Pose(pose)
+            },
+        }),
+        Message::Command(Command {
+            session: name(rng),
+            agent: 7,
+            seq: rng.next_u64(),
+            stamp_ns: rng.next_u64(),
+            velocity: vecf(rng, d),
+            next: vecf(rng, d),
+            pose: (rng.below(2) == 0).then_some(pose),
+            metric: rng.uniform(),
+            compute_us: rng.next_u64() as u32,
+        }),
+        Message::Info(SessionRef { session: name(rng) }),
+        Message::Reset(SessionRef { session: name(rng) }),
+        Message::Snapshot(SessionRef { session: name(rng) }),
+        Message::Delete(SessionRef { session: name(rng) }),
+        Message::List,
+        Message::Sessions(
+            (0..rng.below(4))
+                .map(|_| SessionSummary {
+                    session: name(rng),
+                    dims: 6,
+                    steps: rng.next_u64(),
+                })
+                .collect(),
+        ),
+        Message::GetStats,
+        Message::Stats(Stats {
+            sessions: 1,
+            states: rng.next_u64(),
+            commands: 2,
+            rejected: 3,
+            malformed: 4,
+            dropped: 5,
+        }),
+        Message::Done(SessionRef { session: name(rng) }),
+        Message::Error(ErrorReply {
+            code: ErrorCode::InvalidState,
+            message: "x".into(),
+            field: Some("observation[2]".into()),
+            seq: opt(rng, 9),
+        }),
+    ]
+}
+
+#[test]
+fn every_message_round_trips_in_both_encodings() {
+    let mut rng = Rng::new(1);
+    for _ in 0..50 {
+        for m in samples(&mut rng) {
+            let env = Envelope::new(m);
+            for enc in [Encoding::Bincode, Encoding::Json] {
+                let bytes = encode(&env, enc).unwrap();
+                assert_eq!(decode(&bytes, enc).unwrap(), env, "{enc:?}");
+            }
+        }
+    }
+}
+
+#[test]
+fn decoding_is_strict() {
+    let env = Envelope::new(Message::Reset(SessionRef {
+        session: "s1".into(),
+    }));
+    // bincode: unknown version, trailing byte, truncation
+    let mut b = encode(&env, Encoding::Bincode).unwrap();
+    let mut old = b.clone();
+    old[0] = 0;
+    assert_eq!(
+        decode(&old, Encoding::Bincode),
+        Err(CodecError::UnsupportedVersion { got: 0 })
+    );
+    b.push(0);
+    assert_eq!(
+        decode(&b, Encoding::Bincode),
+        Err(CodecError::TrailingBytes { extra: 1 })
+    );
+    b.pop();
+    for cut in 0..b.len() {
+        assert!(
+            decode(&b[..cut], Encoding::Bincode).is_err(),
+            "truncated at {cut}"
+        );
+    }
+    // a string length far beyond the message is refused, not allocated
+    let mut huge = b.clone();
+    huge[6..14].copy_from_slice(&u64::MAX.to_le_bytes());
+    assert!(matches!(
+        decode(&huge, Encoding::Bincode),
+        Err(CodecError::Malformed(_))
+    ));
+    // JSON: version, trailing garbage, unknown field, missing version, wrong type
+    let j = |s: &str| decode(s.as_bytes(), Encoding::Json);
+    assert!(j(r#"{"version":1,"message":{"reset":{"session":"s1"}}}"#).is_ok());
+    assert_eq!(
+        j(r#"{"version":2,"message":"list"}"#),
+        Err(CodecError::UnsupportedVersion { got: 2 })
+    );
+    assert!(matches!(
+        j(r#"{"version":1,"message":"list"} x"#),
+        Err(CodecError::Malformed(_))
+    ));
+    assert!(matches!(
+        j(r#"{"version":1,"message":{"reset":{"session":"s1","extra":1}}}"#),
+        Err(CodecError::Malformed(_))
+    ));
+    assert!(matches!(
+        j(r#"{"message":"list"}"#),
+        Err(CodecError::Malformed(_))
+    ));
+    assert!(matches!(
+        j(r#"{"version":1,"message":{"reset":{"session":5}}}"#),
+        Err(CodecError::Malformed(_))
+    ));
+    // oversize
+    let big = vec![b' '; codec::MAX_MESSAGE_BYTES + 1];
+    assert!(matches!(
+        decode(&big, Encoding::Json),
+        Err(CodecError::TooLarge { .. })
+    ));
+}
+
+#[test]
+fn random_bytes_never_panic() {
+    let mut rng = Rng::new(2);
+    let good = encode(
+        &Envelope::new(samples(&mut rng).remove(3)),
+        Encoding::Bincode,
+    )
+    .unwrap();
+    for i in 0..20_000 {
+        let mut b: Vec<u8> = if i % 2 == 0 {
+            (0..rng.below(200)).map(|_| rng.next_u64() as u8).collect()
+        } else {
+            let mut g = good.clone();
+            let k = rng.below(g.len());
+            g[k] = rng.next_u64() as u8; // one corrupted byte of a valid message
+            g
+        };
+        if i % 7 == 0 {
+            b.insert(0, b'{');
+        }
+        let _ = decode(&b, Encoding::Bincode);
+        let _ = decode(&b, Encoding::Json);
+    }
+}
+
+#[test]
+fn keys_and_session_ids() {
+    let k = Keys::new("lab/arm1/ergodic").unwrap();
+    assert_eq!(k.state("s1"), "lab/arm1/ergodic/s1/state");
+    assert_eq!(k.command("s1"), "lab/arm1/ergodic/s1/command");
+    assert_eq!(k.step("s1"), "lab/arm1/ergodic/s1/step");
+    assert_eq!(k.admin(AdminOp::Create), "lab/arm1/ergodic/admin/create");
+    assert_eq!(k.liveliness(), "lab/arm1/ergodic/daemon/alive");
+    assert_eq!(
+        k.session_of("lab/arm1/ergodic/s1/state", "state"),
+        Some("s1")
+    );
+    assert_eq!(k.session_of("lab/arm1/ergodic/s1/step", "state"), None);
+    assert_eq!(k.session_of("other/s1/state", "state"), None);
+    assert_eq!(k.session_of("lab/arm1/ergodic/a/b/state", "state"), None);
+    for bad in ["", "a//b", "a/*", "a/**/b", "a/$x", "/a", "a/"] {
+        assert!(Keys::new(bad).is_err(), "{bad:?}");
+    }
+    for bad in ["", "admin", "daemon", "a/b", "a*", &"x".repeat(65), "é"] {
+        assert!(keys::check_session(bad).is_err(), "{bad:?}");
+    }
+    assert!(keys::check_session("arm-1_a").is_ok());
+}
+
+fn create(spec: Spec) -> CreateSession {
+    CreateSession {
+        session: "s1".into(),
+        spec,
+        orientation: None,
+    }
+}
+
+#[test]
+fn create_requests_are_capped_and_validated() {
+    let limits = Limits::default();
+    assert!(check_create(&create(spec(3)), &limits).is_ok());
+    let mut s = spec(3);
+    s.basis.k = PerAxis::One(1000);
+    let e = check_create(&create(s), &limits).unwrap_err();
+    assert_eq!(
+        (e.code, e.field.as_deref()),
+        (ErrorCode::TooLarge, Some("basis.k"))
+    );
+    let mut s = spec(3);
+    s.domain.lower = vec![0.0; 50];
+    assert_eq!(
+        check_create(&create(s), &limits).unwrap_err().code,
+        ErrorCode::TooLarge
+    );
+    let mut s = spec(2);
+    s.reference = ReferenceSpec::Samples {
+        file: None,
+        samples: Some(vec![vec![0.5, 0.5]; 200_000]),
+        components: Some(2),
+        regularization: None,
+        seed: None,
+    };
+    assert_eq!(
+        check_create(&create(s), &limits)
+            .unwrap_err()
+            .field
+            .as_deref(),
+        Some("reference.samples")
+    );
+    let mut s = spec(2);
+    s.reference = ReferenceSpec::Samples {
+        file: Some("/etc/passwd".into()),
+        samples: None,
+        components: None,
+        regularization: None,
+        seed: None,
+    };
+    assert_eq!(
+        check_create(&create(s), &limits)
+            .unwrap_err()
+            .field
+            .as_deref(),
+        Some("reference.file")
+    );
+    // the spec's own validation: a non-positive-definite covariance, named
+    let mut s = spec(2);
+    s.reference = ReferenceSpec::Gmm {
+        weights: vec![1.0],
+        means: vec![vec![0.5, 0.5]],
+        covariances: vec![vec![vec![0.01, 0.02], vec![0.02, 0.01]]],
+    };
+    let e = check_create(&create(s), &limits).unwrap_err();
+    assert_eq!(
+        (e.code, e.field.as_deref()),
+        (ErrorCode::InvalidSpec, Some("reference.covariances[0]"))
+    );
+    let mut c = create(spec(3));
+    c.session = "no/slash".into();
+    assert_eq!(
+        check_create(&c, &limits).unwrap_err().field.as_deref(),
+        Some("session")
+    );
+    let mut c = create(spec(3));
+    c.orientation = Some(Orientation {
+        first_dim: 0,
+        base: [1.0, 0.0, 0.0, 0.0],
+    });
+    assert_eq!(
+        check_create(&c, &limits).unwrap_err().field.as_deref(),
+        Some("orientation")
+    );
+}
+
+fn state(obs: Observation) -> State {
+    State {
+        session: "s1".into(),
+        agent: 0,
+        seq: 42,
+        stamp_ns: 0,
+        observation: obs,
+    }
+}
+
+#[test]
+fn states_are_checked_against_the_session() {
+    let c = check_create(&create(spec(3)), &Limits::default()).unwrap();
+    let dom = &c.spec.domain;
+    assert_eq!(
+        check_state(&state(Observation::Point(vec![0.1, 0.2, 0.3])), dom, None).unwrap(),
+        vec![0.1, 0.2, 0.3]
+    );
+    // slightly outside: accepted (the engine clamps); far outside or NaN: refused, with seq
+    assert!(check_state(&state(Observation::Point(vec![1.5, 0.2, 0.3])), dom, None).is_ok());
+    for (p, field) in [
+        (vec![2.5, 0.2, 0.3], "observation[0]"),
+        (vec![0.1, f64::NAN, 0.3], "observation[1]"),
+        (vec![0.1, 0.2], "observation"),
+    ] {
+        let e = check_state(&state(Observation::Point(p)), dom, None).unwrap_err();
+        assert_eq!(
+            (e.code, e.field.as_deref(), e.seq),
+            (ErrorCode::InvalidState, Some(field), Some(42))
+        );
+    }
+    // a pose needs an orientation; with one, it maps to position + tangent vector
+    let pose = Pose {
+        position: [0.5, 0.5, 0.5],
+        orientation: [1.0, 0.0, 0.0, 0.0],
+    };
+    assert!(check_state(&state(Observation::Pose(pose)), dom, None).is_err());
+    let mut c6 = create(spec(6));
+    c6.orientation = Some(Orientation {
+        first_dim: 3,
+        base: [1.0, 0.0, 0.0, 0.0],
+    });
+    let c6 = check_create(&c6, &Limits::default()).unwrap();
+    let p = check_state(
+        &state(Observation::Pose(pose)),
+        &c6.spec.domain,
+        c6.orientation.as_ref(),
+    )
+    .unwrap();
+    assert_eq!(p, vec![0.5, 0.5, 0.5, 0.0, 0.0, 0.0]);
+    let bad = Pose {
+        orientation: [0.0; 4],
+        ..pose
+    };
+    let e = check_state(
+        &state(Observation::Pose(bad)),
+        &c6.spec.domain,
+        c6.orientation.as_ref(),
+    )
+    .unwrap_err();
+    assert_eq!(e.field.as_deref(), Some("observation.orientation"));
+}
+
+/// The worked example in README.md is what the encoder writes, byte for byte.
+#[test]
+fn readme_example_bytes_are_current() {
+    let env = Envelope::new(Message::State(State {
+        session: "arm1".into(),
+        agent: 0,
+        seq: 7,
+        stamp_ns: 1_000_000,
+        observation: Observation::Point(vec![0.25, 0.5]),
+    }));
+    let hex: String = encode(&env, Encoding::Bincode)
+        .unwrap()
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect();
+    let readme = include_str!("../README.md");
+    let in_doc: String = readme
+        .split("<!-- bincode-example -->")
+        .nth(1)
+        .unwrap_or("")
+        .lines()
+        .filter(|l| l.starts_with("    "))
+        .flat_map(|l| {
+            l.split_whitespace()
+                .filter(|w| w.len() == 2 && w.chars().all(|c| c.is_ascii_hexdigit()))
+        })
+        .collect();
+    assert_eq!(in_doc, hex, "README.md's bincode example is out of date");
+    let json = String::from_utf8(encode(&env, Encoding::Json).unwrap()).unwrap();
+    assert!(
+        readme.contains(&json),
+        "README.md's JSON example is out of date: {json}"
+    );
+}
