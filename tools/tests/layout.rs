@@ -1,0 +1,63 @@
+//! The crate graph points one way (DESIGN.md): engine <- protocol <- daemon / sim-bridge /
+//! tools, and the engine pulls in no I/O, async or network crate.
+#![allow(clippy::unwrap_used)]
+
+use std::process::Command;
+
+#[test]
+fn dependencies_point_down_the_stack() {
+    let out = Command::new(env!("CARGO"))
+        .args([
+            "metadata",
+            "--format-version",
+            "1",
+            "--no-deps",
+            "--offline",
+        ])
+        .current_dir(concat!(env!("CARGO_MANIFEST_DIR"), "/.."))
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let meta: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let deps = |name: &str| -> Vec<String> {
+        meta["packages"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|p| p["name"] == name)
+            .unwrap_or_else(|| panic!("no package {name}"))["dependencies"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .filter(|d| d["kind"].is_null()) // normal dependencies only
+            .map(|d| d["name"].as_str().unwrap().to_string())
+            .collect()
+    };
+    let engine = deps("ergodic-engine");
+    for forbidden in [
+        "ergodic-protocol",
+        "ergodic-tools",
+        "zenoh",
+        "tokio",
+        "rerun",
+        "serde_json",
+        "toml",
+    ] {
+        assert!(
+            !engine.iter().any(|d| d == forbidden),
+            "engine depends on {forbidden}"
+        );
+    }
+    let protocol = deps("ergodic-protocol");
+    assert!(protocol.iter().any(|d| d == "ergodic-engine"));
+    for forbidden in ["ergodic-tools", "zenoh", "tokio"] {
+        assert!(
+            !protocol.iter().any(|d| d == forbidden),
+            "protocol depends on {forbidden}"
+        );
+    }
+}
