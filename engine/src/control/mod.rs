@@ -10,7 +10,7 @@ mod dense;
 mod tt;
 
 pub use dense::{DENSE_MAX_DIM, DenseController};
-pub use tt::{TtController, TtControllerOptions, default_w_rank};
+pub use tt::{TtController, TtControllerOptions, TtState, default_w_rank};
 
 use thiserror::Error;
 

@@ -287,9 +287,9 @@ fn restoring_a_state_reproduces_the_next_commands_exactly() {
     let opts = TtControllerOptions::default();
     let mut a = s.tt(&opts);
     let (path, _) = run(&mut a, &[0.2, 0.4, 0.6], 500);
-    let (y, steps) = a.state();
+    let state = a.state();
     let mut b = s.tt(&opts);
-    b.restore(y.clone(), steps).unwrap();
+    b.restore(state).unwrap();
     let mut x = path[path.len() - 1].clone();
     for _ in 0..200 {
         let na = a.step(&x).unwrap().next.to_vec();

@@ -11,7 +11,7 @@
 
 use super::{ControlError, Controller, Kinematics, Motion, Step};
 use crate::spectral::{CosineBasis, SpectralError, lambda_power_tt};
-use crate::tt::{Core, CrossReport, RoundWorkspace, TensorTrain, Truncation};
+use crate::tt::{Core, CrossReport, OrthoScratch, RoundWorkspace, TensorTrain, Truncation};
 
 /// Accuracy and size settings of the TT controller.
 #[derive(Debug, Clone, PartialEq)]
@@ -53,21 +53,59 @@ pub fn default_w_rank(d: usize, _what_rank: usize) -> usize {
 pub struct TtController {
     kin: Kinematics,
     what: TensorTrain,
-    /// Lambda^(1/2), and the report stating its error.
-    half: TensorTrain,
     half_report: CrossReport,
-    ones: TensorTrain,
-    /// Y-hat = Lambda^(1/2) (.) W-hat and G = Lambda (.) W-hat, rounded.
-    yhat: TensorTrain,
-    g: TensorTrain,
+    /// The fixed trains in both mode orders; Y(t) is stored in one or the other.
+    fwd: Fixed,
+    rev: Fixed,
     yhat_norm2: f64,
-    /// Y(t) = Lambda^(1/2) (.) W(t).
+    /// Y(t) = Lambda^(1/2) (.) W(t), in `rev` mode order when `reversed`.
     y: TensorTrain,
+    reversed: bool,
+    /// Whether Y's cores 0..d-2 (in its stored order) are left-orthonormal, so that the
+    /// next update can skip re-orthogonalising them.
+    canonical: bool,
     y_norm: f64,
     trunc: Truncation,
     ws: RoundWorkspace,
+    ortho: OrthoScratch,
     buf: Buffers,
+    /// phi, dphi and b in reversed mode order.
+    phi_rev: Vec<Vec<f64>>,
+    dphi_rev: Vec<Vec<f64>>,
+    b_rev: Vec<f64>,
     metric: f64,
+}
+
+/// Lambda^(1/2), the all-ones train, Y-hat = Lambda^(1/2) (.) W-hat and G = Lambda (.) W-hat.
+#[derive(Debug, Clone)]
+struct Fixed {
+    half: TensorTrain,
+    ones: TensorTrain,
+    yhat: TensorTrain,
+    g: TensorTrain,
+}
+
+impl Fixed {
+    fn reversed(&self, scratch: &mut Vec<f64>) -> Self {
+        let mut r = self.clone();
+        for t in [&mut r.half, &mut r.ones, &mut r.yhat, &mut r.g] {
+            t.reverse_in_place(scratch);
+        }
+        r
+    }
+}
+
+/// Everything needed to continue a controller exactly (a snapshot).
+#[derive(Debug, Clone, PartialEq)]
+pub struct TtState {
+    /// Y(t) as stored (in reversed mode order when `reversed`).
+    pub y: TensorTrain,
+    /// Steps taken.
+    pub steps: u64,
+    /// Mode order of `y`.
+    pub reversed: bool,
+    /// Whether `y` is left-orthogonal in its stored order.
+    pub canonical: bool,
 }
 
 /// Preallocated sweep storage.
@@ -166,22 +204,46 @@ impl TtController {
         let r = (cap + rl).max(g.max_rank()).max(yhat.max_rank());
         let mut y = TensorTrain::zeros(basis.sizes()).map_err(tt_err)?;
         y.reserve_ranks(cap + rl);
-        Ok(Self {
-            kin: Kinematics::new(motion, basis.sizes()),
-            ws: RoundWorkspace::new(cap + rl, n),
-            buf: Buffers::new(d, r, rl, n),
-            trunc: Truncation::new(options.w_tolerance, cap),
-            what,
+        let fwd = Fixed {
             half,
-            half_report,
             ones,
             yhat,
             g,
+        };
+        let mut scratch = Vec::new();
+        let rev = fwd.reversed(&mut scratch);
+        let kin = Kinematics::new(motion, basis.sizes());
+        let phi_rev = kin.phi.iter().rev().cloned().collect();
+        let dphi_rev = kin.dphi.iter().rev().cloned().collect();
+        Ok(Self {
+            kin,
+            ws: RoundWorkspace::new(cap + rl, n),
+            ortho: OrthoScratch::new(cap + rl, n),
+            buf: Buffers::new(d, r, rl, n),
+            trunc: Truncation::new(options.w_tolerance, cap),
+            what,
+            half_report,
+            fwd,
+            rev,
             yhat_norm2,
             y,
+            reversed: false,
+            canonical: false,
             y_norm: 0.0,
+            phi_rev,
+            dphi_rev,
+            b_rev: vec![0.0; d],
             metric: f64::NAN,
         })
+    }
+
+    /// Y(t) in the modes' own order (allocates when it is stored reversed).
+    fn y_forward(&self) -> TensorTrain {
+        let mut y = self.y.clone();
+        if self.reversed {
+            y.reverse_in_place(&mut Vec::new());
+        }
+        y
     }
 
     /// W(t) as a train: Lambda^(-1/2) (.) Y(t), rounded to `tolerance` (for display and
@@ -189,40 +251,53 @@ impl TtController {
     pub fn w(&self, tolerance: f64) -> Result<TensorTrain, ControlError> {
         let sizes = self.what.shape();
         let (inv, _) = lambda_power_tt(&sizes, -0.5, tolerance.max(1e-12), 64)?;
-        inv.hadamard(&self.y)
+        inv.hadamard(&self.y_forward())
             .and_then(|p| p.round(Truncation::tolerance(tolerance)))
             .map_err(tt_err)
     }
 
-    /// The state the controller keeps, Y(t) = Lambda^(1/2) (.) W(t), and the step count:
-    /// everything a snapshot needs.
-    pub fn state(&self) -> (&TensorTrain, u64) {
-        (&self.y, self.kin.steps())
+    /// Everything a snapshot needs to continue this controller bit for bit.
+    pub fn state(&self) -> TtState {
+        TtState {
+            y: self.y.clone(),
+            steps: self.kin.steps(),
+            reversed: self.reversed,
+            canonical: self.canonical,
+        }
     }
 
     /// Restores a state taken with [`Self::state`]; ranks above the cap are rounded away.
-    pub fn restore(&mut self, y: TensorTrain, steps: u64) -> Result<(), ControlError> {
-        if y.shape() != self.what.shape() {
+    pub fn restore(&mut self, state: TtState) -> Result<(), ControlError> {
+        let mut want = self.what.shape();
+        if state.reversed {
+            want.reverse();
+        }
+        if state.y.shape() != want {
             return Err(ControlError::Dimension {
                 expected: self.what.ndim(),
-                got: y.ndim(),
+                got: state.y.ndim(),
             });
         }
-        self.y = y;
+        self.y = state.y;
+        self.reversed = state.reversed;
+        self.canonical = state.canonical;
         self.y
-            .reserve_ranks(self.trunc.max_rank + self.half.max_rank());
+            .reserve_ranks(self.trunc.max_rank + self.fwd.half.max_rank());
         // A state within the cap is taken as it is, so the next steps are bit for bit those
         // of the controller it came from.
         self.y_norm = if self.y.max_rank() > self.trunc.max_rank {
+            self.canonical = true;
             self.y
                 .round_in_place(self.trunc, &mut self.ws)
                 .map_err(tt_err)?
-        } else {
+        } else if self.canonical {
             let last = &self.y.cores()[self.y.ndim() - 1];
             last.data().iter().map(|x| x * x).sum::<f64>().sqrt()
+        } else {
+            self.y.norm()
         };
-        self.kin.set_steps(steps);
-        self.metric = if steps == 0 {
+        self.kin.set_steps(state.steps);
+        self.metric = if state.steps == 0 {
             f64::NAN
         } else {
             self.current_metric()
@@ -237,15 +312,15 @@ impl TtController {
 
     /// Lambda^(1/2) in TT form and the cross report that states its error.
     pub fn lambda_half(&self) -> (&TensorTrain, &CrossReport) {
-        (&self.half, &self.half_report)
+        (&self.fwd.half, &self.half_report)
     }
 
     /// Max ranks of Lambda^(1/2), Y-hat and G = Lambda (.) W-hat: what a step contracts with.
     pub fn reference_ranks(&self) -> (usize, usize, usize) {
         (
-            self.half.max_rank(),
-            self.yhat.max_rank(),
-            self.g.max_rank(),
+            self.fwd.half.max_rank(),
+            self.fwd.yhat.max_rank(),
+            self.fwd.g.max_rank(),
         )
     }
 
@@ -256,7 +331,12 @@ impl TtController {
 
     /// ||Y - Y-hat||^2 = ||Y||^2 - 2 <Y, Y-hat> + ||Y-hat||^2 (allocation-free).
     fn current_metric(&mut self) -> f64 {
-        let cross = dot2(&self.y, &self.yhat, &mut self.buf);
+        let yhat = if self.reversed {
+            &self.rev.yhat
+        } else {
+            &self.fwd.yhat
+        };
+        let cross = dot2(&self.y, yhat, &mut self.buf);
         (self.y_norm * self.y_norm - 2.0 * cross + self.yhat_norm2).max(0.0)
     }
 }
@@ -268,26 +348,54 @@ impl Controller for TtController {
 
     fn step(&mut self, x: &[f64]) -> Result<Step<'_>, ControlError> {
         let alpha = self.kin.observe(x)?;
-        self.y.axpby_weighted(
-            1.0 - alpha,
-            alpha,
-            Some(&self.half),
-            &self.kin.phi,
-            &mut self.buf.scratch,
-        );
-        self.y_norm = self
-            .y
-            .round_in_place(self.trunc, &mut self.ws)
-            .map_err(tt_err)?;
-        let kin = &mut self.kin;
-        kin.b.iter_mut().for_each(|v| *v = 0.0);
+        let d = self.kin.phi.len();
+        for j in 0..d {
+            self.phi_rev[d - 1 - j].copy_from_slice(&self.kin.phi[j]);
+            self.dphi_rev[d - 1 - j].copy_from_slice(&self.kin.dphi[j]);
+        }
+        let (fixed, phi) = if self.reversed {
+            (&self.rev, &self.phi_rev)
+        } else {
+            (&self.fwd, &self.kin.phi)
+        };
+        if self.canonical {
+            // Y is left-orthogonal: orthogonalise only the new columns, then reversing the
+            // mode order makes it right-orthogonal, ready for the truncating sweep.
+            self.y
+                .add_left_orthogonal(1.0 - alpha, alpha, Some(&fixed.half), phi, &mut self.ortho);
+            self.y.reverse_in_place(&mut self.buf.scratch);
+            self.reversed = !self.reversed;
+            self.y_norm = self
+                .y
+                .truncate_sweep(self.trunc, &mut self.ws)
+                .map_err(tt_err)?;
+        } else {
+            self.y.axpby_weighted(
+                1.0 - alpha,
+                alpha,
+                Some(&fixed.half),
+                phi,
+                &mut self.buf.scratch,
+            );
+            self.y_norm = self
+                .y
+                .round_in_place(self.trunc, &mut self.ws)
+                .map_err(tt_err)?;
+            self.canonical = true;
+        }
+        let (fixed, phi, dphi) = if self.reversed {
+            (&self.rev, &self.phi_rev, &self.dphi_rev)
+        } else {
+            (&self.fwd, &self.kin.phi, &self.kin.dphi)
+        };
+        let b = &mut self.b_rev;
+        b.iter_mut().for_each(|v| *v = 0.0);
         let buf = &mut self.buf;
-        gradient(
-            &self.y, &self.half, &kin.phi, &kin.dphi, &mut kin.b, 1.0, buf,
-        );
-        gradient(
-            &self.g, &self.ones, &kin.phi, &kin.dphi, &mut kin.b, -1.0, buf,
-        );
+        gradient(&self.y, &fixed.half, phi, dphi, b, 1.0, buf);
+        gradient(&fixed.g, &fixed.ones, phi, dphi, b, -1.0, buf);
+        for j in 0..d {
+            self.kin.b[j] = if self.reversed { b[d - 1 - j] } else { b[j] };
+        }
         self.metric = self.current_metric();
         Ok(self.kin.command(self.metric))
     }
@@ -302,13 +410,22 @@ impl Controller for TtController {
 
     fn reset(&mut self) {
         self.kin.reset();
+        if self.reversed {
+            self.y.reverse_in_place(&mut self.buf.scratch);
+            self.reversed = false;
+        }
         self.y.set_zero();
+        self.canonical = false;
         self.y_norm = 0.0;
         self.metric = f64::NAN;
     }
 
     fn w_ranks(&self) -> Vec<usize> {
-        self.y.ranks()
+        let mut r = self.y.ranks();
+        if self.reversed {
+            r.reverse();
+        }
+        r
     }
 }
 

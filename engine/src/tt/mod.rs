@@ -8,11 +8,13 @@ mod core;
 mod cross;
 mod full;
 mod round;
+mod update;
 
 pub use self::core::Core;
 pub use cross::{CrossOptions, CrossReport, cross};
 pub use full::{ravel, unravel};
 pub use round::{RoundWorkspace, Truncation};
+pub use update::OrthoScratch;
 
 use thiserror::Error;
 
@@ -412,6 +414,20 @@ impl TensorTrain {
         vectors: &[Vec<f64>],
         scratch: &mut Vec<f64>,
     ) {
+        self.axpby_impl(0, a, b, weight, vectors, scratch);
+    }
+
+    /// [`Self::axpby_weighted`] with `a` applied to core `scaled` (the last core keeps a
+    /// left-orthogonal train's orthonormal cores intact).
+    pub(crate) fn axpby_impl(
+        &mut self,
+        scaled: usize,
+        a: f64,
+        b: f64,
+        weight: Option<&TensorTrain>,
+        vectors: &[Vec<f64>],
+        scratch: &mut Vec<f64>,
+    ) {
         let d = self.ndim();
         for (j, (core, v)) in self.cores.iter_mut().zip(vectors).enumerate() {
             let (r0, n, r1) = (core.r0(), core.n(), core.r1());
@@ -421,7 +437,7 @@ impl TensorTrain {
             let s1 = if last { 1 } else { r1 + l1 };
             scratch.clear();
             scratch.extend_from_slice(core.data());
-            let scale = if first { a } else { 1.0 };
+            let scale = if j == scaled { a } else { 1.0 };
             let g = core.reset(s0, n, s1);
             for p in 0..r0 {
                 for i in 0..n {

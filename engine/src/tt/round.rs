@@ -217,14 +217,26 @@ impl TensorTrain {
                 self.shape().into_iter().max().unwrap_or(1).max(ws.max_n),
             );
         }
-        let d = self.ndim();
         self.orthogonalize_right_to_left(ws)?;
-        let norm = self.cores()[0]
-            .data()
-            .iter()
-            .map(|x| x * x)
-            .sum::<f64>()
-            .sqrt();
+        self.truncate_sweep(trunc, ws)
+    }
+
+    /// The second half of rounding: left-to-right truncated SVDs, for a train whose cores
+    /// 1..d-1 are already right-orthonormal (core 0 carries the norm). Leaves cores 0..d-2
+    /// left-orthonormal and returns the rounded train's norm.
+    pub fn truncate_sweep(
+        &mut self,
+        trunc: Truncation,
+        ws: &mut RoundWorkspace,
+    ) -> Result<f64, TtError> {
+        if !ws.fits(self) {
+            *ws = RoundWorkspace::new(
+                self.max_rank().max(ws.max_rank),
+                self.shape().into_iter().max().unwrap_or(1).max(ws.max_n),
+            );
+        }
+        let d = self.ndim();
+        let norm = frobenius(self.cores()[0].data());
         if d == 1 || norm == 0.0 {
             return Ok(norm);
         }
@@ -233,12 +245,7 @@ impl TensorTrain {
             self.truncate_bond(j, trunc, delta, ws)?;
         }
         // Cores 0..d-2 are now left-orthonormal: the last core carries the whole norm.
-        Ok(self.cores()[d - 1]
-            .data()
-            .iter()
-            .map(|x| x * x)
-            .sum::<f64>()
-            .sqrt())
+        Ok(frobenius(self.cores()[d - 1].data()))
     }
 
     /// Makes cores 1..d-1 right-orthonormal (their right unfoldings have orthonormal rows).
@@ -367,6 +374,10 @@ impl TensorTrain {
         }
         Ok(())
     }
+}
+
+fn frobenius(v: &[f64]) -> f64 {
+    v.iter().map(|x| x * x).sum::<f64>().sqrt()
 }
 
 fn identity(mut q: MatMut<'_, f64>) {
