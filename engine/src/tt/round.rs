@@ -172,6 +172,16 @@ impl RoundWorkspace {
         }
     }
 
+    /// Makes room for `tt` if it has outgrown the workspace (allocates only then).
+    fn grow_for(&mut self, tt: &TensorTrain) {
+        if !self.fits(tt) {
+            *self = RoundWorkspace::new(
+                tt.max_rank().max(self.max_rank),
+                tt.shape().into_iter().max().unwrap_or(1).max(self.max_n),
+            );
+        }
+    }
+
     fn fits(&self, tt: &TensorTrain) -> bool {
         tt.cores()
             .iter()
@@ -211,12 +221,7 @@ impl TensorTrain {
         trunc: Truncation,
         ws: &mut RoundWorkspace,
     ) -> Result<f64, TtError> {
-        if !ws.fits(self) {
-            *ws = RoundWorkspace::new(
-                self.max_rank().max(ws.max_rank),
-                self.shape().into_iter().max().unwrap_or(1).max(ws.max_n),
-            );
-        }
+        ws.grow_for(self);
         self.orthogonalize_right_to_left(ws)?;
         self.truncate_sweep(trunc, ws)
     }
@@ -229,12 +234,7 @@ impl TensorTrain {
         trunc: Truncation,
         ws: &mut RoundWorkspace,
     ) -> Result<f64, TtError> {
-        if !ws.fits(self) {
-            *ws = RoundWorkspace::new(
-                self.max_rank().max(ws.max_rank),
-                self.shape().into_iter().max().unwrap_or(1).max(ws.max_n),
-            );
-        }
+        ws.grow_for(self);
         let d = self.ndim();
         let norm = frobenius(self.cores()[0].data());
         if d == 1 || norm == 0.0 {
