@@ -255,7 +255,7 @@ fn scaling(out: &Path, max_dim: usize, steps: usize) -> Result<()> {
     let k = 5;
     let nodes = 10;
     let mut csv = String::from(
-        "dims,what_params,what_max_rank,preprocess_s,tt_step_mean_s,tt_step_median_s,dense_step_mean_s\n",
+        "dims,what_params,what_max_rank,w_max_rank,preprocess_s,tt_step_mean_s,tt_step_median_s,dense_step_mean_s\n",
     );
     println!(
         "| d | W-hat params | W-hat max rank | W(t) max rank (cap) | preprocessing | step with TT (mean / median) | step without TT |"

@@ -111,7 +111,7 @@ pub trait Controller: Send {
     fn step(&mut self, x: &[f64]) -> Result<Step<'_>, ControlError>;
     /// Time covered so far (steps x dt).
     fn time(&self) -> f64;
-    /// Ergodic metric of the current W(t) (0 before the first step is not meaningful: NaN).
+    /// Ergodic metric of the current W(t); NaN before the first step.
     fn metric(&self) -> f64;
     /// Forgets the trajectory: W(t) = 0, t = 0.
     fn reset(&mut self);

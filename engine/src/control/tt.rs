@@ -44,7 +44,7 @@ impl Default for TtControllerOptions {
 /// uniform one) and explodes for rich ones. With W(t) rounded in the metric's coordinates,
 /// d + 2 keeps the metric within a factor 2 of the dense controller's for every reference we
 /// measured, uniform included (see the controller tests and docs/BENCHMARKS.md).
-pub fn default_w_rank(d: usize, _what_rank: usize) -> usize {
+pub fn default_w_rank(d: usize) -> usize {
     (d + 2).max(4)
 }
 
@@ -169,9 +169,7 @@ impl TtController {
                 });
             }
         }
-        let cap = options
-            .w_max_rank
-            .unwrap_or_else(|| default_w_rank(d, what.max_rank()));
+        let cap = options.w_max_rank.unwrap_or_else(|| default_w_rank(d));
         if cap == 0 || cap > 512 {
             return Err(ControlError::Setting {
                 field: "controller.max_rank",
@@ -218,7 +216,7 @@ impl TtController {
         Ok(Self {
             kin,
             ws: RoundWorkspace::new(cap + rl, n),
-            ortho: OrthoScratch::new(cap + rl, n),
+            ortho: OrthoScratch::new(d, cap + rl, n),
             buf: Buffers::new(d, r, rl, n),
             trunc: Truncation::new(options.w_tolerance, cap),
             what,

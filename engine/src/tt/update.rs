@@ -13,17 +13,19 @@ pub struct OrthoScratch {
     r: Vec<f64>,
     next: Vec<f64>,
     norms: Vec<f64>,
+    old: Vec<usize>,
 }
 
 impl OrthoScratch {
-    /// Room for cores of up to `rank` x `n` x `rank`.
-    pub fn new(rank: usize, n: usize) -> Self {
+    /// Room for `d` cores of up to `rank` x `n` x `rank`.
+    pub fn new(d: usize, rank: usize, n: usize) -> Self {
         Self {
             core: Vec::with_capacity(rank * n * rank),
             cols: Vec::with_capacity(rank * n * rank),
             r: Vec::with_capacity(rank * rank),
             next: Vec::with_capacity(rank * n * rank),
             norms: Vec::with_capacity(rank),
+            old: Vec::with_capacity(d),
         }
     }
 }
@@ -62,10 +64,8 @@ impl TensorTrain {
     ) {
         let d = self.ndim();
         // Leading orthonormal columns of each core before the update.
-        let mut old = [0usize; 64];
-        for (j, c) in self.cores().iter().enumerate().take(d.min(64)) {
-            old[j] = c.r1();
-        }
+        scratch.old.clear();
+        scratch.old.extend(self.cores().iter().map(|c| c.r1()));
         self.axpby_impl(d - 1, a, b, weight, vectors, &mut scratch.core);
         // r: the (kept x r0) matrix carried into the next core; starts as "none".
         let mut r_rows = 0;
@@ -107,7 +107,7 @@ impl TensorTrain {
             let c = &mut self.cores_mut()[j];
             let (r0, n, q) = (c.r0(), c.n(), c.r1());
             let m = r0 * n;
-            let keep0 = old[j].min(q);
+            let keep0 = scratch.old[j].min(q);
             // The new columns, row-major m x extra; block Gram-Schmidt against the old
             // orthonormal columns, twice (CGS2), row by row so that memory is read in order.
             let extra = q - keep0;
@@ -256,7 +256,7 @@ mod tests {
         let mut want = y.clone();
         let mut sc = Vec::new();
         want.axpby_weighted(0.9, 0.3, Some(&l), &vs, &mut sc);
-        let mut scratch = OrthoScratch::new(8, 5);
+        let mut scratch = OrthoScratch::new(4, 8, 5);
         y.add_left_orthogonal(0.9, 0.3, Some(&l), &vs, &mut scratch);
         // Same tensor (1e-12: a few hundred roundings), orthonormal cores (1e-13).
         let err = y.sub(&want).unwrap().norm() / want.norm();
@@ -286,7 +286,7 @@ mod tests {
         let mut ws = RoundWorkspace::new(4, 3);
         y.round_in_place(Truncation::tolerance(1e-14), &mut ws)
             .unwrap();
-        let mut scratch = OrthoScratch::new(4, 3);
+        let mut scratch = OrthoScratch::new(3, 4, 3);
         // adding the same rank-1 tensor again: the new columns are in the old span
         y.add_left_orthogonal(0.5, 0.5, None, &vs, &mut scratch);
         assert_eq!(y.ranks(), vec![1, 1]);
