@@ -9,6 +9,7 @@
 pub mod codec;
 pub mod keys;
 pub mod message;
+pub mod recording;
 pub mod validate;
 
 pub use codec::{CodecError, Encoding, decode, encode};

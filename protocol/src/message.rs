@@ -101,6 +101,16 @@ pub struct SessionInfo {
     pub session: String,
     /// Dimension.
     pub dims: u32,
+    /// Lower corner of the domain.
+    pub lower: Vec<f64>,
+    /// Upper corner of the domain.
+    pub upper: Vec<f64>,
+    /// The spec's start point (`controller.x0`).
+    pub x0: Vec<f64>,
+    /// Control time step, seconds.
+    pub dt: f64,
+    /// Speed, domain units per second.
+    pub u_max: f64,
     /// Bond ranks of W-hat.
     pub what_ranks: Vec<u32>,
     /// Parameters of W-hat in TT form.

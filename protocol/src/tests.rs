@@ -68,6 +68,11 @@ fn samples(rng: &mut Rng) -> Vec<Message> {
         Message::SessionInfo(SessionInfo {
             session: name(rng),
             dims: d as u32,
+            lower: vecf(rng, d),
+            upper: vecf(rng, d),
+            x0: vecf(rng, d),
+            dt: 0.1,
+            u_max: 0.2,
             what_ranks: vec![3; d - 1],
             what_params: rng.next_u64(),
             w_max_rank: 8,

@@ -1,12 +1,15 @@
 //! `ergodic`: the command line for tensor-train ergodic control.
 //!
 //! `explore` runs a controller offline and writes its trajectory; `preprocess` writes W-hat as
-//! NumPy arrays; `bench` prints the paper's tables next to ours.
+//! NumPy arrays; `bench` prints the paper's tables next to ours; `session`, `drive` and
+//! `replay` talk to (and check the recordings of) a running `ergodicd`.
 
 mod bench;
 mod explore;
 mod npz;
 mod plot;
+mod remote;
+mod replay;
 mod specfile;
 
 use std::path::PathBuf;
@@ -57,6 +60,28 @@ enum Command {
         #[command(subcommand)]
         which: bench::Which,
     },
+    /// Manage the sessions of a running ergodicd.
+    Session {
+        #[command(subcommand)]
+        cmd: remote::SessionCmd,
+        #[command(flatten)]
+        connect: remote::Connect,
+    },
+    /// Drive a session with a simulated point-mass robot over Zenoh.
+    Drive {
+        #[command(flatten)]
+        args: remote::DriveArgs,
+        #[command(flatten)]
+        connect: remote::Connect,
+    },
+    /// Re-run a session recorded by ergodicd and check every command.
+    Replay {
+        /// The recording (`<state_dir>/recordings/<session>-<ms>.jsonl`).
+        recording: PathBuf,
+        /// Check that every command is reproduced bit for bit.
+        #[arg(long)]
+        verify: bool,
+    },
 }
 
 fn main() -> ExitCode {
@@ -72,6 +97,9 @@ fn main() -> ExitCode {
         } => explore::run(&spec, steps, &out, dense, dense_limit_mib, plot),
         Command::Preprocess { spec, out } => explore::preprocess(&spec, &out),
         Command::Bench { which } => bench::run(which),
+        Command::Session { cmd, connect } => remote::session(cmd, &connect),
+        Command::Drive { args, connect } => remote::drive(args, &connect),
+        Command::Replay { recording, verify } => replay::run(&recording, verify),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -7,6 +7,24 @@ use ergodic_engine::spec::{ReferenceSpec, Spec, ValidSpec};
 
 /// Reads, completes (samples from `file`) and validates a spec.
 pub fn load(path: &Path) -> Result<ValidSpec> {
+    let spec = load_raw(path)?;
+    spec.validate()
+        .map_err(|e| anyhow!("{}: {e}", path.display()))
+}
+
+/// Reads a spec for a daemon: samples read from `file` travel inline (a daemon reads no
+/// files), and the spec is validated here first so mistakes show with the file's name.
+pub fn load_inline(path: &Path) -> Result<Spec> {
+    let mut spec = load_raw(path)?;
+    spec.validate()
+        .map_err(|e| anyhow!("{}: {e}", path.display()))?;
+    if let ReferenceSpec::Samples { file, .. } = &mut spec.reference {
+        *file = None;
+    }
+    Ok(spec)
+}
+
+fn load_raw(path: &Path) -> Result<Spec> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("cannot read spec {}", path.display()))?;
     let mut spec: Spec = toml::from_str(&text).map_err(|e| anyhow!("{}: {}", path.display(), e))?;
@@ -20,8 +38,7 @@ pub fn load(path: &Path) -> Result<ValidSpec> {
         let p = path.parent().unwrap_or(Path::new(".")).join(f.as_str());
         *samples = Some(read_samples(&p).map_err(|e| anyhow!("reference.file = {f:?}: {e:#}"))?);
     }
-    spec.validate()
-        .map_err(|e| anyhow!("{}: {e}", path.display()))
+    Ok(spec)
 }
 
 /// A CSV of points, one per row; a first row that does not parse is taken as a header.

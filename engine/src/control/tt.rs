@@ -322,6 +322,11 @@ impl TtController {
         )
     }
 
+    /// Steps since the start or the last reset.
+    pub fn steps(&self) -> u64 {
+        self.kin.steps()
+    }
+
     /// The rank cap of W(t).
     pub fn w_max_rank(&self) -> usize {
         self.trunc.max_rank

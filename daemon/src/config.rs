@@ -1,0 +1,398 @@
+//! `ergodicd.toml`: read, defaulted and checked at start, with errors that name the key.
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use ergodic_protocol::{Keys, Limits};
+use serde::Deserialize;
+use thiserror::Error;
+
+/// A configuration that cannot be used.
+#[derive(Debug, Error)]
+pub enum ConfigError {
+    /// The file could not be read.
+    #[error("cannot read {path}: {source}")]
+    Read {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        source: std::io::Error,
+    },
+    /// The TOML does not parse, or has an unknown key or a wrong type.
+    #[error("{path}: {message}")]
+    Syntax {
+        /// The file.
+        path: PathBuf,
+        /// The parser's message (it names the key and line).
+        message: String,
+    },
+    /// A key has a value that cannot be used.
+    #[error("{key} = {value}: {why}")]
+    Value {
+        /// The key, dotted (`zenoh.listen[0]`).
+        key: String,
+        /// The value.
+        value: String,
+        /// What is wrong.
+        why: String,
+    },
+}
+
+fn bad(key: impl Into<String>, value: impl std::fmt::Debug, why: impl Into<String>) -> ConfigError {
+    ConfigError::Value {
+        key: key.into(),
+        value: format!("{value:?}"),
+        why: why.into(),
+    }
+}
+
+/// The file as written (every key optional).
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawConfig {
+    prefix: Option<String>,
+    state_dir: Option<PathBuf>,
+    snapshot_interval_s: Option<f64>,
+    shutdown_timeout_s: Option<f64>,
+    record: Option<bool>,
+    log_level: Option<String>,
+    #[serde(default)]
+    zenoh: RawZenoh,
+    #[serde(default)]
+    limits: RawLimits,
+}
+
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawZenoh {
+    mode: Option<String>,
+    listen: Option<Vec<String>>,
+    connect: Option<Vec<String>>,
+    multicast_scouting: Option<bool>,
+    config_file: Option<PathBuf>,
+}
+
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawLimits {
+    max_dim: Option<usize>,
+    max_k: Option<usize>,
+    max_nodes: Option<usize>,
+    max_rank: Option<usize>,
+    max_components: Option<usize>,
+    max_samples: Option<usize>,
+    max_sessions: Option<usize>,
+    queue_depth: Option<usize>,
+}
+
+/// Zenoh mode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ZenohMode {
+    /// A peer: works alone on one machine, no router needed.
+    Peer,
+    /// A client of a router (`connect` names it).
+    Client,
+}
+
+/// How the daemon joins Zenoh.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ZenohSettings {
+    /// Peer or client.
+    pub mode: ZenohMode,
+    /// Endpoints to listen on (default `tcp/127.0.0.1:7447`).
+    pub listen: Vec<String>,
+    /// Endpoints to connect to (a router, other peers).
+    pub connect: Vec<String>,
+    /// Multicast scouting (off by default: nothing is announced on the LAN).
+    pub multicast_scouting: bool,
+    /// A Zenoh JSON5 configuration applied first: TLS, user/password, access control.
+    pub config_file: Option<PathBuf>,
+}
+
+/// Sizes and queues the daemon enforces; reloaded on SIGHUP.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct DaemonLimits {
+    /// What a create request may ask for.
+    pub request: Limits,
+    /// Most sessions alive at once.
+    pub max_sessions: usize,
+    /// States queued per session before new ones are dropped.
+    pub queue_depth: usize,
+}
+
+/// A checked configuration.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Config {
+    /// The key prefix.
+    pub keys: Keys,
+    /// Where sessions, snapshots, logs and recordings live.
+    pub state_dir: PathBuf,
+    /// Time between a session's snapshots while it steps.
+    pub snapshot_interval: Duration,
+    /// Longest a clean shutdown may take before the daemon exits anyway.
+    pub shutdown_timeout: Duration,
+    /// Record every session (states in, commands out, timestamps) for replay.
+    pub record: bool,
+    /// A tracing filter (`info`, `ergodic_daemon=debug`, ...).
+    pub log_level: String,
+    /// Zenoh settings.
+    pub zenoh: ZenohSettings,
+    /// Limits.
+    pub limits: DaemonLimits,
+}
+
+impl Config {
+    /// Reads and checks a config file.
+    pub fn load(path: &Path) -> Result<Self, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|source| ConfigError::Read {
+            path: path.to_path_buf(),
+            source,
+        })?;
+        Self::parse(&text, path)
+    }
+
+    /// Parses and checks config text; `path` names it in errors and anchors relative paths.
+    pub fn parse(text: &str, path: &Path) -> Result<Self, ConfigError> {
+        let raw: RawConfig = toml::from_str(text).map_err(|e| ConfigError::Syntax {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        Self::check(raw, base)
+    }
+
+    /// The embedded defaults (peer on `tcp/127.0.0.1:7447`, state in `./ergodicd-state`).
+    pub fn defaults() -> Self {
+        // The defaults are checked by a unit test, so this cannot fail.
+        #[allow(clippy::expect_used)]
+        Self::check(RawConfig::default(), Path::new(".")).expect("embedded defaults are valid")
+    }
+
+    fn check(raw: RawConfig, base: &Path) -> Result<Self, ConfigError> {
+        let prefix = raw.prefix.unwrap_or_else(|| "ergodic".into());
+        let keys = Keys::new(&prefix).map_err(|e| bad("prefix", &prefix, e.to_string()))?;
+        let state_dir = base.join(raw.state_dir.unwrap_or_else(|| "ergodicd-state".into()));
+        let seconds = |key: &str, v: Option<f64>, default: f64, max: f64| {
+            let v = v.unwrap_or(default);
+            if v.is_finite() && v > 0.0 && v <= max {
+                Ok(Duration::from_secs_f64(v))
+            } else {
+                Err(bad(
+                    key,
+                    v,
+                    format!("must be a number of seconds in (0, {max}]"),
+                ))
+            }
+        };
+        let snapshot_interval = seconds(
+            "snapshot_interval_s",
+            raw.snapshot_interval_s,
+            10.0,
+            86_400.0,
+        )?;
+        let shutdown_timeout = seconds("shutdown_timeout_s", raw.shutdown_timeout_s, 10.0, 600.0)?;
+        let log_level = raw.log_level.unwrap_or_else(|| "info".into());
+        check_log_level(&log_level)?;
+
+        let z = raw.zenoh;
+        let mode = match z.mode.as_deref().unwrap_or("peer") {
+            "peer" => ZenohMode::Peer,
+            "client" => ZenohMode::Client,
+            other => return Err(bad("zenoh.mode", other, "must be \"peer\" or \"client\"")),
+        };
+        let listen = z
+            .listen
+            .unwrap_or_else(|| vec!["tcp/127.0.0.1:7447".into()]);
+        let connect = z.connect.unwrap_or_default();
+        for (name, list) in [("zenoh.listen", &listen), ("zenoh.connect", &connect)] {
+            for (i, e) in list.iter().enumerate() {
+                check_endpoint(e).map_err(|why| bad(format!("{name}[{i}]"), e, why))?;
+            }
+        }
+        if mode == ZenohMode::Client && connect.is_empty() {
+            return Err(bad(
+                "zenoh.connect",
+                &connect,
+                "client mode needs the router's endpoint to connect to",
+            ));
+        }
+        let config_file = z.config_file.map(|p| base.join(p));
+        if let Some(p) = &config_file
+            && !p.is_file()
+        {
+            return Err(bad("zenoh.config_file", p, "no such file"));
+        }
+
+        let l = raw.limits;
+        let d = Limits::default();
+        let limit = |key: &str, v: Option<usize>, default: usize, max: usize| {
+            let v = v.unwrap_or(default);
+            if (1..=max).contains(&v) {
+                Ok(v)
+            } else {
+                Err(bad(
+                    format!("limits.{key}"),
+                    v,
+                    format!("must be in 1..={max}"),
+                ))
+            }
+        };
+        let request = Limits {
+            max_dim: limit("max_dim", l.max_dim, d.max_dim, 32)?,
+            max_k: limit("max_k", l.max_k, d.max_k, 256)?,
+            max_nodes: limit("max_nodes", l.max_nodes, d.max_nodes, 512)?,
+            max_rank: limit("max_rank", l.max_rank, d.max_rank, 512)?,
+            max_components: limit("max_components", l.max_components, d.max_components, 256)?,
+            max_samples: limit("max_samples", l.max_samples, d.max_samples, 1_000_000)?,
+        };
+        let limits = DaemonLimits {
+            request,
+            max_sessions: limit("max_sessions", l.max_sessions, 64, 10_000)?,
+            queue_depth: limit("queue_depth", l.queue_depth, 64, 65_536)?,
+        };
+        Ok(Self {
+            keys,
+            state_dir,
+            snapshot_interval,
+            shutdown_timeout,
+            record: raw.record.unwrap_or(false),
+            log_level,
+            zenoh: ZenohSettings {
+                mode,
+                listen,
+                connect,
+                multicast_scouting: z.multicast_scouting.unwrap_or(false),
+                config_file,
+            },
+            limits,
+        })
+    }
+
+    /// The Zenoh configuration: `config_file` first, then this file's keys over it.
+    pub fn zenoh_config(&self) -> Result<zenoh::Config, ConfigError> {
+        let z = &self.zenoh;
+        let mut c = match &z.config_file {
+            Some(p) => zenoh::Config::from_file(p)
+                .map_err(|e| bad("zenoh.config_file", p, e.to_string()))?,
+            None => zenoh::Config::default(),
+        };
+        let list = |v: &[String]| {
+            let q: Vec<String> = v.iter().map(|e| format!("{e:?}")).collect();
+            format!("[{}]", q.join(","))
+        };
+        let mode = match z.mode {
+            ZenohMode::Peer => "\"peer\"",
+            ZenohMode::Client => "\"client\"",
+        };
+        for (key, value, name) in [
+            ("mode", mode.to_string(), "zenoh.mode"),
+            ("listen/endpoints", list(&z.listen), "zenoh.listen"),
+            ("connect/endpoints", list(&z.connect), "zenoh.connect"),
+            (
+                "scouting/multicast/enabled",
+                z.multicast_scouting.to_string(),
+                "zenoh.multicast_scouting",
+            ),
+        ] {
+            c.insert_json5(key, &value)
+                .map_err(|e| bad(name, &value, e.to_string()))?;
+        }
+        Ok(c)
+    }
+}
+
+/// Checks a tracing filter without installing it.
+pub fn check_log_level(level: &str) -> Result<(), ConfigError> {
+    tracing_subscriber::EnvFilter::try_new(level)
+        .map(|_| ())
+        .map_err(|e| bad("log_level", level, e.to_string()))
+}
+
+fn check_endpoint(e: &str) -> Result<(), String> {
+    let (proto, addr) = e
+        .split_once('/')
+        .ok_or("an endpoint is <protocol>/<address>, like tcp/127.0.0.1:7447")?;
+    match proto {
+        "tcp" | "tls" => {
+            let addr = addr.split('#').next().unwrap_or(addr);
+            let (_, port) = addr.rsplit_once(':').ok_or("the address needs a :port")?;
+            port.parse::<u16>()
+                .map(|_| ())
+                .map_err(|_| format!("port {port:?} is not a number in 0..=65535"))
+        }
+        "unixsock-stream" => {
+            if addr.is_empty() {
+                Err("a unixsock-stream endpoint needs a socket path".into())
+            } else {
+                Ok(())
+            }
+        }
+        other => Err(format!(
+            "protocol {other:?} is not built in: use tcp, tls or unixsock-stream"
+        )),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(text: &str) -> Result<Config, ConfigError> {
+        Config::parse(text, Path::new("/etc/ergodicd/ergodicd.toml"))
+    }
+
+    #[test]
+    fn defaults_listen_on_loopback_only_with_scouting_off() {
+        let c = Config::defaults();
+        assert_eq!(c.zenoh.listen, vec!["tcp/127.0.0.1:7447".to_string()]);
+        assert!(!c.zenoh.multicast_scouting);
+        assert_eq!(c.zenoh.mode, ZenohMode::Peer);
+        assert_eq!(c.keys.prefix(), "ergodic");
+        assert!(c.zenoh_config().is_ok());
+    }
+
+    #[test]
+    fn relative_state_dir_is_beside_the_file() {
+        let c = parse("state_dir = \"state\"").unwrap();
+        assert_eq!(c.state_dir, PathBuf::from("/etc/ergodicd/state"));
+    }
+
+    #[test]
+    fn errors_name_the_key() {
+        for (text, key) in [
+            ("prefix = \"a//b\"", "prefix"),
+            ("snapshot_interval_s = -1", "snapshot_interval_s"),
+            ("log_level = \"[[[\"", "log_level"),
+            ("[zenoh]\nmode = \"router\"", "zenoh.mode"),
+            ("[zenoh]\nlisten = [\"udp/1.2.3.4:5\"]", "zenoh.listen[0]"),
+            ("[zenoh]\nlisten = [\"tcp/127.0.0.1\"]", "zenoh.listen[0]"),
+            ("[zenoh]\nmode = \"client\"", "zenoh.connect"),
+            ("[zenoh]\nconfig_file = \"nope.json5\"", "zenoh.config_file"),
+            ("[limits]\nmax_dim = 0", "limits.max_dim"),
+            ("[limits]\nqueue_depth = 1000000", "limits.queue_depth"),
+        ] {
+            match parse(text) {
+                Err(ConfigError::Value { key: k, .. }) => assert_eq!(k, key, "{text}"),
+                other => panic!("{text}: expected an error on {key}, got {other:?}"),
+            }
+        }
+    }
+
+    #[test]
+    fn unknown_keys_and_wrong_types_are_refused_with_the_key() {
+        for (text, needle) in [
+            ("prefx = \"x\"", "prefx"),
+            ("[limits]\nmax_dim = \"six\"", "max_dim"),
+        ] {
+            let e = parse(text).unwrap_err().to_string();
+            assert!(e.contains(needle), "{e}");
+        }
+    }
+
+    #[test]
+    fn the_shipped_config_is_valid() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/ergodicd.toml");
+        let c = Config::load(&path).unwrap();
+        assert!(c.zenoh.listen.iter().all(|e| e.contains("127.0.0.1")));
+    }
+}

@@ -1,0 +1,137 @@
+//! Bringing a session back from its files: the create request and W-hat, the last snapshot,
+//! then every logged record after it, applied in order exactly as the first time.
+
+use std::fs::{File, OpenOptions};
+use std::io::{Read, Seek, SeekFrom, Write};
+use std::path::Path;
+
+use ergodic_protocol::recording::{RecordLine, RecordReset, RecordStep};
+use ergodic_protocol::{Limits, Observation, State, check_create};
+
+use crate::session::Session;
+use crate::store::{SessionDir, WalRecord};
+use crate::worker::Files;
+
+/// A restored session and the files it continues writing.
+pub struct Restored {
+    /// The session, exactly as it was after its last logged record.
+    pub session: Session,
+    /// Its open files.
+    pub files: Files,
+    /// Records replayed from the log.
+    pub replayed: usize,
+}
+
+/// Restores the session in `dir`; the error says what is wrong with which file.
+pub fn restore(dir: SessionDir, limits: &Limits) -> Result<Restored, String> {
+    let (request, what) = dir.load().map_err(|e| e.to_string())?;
+    let checked = check_create(&request, limits).map_err(|e| {
+        format!(
+            "{}: the stored request no longer passes this daemon's checks: {}",
+            dir.path().display(),
+            e.message
+        )
+    })?;
+    let train = what.what.train().map_err(|e| format!("what.bin: {e}"))?;
+    let mut session =
+        Session::new(checked, request, train, what.preprocess_us).map_err(|e| e.message)?;
+    if let Some(snap) = dir.read_snapshot().map_err(|e| e.to_string())? {
+        let st = snap.tt_state().map_err(|e| format!("snapshot.bin: {e}"))?;
+        session
+            .restore(st, snap.next_index, snap.agents)
+            .map_err(|e| format!("snapshot.bin: {}", e.message))?;
+    }
+    let records = dir.read_wal().map_err(|e| e.to_string())?;
+    let mut recording = match &what.recording {
+        Some(p) => Some(open_recording(p).map_err(|e| format!("{}: {e}", p.display()))?),
+        None => None,
+    };
+    let mut replayed = 0;
+    for rec in records {
+        let index = rec.index();
+        if index < session.next_index() {
+            continue;
+        }
+        if index != session.next_index() {
+            return Err(format!(
+                "{}: the log jumps from record {} to {index}",
+                dir.path().display(),
+                session.next_index()
+            ));
+        }
+        let line = match rec {
+            WalRecord::State {
+                daemon_ns,
+                agent,
+                seq,
+                stamp_ns,
+                point,
+                ..
+            } => {
+                let cmd = session
+                    .apply(agent, seq, stamp_ns, &point)
+                    .map_err(|e| format!("record {index}: {}", e.message))?
+                    .clone();
+                RecordLine::Step(RecordStep {
+                    index,
+                    daemon_ns,
+                    state: State {
+                        session: session.id().to_string(),
+                        agent,
+                        seq,
+                        stamp_ns,
+                        observation: Observation::Point(point.clone()),
+                    },
+                    point,
+                    command: cmd,
+                })
+            }
+            WalRecord::Reset { daemon_ns, .. } => {
+                session.reset();
+                RecordLine::Reset(RecordReset { index, daemon_ns })
+            }
+        };
+        replayed += 1;
+        // A record logged but not yet recorded when the daemon died is recorded now.
+        if let Some((file, last)) = recording.as_mut()
+            && last.is_none_or(|l| index > l)
+        {
+            let mut v = serde_json::to_vec(&line).map_err(|e| e.to_string())?;
+            v.push(b'\n');
+            file.write_all(&v).map_err(|e| e.to_string())?;
+            *last = Some(index);
+        }
+    }
+    let wal = dir
+        .open_wal(session.next_index())
+        .map_err(|e| e.to_string())?;
+    Ok(Restored {
+        session,
+        files: Files {
+            dir,
+            wal,
+            recording: recording.map(|(f, _)| f),
+        },
+        replayed,
+    })
+}
+
+/// Opens a recording for appending: a torn last line is cut off, and the index of the last
+/// complete record is returned.
+fn open_recording(path: &Path) -> std::io::Result<(File, Option<u64>)> {
+    let mut f = OpenOptions::new().read(true).write(true).open(path)?;
+    let mut text = Vec::new();
+    f.read_to_end(&mut text)?;
+    let end = text.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
+    if end < text.len() {
+        f.set_len(end as u64)?;
+    }
+    f.seek(SeekFrom::End(0))?;
+    let last = text[..end]
+        .split(|&b| b == b'\n')
+        .rev()
+        .filter(|l| !l.is_empty())
+        .find_map(|l| serde_json::from_slice::<RecordLine>(l).ok())
+        .and_then(|l| l.index());
+    Ok((f, last))
+}

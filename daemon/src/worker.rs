@@ -1,0 +1,480 @@
+//! Each session runs on two threads of its own: the *worker* validates states and steps the
+//! controller (it never touches the disk), and the *writer* appends each accepted state to
+//! the write-ahead log (and the recording), and only then publishes the command, so a command
+//! a robot has seen is always in the log. Snapshots are taken by the worker (a copy of Y(t))
+//! and written by the writer. Both queues are bounded.
+
+use std::fs::File;
+use std::io::Write;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, sync_channel};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use ergodic_protocol::recording::{RecordLine, RecordReset, RecordStep};
+use ergodic_protocol::{Encoding, Envelope, ErrorCode, ErrorReply, Message, SessionInfo, State};
+use tokio::sync::oneshot;
+use zenoh::Wait;
+use zenoh::query::Query;
+
+use crate::session::Session;
+use crate::stats::{Clock, Counters};
+use crate::store::{SessionDir, SnapshotFile, TrainData, WalRecord, frame};
+
+/// A reply to an admin request.
+pub type Ack = oneshot::Sender<Result<(), ErrorReply>>;
+
+/// Work for a session's worker. (States dominate and are moved, not boxed: no allocation
+/// per step for the queue.)
+#[allow(clippy::large_enum_variant)]
+pub enum Job {
+    /// A state, from the `state` subscription (`reply` None) or the `step` queryable.
+    State {
+        /// The decoded state.
+        state: State,
+        /// The encoding it came in (the answer uses the same).
+        encoding: Encoding,
+        /// The query to answer, for request/response steps.
+        reply: Option<Query>,
+    },
+    /// Describe the session.
+    Info(oneshot::Sender<SessionInfo>),
+    /// Reset W(t).
+    Reset(Ack),
+    /// Write a snapshot now.
+    Snapshot(Ack),
+    /// Stop: a final snapshot, or the files deleted.
+    Stop {
+        /// Delete the session's files instead of snapshotting.
+        delete: bool,
+        /// Answered when the writer is done.
+        done: Ack,
+    },
+}
+
+/// Where a message goes once its record is in the log.
+pub enum Out {
+    /// Nowhere.
+    None,
+    /// Published on the session's `command` key.
+    Publish(Vec<u8>, Encoding),
+    /// The reply to a `step` query.
+    Reply(Query, Vec<u8>, Encoding),
+}
+
+enum ToWriter {
+    Append {
+        frame: Vec<u8>,
+        line: Option<Vec<u8>>,
+        out: Out,
+        ack: Option<Ack>,
+    },
+    Send(Out),
+    Snapshot {
+        snap: Box<SnapshotFile>,
+        ack: Option<Ack>,
+    },
+    Stop {
+        delete: bool,
+        ack: Ack,
+    },
+}
+
+/// What the worker shares with the rest of the daemon.
+pub struct Shared {
+    /// Counters.
+    pub counters: Arc<Counters>,
+    /// Wall clock, for records.
+    pub clock: Arc<dyn Clock>,
+    /// Time between snapshots while stepping.
+    pub snapshot_interval: Duration,
+    /// Zero when idle, else when the current job started (ns since `epoch`).
+    pub busy_since: Arc<AtomicU64>,
+    /// Steps since the last reset (for listings).
+    pub steps: Arc<AtomicU64>,
+    /// The daemon's start, the origin of `busy_since`.
+    pub epoch: Instant,
+}
+
+/// A running session: its job queue and threads.
+pub struct Handle {
+    /// The job queue.
+    pub tx: SyncSender<Job>,
+    /// Dimension.
+    pub dims: u32,
+    /// Steps since the last reset.
+    pub steps: Arc<AtomicU64>,
+    /// Zero when idle, else when the current job started.
+    pub busy_since: Arc<AtomicU64>,
+    threads: Vec<JoinHandle<()>>,
+}
+
+impl Handle {
+    /// Waits for the threads to end.
+    pub fn join(self) {
+        for t in self.threads {
+            let _ = t.join();
+        }
+    }
+}
+
+/// The files a running session writes.
+pub struct Files {
+    /// The session's directory.
+    pub dir: SessionDir,
+    /// The open log file.
+    pub wal: File,
+    /// The recording, if the session is recorded.
+    pub recording: Option<File>,
+}
+
+/// Starts a session's worker and writer.
+pub fn spawn(
+    session: Session,
+    files: Files,
+    publisher: zenoh::pubsub::Publisher<'static>,
+    shared: Shared,
+    queue_depth: usize,
+) -> std::io::Result<Handle> {
+    let (tx, rx) = sync_channel(queue_depth);
+    let (wtx, wrx) = sync_channel(1024);
+    let dims = session.request().spec.domain.lower.len() as u32;
+    let steps = shared.steps.clone();
+    let busy_since = shared.busy_since.clone();
+    steps.store(session.steps(), Ordering::Relaxed);
+    let counters = shared.counters.clone();
+    let recording = files.recording.is_some();
+    let name = session.id().to_string();
+    let writer = std::thread::Builder::new()
+        .name(format!("wal-{name}"))
+        .spawn(move || writer_loop(files, publisher, wrx, counters))?;
+    let worker = std::thread::Builder::new()
+        .name(format!("step-{name}"))
+        .spawn(move || Worker::new(session, shared, wtx, recording).run(rx))?;
+    Ok(Handle {
+        tx,
+        dims,
+        steps,
+        busy_since,
+        threads: vec![worker, writer],
+    })
+}
+
+struct Worker {
+    session: Session,
+    shared: Shared,
+    writer: SyncSender<ToWriter>,
+    last_snapshot: Instant,
+    dirty: bool,
+    recording: bool,
+}
+
+impl Worker {
+    fn new(
+        session: Session,
+        shared: Shared,
+        writer: SyncSender<ToWriter>,
+        recording: bool,
+    ) -> Self {
+        Self {
+            session,
+            shared,
+            writer,
+            last_snapshot: Instant::now(),
+            dirty: false,
+            recording,
+        }
+    }
+
+    fn run(mut self, rx: Receiver<Job>) {
+        loop {
+            let job = match rx.recv_timeout(self.shared.snapshot_interval) {
+                Ok(job) => job,
+                Err(RecvTimeoutError::Timeout) => {
+                    if self.dirty {
+                        self.snapshot(None);
+                    }
+                    continue;
+                }
+                Err(RecvTimeoutError::Disconnected) => {
+                    self.snapshot(None);
+                    return;
+                }
+            };
+            let since = self.shared.epoch.elapsed().as_nanos().max(1) as u64;
+            self.shared.busy_since.store(since, Ordering::Relaxed);
+            let stop = self.handle(job);
+            self.shared.busy_since.store(0, Ordering::Relaxed);
+            if stop {
+                return;
+            }
+            if self.dirty && self.last_snapshot.elapsed() >= self.shared.snapshot_interval {
+                self.snapshot(None);
+            }
+        }
+    }
+
+    fn send(&self, w: ToWriter) {
+        // The writer only goes away after a Stop, which ends this loop first.
+        let _ = self.writer.send(w);
+    }
+
+    fn handle(&mut self, job: Job) -> bool {
+        match job {
+            Job::State {
+                state,
+                encoding,
+                reply,
+            } => self.step(state, encoding, reply),
+            Job::Info(tx) => {
+                let _ = tx.send(self.session.info());
+            }
+            Job::Reset(ack) => {
+                let index = self.session.next_index();
+                self.session.reset();
+                self.shared.steps.store(0, Ordering::Relaxed);
+                let daemon_ns = self.shared.clock.now_ns();
+                let mut buf = Vec::new();
+                frame(&WalRecord::Reset { index, daemon_ns }, &mut buf);
+                let line = self.line(&RecordLine::Reset(RecordReset { index, daemon_ns }));
+                self.dirty = true;
+                self.send(ToWriter::Append {
+                    frame: buf,
+                    line,
+                    out: Out::None,
+                    ack: Some(ack),
+                });
+            }
+            Job::Snapshot(ack) => self.snapshot(Some(ack)),
+            Job::Stop { delete, done } => {
+                if !delete {
+                    self.snapshot(None);
+                }
+                self.send(ToWriter::Stop { delete, ack: done });
+                return true;
+            }
+        }
+        false
+    }
+
+    fn line(&self, line: &RecordLine) -> Option<Vec<u8>> {
+        if !self.recording {
+            return None;
+        }
+        let mut v = serde_json::to_vec(line).ok()?;
+        v.push(b'\n');
+        Some(v)
+    }
+
+    fn step(&mut self, state: State, encoding: Encoding, reply: Option<Query>) {
+        let started = Instant::now();
+        let out = |bytes: Vec<u8>, reply: Option<Query>| match reply {
+            Some(q) => Out::Reply(q, bytes, encoding),
+            None => Out::Publish(bytes, encoding),
+        };
+        if let Some(cmd) = self.session.repeated(&state) {
+            // A retry of the last state: the same command again, nothing applied.
+            let bytes = encode_or_internal(Message::Command(cmd.clone()), encoding);
+            self.send(ToWriter::Send(out(bytes, reply)));
+            return;
+        }
+        let refuse = |this: &Self, e: ErrorReply, reply: Option<Query>| {
+            Counters::bump(&this.shared.counters.rejected);
+            let bytes = encode_or_internal(Message::Error(e), encoding);
+            this.send(ToWriter::Send(out(bytes, reply)));
+        };
+        let point = match self.session.check(&state) {
+            Ok(p) => p,
+            Err(e) => return refuse(self, e, reply),
+        };
+        let index = self.session.next_index();
+        let daemon_ns = self.shared.clock.now_ns();
+        let cmd = match self
+            .session
+            .apply(state.agent, state.seq, state.stamp_ns, &point)
+        {
+            Ok(c) => c.clone(),
+            Err(e) => return refuse(self, e, reply),
+        };
+        let us = started.elapsed().as_micros().min(u32::MAX as u128) as u32;
+        self.session.set_compute_us(state.agent, us);
+        let cmd = ergodic_protocol::Command {
+            compute_us: us,
+            ..cmd
+        };
+        Counters::bump(&self.shared.counters.states);
+        self.shared
+            .steps
+            .store(self.session.steps(), Ordering::Relaxed);
+        let mut buf = Vec::new();
+        frame(
+            &WalRecord::State {
+                index,
+                daemon_ns,
+                agent: state.agent,
+                seq: state.seq,
+                stamp_ns: state.stamp_ns,
+                point: point.clone(),
+            },
+            &mut buf,
+        );
+        let bytes = encode_or_internal(Message::Command(cmd.clone()), encoding);
+        let line = if self.recording {
+            self.line(&RecordLine::Step(RecordStep {
+                index,
+                daemon_ns,
+                state,
+                point,
+                command: cmd,
+            }))
+        } else {
+            None
+        };
+        self.dirty = true;
+        self.send(ToWriter::Append {
+            frame: buf,
+            line,
+            out: out(bytes, reply),
+            ack: None,
+        });
+    }
+
+    fn snapshot(&mut self, ack: Option<Ack>) {
+        let st = self.session.controller().state();
+        let snap = SnapshotFile {
+            next_index: self.session.next_index(),
+            y: TrainData::of(&st.y),
+            steps: st.steps,
+            reversed: st.reversed,
+            canonical: st.canonical,
+            agents: self
+                .session
+                .agents()
+                .map(|(a, c)| (*a, c.clone()))
+                .collect(),
+        };
+        self.last_snapshot = Instant::now();
+        self.dirty = false;
+        self.send(ToWriter::Snapshot {
+            snap: Box::new(snap),
+            ack,
+        });
+    }
+}
+
+/// Encodes a reply; a message that cannot be encoded becomes an `internal` error.
+pub fn encode_or_internal(message: Message, encoding: Encoding) -> Vec<u8> {
+    ergodic_protocol::encode(&Envelope::new(message), encoding).unwrap_or_else(|e| {
+        let err = ErrorReply::new(ErrorCode::Internal, format!("cannot encode the reply: {e}"));
+        ergodic_protocol::encode(&Envelope::new(Message::Error(err)), encoding).unwrap_or_default()
+    })
+}
+
+fn writer_loop(
+    mut files: Files,
+    publisher: zenoh::pubsub::Publisher<'static>,
+    rx: Receiver<ToWriter>,
+    counters: Arc<Counters>,
+) {
+    let mut failing = false;
+    while let Ok(w) = rx.recv() {
+        match w {
+            ToWriter::Append {
+                frame,
+                line,
+                out,
+                ack,
+            } => {
+                // The record reaches the kernel before the command leaves: a command a robot
+                // has seen survives kill -9 of the daemon.
+                match files.wal.write_all(&frame) {
+                    Ok(()) => failing = false,
+                    Err(e) => {
+                        if !failing {
+                            tracing::error!(dir = %files.dir.path().display(), "cannot append to the log: {e}");
+                        }
+                        failing = true;
+                    }
+                }
+                if let (Some(rec), Some(line)) = (files.recording.as_mut(), line)
+                    && let Err(e) = rec.write_all(&line)
+                {
+                    tracing::warn!(dir = %files.dir.path().display(), "cannot write the recording: {e}");
+                }
+                if send(&publisher, out) {
+                    Counters::bump(&counters.commands);
+                }
+                if let Some(ack) = ack {
+                    let _ = ack.send(Ok(()));
+                }
+            }
+            ToWriter::Send(out) => {
+                send(&publisher, out);
+            }
+            ToWriter::Snapshot { snap, ack } => {
+                let r = write_snapshot(&mut files, &snap);
+                if let Err(e) = &r {
+                    tracing::error!(dir = %files.dir.path().display(), "snapshot failed: {e}");
+                }
+                if let Some(ack) = ack {
+                    let _ = ack.send(r.map_err(|e| ErrorReply::new(ErrorCode::Internal, e)));
+                }
+            }
+            ToWriter::Stop { delete, ack } => {
+                let r = if delete {
+                    files
+                        .dir
+                        .remove()
+                        .map_err(|e| ErrorReply::new(ErrorCode::Internal, e.to_string()))
+                } else {
+                    files
+                        .wal
+                        .sync_data()
+                        .map_err(|e| ErrorReply::new(ErrorCode::Internal, e.to_string()))
+                };
+                let _ = ack.send(r);
+                return;
+            }
+        }
+    }
+}
+
+fn write_snapshot(files: &mut Files, snap: &SnapshotFile) -> Result<(), String> {
+    files.wal.sync_data().map_err(|e| e.to_string())?;
+    if let Some(r) = files.recording.as_mut() {
+        let _ = r.sync_data();
+    }
+    files.dir.write_snapshot(snap).map_err(|e| e.to_string())?;
+    // New records go to a new file, so the old ones can be dropped once covered.
+    files.wal = files
+        .dir
+        .open_wal(snap.next_index)
+        .map_err(|e| e.to_string())?;
+    files
+        .dir
+        .prune_wal(snap.next_index)
+        .map_err(|e| e.to_string())
+}
+
+/// Sends a message; false when there was none or it could not be sent.
+fn send(publisher: &zenoh::pubsub::Publisher<'static>, out: Out) -> bool {
+    let r = match out {
+        Out::None => return false,
+        Out::Publish(bytes, enc) => publisher
+            .put(bytes)
+            .encoding(crate::service::mime(enc))
+            .wait(),
+        Out::Reply(q, bytes, enc) => q
+            .reply(q.key_expr().clone(), bytes)
+            .encoding(crate::service::mime(enc))
+            .wait(),
+    };
+    match r {
+        Ok(()) => true,
+        Err(e) => {
+            tracing::debug!("cannot send a command: {e}");
+            false
+        }
+    }
+}

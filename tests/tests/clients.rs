@@ -1,0 +1,219 @@
+//! The clients end to end: `ergodic session|drive|replay` and the Python client, against a
+//! real ergodicd.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+mod common;
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use common::{Daemon, bin, scratch};
+
+fn ergodic(d: &Daemon, args: &[&str]) -> Output {
+    Command::new(bin("ergodic"))
+        .args(args)
+        .args(["--connect", &d.endpoint, "--prefix", &d.prefix])
+        .output()
+        .unwrap()
+}
+
+fn ok(out: Output) -> String {
+    assert!(
+        out.status.success(),
+        "stdout: {}\nstderr: {}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+fn workspace() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn recordings(d: &Daemon) -> Vec<PathBuf> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(d.state_dir().join("recordings"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .collect();
+    v.sort();
+    v
+}
+
+#[test]
+fn session_commands_drive_and_a_recording_that_replays_exactly() {
+    let dir = scratch("cli");
+    let mut d = Daemon::start(&dir, "record = true\n");
+    let spec = workspace().join("examples/gmm-2d.toml");
+    let spec = spec.to_str().unwrap();
+    let info = ok(ergodic(&d, &["session", "create", "arm1", spec]));
+    assert!(
+        info.contains("\"session\": \"arm1\"") && info.contains("\"dims\": 2"),
+        "{info}"
+    );
+    // Mistakes name what is wrong.
+    let dup = ergodic(&d, &["session", "create", "arm1", spec]);
+    assert!(!dup.status.success());
+    assert!(String::from_utf8_lossy(&dup.stderr).contains("SessionExists"));
+    let ghost = ergodic(&d, &["session", "info", "ghost"]);
+    assert!(String::from_utf8_lossy(&ghost.stderr).contains("UnknownSession"));
+
+    let csv = dir.join("drive.csv");
+    let out = ok(ergodic(
+        &d,
+        &[
+            "drive",
+            "--session",
+            "arm1",
+            "--steps",
+            "120",
+            "--out",
+            csv.to_str().unwrap(),
+        ],
+    ));
+    assert!(out.contains("120 steps"), "{out}");
+    let rows = std::fs::read_to_string(&csv).unwrap();
+    assert_eq!(rows.lines().count(), 121);
+    // Publish/subscribe, JSON, continuing the sequence.
+    let out = ok(ergodic(
+        &d,
+        &[
+            "drive",
+            "--session",
+            "arm1",
+            "--steps",
+            "30",
+            "--first-seq",
+            "120",
+            "--mode",
+            "pubsub",
+            "--json",
+        ],
+    ));
+    assert!(out.contains("30 steps"), "{out}");
+    ok(ergodic(&d, &["session", "reset", "arm1"]));
+    ok(ergodic(
+        &d,
+        &["drive", "--session", "arm1", "--steps", "20"],
+    ));
+    let list = ok(ergodic(&d, &["session", "list"]));
+    assert!(
+        list.lines()
+            .any(|l| l.starts_with("arm1") && l.trim_end().ends_with(" 20")),
+        "{list}"
+    );
+    ok(ergodic(&d, &["session", "snapshot", "arm1"]));
+    let stats = ok(ergodic(&d, &["session", "stats"]));
+    assert!(stats.contains("\"states\": 170"), "{stats}");
+
+    // Kill -9 and restart: the recording continues, and still replays exactly.
+    d.kill9();
+    d.restart_with(&[]);
+    ok(ergodic(
+        &d,
+        &[
+            "drive",
+            "--session",
+            "arm1",
+            "--steps",
+            "15",
+            "--first-seq",
+            "20",
+        ],
+    ));
+    let rec = recordings(&d);
+    assert_eq!(rec.len(), 1, "{rec:?}");
+    let rec = rec[0].to_str().unwrap().to_string();
+    let out = Command::new(bin("ergodic"))
+        .args(["replay", &rec, "--verify"])
+        .output()
+        .unwrap();
+    let text = ok(out);
+    assert!(text.contains("185 steps and 1 resets replayed"), "{text}");
+
+    // A recording with one number changed fails verification, naming the line.
+    let body = std::fs::read_to_string(&rec).unwrap();
+    let lines: Vec<&str> = body.lines().collect();
+    let target = lines[50];
+    let v: serde_json::Value = serde_json::from_str(target).unwrap();
+    let metric = v["step"]["command"]["metric"].as_f64().unwrap();
+    let changed = target.replace(
+        &serde_json::to_string(&metric).unwrap(),
+        &serde_json::to_string(&(metric * (1.0 + 1e-15))).unwrap(),
+    );
+    assert_ne!(changed, target);
+    let tampered = dir.join("tampered.jsonl");
+    let mut new = lines.clone();
+    new[50] = &changed;
+    std::fs::write(&tampered, new.join("\n")).unwrap();
+    let out = Command::new(bin("ergodic"))
+        .args(["replay", tampered.to_str().unwrap(), "--verify"])
+        .output()
+        .unwrap();
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("line 51"));
+
+    ok(ergodic(&d, &["session", "delete", "arm1"]));
+    assert!(!d.state_dir().join("sessions/arm1").exists());
+    let list = ok(ergodic(&d, &["session", "list"]));
+    assert!(!list.contains("arm1"));
+}
+
+/// Finds a Python with eclipse-zenoh, installing it under the target directory if needed.
+fn python_with_zenoh(dir: &Path) -> Vec<(String, String)> {
+    let has = |env: &[(String, String)]| {
+        Command::new("python3")
+            .args(["-c", "import zenoh"])
+            .envs(env.iter().cloned())
+            .status()
+            .is_ok_and(|s| s.success())
+    };
+    if has(&[]) {
+        return vec![];
+    }
+    let target = dir.parent().unwrap().join("python-zenoh");
+    let env = vec![(
+        "PYTHONPATH".to_string(),
+        target.to_string_lossy().into_owned(),
+    )];
+    if !has(&env) {
+        let st = Command::new("python3")
+            .args(["-m", "pip", "install", "--quiet", "--target"])
+            .arg(&target)
+            .arg("eclipse-zenoh==1.10.2")
+            .status()
+            .unwrap();
+        assert!(st.success(), "pip could not install eclipse-zenoh==1.10.2");
+    }
+    env
+}
+
+#[test]
+fn the_python_client_drives_a_session_over_json() {
+    let dir = scratch("python");
+    let env = python_with_zenoh(&dir);
+    let d = Daemon::start(&dir, "");
+    let script = workspace().join("clients/python/drive.py");
+    let out = Command::new("python3")
+        .arg(script)
+        .args([
+            "--connect",
+            &d.endpoint,
+            "--prefix",
+            &d.prefix,
+            "--session",
+            "py",
+            "--steps",
+            "60",
+        ])
+        .envs(env)
+        .output()
+        .unwrap();
+    let text = ok(out);
+    let v: serde_json::Value = serde_json::from_str(text.lines().last().unwrap()).unwrap();
+    assert_eq!(v["steps"], 60);
+    assert_eq!(v["steps_after"], 60, "a refused state was applied: {v}");
+    assert_eq!(v["refused"]["wrong_size"], "invalid_state");
+    assert_eq!(v["refused"]["infinite"], "malformed");
+    assert!(v["metric"].as_f64().unwrap() > 0.0);
+}

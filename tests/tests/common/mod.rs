@@ -1,0 +1,192 @@
+//! Starting the real binaries for end-to-end tests.
+#![allow(dead_code, clippy::unwrap_used, clippy::expect_used)]
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use ergodic_client::{Client, peer_config};
+use ergodic_protocol::Encoding;
+
+/// A binary of the workspace, built by `cargo test --workspace` beside this test.
+pub fn bin(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().unwrap();
+    let dir = exe.parent().unwrap().parent().unwrap();
+    let p = dir.join(name);
+    assert!(
+        p.exists(),
+        "{} not built: run `cargo test --workspace` (it builds every binary)",
+        p.display()
+    );
+    p
+}
+
+/// A fresh directory under the target directory.
+pub fn scratch(name: &str) -> PathBuf {
+    let exe = std::env::current_exe().unwrap();
+    let p = exe
+        .parent()
+        .unwrap()
+        .parent()
+        .unwrap()
+        .join("e2e")
+        .join(format!("{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&p);
+    std::fs::create_dir_all(&p).unwrap();
+    p
+}
+
+/// A TCP port that was free a moment ago.
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+/// A running ergodicd.
+pub struct Daemon {
+    pub child: Child,
+    pub dir: PathBuf,
+    pub config: PathBuf,
+    pub endpoint: String,
+    pub prefix: String,
+    pub log: PathBuf,
+}
+
+impl Daemon {
+    /// Writes a config into `dir` (extra TOML lines appended) and starts the daemon.
+    pub fn start(dir: &Path, extra: &str) -> Self {
+        let port = free_port();
+        let endpoint = format!("tcp/127.0.0.1:{port}");
+        let prefix = format!("e2e{port}");
+        let config = dir.join("ergodicd.toml");
+        let (top, rest) = match extra.find('[') {
+            Some(i) => (&extra[..i], &extra[i..]),
+            None => (extra, ""),
+        };
+        std::fs::write(
+            &config,
+            format!(
+                "prefix = \"{prefix}\"\nstate_dir = \"state\"\nlog_level = \"info\"\n{top}\n[zenoh]\nlisten = [\"{endpoint}\"]\n{rest}\n"
+            ),
+        )
+        .unwrap();
+        let mut d = Self {
+            child: Command::new("true").spawn().unwrap(),
+            dir: dir.to_path_buf(),
+            config,
+            endpoint,
+            prefix,
+            log: dir.join("ergodicd.log"),
+        };
+        d.restart_with(&[]);
+        d
+    }
+
+    /// Starts the daemon again on the same config and state.
+    pub fn restart_with(&mut self, env: &[(&str, &str)]) {
+        let log = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&self.log)
+            .unwrap();
+        let mut cmd = Command::new(bin("ergodicd"));
+        cmd.arg("--config")
+            .arg(&self.config)
+            .stdin(Stdio::null())
+            .stdout(log.try_clone().unwrap())
+            .stderr(log);
+        for (k, v) in env {
+            cmd.env(k, v);
+        }
+        self.child = cmd.spawn().unwrap();
+    }
+
+    /// `kill -9`.
+    pub fn kill9(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+
+    /// Sends a signal by name (`TERM`, `HUP`).
+    pub fn signal(&self, name: &str) {
+        let ok = Command::new("kill")
+            .arg(format!("-{name}"))
+            .arg(self.child.id().to_string())
+            .status()
+            .unwrap()
+            .success();
+        assert!(ok, "kill -{name} failed");
+    }
+
+    /// Waits for the process to exit, up to `timeout`.
+    pub fn wait_exit(&mut self, timeout: Duration) -> Option<std::process::ExitStatus> {
+        let t = Instant::now();
+        while t.elapsed() < timeout {
+            if let Some(s) = self.child.try_wait().unwrap() {
+                return Some(s);
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        None
+    }
+
+    /// A connected client, once the daemon's liveliness token shows.
+    pub async fn client(&self, encoding: Encoding) -> Client {
+        let c = Client::open(
+            peer_config(std::slice::from_ref(&self.endpoint)).unwrap(),
+            &self.prefix,
+        )
+        .await
+        .unwrap()
+        .with_encoding(encoding)
+        .with_timeout(Duration::from_secs(20));
+        if let Err(e) = c.wait_for_daemon(Duration::from_secs(30)).await {
+            panic!("{e}\n--- daemon log ---\n{}", self.log_text());
+        }
+        c
+    }
+
+    /// The daemon's log so far.
+    pub fn log_text(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+
+    /// The state directory.
+    pub fn state_dir(&self) -> PathBuf {
+        self.dir.join("state")
+    }
+}
+
+impl Drop for Daemon {
+    fn drop(&mut self) {
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// A small 2D spec as JSON (fast to preprocess), with a GMM of two components.
+pub fn spec_2d() -> ergodic_engine::spec::Spec {
+    serde_json::from_str(
+        r#"{
+        "domain": {"lower": [0.0, 0.0], "upper": [1.0, 2.0]},
+        "basis": {"k": 10},
+        "reference": {"kind": "gmm", "weights": [0.5, 0.5],
+                      "means": [[0.3, 0.5], [0.7, 1.5]],
+                      "covariances": [[[0.01, 0.0], [0.0, 0.04]], [[0.02, 0.0], [0.0, 0.02]]]},
+        "controller": {"u_max": 0.2, "dt": 0.1, "x0": [0.5, 1.0]}
+    }"#,
+    )
+    .unwrap()
+}
+
+/// A multi-thread runtime for the async client.
+pub fn runtime() -> tokio::runtime::Runtime {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap()
+}

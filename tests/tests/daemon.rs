@@ -1,0 +1,352 @@
+//! ergodicd end to end: the real binary, real Zenoh, real files and signals.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+mod common;
+
+use std::os::unix::net::UnixDatagram;
+use std::time::{Duration, Instant};
+
+use common::{Daemon, runtime, scratch, spec_2d};
+use ergodic_client::{Client, ClientError};
+use ergodic_protocol::{
+    Command, CreateSession, Encoding, Envelope, ErrorCode, Message, Observation, State, encode,
+};
+
+fn create(id: &str) -> CreateSession {
+    CreateSession {
+        session: id.into(),
+        spec: spec_2d(),
+        orientation: None,
+    }
+}
+
+fn state(session: &str, seq: u64, x: &[f64]) -> State {
+    State {
+        session: session.into(),
+        agent: 0,
+        seq,
+        stamp_ns: seq * 100_000_000,
+        observation: Observation::Point(x.to_vec()),
+    }
+}
+
+/// What must match bit for bit (compute_us is a measurement).
+fn key(c: &Command) -> (u64, Vec<u64>, Vec<u64>, u64) {
+    (
+        c.seq,
+        c.velocity.iter().map(|v| v.to_bits()).collect(),
+        c.next.iter().map(|v| v.to_bits()).collect(),
+        c.metric.to_bits(),
+    )
+}
+
+/// The closed loop of a perfect point-mass tracker: the next state is the commanded point.
+async fn closed_loop(client: &Client, id: &str, steps: u64) -> Vec<Command> {
+    let mut x = vec![0.5, 1.0];
+    let mut out = Vec::new();
+    for seq in 0..steps {
+        let c = client.step(state(id, seq, &x)).await.unwrap();
+        x.clone_from(&c.next);
+        out.push(c);
+    }
+    out
+}
+
+fn code_of(r: Result<impl std::fmt::Debug, ClientError>) -> ErrorCode {
+    match r {
+        Err(ClientError::Refused { code, .. }) => code,
+        other => panic!("expected a refusal, got {other:?}"),
+    }
+}
+
+#[test]
+fn kill_9_at_random_instants_loses_nothing_and_changes_no_command() {
+    let rt = runtime();
+    const STEPS: u64 = 400;
+    // The reference: a daemon that never stops.
+    let reference = {
+        let dir = scratch("kill-ref");
+        let d = Daemon::start(&dir, "");
+        rt.block_on(async {
+            let c = d.client(Encoding::Bincode).await;
+            c.create(create("s")).await.unwrap();
+            closed_loop(&c, "s", STEPS).await
+        })
+    };
+
+    // The same robot against a daemon killed with SIGKILL at random moments mid-request;
+    // snapshots every 50 ms, so kills also land during snapshot writes and log rotation.
+    let dir = scratch("kill");
+    let mut d = Daemon::start(&dir, "snapshot_interval_s = 0.05\n");
+    let mut seed = 0x2545_f491_4f6c_dd1du64;
+    let mut rand = move || {
+        seed ^= seed << 13;
+        seed ^= seed >> 7;
+        seed ^= seed << 17;
+        seed
+    };
+    let mut got: Vec<Command> = Vec::new();
+    let mut kills = 0;
+    rt.block_on(async {
+        let mut c = d.client(Encoding::Bincode).await;
+        c.create(create("s")).await.unwrap();
+        let mut x = vec![0.5, 1.0];
+        let mut seq = 0;
+        let mut next_kill = 20 + rand() % 60;
+        while seq < STEPS {
+            if seq == next_kill {
+                // Kill from another thread a random 0-3 ms into this request.
+                let pid = d.child.id();
+                let delay = Duration::from_micros(rand() % 3000);
+                std::thread::spawn(move || {
+                    std::thread::sleep(delay);
+                    let _ = std::process::Command::new("kill")
+                        .args(["-9", &pid.to_string()])
+                        .status();
+                });
+                next_kill += 20 + rand() % 80;
+            }
+            match tokio::time::timeout(Duration::from_secs(2), c.step(state("s", seq, &x))).await {
+                Ok(Ok(cmd)) => {
+                    x.clone_from(&cmd.next);
+                    got.push(cmd);
+                    seq += 1;
+                }
+                _ => {
+                    // The daemon died: restart it and resend the same state (same seq). If
+                    // it had been applied, the daemon answers with the logged command.
+                    d.wait_exit(Duration::from_secs(5))
+                        .expect("killed daemon exits");
+                    kills += 1;
+                    d.restart_with(&[]);
+                    c = d.client(Encoding::Bincode).await;
+                }
+            }
+        }
+    });
+    assert!(kills >= 3, "only {kills} kills landed");
+    assert_eq!(got.len(), reference.len());
+    for (a, b) in got.iter().zip(&reference) {
+        assert_eq!(
+            key(a),
+            key(b),
+            "command for seq {} differs after {kills} kills",
+            a.seq
+        );
+    }
+    let log = d.log_text();
+    assert!(log.contains("restored"), "{log}");
+}
+
+#[test]
+fn bad_input_is_refused_counted_and_changes_nothing() {
+    let rt = runtime();
+    let dir = scratch("bad");
+    let d = Daemon::start(&dir, "[limits]\nmax_k = 16\n");
+    rt.block_on(async {
+        let c = d.client(Encoding::Bincode).await;
+        let j = d.client(Encoding::Json).await;
+        c.create(create("victim")).await.unwrap();
+        c.create(create("twin")).await.unwrap();
+        let a = closed_loop(&c, "victim", 10).await;
+        let b = closed_loop(&c, "twin", 10).await;
+        assert_eq!(a.iter().map(key).collect::<Vec<_>>(), b.iter().map(key).collect::<Vec<_>>());
+        let x = a[9].next.clone();
+        let before = c.stats().await.unwrap();
+
+        // Raw bytes on the step key, in both encodings, and an unknown encoding.
+        let step_key = c.keys().step("victim");
+        let raw = |bytes: Vec<u8>, mime: &'static str| {
+            let z = c.zenoh().clone();
+            let key = step_key.clone();
+            async move {
+                let replies = z
+                    .get(&key)
+                    .payload(bytes)
+                    .encoding(mime)
+                    .timeout(Duration::from_secs(10))
+                    .await
+                    .unwrap();
+                let r = replies.recv_async().await.unwrap();
+                let s = r.result().unwrap();
+                let enc = Encoding::from_mime(&s.encoding().to_string()).unwrap();
+                match ergodic_protocol::decode(&s.payload().to_bytes(), enc).unwrap().message {
+                    Message::Error(e) => e.code,
+                    m => panic!("expected an error, got {m:?}"),
+                }
+            }
+        };
+        let bin = Encoding::BINCODE_MIME;
+        let json = Encoding::JSON_MIME;
+        let mut rng = 7u64;
+        for len in [0usize, 1, 2, 3, 17, 200] {
+            let bytes: Vec<u8> = (0..len)
+                .map(|_| {
+                    rng = rng.wrapping_mul(6364136223846793005).wrapping_add(1);
+                    (rng >> 33) as u8
+                })
+                .collect();
+            let code = raw(bytes.clone(), bin).await;
+            assert!(matches!(code, ErrorCode::Malformed | ErrorCode::UnsupportedVersion), "{code:?}");
+            assert_eq!(raw(bytes, json).await, ErrorCode::Malformed);
+        }
+        assert_eq!(raw(b"{}".to_vec(), "text/plain").await, ErrorCode::Malformed);
+        // An old version, in both encodings.
+        let mut old = encode(&Envelope::new(Message::State(state("victim", 10, &x))), Encoding::Bincode).unwrap();
+        old[0] = 0;
+        assert_eq!(raw(old, bin).await, ErrorCode::UnsupportedVersion);
+        let old_json = br#"{"version":0,"message":{"state":{"session":"victim","agent":0,"seq":10,"stamp_ns":0,"observation":{"point":[0.5,0.5]}}}}"#;
+        assert_eq!(raw(old_json.to_vec(), json).await, ErrorCode::UnsupportedVersion);
+        // Trailing bytes.
+        let mut trailing = encode(&Envelope::new(Message::State(state("victim", 10, &x))), Encoding::Bincode).unwrap();
+        trailing.push(0);
+        assert_eq!(raw(trailing, bin).await, ErrorCode::Malformed);
+        // NaN (bincode can carry it; JSON cannot), wrong dimension, far outside.
+        assert_eq!(code_of(c.step(state("victim", 10, &[f64::NAN, 0.5])).await), ErrorCode::InvalidState);
+        assert_eq!(code_of(c.step(state("victim", 10, &[0.5, 0.5, 0.5])).await), ErrorCode::InvalidState);
+        assert_eq!(code_of(j.step(state("victim", 10, &[0.5, 9.0])).await), ErrorCode::InvalidState);
+        // A state for another session on this session's key, a non-state, an unknown session.
+        let wrong = encode(&Envelope::new(Message::State(state("twin", 10, &x))), Encoding::Json).unwrap();
+        assert_eq!(raw(wrong, json).await, ErrorCode::WrongKey);
+        let list = encode(&Envelope::new(Message::List), Encoding::Json).unwrap();
+        assert_eq!(raw(list, json).await, ErrorCode::WrongKey);
+        assert_eq!(code_of(c.step(state("ghost", 0, &x)).await), ErrorCode::UnknownSession);
+        assert_eq!(code_of(c.info("ghost").await), ErrorCode::UnknownSession);
+        // Specs: oversize, invalid, an existing id, a bad id.
+        let mut big = create("big");
+        big.spec.basis.k = ergodic_engine::spec::PerAxis::One(1000);
+        assert_eq!(code_of(c.create(big).await), ErrorCode::TooLarge);
+        let mut invalid = create("invalid");
+        invalid.spec.controller.x0 = vec![0.5, 5.0];
+        match c.create(invalid).await {
+            Err(ClientError::Refused { code, field, .. }) => {
+                assert_eq!(code, ErrorCode::InvalidSpec);
+                assert_eq!(field.as_deref(), Some("controller.x0[1]"));
+            }
+            other => panic!("{other:?}"),
+        }
+        assert_eq!(code_of(c.create(create("victim")).await), ErrorCode::SessionExists);
+        assert_eq!(code_of(c.create(create("no/slash")).await), ErrorCode::InvalidSpec);
+
+        let after = c.stats().await.unwrap();
+        assert!(after.rejected >= before.rejected + 25, "{before:?} -> {after:?}");
+        assert!(after.malformed >= before.malformed + 14, "{before:?} -> {after:?}");
+        assert_eq!(after.states, before.states, "a refused state was applied");
+        assert_eq!(c.info("victim").await.unwrap().steps, 10);
+        assert!(c.info("big").await.is_err() && c.info("invalid").await.is_err());
+
+        // The victim continues exactly as its twin, which saw none of it.
+        let va = c.step(state("victim", 10, &x)).await.unwrap();
+        let vb = c.step(state("twin", 10, &x)).await.unwrap();
+        assert_eq!(key(&va), key(&vb));
+        // A repeated sequence number is a retry: the same command, nothing applied.
+        let again = c.step(state("victim", 10, &x)).await.unwrap();
+        assert_eq!(key(&again), key(&va));
+        assert_eq!(c.info("victim").await.unwrap().steps, 11);
+    });
+}
+
+#[test]
+fn a_flood_is_dropped_and_counted_and_the_daemon_keeps_serving() {
+    let rt = runtime();
+    let dir = scratch("flood");
+    let d = Daemon::start(&dir, "[limits]\nqueue_depth = 2\n");
+    rt.block_on(async {
+        let c = d.client(Encoding::Bincode).await;
+        c.create(create("f")).await.unwrap();
+        for seq in 0..3000 {
+            c.publish_state(state("f", seq, &[0.5, 1.0])).unwrap();
+        }
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        let s = c.stats().await.unwrap();
+        assert!(s.dropped > 0, "{s:?}");
+        assert!(s.states > 0 && s.states < 3000, "{s:?}");
+        // Still serving, and its count agrees with what it says it took.
+        let info = c.info("f").await.unwrap();
+        assert_eq!(info.steps, s.states);
+        c.step(state("f", 5000, &[0.5, 1.0])).await.unwrap();
+    });
+}
+
+#[test]
+fn systemd_notify_sigterm_snapshot_and_restart() {
+    let rt = runtime();
+    let dir = scratch("notify");
+    let sock_path = dir.join("notify.sock");
+    let sock = UnixDatagram::bind(&sock_path).unwrap();
+    sock.set_read_timeout(Some(Duration::from_secs(30)))
+        .unwrap();
+    let mut d = Daemon::start(&dir, "snapshot_interval_s = 3600\n");
+    d.kill9();
+    d.restart_with(&[
+        ("NOTIFY_SOCKET", sock_path.to_str().unwrap()),
+        ("WATCHDOG_USEC", "200000"),
+    ]);
+    let mut seen = String::new();
+    let recv = |seen: &mut String, want: &str| {
+        let t = Instant::now();
+        let mut buf = [0u8; 512];
+        while !seen.contains(want) {
+            assert!(
+                t.elapsed() < Duration::from_secs(30),
+                "no {want} in {seen:?}"
+            );
+            let n = sock.recv(&mut buf).unwrap();
+            seen.push_str(&String::from_utf8_lossy(&buf[..n]));
+        }
+    };
+    recv(&mut seen, "READY=1");
+    recv(&mut seen, "WATCHDOG=1");
+    let steps = rt.block_on(async {
+        let c = d.client(Encoding::Json).await;
+        c.create(create("n")).await.unwrap();
+        let cmds = closed_loop(&c, "n", 25).await;
+        c.close().await.unwrap();
+        cmds
+    });
+    // SIGHUP with a broken config changes nothing and keeps the daemon up.
+    std::fs::write(
+        &d.config,
+        std::fs::read_to_string(&d.config).unwrap() + "\nlog_level = 5\n",
+    )
+    .ok();
+    d.signal("HUP");
+    std::thread::sleep(Duration::from_millis(300));
+    assert!(
+        d.child.try_wait().unwrap().is_none(),
+        "died on a bad reload"
+    );
+    d.signal("TERM");
+    recv(&mut seen, "STOPPING=1");
+    let status = d
+        .wait_exit(Duration::from_secs(15))
+        .expect("exits within the timeout");
+    assert!(status.success(), "{status:?}\n{}", d.log_text());
+    let snap = d.state_dir().join("sessions/n/snapshot.bin");
+    assert!(snap.exists(), "no final snapshot");
+    let log = d.log_text();
+    assert!(log.contains("reload refused"), "{log}");
+    assert!(log.contains("snapshot written, stopped"), "{log}");
+    // Steps are not logged one by one at the default level.
+    assert!(log.lines().count() < 40, "{log}");
+
+    // Restart from the snapshot alone (the log after it is empty): the next command is the
+    // one the first run would have given.
+    let cfg = std::fs::read_to_string(&d.config)
+        .unwrap()
+        .replace("\nlog_level = 5\n", "");
+    std::fs::write(&d.config, cfg).unwrap();
+    d.restart_with(&[]);
+    rt.block_on(async {
+        let c = d.client(Encoding::Bincode).await;
+        assert_eq!(c.info("n").await.unwrap().steps, 25);
+        let next = c.step(state("n", 25, &steps[24].next)).await.unwrap();
+        // A daemon that never stopped, for comparison.
+        let dir2 = scratch("notify-ref");
+        let d2 = Daemon::start(&dir2, "");
+        let c2 = d2.client(Encoding::Bincode).await;
+        c2.create(create("n")).await.unwrap();
+        let reference = closed_loop(&c2, "n", 26).await;
+        assert_eq!(key(&next), key(&reference[25]));
+    });
+}

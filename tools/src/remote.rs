@@ -1,0 +1,314 @@
+//! Talking to a running `ergodicd`: `ergodic session ...` and `ergodic drive`.
+
+use std::io::{BufWriter, Write};
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, anyhow, bail};
+use clap::{Args, Subcommand};
+use ergodic_client::{Client, decode_sample, peer_config};
+use ergodic_protocol::{CreateSession, Encoding, Message, Observation, Orientation, State};
+
+/// Where the daemon is.
+#[derive(Args, Debug, Clone)]
+pub struct Connect {
+    /// Zenoh endpoint of the daemon.
+    #[arg(long, default_value = "tcp/127.0.0.1:7447", global = true)]
+    pub connect: String,
+    /// The daemon's key prefix.
+    #[arg(long, default_value = "ergodic", global = true)]
+    pub prefix: String,
+    /// Speak JSON instead of bincode (what a non-Rust client would).
+    #[arg(long, global = true)]
+    pub json: bool,
+    /// Seconds to wait for a reply (creating a large session can take a while).
+    #[arg(long, default_value_t = 30.0, global = true)]
+    pub timeout: f64,
+}
+
+impl Connect {
+    async fn client(&self) -> Result<Client> {
+        if !(self.timeout.is_finite() && self.timeout > 0.0) {
+            bail!(
+                "--timeout = {}: must be a positive number of seconds",
+                self.timeout
+            );
+        }
+        let config = peer_config(std::slice::from_ref(&self.connect))?;
+        let enc = if self.json {
+            Encoding::Json
+        } else {
+            Encoding::Bincode
+        };
+        let timeout = Duration::from_secs_f64(self.timeout);
+        let client = Client::open(config, &self.prefix)
+            .await?
+            .with_encoding(enc)
+            .with_timeout(timeout);
+        client.wait_for_daemon(timeout).await?;
+        Ok(client)
+    }
+}
+
+/// `ergodic session ...`.
+#[derive(Subcommand, Debug)]
+pub enum SessionCmd {
+    /// Create a session from a spec file (samples files are read here and sent inline).
+    Create {
+        /// The session id.
+        id: String,
+        /// The exploration spec (TOML).
+        spec: PathBuf,
+        /// Dimensions 3-5 are an orientation (tangent at this base quaternion w,x,y,z).
+        #[arg(long, value_delimiter = ',', num_args = 4)]
+        orientation_base: Option<Vec<f64>>,
+    },
+    /// Describe a session.
+    Info {
+        /// The session id.
+        id: String,
+    },
+    /// List the sessions.
+    List,
+    /// Forget a session's trajectory.
+    Reset {
+        /// The session id.
+        id: String,
+    },
+    /// Write a session's snapshot now.
+    Snapshot {
+        /// The session id.
+        id: String,
+    },
+    /// Delete a session and its files.
+    Delete {
+        /// The session id.
+        id: String,
+    },
+    /// The daemon's counters.
+    Stats,
+}
+
+fn runtime() -> Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("cannot start the async runtime")
+}
+
+/// Runs a session command.
+pub fn session(cmd: SessionCmd, connect: &Connect) -> Result<()> {
+    runtime()?.block_on(async {
+        let client = connect.client().await?;
+        match cmd {
+            SessionCmd::Create {
+                id,
+                spec,
+                orientation_base,
+            } => {
+                let spec_value = crate::specfile::load_inline(&spec)?;
+                let orientation = orientation_base.map(|b| Orientation {
+                    first_dim: 3,
+                    base: [b[0], b[1], b[2], b[3]],
+                });
+                let info = client
+                    .create(CreateSession {
+                        session: id,
+                        spec: spec_value,
+                        orientation,
+                    })
+                    .await?;
+                println!("{}", serde_json::to_string_pretty(&info)?);
+            }
+            SessionCmd::Info { id } => {
+                println!(
+                    "{}",
+                    serde_json::to_string_pretty(&client.info(&id).await?)?
+                )
+            }
+            SessionCmd::List => {
+                let list = client.list().await?;
+                println!("{:<24} {:>4} {:>10}", "session", "dims", "steps");
+                for s in list {
+                    println!("{:<24} {:>4} {:>10}", s.session, s.dims, s.steps);
+                }
+            }
+            SessionCmd::Reset { id } => {
+                client.reset(&id).await?;
+                println!("reset {id}");
+            }
+            SessionCmd::Snapshot { id } => {
+                client.snapshot(&id).await?;
+                println!("snapshot of {id} written");
+            }
+            SessionCmd::Delete { id } => {
+                client.delete(&id).await?;
+                println!("deleted {id}");
+            }
+            SessionCmd::Stats => {
+                println!("{}", serde_json::to_string_pretty(&client.stats().await?)?)
+            }
+        }
+        client.close().await?;
+        Ok(())
+    })
+}
+
+/// How `drive` talks to the daemon.
+#[derive(clap::ValueEnum, Debug, Clone, Copy, PartialEq, Eq)]
+pub enum DriveMode {
+    /// Request/response on `<prefix>/<session>/step`.
+    Step,
+    /// Publish on `state`, wait for the answer on `command`.
+    Pubsub,
+}
+
+/// Options of `ergodic drive`.
+#[derive(Args, Debug)]
+pub struct DriveArgs {
+    /// The session to drive.
+    #[arg(long)]
+    pub session: String,
+    /// Number of steps.
+    #[arg(long, default_value_t = 1000)]
+    pub steps: u64,
+    /// This robot's agent number (several may share a session).
+    #[arg(long, default_value_t = 0)]
+    pub agent: u32,
+    /// First sequence number (continue a run with the next one).
+    #[arg(long, default_value_t = 0)]
+    pub first_seq: u64,
+    /// Start point (default: the session's x0).
+    #[arg(long, value_delimiter = ',')]
+    pub start: Option<Vec<f64>>,
+    /// Request/response or publish/subscribe.
+    #[arg(long, value_enum, default_value_t = DriveMode::Step)]
+    pub mode: DriveMode,
+    /// Write every command as CSV: seq,x0..,next0..,metric,compute_us,round_trip_us.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+/// A simulated point-mass robot: it reports its position, receives the command and moves
+/// exactly to the commanded next point (a perfect tracker).
+pub fn drive(args: DriveArgs, connect: &Connect) -> Result<()> {
+    runtime()?.block_on(async {
+        let client = connect.client().await?;
+        let info = client.info(&args.session).await?;
+        let d = info.dims as usize;
+        let mut x = args.start.clone().unwrap_or(info.x0.clone());
+        if x.len() != d {
+            bail!(
+                "--start has {} coordinates, session {} has {d}",
+                x.len(),
+                args.session
+            );
+        }
+        let subscriber = match args.mode {
+            DriveMode::Pubsub => Some(client.subscribe_commands(&args.session).await?),
+            DriveMode::Step => None,
+        };
+        let mut out = match &args.out {
+            Some(p) => Some(csv(p, d)?),
+            None => None,
+        };
+        let bar = crate::bench::progress(args.steps, "driving");
+        let mut rtts = Vec::with_capacity(args.steps as usize);
+        let mut metric = f64::NAN;
+        let started = Instant::now();
+        for i in 0..args.steps {
+            let seq = args.first_seq + i;
+            let state = State {
+                session: args.session.clone(),
+                agent: args.agent,
+                seq,
+                stamp_ns: started.elapsed().as_nanos() as u64,
+                observation: Observation::Point(x.clone()),
+            };
+            let t = Instant::now();
+            let cmd = match &subscriber {
+                None => client.step(state).await?,
+                Some(sub) => {
+                    client.publish_state(state)?;
+                    wait_command(
+                        sub,
+                        seq,
+                        args.agent,
+                        Duration::from_secs_f64(connect.timeout),
+                    )
+                    .await?
+                }
+            };
+            let rtt = t.elapsed().as_micros() as u64;
+            rtts.push(rtt);
+            if let Some(w) = out.as_mut() {
+                let row: Vec<String> = std::iter::once(seq.to_string())
+                    .chain(x.iter().map(|v| v.to_string()))
+                    .chain(cmd.next.iter().map(|v| v.to_string()))
+                    .chain([
+                        cmd.metric.to_string(),
+                        cmd.compute_us.to_string(),
+                        rtt.to_string(),
+                    ])
+                    .collect();
+                writeln!(w, "{}", row.join(","))?;
+            }
+            x.clone_from(&cmd.next);
+            metric = cmd.metric;
+            bar.inc(1);
+        }
+        bar.finish_and_clear();
+        if let Some(mut w) = out {
+            w.flush()?;
+        }
+        rtts.sort_unstable();
+        let pct = |p: f64| {
+            rtts.get(((rtts.len() as f64 - 1.0) * p) as usize)
+                .copied()
+                .unwrap_or(0)
+        };
+        println!(
+            "{} steps in {:.2} s; metric {metric:.4e}; round trip p50 {} us, p99 {} us",
+            args.steps,
+            started.elapsed().as_secs_f64(),
+            pct(0.5),
+            pct(0.99)
+        );
+        client.close().await?;
+        Ok(())
+    })
+}
+
+fn csv(path: &Path, d: usize) -> Result<BufWriter<std::fs::File>> {
+    let f =
+        std::fs::File::create(path).with_context(|| format!("cannot write {}", path.display()))?;
+    let mut w = BufWriter::new(f);
+    let head: Vec<String> = std::iter::once("seq".to_string())
+        .chain((0..d).map(|i| format!("x{i}")))
+        .chain((0..d).map(|i| format!("next{i}")))
+        .chain(["metric".into(), "compute_us".into(), "round_trip_us".into()])
+        .collect();
+    writeln!(w, "{}", head.join(","))?;
+    Ok(w)
+}
+
+async fn wait_command(
+    sub: &ergodic_client::CommandSubscriber,
+    seq: u64,
+    agent: u32,
+    timeout: Duration,
+) -> Result<ergodic_protocol::Command> {
+    let deadline = tokio::time::Instant::now() + timeout;
+    loop {
+        let sample = tokio::time::timeout_at(deadline, sub.recv_async())
+            .await
+            .map_err(|_| anyhow!("no command for seq {seq} within {timeout:?}"))?
+            .map_err(|e| anyhow!("subscription closed: {e}"))?;
+        match decode_sample(&sample)? {
+            Message::Command(c) if c.seq == seq && c.agent == agent => return Ok(c),
+            Message::Error(e) if e.seq == Some(seq) => bail!("state {seq} refused: {}", e.message),
+            _ => continue,
+        }
+    }
+}
