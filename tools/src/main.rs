@@ -1,13 +1,15 @@
 //! `ergodic`: the command line for tensor-train ergodic control.
 //!
 //! `explore` runs a controller offline and writes its trajectory; `preprocess` writes W-hat as
-//! NumPy arrays; `bench` prints the paper's tables next to ours.
+//! NumPy arrays; `bench` prints the paper's tables next to ours; `study` runs the paper's
+//! simulated target-detection study.
 
 mod bench;
 mod explore;
 mod npz;
 mod plot;
 mod specfile;
+mod study;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -57,6 +59,11 @@ enum Command {
         #[command(subcommand)]
         which: bench::Which,
     },
+    /// The paper's simulated studies (section VI-A: target detection).
+    Study {
+        #[command(subcommand)]
+        which: study::Which,
+    },
 }
 
 fn main() -> ExitCode {
@@ -72,6 +79,7 @@ fn main() -> ExitCode {
         } => explore::run(&spec, steps, &out, dense, dense_limit_mib, plot),
         Command::Preprocess { spec, out } => explore::preprocess(&spec, &out),
         Command::Bench { which } => bench::run(which),
+        Command::Study { which } => study::run(which),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -8,7 +8,7 @@ use plotters::prelude::*;
 
 static FONT: Once = Once::new();
 
-fn register_font() {
+pub(crate) fn register_font() {
     FONT.call_once(|| {
         // The embedded font always parses; if it did not, text would simply be missing.
         let _ = plotters::style::register_font(
