@@ -11,13 +11,13 @@ pub fn unit_ball_volume(d: usize) -> f64 {
     let (mut even, mut odd) = (1.0, 2.0);
     for k in 2..=d {
         let v = 2.0 * std::f64::consts::PI / k as f64;
-        if k % 2 == 0 {
+        if k.is_multiple_of(2) {
             even *= v;
         } else {
             odd *= v;
         }
     }
-    if d % 2 == 0 { even } else { odd }
+    if d.is_multiple_of(2) { even } else { odd }
 }
 
 /// Radius of the ball that fills `fraction` of the unit box [0, 1]^d.

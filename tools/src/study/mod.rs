@@ -66,6 +66,10 @@ pub struct DetectionArgs {
     /// Cosines per axis of the ergodic controller; default 10 up to 3D, 6 up to 6D, 4 above.
     #[arg(long)]
     k: Option<usize>,
+    /// Rank cap of the ergodic controller's W(t); default K up to 3D (exact), the engine's
+    /// d + 2 above.
+    #[arg(long)]
+    w_rank: Option<usize>,
     /// Also draw Fig. 5 (fig5-paths-2d.png) and Fig. 6 (fig6-resets-3d.png) into this folder.
     #[arg(long)]
     plots: Option<PathBuf>,
@@ -102,10 +106,12 @@ fn progress(len: u64, what: &str) -> ProgressBar {
     pb
 }
 
-/// Table III as markdown, the paper's values beside ours where it has them.
-pub fn markdown(rows: &[Row]) -> String {
+/// Table III as markdown, the paper's values beside ours where it has them. The mean over
+/// successes (the paper's column) favours a strategy that gives up on the hard targets, so
+/// a second mean counts each miss as the whole horizon.
+pub fn markdown(rows: &[Row], horizon: f64) -> String {
     let mut s = String::from(
-        "| d | strategy | trials | successes | mean time (s) | paper: successes | paper: mean time (s) |\n|---|---|---|---|---|---|---|\n",
+        "| d | strategy | trials | successes | mean time (s) | mean, a miss = horizon (s) | paper: successes | paper: mean time (s) |\n|---|---|---|---|---|---|---|---|\n",
     );
     for r in rows {
         let paper = PAPER
@@ -114,13 +120,20 @@ pub fn markdown(rows: &[Row]) -> String {
             .map_or(("-".into(), "-".into()), |p| {
                 (format!("{}/100", p.2), format!("{:.1}", p.3))
             });
+        let found = if r.successes > 0 {
+            r.mean_time_s * r.successes as f64
+        } else {
+            0.0
+        };
+        let censored = (found + (r.trials - r.successes) as f64 * horizon) / r.trials as f64;
         s.push_str(&format!(
-            "| {} | {} | {} | {} | {} | {} | {} |\n",
+            "| {} | {} | {} | {} | {} | {:.1} | {} | {} |\n",
             r.dims,
             r.strategy.name(),
             r.trials,
             r.successes,
             fmt_time(r.mean_time_s),
+            censored,
             paper.0,
             paper.1
         ));
@@ -163,6 +176,7 @@ fn detection(a: DetectionArgs) -> Result<()> {
         pitch: a.pitch,
         sweep_sd: a.sweep_sd,
         k: a.k,
+        w_rank: a.w_rank,
     };
     cfg.check()?;
     for &d in &a.dims {
@@ -191,11 +205,13 @@ fn detection(a: DetectionArgs) -> Result<()> {
     let pb = progress(total as u64, "Table III trials");
     let t0 = Instant::now();
     let mut prep: Vec<(usize, f64)> = Vec::new();
-    let rows = sim::table(&a.dims, &cfg, &mut || pb.inc(1), &mut |d, s| prep.push((d, s)))?;
+    let rows = sim::table(&a.dims, &cfg, &mut || pb.inc(1), &mut |d, s| {
+        prep.push((d, s))
+    })?;
     pb.finish_and_clear();
     let wall = t0.elapsed().as_secs_f64();
     println!();
-    print!("{}", markdown(&rows));
+    print!("{}", markdown(&rows, cfg.horizon));
     println!();
     for &d in &a.dims {
         let p: Vec<f64> = prep.iter().filter(|x| x.0 == d).map(|x| x.1).collect();
@@ -207,14 +223,21 @@ fn detection(a: DetectionArgs) -> Result<()> {
     }
     println!("Table III wall time: {wall:.1} s");
     if let Some(out) = &a.out {
-        std::fs::write(out, csv(&rows)).with_context(|| format!("cannot write {}", out.display()))?;
+        std::fs::write(out, csv(&rows))
+            .with_context(|| format!("cannot write {}", out.display()))?;
         println!("written to {}", out.display());
     }
     if let Some(dir) = &a.plots {
         std::fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
         let (setting, paths) = sim::examples(&cfg)?;
         let fig5 = dir.join("fig5-paths-2d.png");
-        plots::examples(&fig5, &setting.gmm, &setting.targets[0], &sim::start(2), &paths)?;
+        plots::examples(
+            &fig5,
+            &setting.gmm,
+            &setting.targets[0],
+            &sim::start(2),
+            &paths,
+        )?;
         println!("Fig. 5 written to {}", fig5.display());
         let strategies = [Strategy::Ergodic, Strategy::Sampling, Strategy::Spiral];
         let pb = progress((cfg.gmms * strategies.len()) as u64, "Fig. 6 resets");
@@ -230,7 +253,12 @@ fn detection(a: DetectionArgs) -> Result<()> {
             ),
             &curves,
         )?;
-        println!("\n| strategy | T_c / c after 1 attempt | after {} | after {} (mean of {} mixtures, s) |", a.resets / 2, a.resets, cfg.gmms);
+        println!(
+            "\n| strategy | T_c / c after 1 attempt | after {} | after {} (mean of {} mixtures, s) |",
+            a.resets / 2,
+            a.resets,
+            cfg.gmms
+        );
         println!("|---|---|---|---|");
         for (s, cs) in &curves {
             let at = |k: usize| {

@@ -8,7 +8,7 @@ use ergodic_engine::density::{Density, Gmm};
 use plotters::prelude::*;
 
 use super::detection::Ball;
-use super::sim::Strategy;
+use super::sim::{Example, Strategy};
 
 fn err<E: std::fmt::Debug>(e: E) -> anyhow::Error {
     anyhow!("plot: {e:?}")
@@ -21,7 +21,7 @@ pub fn examples(
     gmm: &Gmm,
     ball: &Ball,
     start: &[f64],
-    paths: &[(Strategy, Vec<[f64; 2]>, Option<f64>)],
+    paths: &[Example],
 ) -> Result<()> {
     crate::plot::register_font();
     let root = BitMapBackend::new(out, (1000, 1040)).into_drawing_area();
@@ -43,8 +43,9 @@ pub fn examples(
         })
         .collect();
     let peak = dens.iter().copied().fold(0.0, f64::max).max(1e-300);
-    for (panel, (s, path, hit)) in body.split_evenly((2, 2)).iter().zip(paths) {
-        let caption = match hit {
+    for (panel, ex) in body.split_evenly((2, 2)).iter().zip(paths) {
+        let (s, path) = (ex.strategy, &ex.path);
+        let caption = match ex.hit {
             Some(t) => format!("{}: detected at {t:.1} s", s.name()),
             None => format!("{}: not detected", s.name()),
         };
@@ -112,7 +113,11 @@ pub fn resets(out: &Path, title: &str, curves: &[(Strategy, Vec<Vec<f64>>)]) -> 
         .fold(1.0, f64::max)
         * 1.05;
     let colors = [BLUE, RED, GREEN, MAGENTA, CYAN];
-    for (panel, (s, cs)) in body.split_evenly((1, curves.len().max(1))).iter().zip(curves) {
+    for (panel, (s, cs)) in body
+        .split_evenly((1, curves.len().max(1)))
+        .iter()
+        .zip(curves)
+    {
         let n = cs.iter().map(Vec::len).max().unwrap_or(1).max(2);
         let mut chart = ChartBuilder::on(panel)
             .caption(s.name(), ("sans-serif", 18))
@@ -123,6 +128,9 @@ pub fn resets(out: &Path, title: &str, curves: &[(Strategy, Vec<Vec<f64>>)]) -> 
             .map_err(err)?;
         chart
             .configure_mesh()
+            .light_line_style(WHITE)
+            .x_label_formatter(&|v: &f64| format!("{v:.0}"))
+            .y_label_formatter(&|v: &f64| format!("{v:.0}"))
             .x_desc("attempt (reset count)")
             .y_desc("cumulative average time (s)")
             .label_style(("sans-serif", 13))

@@ -92,6 +92,8 @@ pub struct Config {
     pub sweep_sd: f64,
     /// Cosines per axis of the ergodic controller; `None`: [`default_k`].
     pub k: Option<usize>,
+    /// Rank cap of the controller's W(t); `None`: [`default_w_rank`].
+    pub w_rank: Option<usize>,
 }
 
 impl Default for Config {
@@ -106,6 +108,7 @@ impl Default for Config {
             pitch: None,
             sweep_sd: 2.0,
             k: None,
+            w_rank: None,
         }
     }
 }
@@ -128,10 +131,10 @@ impl Config {
         if !(self.p_detect > 0.0 && self.p_detect <= 1.0) {
             bail!("--detect-p = {}: must be in (0, 1]", self.p_detect);
         }
-        if let Some(p) = self.pitch {
-            if !(p.is_finite() && p > 1e-3) {
-                bail!("--pitch = {p}: must be finite and > 1e-3");
-            }
+        if let Some(p) = self.pitch
+            && !(p.is_finite() && p > 1e-3)
+        {
+            bail!("--pitch = {p}: must be finite and > 1e-3");
         }
         Ok(())
     }
@@ -146,6 +149,16 @@ pub fn default_k(d: usize) -> usize {
         4..=6 => 6,
         _ => 4,
     }
+}
+
+/// Rank cap of W(t) by dimension: K up to 3D, where no bond of a K x K (x K) train has a
+/// larger rank, so the cap costs nothing in accuracy (the controller follows the dense
+/// Algorithm 1 up to the rounding tolerance) and little in time; the engine's default
+/// (d + 2) above, the trade-off the engine is built on. Over seeds 0-9 (1000 trials per
+/// strategy), the exact W(t) missed 1 target in 2D against 9 with the engine's cap of 4
+/// (docs/STUDY.md).
+pub fn default_w_rank(d: usize, k: usize) -> Option<usize> {
+    (d <= 3).then_some(k)
 }
 
 /// Start of every trial: (0.5, 0.5) in 2D, on the floor (0.5, 0.5, 0) in 3D, the centre of
@@ -187,7 +200,13 @@ pub struct Setting {
 
 impl Setting {
     /// Mixture `index` in dimension `d`, `n_targets` balls of `fraction` of the box.
-    pub fn new(d: usize, index: usize, cfg: &Config, fraction: f64, n_targets: usize) -> Result<Self> {
+    pub fn new(
+        d: usize,
+        index: usize,
+        cfg: &Config,
+        fraction: f64,
+        n_targets: usize,
+    ) -> Result<Self> {
         let tags = [d as u64, index as u64];
         let mut rng = Rng::new(seed_for(cfg.seed, &[tags[0], tags[1], 0]));
         let means: Vec<Vec<f64>> = (0..COMPONENTS)
@@ -204,15 +223,20 @@ impl Setting {
             })
             .collect();
         let cov: Vec<Vec<f64>> = (0..d)
-            .map(|i| (0..d).map(|j| if i == j { VARIANCE } else { 0.0 }).collect())
+            .map(|i| {
+                (0..d)
+                    .map(|j| if i == j { VARIANCE } else { 0.0 })
+                    .collect()
+            })
             .collect();
+        let k = cfg.k.unwrap_or_else(|| default_k(d));
         let spec = Spec {
             domain: DomainSpec {
                 lower: vec![0.0; d],
                 upper: vec![1.0; d],
             },
             basis: BasisSpec {
-                k: PerAxis::One(cfg.k.unwrap_or_else(|| default_k(d))),
+                k: PerAxis::One(k),
                 quadrature: None,
                 tolerance: None,
                 max_rank: None,
@@ -227,7 +251,7 @@ impl Setting {
                 u_max: U_MAX,
                 dt: cfg.dt,
                 x0: start(d),
-                max_rank: None,
+                max_rank: cfg.w_rank.or_else(|| default_w_rank(d, k)),
             },
         }
         .validate()?;
@@ -244,7 +268,12 @@ impl Setting {
     }
 
     /// Strategy `s` at the start of trial `trial` (the sampler's draws depend on the trial).
-    pub fn mover(&mut self, s: Strategy, trial: usize, cfg: &Config) -> Result<Box<dyn Mover + '_>> {
+    pub fn mover(
+        &mut self,
+        s: Strategy,
+        trial: usize,
+        cfg: &Config,
+    ) -> Result<Box<dyn Mover + '_>> {
         let d = self.d;
         let x0 = start(d);
         let step = U_MAX * cfg.dt;
@@ -258,7 +287,7 @@ impl Setting {
                 Box::new(Walker::new(
                     &x0,
                     step,
-                    Path::Samples(self.gmm.clone(), Rng::new(seed)),
+                    Path::Samples(Box::new(self.gmm.clone()), Rng::new(seed)),
                 )?)
             }
             Strategy::Spiral => {
@@ -281,7 +310,10 @@ impl Setting {
 
     /// The sensor of trial `trial`: the same coins for every strategy (common random numbers).
     pub fn sensor(&self, trial: usize, cfg: &Config) -> Sensor {
-        let seed = seed_for(cfg.seed, &[self.d as u64, self.index as u64, 3, trial as u64]);
+        let seed = seed_for(
+            cfg.seed,
+            &[self.d as u64, self.index as u64, 3, trial as u64],
+        );
         Sensor::new(cfg.p_detect, seed)
     }
 }
@@ -355,7 +387,14 @@ pub fn table(
                     let ball = setting.targets[t].clone();
                     let mut sensor = setting.sensor(t, cfg);
                     let mut m = setting.mover(s, t, cfg)?;
-                    let hit = run_trial(&mut *m, &ball, cfg.dt, cfg.horizon, &mut sensor, &mut |_| {})?;
+                    let hit = run_trial(
+                        &mut *m,
+                        &ball,
+                        cfg.dt,
+                        cfg.horizon,
+                        &mut sensor,
+                        &mut |_| {},
+                    )?;
                     acc[si].0 += 1;
                     if let Some(time) = hit {
                         acc[si].1 += 1;
@@ -408,7 +447,14 @@ pub fn resets(
                 if c > 1 {
                     m.restart(&x0);
                 }
-                let hit = run_trial(&mut *m, &ball, cfg.dt, cfg.horizon, &mut sensor, &mut |_| {})?;
+                let hit = run_trial(
+                    &mut *m,
+                    &ball,
+                    cfg.dt,
+                    cfg.horizon,
+                    &mut sensor,
+                    &mut |_| {},
+                )?;
                 total += hit.unwrap_or(cfg.horizon);
                 curve.push(total / c as f64);
             }
@@ -419,9 +465,20 @@ pub fn resets(
     Ok(out)
 }
 
+/// One strategy's path in Fig. 5.
+#[derive(Debug, Clone)]
+pub struct Example {
+    /// The strategy.
+    pub strategy: Strategy,
+    /// Its positions, one per time step, until detection.
+    pub path: Vec<[f64; 2]>,
+    /// Detection time, if within the horizon.
+    pub hit: Option<f64>,
+}
+
 /// Fig. 5: one example in 2D (mixture 0, target 0): each strategy's path until it detects
 /// the target (or the horizon), and the detection time.
-pub fn examples(cfg: &Config) -> Result<(Setting, Vec<(Strategy, Vec<[f64; 2]>, Option<f64>)>)> {
+pub fn examples(cfg: &Config) -> Result<(Setting, Vec<Example>)> {
     cfg.check()?;
     let mut setting = Setting::new(2, 0, cfg, TABLE_VOLUME, 1)?;
     let ball = setting.targets[0].clone();
@@ -434,7 +491,11 @@ pub fn examples(cfg: &Config) -> Result<(Setting, Vec<(Strategy, Vec<[f64; 2]>, 
             path.push([x[0], x[1]])
         })?;
         drop(m);
-        out.push((s, path, hit));
+        out.push(Example {
+            strategy: s,
+            path,
+            hit,
+        });
     }
     Ok((setting, out))
 }
@@ -462,7 +523,13 @@ mod tests {
         // bitwise: NaN != NaN, so compare the printed rows
         assert_eq!(format!("{a:?}"), format!("{b:?}"));
         assert!(a.iter().all(|r| r.trials == 6 && r.successes <= 6));
-        let other = table(&[2], &Config { seed: 43, ..cfg }, &mut || {}, &mut |_, _| {}).unwrap();
+        let other = table(
+            &[2],
+            &Config { seed: 43, ..cfg },
+            &mut || {},
+            &mut |_, _| {},
+        )
+        .unwrap();
         assert_ne!(format!("{:?}", &a[..4]), format!("{other:?}"));
     }
 

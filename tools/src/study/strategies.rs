@@ -73,7 +73,7 @@ pub enum Path {
     /// Waypoints swept in a loop, forever (the tour of ellipsoidal spirals).
     Loop(Vec<Vec<f64>>),
     /// Samples of the reference, drawn one by one (kept to the box by rejection).
-    Samples(Gmm, Rng),
+    Samples(Box<Gmm>, Rng),
 }
 
 /// A point that walks along a [`Path`] at constant speed.
@@ -91,10 +91,10 @@ pub struct Walker {
 impl Walker {
     /// A walker at `start` covering `step` = u_max dt of its path per step.
     pub fn new(start: &[f64], step: f64, path: Path) -> Result<Self> {
-        if let Path::PingPong(p) | Path::Loop(p) = &path {
-            if p.is_empty() {
-                bail!("a swept path needs at least one waypoint");
-            }
+        if let Path::PingPong(p) | Path::Loop(p) = &path
+            && p.is_empty()
+        {
+            bail!("a swept path needs at least one waypoint");
         }
         let mut w = Self {
             x: start.to_vec(),
@@ -282,10 +282,13 @@ pub fn ellipsoidal_tour(g: &Gmm, start: &[f64], pitch: f64, n_sd: f64) -> Vec<Ve
     let mut here = start.to_vec();
     let mut pts = Vec::new();
     while !left.is_empty() {
-        let (pos, _) = left.iter().enumerate().fold((0, f64::INFINITY), |best, (p, &c)| {
-            let d = super::detection::dist2(&here, &g.means()[c]);
-            if d < best.1 { (p, d) } else { best }
-        });
+        let (pos, _) = left
+            .iter()
+            .enumerate()
+            .fold((0, f64::INFINITY), |best, (p, &c)| {
+                let d = super::detection::dist2(&here, &g.means()[c]);
+                if d < best.1 { (p, d) } else { best }
+            });
         let c = left.swap_remove(pos);
         let sd = g.covariance(c)[0][0].sqrt();
         let mut centre = g.means()[c].clone();
@@ -325,21 +328,19 @@ mod tests {
         out
     }
 
-    /// Positions in the box; steps never longer than u_max dt, and equal to it except at
-    /// the turns (a waypoint inside a step cuts the corner): on a spiral's smooth curve
-    /// those cuts are tiny, so all but a few steps are within 1e-3 of u_max dt.
-    fn check_walk(path: &[Vec<f64>], step: f64, slack_first: f64) -> usize {
-        let mut short = 0;
+    /// Positions in the box; steps never longer than u_max dt. A walker covers exactly u_max
+    /// dt of its path per step, and the chord falls short only where the path turns inside
+    /// the step (the tight centre of a spiral, a corner where the clamped spiral meets a
+    /// face, a sample reached): returns the chords' total as a fraction of n u_max dt.
+    fn check_walk(path: &[Vec<f64>], step: f64) -> f64 {
+        let mut total = 0.0;
         for (k, w) in path.windows(2).enumerate() {
             assert!(in_box(&w[1]), "step {k}: {:?} left the box", w[1]);
             let s = super::super::detection::dist2(&w[0], &w[1]).sqrt();
-            let slack = if k == 0 { slack_first } else { 1e-12 };
-            assert!(s <= step + slack, "step {k}: {s} > {step}");
-            if s < step * (1.0 - 1e-3) {
-                short += 1;
-            }
+            assert!(s <= step + 1e-12, "step {k}: {s} > {step}");
+            total += s;
         }
-        short
+        total / ((path.len() - 1) as f64 * step)
     }
 
     fn gmm(d: usize, seed: u64) -> Gmm {
@@ -365,21 +366,20 @@ mod tests {
             let n = 30_000;
             let mut w = Walker::new(&start, step, Path::PingPong(sweep)).unwrap();
             let path = walk(&mut w, n);
-            let short = check_walk(&path, step, 1e-12);
-            // short steps only where the clamped spiral turns a corner of the box or at the
-            // two ends of the sweep
-            assert!(short < n / 100, "{d}D spiral: {short} short steps");
+            // the corners cut lose under 0.5 % of the path
+            let f = check_walk(&path, step);
+            assert!(f > 0.995, "{d}D spiral: chords {f} of the path");
             let g = gmm(d, 7);
             let tour = ellipsoidal_tour(&g, &start, pitch, 2.0);
             let mut w = Walker::new(&start, step, Path::Loop(tour)).unwrap();
             let path = walk(&mut w, n);
-            let short = check_walk(&path, step, 1e-12);
-            assert!(short < n / 100, "{d}D tour: {short} short steps");
-            let mut w = Walker::new(&start, step, Path::Samples(g, Rng::new(3))).unwrap();
+            let f = check_walk(&path, step);
+            assert!(f > 0.995, "{d}D tour: chords {f} of the path");
+            let mut w = Walker::new(&start, step, Path::Samples(Box::new(g), Rng::new(3))).unwrap();
             let path = walk(&mut w, n);
-            // the sampler turns at every sample it reaches: one short step per sample
-            let short = check_walk(&path, step, 1e-12);
-            assert!(short < n / 5, "{d}D sampler: {short} short steps");
+            // the sampler turns at every sample it reaches, sometimes sharply
+            let f = check_walk(&path, step);
+            assert!(f > 0.97, "{d}D sampler: chords {f} of the path");
         }
     }
 
@@ -410,12 +410,8 @@ mod tests {
     #[test]
     fn a_restarted_sweep_repeats_itself() {
         let start = [0.5, 0.5];
-        let mut w = Walker::new(
-            &start,
-            0.01,
-            Path::PingPong(archimedean(start, 0.08, 0.7)),
-        )
-        .unwrap();
+        let mut w =
+            Walker::new(&start, 0.01, Path::PingPong(archimedean(start, 0.08, 0.7))).unwrap();
         let a = walk(&mut w, 500);
         w.restart(&start);
         let b = walk(&mut w, 500);
