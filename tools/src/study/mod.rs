@@ -242,7 +242,7 @@ fn detection(a: DetectionArgs) -> Result<()> {
         let strategies = [Strategy::Ergodic, Strategy::Sampling, Strategy::Spiral];
         let pb = progress((cfg.gmms * strategies.len()) as u64, "Fig. 6 resets");
         let t1 = Instant::now();
-        let curves = sim::resets(3, &strategies, &cfg, a.resets, &mut || pb.inc(1))?;
+        let (curves, direct) = sim::resets(3, &strategies, &cfg, a.resets, &mut || pb.inc(1))?;
         pb.finish_and_clear();
         let fig6 = dir.join("fig6-resets-3d.png");
         plots::resets(
@@ -272,6 +272,10 @@ fn detection(a: DetectionArgs) -> Result<()> {
                 at(a.resets - 1)
             );
         }
+        println!(
+            "| straight flight from the start | {:.1} | | |",
+            direct.iter().sum::<f64>() / direct.len().max(1) as f64
+        );
         println!(
             "Fig. 6 written to {} ({:.1} s)",
             fig6.display(),

@@ -424,21 +424,25 @@ pub fn table(
 /// Fig. 6: for each strategy, curves of the cumulative average time to detection T_c / c
 /// over `attempts` attempts, one curve per mixture (its first target, a ball of 1 % of the
 /// box), in dimension `d`. After each detection the point goes back to the start; a missed
-/// attempt counts as the horizon and also restarts.
+/// attempt counts as the horizon and also restarts. Also returns, per mixture, the time of
+/// the straight flight from the start to the ball, the floor every curve stays above.
 pub fn resets(
     d: usize,
     strategies: &[Strategy],
     cfg: &Config,
     attempts: usize,
     tick: &mut dyn FnMut(),
-) -> Result<Vec<(Strategy, Vec<Vec<f64>>)>> {
+) -> Result<(Vec<(Strategy, Vec<Vec<f64>>)>, Vec<f64>)> {
     cfg.check()?;
     let x0 = start(d);
     let mut out: Vec<(Strategy, Vec<Vec<f64>>)> =
         strategies.iter().map(|&s| (s, Vec::new())).collect();
+    let mut direct = Vec::with_capacity(cfg.gmms);
     for g in 0..cfg.gmms {
         let mut setting = Setting::new(d, g, cfg, RESET_VOLUME, 1)?;
         let ball = setting.targets[0].clone();
+        let gap = super::detection::dist2(&x0, &ball.centre).sqrt() - ball.radius;
+        direct.push(gap.max(0.0) / U_MAX);
         for (s, curves) in out.iter_mut() {
             let mut sensor = setting.sensor(0, cfg);
             let mut m = setting.mover(*s, 0, cfg)?;
@@ -462,7 +466,7 @@ pub fn resets(
             tick();
         }
     }
-    Ok(out)
+    Ok((out, direct))
 }
 
 /// One strategy's path in Fig. 5.
