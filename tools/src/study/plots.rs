@@ -8,7 +8,7 @@ use ergodic_engine::density::{Density, Gmm};
 use plotters::prelude::*;
 
 use super::detection::Ball;
-use super::sim::{Example, Strategy};
+use super::sim::{Curves, Example};
 
 fn err<E: std::fmt::Debug>(e: E) -> anyhow::Error {
     anyhow!("plot: {e:?}")
@@ -99,7 +99,7 @@ pub fn examples(
 
 /// Fig. 6: one panel per strategy, the cumulative average time T_c / c against the attempt
 /// c, one thin line per mixture and their mean in black.
-pub fn resets(out: &Path, title: &str, curves: &[(Strategy, Vec<Vec<f64>>)]) -> Result<()> {
+pub fn resets(out: &Path, title: &str, curves: &[Curves]) -> Result<()> {
     crate::plot::register_font();
     let root = BitMapBackend::new(out, (1500, 520)).into_drawing_area();
     root.fill(&WHITE).map_err(err)?;

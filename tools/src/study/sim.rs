@@ -421,6 +421,9 @@ pub fn table(
     Ok(rows)
 }
 
+/// A strategy's curves in Fig. 6, one T_c / c series per mixture.
+pub type Curves = (Strategy, Vec<Vec<f64>>);
+
 /// Fig. 6: for each strategy, curves of the cumulative average time to detection T_c / c
 /// over `attempts` attempts, one curve per mixture (its first target, a ball of 1 % of the
 /// box), in dimension `d`. After each detection the point goes back to the start; a missed
@@ -432,11 +435,10 @@ pub fn resets(
     cfg: &Config,
     attempts: usize,
     tick: &mut dyn FnMut(),
-) -> Result<(Vec<(Strategy, Vec<Vec<f64>>)>, Vec<f64>)> {
+) -> Result<(Vec<Curves>, Vec<f64>)> {
     cfg.check()?;
     let x0 = start(d);
-    let mut out: Vec<(Strategy, Vec<Vec<f64>>)> =
-        strategies.iter().map(|&s| (s, Vec::new())).collect();
+    let mut out: Vec<Curves> = strategies.iter().map(|&s| (s, Vec::new())).collect();
     let mut direct = Vec::with_capacity(cfg.gmms);
     for g in 0..cfg.gmms {
         let mut setting = Setting::new(d, g, cfg, RESET_VOLUME, 1)?;
