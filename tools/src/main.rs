@@ -1,8 +1,9 @@
 //! `ergodic`: the command line for tensor-train ergodic control.
 //!
 //! `explore` runs a controller offline and writes its trajectory; `preprocess` writes W-hat as
-//! NumPy arrays; `bench` prints the paper's tables next to ours; `session`, `drive` and
-//! `replay` talk to (and check the recordings of) a running `ergodicd`.
+//! NumPy arrays; `bench` prints the paper's tables next to ours; `study` runs the paper's
+//! simulated target-detection study; `session`, `drive` and `replay` talk to (and check the
+//! recordings of) a running `ergodicd`.
 
 mod bench;
 mod explore;
@@ -11,6 +12,7 @@ mod plot;
 mod remote;
 mod replay;
 mod specfile;
+mod study;
 
 use std::path::PathBuf;
 use std::process::ExitCode;
@@ -82,6 +84,11 @@ enum Command {
         #[arg(long)]
         verify: bool,
     },
+    /// The paper's simulated studies (section VI-A: target detection).
+    Study {
+        #[command(subcommand)]
+        which: study::Which,
+    },
 }
 
 fn main() -> ExitCode {
@@ -100,6 +107,7 @@ fn main() -> ExitCode {
         Command::Session { cmd, connect } => remote::session(cmd, &connect),
         Command::Drive { args, connect } => remote::drive(args, &connect),
         Command::Replay { recording, verify } => replay::run(&recording, verify),
+        Command::Study { which } => study::run(which),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
