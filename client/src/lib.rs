@@ -66,7 +66,14 @@ fn zerr(e: impl std::fmt::Display) -> ClientError {
 /// A Zenoh configuration for a client on this machine: peer mode, connecting to `endpoints`
 /// (for example `tcp/127.0.0.1:7447`), listening nowhere, multicast scouting off.
 pub fn peer_config(endpoints: &[String]) -> Result<zenoh::Config, ClientError> {
-    let mut c = zenoh::Config::default();
+    peer_config_over(zenoh::Config::default(), endpoints)
+}
+
+/// [`peer_config`] over a base configuration (one with credentials or TLS, say).
+pub fn peer_config_over(
+    mut c: zenoh::Config,
+    endpoints: &[String],
+) -> Result<zenoh::Config, ClientError> {
     let list = serde_json_list(endpoints);
     c.insert_json5("mode", "\"peer\"").map_err(zerr)?;
     c.insert_json5("connect/endpoints", &list).map_err(zerr)?;
@@ -74,6 +81,16 @@ pub fn peer_config(endpoints: &[String]) -> Result<zenoh::Config, ClientError> {
     c.insert_json5("scouting/multicast/enabled", "false")
         .map_err(zerr)?;
     Ok(c)
+}
+
+/// A configuration read from a Zenoh JSON5 file, then made a local peer of `endpoints`.
+pub fn peer_config_from_file(
+    path: &std::path::Path,
+    endpoints: &[String],
+) -> Result<zenoh::Config, ClientError> {
+    let base = zenoh::Config::from_file(path)
+        .map_err(|e| ClientError::Zenoh(format!("{}: {e}", path.display())))?;
+    peer_config_over(base, endpoints)
 }
 
 fn serde_json_list(items: &[String]) -> String {

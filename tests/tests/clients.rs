@@ -193,7 +193,7 @@ fn the_python_client_drives_a_session_over_json() {
     let dir = scratch("python");
     let env = python_with_zenoh(&dir);
     let d = Daemon::start(&dir, "");
-    let script = workspace().join("clients/python/drive.py");
+    let script = workspace().join("examples/python/client.py");
     let out = Command::new("python3")
         .arg(script)
         .args([
@@ -204,15 +204,15 @@ fn the_python_client_drives_a_session_over_json() {
             "--session",
             "py",
             "--steps",
-            "60",
+            "300",
         ])
         .envs(env)
         .output()
         .unwrap();
     let text = ok(out);
     let v: serde_json::Value = serde_json::from_str(text.lines().last().unwrap()).unwrap();
-    assert_eq!(v["steps"], 60);
-    assert_eq!(v["steps_after"], 60, "a refused state was applied: {v}");
+    assert_eq!(v["steps"], 300);
+    assert_eq!(v["steps_after"], 300, "a refused state was applied: {v}");
     assert_eq!(v["refused"]["wrong_size"], "invalid_state");
     assert_eq!(v["refused"]["infinite"], "malformed");
     assert!(v["metric"].as_f64().unwrap() > 0.0);

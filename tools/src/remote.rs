@@ -6,7 +6,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow, bail};
 use clap::{Args, Subcommand};
-use ergodic_client::{Client, decode_sample, peer_config};
+use ergodic_client::{Client, decode_sample, peer_config, peer_config_from_file};
 use ergodic_protocol::{CreateSession, Encoding, Message, Observation, Orientation, State};
 
 /// Where the daemon is.
@@ -21,6 +21,10 @@ pub struct Connect {
     /// Speak JSON instead of bincode (what a non-Rust client would).
     #[arg(long, global = true)]
     pub json: bool,
+    /// A Zenoh JSON5 configuration to start from (credentials, TLS); the endpoint above and
+    /// local-peer settings are applied over it.
+    #[arg(long, global = true)]
+    pub zenoh_config: Option<PathBuf>,
     /// Seconds to wait for a reply (creating a large session can take a while).
     #[arg(long, default_value_t = 30.0, global = true)]
     pub timeout: f64,
@@ -34,7 +38,11 @@ impl Connect {
                 self.timeout
             );
         }
-        let config = peer_config(std::slice::from_ref(&self.connect))?;
+        let endpoints = std::slice::from_ref(&self.connect);
+        let config = match &self.zenoh_config {
+            Some(p) => peer_config_from_file(p, endpoints)?,
+            None => peer_config(endpoints)?,
+        };
         let enc = if self.json {
             Encoding::Json
         } else {

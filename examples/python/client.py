@@ -1,6 +1,6 @@
 """Drives an ergodicd session with a simulated point-mass robot, from Python.
 
-    python3 clients/python/drive.py --connect tcp/127.0.0.1:7447 --session demo --steps 200
+    python3 examples/python/client.py --connect tcp/127.0.0.1:7447 --session demo --steps 300
 
 Creates the session from a small 2D spec if it does not exist, then closes the loop: the robot
 reports its position, the daemon answers with the next desired point, the robot goes there.
@@ -29,7 +29,7 @@ def main():
     p.add_argument("--connect", default="tcp/127.0.0.1:7447")
     p.add_argument("--prefix", default="ergodic")
     p.add_argument("--session", default="python-demo")
-    p.add_argument("--steps", type=int, default=200)
+    p.add_argument("--steps", type=int, default=300)
     a = p.parse_args()
     with ErgodicClient(a.connect, a.prefix) as c:
         try:
