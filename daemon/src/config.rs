@@ -297,6 +297,11 @@ impl Config {
             c.insert_json5(key, &value)
                 .map_err(|e| bad(name, &value, e.to_string()))?;
         }
+        // Zenoh would reassemble messages of up to 1 GiB before the protocol's own 16 MiB cap
+        // could refuse them; a peer must not make the daemon allocate that much.
+        let max = (ergodic_protocol::codec::MAX_MESSAGE_BYTES + (1 << 20)).to_string();
+        c.insert_json5("transport/link/rx/max_message_size", &max)
+            .map_err(|e| bad("zenoh", &max, e.to_string()))?;
         Ok(c)
     }
 }

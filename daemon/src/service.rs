@@ -579,6 +579,12 @@ impl Inner {
         let limits = read(&self.limits).clone();
         for entry in entries.flatten() {
             let name = entry.file_name().to_string_lossy().into_owned();
+            if name.starts_with('.') && name.ends_with(".creating") {
+                // A create that a crash interrupted: it was never answered, so it never was.
+                let _ = std::fs::remove_dir_all(entry.path());
+                tracing::info!(dir = name, "removed an unfinished create");
+                continue;
+            }
             if name.starts_with('.') || !entry.path().is_dir() {
                 continue;
             }

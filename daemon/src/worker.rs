@@ -1,8 +1,9 @@
-//! Each session runs on two threads of its own: the *worker* validates states and steps the
-//! controller (it never touches the disk), and the *writer* appends each accepted state to
-//! the write-ahead log (and the recording), and only then publishes the command, so a command
-//! a robot has seen is always in the log. Snapshots are taken by the worker (a copy of Y(t))
-//! and written by the writer. Both queues are bounded.
+//! Each session runs on two threads of its own. The *worker* validates a state, hands its log
+//! record to the *writer*, steps the controller while the writer appends the record to the
+//! write-ahead log, and sends the command once the record is in the log (the writer is
+//! normally done long before the step is), so a command a robot has seen is always in the
+//! log and the worker never touches the disk. Snapshots are taken by the worker (a copy of
+//! Y(t)) and written by the writer, as are recordings. Both queues are bounded.
 
 use std::fs::File;
 use std::io::Write;
@@ -53,10 +54,8 @@ pub enum Job {
     },
 }
 
-/// Where a message goes once its record is in the log.
-pub enum Out {
-    /// Nowhere.
-    None,
+/// Where a message goes.
+enum Out {
     /// Published on the session's `command` key.
     Publish(Vec<u8>, Encoding),
     /// The reply to a `step` query.
@@ -64,13 +63,14 @@ pub enum Out {
 }
 
 enum ToWriter {
+    /// A log record; `logged` becomes `index + 1` once it is written.
     Append {
+        index: u64,
         frame: Vec<u8>,
-        line: Option<Vec<u8>>,
-        out: Out,
         ack: Option<Ack>,
     },
-    Send(Out),
+    /// A recording line.
+    Record(Vec<u8>),
     Snapshot {
         snap: Box<SnapshotFile>,
         ack: Option<Ack>,
@@ -146,12 +146,27 @@ pub fn spawn(
     let counters = shared.counters.clone();
     let recording = files.recording.is_some();
     let name = session.id().to_string();
+    let logged = Arc::new(AtomicU64::new(session.next_index()));
+    let l = logged.clone();
     let writer = std::thread::Builder::new()
         .name(format!("wal-{name}"))
-        .spawn(move || writer_loop(files, publisher, wrx, counters))?;
+        .spawn(move || writer_loop(files, wrx, l))?;
     let worker = std::thread::Builder::new()
         .name(format!("step-{name}"))
-        .spawn(move || Worker::new(session, shared, wtx, recording).run(rx))?;
+        .spawn(move || {
+            Worker {
+                session,
+                shared,
+                writer: wtx,
+                publisher,
+                logged,
+                counters,
+                last_snapshot: Instant::now(),
+                dirty: false,
+                recording,
+            }
+            .run(rx)
+        })?;
     Ok(Handle {
         tx,
         dims,
@@ -165,25 +180,26 @@ struct Worker {
     session: Session,
     shared: Shared,
     writer: SyncSender<ToWriter>,
+    publisher: zenoh::pubsub::Publisher<'static>,
+    /// Records the writer has written: the log holds indices below this.
+    logged: Arc<AtomicU64>,
+    counters: Arc<Counters>,
     last_snapshot: Instant,
     dirty: bool,
     recording: bool,
 }
 
 impl Worker {
-    fn new(
-        session: Session,
-        shared: Shared,
-        writer: SyncSender<ToWriter>,
-        recording: bool,
-    ) -> Self {
-        Self {
-            session,
-            shared,
-            writer,
-            last_snapshot: Instant::now(),
-            dirty: false,
-            recording,
+    /// Waits until the writer has logged record `index` (normally it already has).
+    fn wait_logged(&self, index: u64) {
+        let mut tries = 0u32;
+        while self.logged.load(Ordering::Acquire) <= index {
+            tries += 1;
+            if tries < 64 {
+                std::thread::yield_now();
+            } else {
+                std::thread::sleep(Duration::from_micros(20));
+            }
         }
     }
 
@@ -237,14 +253,16 @@ impl Worker {
                 let daemon_ns = self.shared.clock.now_ns();
                 let mut buf = Vec::new();
                 frame(&WalRecord::Reset { index, daemon_ns }, &mut buf);
-                let line = self.line(&RecordLine::Reset(RecordReset { index, daemon_ns }));
                 self.dirty = true;
                 self.send(ToWriter::Append {
+                    index,
                     frame: buf,
-                    line,
-                    out: Out::None,
                     ack: Some(ack),
                 });
+                if let Some(line) = self.line(&RecordLine::Reset(RecordReset { index, daemon_ns }))
+                {
+                    self.send(ToWriter::Record(line));
+                }
             }
             Job::Snapshot(ack) => self.snapshot(Some(ack)),
             Job::Stop { delete, done } => {
@@ -267,46 +285,35 @@ impl Worker {
         Some(v)
     }
 
+    fn out(&self, message: Message, encoding: Encoding, reply: Option<Query>) -> bool {
+        let bytes = encode_or_internal(message, encoding);
+        send(
+            &self.publisher,
+            match reply {
+                Some(q) => Out::Reply(q, bytes, encoding),
+                None => Out::Publish(bytes, encoding),
+            },
+        )
+    }
+
     fn step(&mut self, state: State, encoding: Encoding, reply: Option<Query>) {
         let started = Instant::now();
-        let out = |bytes: Vec<u8>, reply: Option<Query>| match reply {
-            Some(q) => Out::Reply(q, bytes, encoding),
-            None => Out::Publish(bytes, encoding),
-        };
         if let Some(cmd) = self.session.repeated(&state) {
             // A retry of the last state: the same command again, nothing applied.
-            let bytes = encode_or_internal(Message::Command(cmd.clone()), encoding);
-            self.send(ToWriter::Send(out(bytes, reply)));
+            self.out(Message::Command(cmd.clone()), encoding, reply);
             return;
         }
-        let refuse = |this: &Self, e: ErrorReply, reply: Option<Query>| {
-            Counters::bump(&this.shared.counters.rejected);
-            let bytes = encode_or_internal(Message::Error(e), encoding);
-            this.send(ToWriter::Send(out(bytes, reply)));
-        };
         let point = match self.session.check(&state) {
             Ok(p) => p,
-            Err(e) => return refuse(self, e, reply),
+            Err(e) => {
+                Counters::bump(&self.counters.rejected);
+                self.out(Message::Error(e), encoding, reply);
+                return;
+            }
         };
+        // The record goes to the writer first, so the log write overlaps the step.
         let index = self.session.next_index();
         let daemon_ns = self.shared.clock.now_ns();
-        let cmd = match self
-            .session
-            .apply(state.agent, state.seq, state.stamp_ns, &point)
-        {
-            Ok(c) => c.clone(),
-            Err(e) => return refuse(self, e, reply),
-        };
-        let us = started.elapsed().as_micros().min(u32::MAX as u128) as u32;
-        self.session.set_compute_us(state.agent, us);
-        let cmd = ergodic_protocol::Command {
-            compute_us: us,
-            ..cmd
-        };
-        Counters::bump(&self.shared.counters.states);
-        self.shared
-            .steps
-            .store(self.session.steps(), Ordering::Relaxed);
         let mut buf = Vec::new();
         frame(
             &WalRecord::State {
@@ -319,25 +326,50 @@ impl Worker {
             },
             &mut buf,
         );
-        let bytes = encode_or_internal(Message::Command(cmd.clone()), encoding);
-        let line = if self.recording {
+        self.send(ToWriter::Append {
+            index,
+            frame: buf,
+            ack: None,
+        });
+        self.dirty = true;
+        let cmd = match self
+            .session
+            .apply(state.agent, state.seq, state.stamp_ns, &point)
+        {
+            Ok(c) => c.clone(),
+            Err(e) => {
+                // Checked states do not fail; if one did, the restore fails on it alike.
+                Counters::bump(&self.counters.rejected);
+                self.out(Message::Error(e), encoding, reply);
+                return;
+            }
+        };
+        let us = started.elapsed().as_micros().min(u32::MAX as u128) as u32;
+        self.session.set_compute_us(state.agent, us);
+        let cmd = ergodic_protocol::Command {
+            compute_us: us,
+            ..cmd
+        };
+        Counters::bump(&self.counters.states);
+        self.shared
+            .steps
+            .store(self.session.steps(), Ordering::Relaxed);
+        let line = self.recording.then(|| {
             self.line(&RecordLine::Step(RecordStep {
                 index,
                 daemon_ns,
                 state,
                 point,
-                command: cmd,
+                command: cmd.clone(),
             }))
-        } else {
-            None
-        };
-        self.dirty = true;
-        self.send(ToWriter::Append {
-            frame: buf,
-            line,
-            out: out(bytes, reply),
-            ack: None,
         });
+        self.wait_logged(index);
+        if self.out(Message::Command(cmd), encoding, reply) {
+            Counters::bump(&self.counters.commands);
+        }
+        if let Some(Some(line)) = line {
+            self.send(ToWriter::Record(line));
+        }
     }
 
     fn snapshot(&mut self, ack: Option<Ack>) {
@@ -371,23 +403,11 @@ pub fn encode_or_internal(message: Message, encoding: Encoding) -> Vec<u8> {
     })
 }
 
-fn writer_loop(
-    mut files: Files,
-    publisher: zenoh::pubsub::Publisher<'static>,
-    rx: Receiver<ToWriter>,
-    counters: Arc<Counters>,
-) {
+fn writer_loop(mut files: Files, rx: Receiver<ToWriter>, logged: Arc<AtomicU64>) {
     let mut failing = false;
     while let Ok(w) = rx.recv() {
         match w {
-            ToWriter::Append {
-                frame,
-                line,
-                out,
-                ack,
-            } => {
-                // The record reaches the kernel before the command leaves: a command a robot
-                // has seen survives kill -9 of the daemon.
+            ToWriter::Append { index, frame, ack } => {
                 match files.wal.write_all(&frame) {
                     Ok(()) => failing = false,
                     Err(e) => {
@@ -397,20 +417,18 @@ fn writer_loop(
                         failing = true;
                     }
                 }
-                if let (Some(rec), Some(line)) = (files.recording.as_mut(), line)
-                    && let Err(e) = rec.write_all(&line)
-                {
-                    tracing::warn!(dir = %files.dir.path().display(), "cannot write the recording: {e}");
-                }
-                if send(&publisher, out) {
-                    Counters::bump(&counters.commands);
-                }
+                // Once in the kernel the record survives kill -9 of the daemon.
+                logged.store(index + 1, Ordering::Release);
                 if let Some(ack) = ack {
                     let _ = ack.send(Ok(()));
                 }
             }
-            ToWriter::Send(out) => {
-                send(&publisher, out);
+            ToWriter::Record(line) => {
+                if let Some(rec) = files.recording.as_mut()
+                    && let Err(e) = rec.write_all(&line)
+                {
+                    tracing::warn!(dir = %files.dir.path().display(), "cannot write the recording: {e}");
+                }
             }
             ToWriter::Snapshot { snap, ack } => {
                 let r = write_snapshot(&mut files, &snap);
@@ -457,10 +475,9 @@ fn write_snapshot(files: &mut Files, snap: &SnapshotFile) -> Result<(), String> 
         .map_err(|e| e.to_string())
 }
 
-/// Sends a message; false when there was none or it could not be sent.
+/// Sends a message; false when it could not be sent.
 fn send(publisher: &zenoh::pubsub::Publisher<'static>, out: Out) -> bool {
     let r = match out {
-        Out::None => return false,
         Out::Publish(bytes, enc) => publisher
             .put(bytes)
             .encoding(crate::service::mime(enc))

@@ -42,6 +42,11 @@ pub enum Which {
         #[arg(long, default_value_t = 2000)]
         steps: usize,
     },
+    /// ergodicd's round trip against a bare Zenoh echo, 16 sessions at 100 Hz, memory.
+    Roundtrip(crate::bench_net::RoundTrip),
+    /// The echo process of `roundtrip` (started by it).
+    #[command(hide = true)]
+    Echo(crate::bench_net::Echo),
     /// The project's targets: the 6D insertion spec (8 full-covariance components, K = 10)
     /// and 15D with K = 5.
     Targets {
@@ -57,6 +62,8 @@ pub enum Which {
 /// Runs one benchmark.
 pub fn run(which: Which) -> Result<()> {
     match which {
+        Which::Roundtrip(args) => crate::bench_net::roundtrip(&args),
+        Which::Echo(args) => crate::bench_net::echo(&args),
         Which::Table2 { out, steps } => table2(&out, steps),
         Which::Scaling {
             out,

@@ -6,6 +6,7 @@
 //! recordings of) a running `ergodicd`.
 
 mod bench;
+mod bench_net;
 mod explore;
 mod npz;
 mod plot;

@@ -1,0 +1,432 @@
+//! `ergodic bench roundtrip`: ergodicd's round trip (state out -> command in) against a bare
+//! Zenoh echo in another process, same payload size, same pattern, same run; the in-process
+//! step beside it; 16 sessions at 100 Hz; memory per session.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result, anyhow, bail};
+use ergodic_client::{Client, CommandSubscriber, decode_sample, mime, peer_config};
+use ergodic_engine::control::Controller;
+use ergodic_engine::preprocess::{preprocess, tt_controller};
+use ergodic_protocol::{CreateSession, Encoding, Envelope, Message, Observation, State, encode};
+use zenoh::Wait;
+use zenoh::qos::CongestionControl;
+
+/// Options of the benchmark.
+#[derive(clap::Args, Debug)]
+pub struct RoundTrip {
+    /// The 6D session's spec.
+    #[arg(long, default_value = "examples/insertion-6d.toml")]
+    pub spec: PathBuf,
+    /// Round trips per pattern and target.
+    #[arg(long, default_value_t = 2000)]
+    pub rounds: usize,
+    /// Sessions in the load test.
+    #[arg(long, default_value_t = 16)]
+    pub sessions: usize,
+    /// Seconds of the load test.
+    #[arg(long, default_value_t = 5.0)]
+    pub seconds: f64,
+    /// Output CSV of the summary.
+    #[arg(long, default_value = "bench-roundtrip.csv")]
+    pub out: PathBuf,
+}
+
+/// Options of the echo process (started by the benchmark).
+#[derive(clap::Args, Debug)]
+pub struct Echo {
+    /// Endpoint to listen on.
+    #[arg(long)]
+    pub listen: String,
+    /// Key prefix.
+    #[arg(long)]
+    pub prefix: String,
+}
+
+/// Echoes every sample on `<prefix>/echo/state` to `<prefix>/echo/command`, and answers
+/// queries on `<prefix>/echo/step` with their payload: the transport and nothing else.
+pub fn echo(args: &Echo) -> Result<()> {
+    runtime()?.block_on(async {
+        let mut c = zenoh::Config::default();
+        let set = |c: &mut zenoh::Config, k: &str, v: &str| {
+            c.insert_json5(k, v)
+                .map_err(|e| anyhow!("zenoh config {k}: {e}"))
+        };
+        set(&mut c, "mode", "\"peer\"")?;
+        set(&mut c, "listen/endpoints", &format!("[{:?}]", args.listen))?;
+        set(&mut c, "scouting/multicast/enabled", "false")?;
+        let z = zenoh::open(c).await.map_err(|e| anyhow!("{e}"))?;
+        let publisher = z
+            .declare_publisher(format!("{}/echo/command", args.prefix))
+            .congestion_control(CongestionControl::Drop)
+            .express(true)
+            .await
+            .map_err(|e| anyhow!("{e}"))?;
+        let _sub = z
+            .declare_subscriber(format!("{}/echo/state", args.prefix))
+            .callback(move |s| {
+                let _ = publisher
+                    .put(s.payload().clone())
+                    .encoding(s.encoding().clone())
+                    .wait();
+            })
+            .await
+            .map_err(|e| anyhow!("{e}"))?;
+        let _q = z
+            .declare_queryable(format!("{}/echo/step", args.prefix))
+            .callback(|q| {
+                let payload = q.payload().cloned().unwrap_or_default();
+                let enc = q.encoding().cloned().unwrap_or_default();
+                let _ = q.reply(q.key_expr().clone(), payload).encoding(enc).wait();
+            })
+            .await
+            .map_err(|e| anyhow!("{e}"))?;
+        let _token = z
+            .liveliness()
+            .declare_token(format!("{}/daemon/alive", args.prefix))
+            .await
+            .map_err(|e| anyhow!("{e}"))?;
+        std::future::pending::<()>().await;
+        Ok(())
+    })
+}
+
+fn runtime() -> Result<tokio::runtime::Runtime> {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .context("cannot start the async runtime")
+}
+
+fn free_port() -> Result<u16> {
+    Ok(std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port())
+}
+
+/// A child process killed on drop.
+struct Proc(Child);
+
+impl Drop for Proc {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn sibling(name: &str) -> Result<PathBuf> {
+    let me = std::env::current_exe()?;
+    let p = me
+        .parent()
+        .map(|d| d.join(name))
+        .ok_or_else(|| anyhow!("no directory for {}", me.display()))?;
+    if !p.exists() {
+        bail!(
+            "{} not found beside {}: build the workspace (cargo build --release --workspace)",
+            p.display(),
+            me.display()
+        );
+    }
+    Ok(p)
+}
+
+fn rss_kib(pid: u32) -> Result<u64> {
+    let s = std::fs::read_to_string(format!("/proc/{pid}/status"))?;
+    s.lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.split_whitespace().next())
+        .and_then(|v| v.parse().ok())
+        .ok_or_else(|| anyhow!("no VmRSS for pid {pid}"))
+}
+
+/// Percentiles of microsecond samples.
+fn pct(v: &mut [f64], p: f64) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v.get(((v.len().max(1) - 1) as f64 * p).round() as usize)
+        .copied()
+        .unwrap_or(f64::NAN)
+}
+
+fn state(session: &str, seq: u64, x: &[f64]) -> State {
+    State {
+        session: session.into(),
+        agent: 0,
+        seq,
+        stamp_ns: seq,
+        observation: Observation::Point(x.to_vec()),
+    }
+}
+
+async fn next_matching(
+    sub: &CommandSubscriber,
+    seq: u64,
+    bytes_echo: bool,
+) -> Result<Option<Vec<f64>>> {
+    loop {
+        let s = tokio::time::timeout(Duration::from_secs(5), sub.recv_async())
+            .await
+            .map_err(|_| anyhow!("no answer to seq {seq} within 5 s"))?
+            .map_err(|e| anyhow!("{e}"))?;
+        match decode_sample(&s)? {
+            Message::State(st) if bytes_echo && st.seq == seq => return Ok(None),
+            Message::Command(c) if c.seq == seq => return Ok(Some(c.next)),
+            Message::Error(e) => bail!("refused: {}", e.message),
+            _ => continue,
+        }
+    }
+}
+
+/// One block of round trips at 1 kHz pacing; returns microseconds per round trip.
+async fn block(
+    client: &Client,
+    session: &str,
+    sub: &CommandSubscriber,
+    pubsub: bool,
+    echo: bool,
+    x: &mut Vec<f64>,
+    seq: &mut u64,
+    n: usize,
+) -> Result<Vec<f64>> {
+    let mut out = Vec::with_capacity(n);
+    let mut tick = tokio::time::interval(Duration::from_millis(1));
+    tick.set_missed_tick_behavior(tokio::time::MissedTickBehavior::Delay);
+    let keys = client.keys();
+    let key_state = if echo {
+        format!("{}/echo/state", keys.prefix())
+    } else {
+        keys.state(session)
+    };
+    let key_step = if echo {
+        format!("{}/echo/step", keys.prefix())
+    } else {
+        keys.step(session)
+    };
+    for _ in 0..n {
+        tick.tick().await;
+        let st = state(session, *seq, x);
+        let t = Instant::now();
+        let next = if pubsub {
+            let bytes = encode(&Envelope::new(Message::State(st)), Encoding::Bincode)?;
+            client
+                .zenoh()
+                .put(&key_state, bytes)
+                .encoding(mime(Encoding::Bincode))
+                .congestion_control(CongestionControl::Drop)
+                .express(true)
+                .await
+                .map_err(|e| anyhow!("{e}"))?;
+            next_matching(sub, *seq, echo).await?
+        } else {
+            match client.query(&key_step, Message::State(st)).await? {
+                Message::Command(c) => Some(c.next),
+                Message::State(_) if echo => None,
+                m => bail!("unexpected reply {m:?}"),
+            }
+        };
+        out.push(t.elapsed().as_secs_f64() * 1e6);
+        if let Some(n) = next {
+            *x = n;
+        }
+        *seq += 1;
+    }
+    Ok(out)
+}
+
+/// Runs the benchmark and prints its tables.
+pub fn roundtrip(args: &RoundTrip) -> Result<()> {
+    let spec = crate::specfile::load_inline(&args.spec)?;
+    let valid = spec.validate().map_err(|e| anyhow!("{e}"))?;
+    // In process, same spec, same closed loop.
+    let mut ctrl = tt_controller(&valid, preprocess(&valid)?.what)?;
+    let mut x = valid.x0.clone();
+    let mut local = Vec::with_capacity(args.rounds);
+    for i in 0..args.rounds + 100 {
+        let t = Instant::now();
+        let s = ctrl.step(&x)?;
+        let us = t.elapsed().as_secs_f64() * 1e6;
+        x.copy_from_slice(s.next);
+        if i >= 100 {
+            local.push(us);
+        }
+    }
+
+    let dir = std::env::temp_dir().join(format!("ergodic-bench-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir)?;
+    let (dport, eport) = (free_port()?, free_port()?);
+    let prefix = format!("bench{dport}");
+    let config = dir.join("ergodicd.toml");
+    std::fs::write(
+        &config,
+        format!(
+            "prefix = \"{prefix}\"\nstate_dir = \"state\"\nlog_level = \"warn\"\n[zenoh]\nlisten = [\"tcp/127.0.0.1:{dport}\"]\n[limits]\nmax_sessions = {}\n",
+            args.sessions + 2
+        ),
+    )?;
+    let daemon = Proc(
+        Command::new(sibling("ergodicd")?)
+            .arg("--config")
+            .arg(&config)
+            .stdout(Stdio::null())
+            .spawn()
+            .context("cannot start ergodicd")?,
+    );
+    let echo_prefix = format!("echo{eport}");
+    let _echo = Proc(
+        Command::new(std::env::current_exe()?)
+            .args(["bench", "echo", "--listen"])
+            .arg(format!("tcp/127.0.0.1:{eport}"))
+            .args(["--prefix", &echo_prefix])
+            .spawn()
+            .context("cannot start the echo process")?,
+    );
+    let d_ep = format!("tcp/127.0.0.1:{dport}");
+    let e_ep = format!("tcp/127.0.0.1:{eport}");
+    let summary = runtime()?.block_on(async {
+        let dc = Client::open(peer_config(std::slice::from_ref(&d_ep))?, &prefix).await?;
+        let ec = Client::open(peer_config(std::slice::from_ref(&e_ep))?, &echo_prefix).await?;
+        dc.wait_for_daemon(Duration::from_secs(20)).await?;
+        ec.wait_for_daemon(Duration::from_secs(20)).await?;
+        let rss0 = rss_kib(daemon.0.id())?;
+        dc.create(CreateSession {
+            session: "rt".into(),
+            spec: spec.clone(),
+            orientation: None,
+        })
+        .await?;
+        let dsub = dc.subscribe_commands("rt").await?;
+        let esub = ec
+            .zenoh()
+            .declare_subscriber(format!("{echo_prefix}/echo/command"))
+            .await
+            .map_err(|e| anyhow!("{e}"))?;
+        // Blocks alternate so that drift on this machine hits every column alike.
+        let names = [
+            "echo pub/sub",
+            "ergodicd pub/sub",
+            "echo query",
+            "ergodicd query",
+        ];
+        let mut samples: [Vec<f64>; 4] = Default::default();
+        let per = 250.min(args.rounds.max(1));
+        let blocks = args.rounds.div_ceil(per);
+        let bar = crate::bench::progress((blocks * 4) as u64, "round trips");
+        let (mut xd, mut xe) = (valid.x0.clone(), valid.x0.clone());
+        let (mut sd, mut se) = (0u64, 0u64);
+        for _ in 0..blocks {
+            for (i, (pubsub, echo)) in [(true, true), (true, false), (false, true), (false, false)]
+                .into_iter()
+                .enumerate()
+            {
+                let v = if echo {
+                    block(&ec, "rt", &esub, pubsub, true, &mut xe, &mut se, per).await?
+                } else {
+                    block(&dc, "rt", &dsub, pubsub, false, &mut xd, &mut sd, per).await?
+                };
+                samples[i].extend(v);
+                bar.inc(1);
+            }
+        }
+        bar.finish_and_clear();
+
+        // Load: 16 sessions, each its own robot at 100 Hz.
+        let mut creates = Vec::new();
+        for i in 0..args.sessions {
+            creates.push(dc.create(CreateSession {
+                session: format!("load{i}"),
+                spec: spec.clone(),
+                orientation: None,
+            }));
+        }
+        for c in creates {
+            c.await?;
+        }
+        let rss1 = rss_kib(daemon.0.id())?;
+        let steps = (args.seconds * 100.0) as usize;
+        let mut tasks = Vec::new();
+        for i in 0..args.sessions {
+            let ep = d_ep.clone();
+            let prefix = prefix.clone();
+            let x0 = valid.x0.clone();
+            tasks.push(tokio::spawn(async move {
+                let c = Client::open(peer_config(std::slice::from_ref(&ep))?, &prefix).await?;
+                c.wait_for_daemon(Duration::from_secs(20)).await?;
+                let id = format!("load{i}");
+                let mut tick = tokio::time::interval(Duration::from_millis(10));
+                let (mut x, mut late, mut rtts) = (x0, 0usize, Vec::with_capacity(steps));
+                for seq in 0..steps as u64 {
+                    tick.tick().await;
+                    let t = Instant::now();
+                    let cmd = c.step(state(&id, seq, &x)).await?;
+                    let e = t.elapsed();
+                    if e > Duration::from_millis(10) {
+                        late += 1;
+                    }
+                    rtts.push(e.as_secs_f64() * 1e6);
+                    x = cmd.next;
+                }
+                anyhow::Ok((late, rtts))
+            }));
+        }
+        let (mut late, mut all) = (0, Vec::new());
+        for t in tasks {
+            let (l, r) = t.await??;
+            late += l;
+            all.extend(r);
+        }
+        let per_session_kib = (rss1.saturating_sub(rss0)) as f64 / (args.sessions + 1) as f64;
+        anyhow::Ok((names, samples, late, all, rss0, per_session_kib, steps))
+    })?;
+    let (names, mut samples, late, mut all, rss0, per_session_kib, steps) = summary;
+    let _ = std::fs::remove_dir_all(&dir);
+
+    let mut csv = String::from("what,rounds,p50_us,p99_us\n");
+    println!(
+        "6D session ({}), {} round trips per column, 1 kHz pacing:\n",
+        args.spec.display(),
+        samples[0].len()
+    );
+    println!(
+        "| pattern | bare Zenoh echo p50 / p99 (us) | ergodicd p50 / p99 (us) | ratio of p50 |"
+    );
+    println!("|---|---|---|---|");
+    for (i, pattern) in ["pub/sub", "query"].iter().enumerate() {
+        let (e, d) = (2 * i, 2 * i + 1);
+        let (e50, e99) = (pct(&mut samples[e], 0.5), pct(&mut samples[e], 0.99));
+        let (d50, d99) = (pct(&mut samples[d], 0.5), pct(&mut samples[d], 0.99));
+        println!(
+            "| {pattern} | {e50:.0} / {e99:.0} | {d50:.0} / {d99:.0} | {:.2} |",
+            d50 / e50
+        );
+        csv += &format!("{},{},{e50:.1},{e99:.1}\n", names[e], samples[e].len());
+        csv += &format!("{},{},{d50:.1},{d99:.1}\n", names[d], samples[d].len());
+    }
+    let (l50, l99) = (pct(&mut local, 0.5), pct(&mut local, 0.99));
+    println!("\nin-process step (same spec, same run): p50 {l50:.0} us, p99 {l99:.0} us");
+    csv += &format!("in-process step,{},{l50:.1},{l99:.1}\n", local.len());
+    let (a50, a99) = (pct(&mut all, 0.5), pct(&mut all, 0.99));
+    println!(
+        "{} sessions at 100 Hz for {steps} steps each: {late} of {} steps late (> 10 ms), round trip p50 {a50:.0} us, p99 {a99:.0} us",
+        args.sessions,
+        all.len()
+    );
+    csv += &format!(
+        "load {} sessions at 100 Hz,{},{a50:.1},{a99:.1}\n",
+        args.sessions,
+        all.len()
+    );
+    println!(
+        "memory: daemon RSS {rss0} KiB with no session, {per_session_kib:.0} KiB more per 6D session"
+    );
+    csv += &format!("late steps,{late},,\nrss_per_session_kib,{per_session_kib:.0},,\n");
+    write_csv(&args.out, &csv)
+}
+
+fn write_csv(path: &Path, text: &str) -> Result<()> {
+    std::fs::write(path, text).with_context(|| format!("cannot write {}", path.display()))?;
+    println!("wrote {}", path.display());
+    Ok(())
+}
