@@ -350,3 +350,137 @@ fn systemd_notify_sigterm_snapshot_and_restart() {
         assert_eq!(key(&next), key(&reference[25]));
     });
 }
+
+#[test]
+fn a_bad_config_stops_the_start_with_the_key_named() {
+    let dir = scratch("badcfg");
+    for (text, key) in [
+        ("[zenoh]\nlisten = [\"tcp/127.0.0.1\"]\n", "zenoh.listen[0]"),
+        ("snapshot_interval_s = 0\n", "snapshot_interval_s"),
+        ("[limits]\nmax_dim = 0\n", "limits.max_dim"),
+        ("prefix = \"a/*\"\n", "prefix"),
+        ("unknown_key = 1\n", "unknown_key"),
+    ] {
+        let cfg = dir.join("bad.toml");
+        std::fs::write(&cfg, text).unwrap();
+        let out = std::process::Command::new(common::bin("ergodicd"))
+            .arg("--config")
+            .arg(&cfg)
+            .output()
+            .unwrap();
+        assert!(!out.status.success(), "{text}");
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(err.contains(key), "{text}: {err}");
+    }
+}
+
+#[test]
+fn sighup_reloads_the_limits() {
+    let rt = runtime();
+    let dir = scratch("hup");
+    let d = Daemon::start(&dir, "");
+    rt.block_on(async {
+        let c = d.client(Encoding::Bincode).await;
+        c.create(create("before")).await.unwrap();
+        let cfg = std::fs::read_to_string(&d.config).unwrap();
+        std::fs::write(&d.config, format!("{cfg}\n[limits]\nmax_k = 8\n")).unwrap();
+        d.signal("HUP");
+        // The reload is asynchronous: wait until it shows.
+        let t = Instant::now();
+        loop {
+            match c.create(create("after")).await {
+                Err(ClientError::Refused {
+                    code: ErrorCode::TooLarge,
+                    field,
+                    ..
+                }) => {
+                    assert_eq!(field.as_deref(), Some("basis.k"));
+                    break;
+                }
+                Ok(_) => {
+                    c.delete("after").await.unwrap();
+                    assert!(
+                        t.elapsed() < Duration::from_secs(10),
+                        "the reload never took"
+                    );
+                    tokio::time::sleep(Duration::from_millis(100)).await;
+                }
+                Err(e) => panic!("{e}"),
+            }
+        }
+        // Sessions made before keep working.
+        c.step(state("before", 0, &[0.5, 1.0])).await.unwrap();
+    });
+}
+
+#[test]
+fn agents_share_one_w_and_each_gets_its_own_command() {
+    let rt = runtime();
+    let dir = scratch("agents");
+    let d = Daemon::start(&dir, "");
+    rt.block_on(async {
+        let c = d.client(Encoding::Bincode).await;
+        c.create(create("team")).await.unwrap();
+        c.create(create("solo")).await.unwrap();
+        let mut xs = [vec![0.2, 0.4], vec![0.8, 1.6]];
+        for seq in 0..30 {
+            for (agent, x) in xs.iter_mut().enumerate() {
+                let st = State {
+                    agent: agent as u32,
+                    ..state("team", seq, x)
+                };
+                let cmd = c.step(st).await.unwrap();
+                assert_eq!(cmd.agent, agent as u32);
+                *x = cmd.next;
+            }
+        }
+        assert_eq!(c.info("team").await.unwrap().steps, 60);
+        // Agent 0 alone would have moved differently: the shared W(t) steers both.
+        let alone = {
+            let mut x = vec![0.2, 0.4];
+            for seq in 0..30 {
+                x = c.step(state("solo", seq, &x)).await.unwrap().next;
+            }
+            x
+        };
+        assert_ne!(alone, xs[0]);
+    });
+}
+
+#[test]
+fn a_slow_create_does_not_stall_other_sessions() {
+    let rt = runtime();
+    let dir = scratch("slowcreate");
+    let d = Daemon::start(&dir, "");
+    rt.block_on(async {
+        let c = d.client(Encoding::Bincode).await;
+        c.create(create("fast")).await.unwrap();
+        // A 6D session with a fine basis: its preprocessing takes a while.
+        let mut slow = create("slow");
+        slow.spec = serde_json::from_str(
+            r#"{"domain": {"lower": [0,0,0,0,0,0], "upper": [1,1,1,1,1,1]},
+                "basis": {"k": 16, "quadrature": 40, "tolerance": 1e-4},
+                "reference": {"kind": "gmm", "weights": [0.5, 0.5],
+                  "means": [[0.3,0.3,0.3,0.3,0.3,0.3],[0.7,0.7,0.7,0.7,0.7,0.7]],
+                  "covariances": [[[0.01,0,0,0,0,0],[0,0.01,0,0,0,0],[0,0,0.01,0,0,0],[0,0,0,0.01,0,0],[0,0,0,0,0.01,0],[0,0,0,0,0,0.01]],
+                                  [[0.02,0,0,0,0,0],[0,0.02,0,0,0,0],[0,0,0.02,0,0,0],[0,0,0,0.02,0,0],[0,0,0,0,0.02,0],[0,0,0,0,0,0.02]]]},
+                "controller": {"u_max": 0.2, "dt": 0.1, "x0": [0.5,0.5,0.5,0.5,0.5,0.5]}}"#,
+        )
+        .unwrap();
+        let creating = c.create(slow);
+        let stepping = async {
+            let mut x = vec![0.5, 1.0];
+            let mut done = 0;
+            let t = Instant::now();
+            while t.elapsed() < Duration::from_millis(400) {
+                x = c.step(state("fast", done, &x)).await.unwrap().next;
+                done += 1;
+            }
+            done
+        };
+        let (info, steps) = tokio::join!(creating, stepping);
+        let info = info.unwrap();
+        assert!(info.preprocess_us > 400_000, "the create was too quick to tell: {info:?}");
+        assert!(steps > 50, "only {steps} steps of another session in 400 ms of preprocessing");
+    });
+}
