@@ -60,4 +60,23 @@ fn dependencies_point_down_the_stack() {
             "protocol depends on {forbidden}"
         );
     }
+    // The client speaks the protocol and nothing of the daemon; no library depends on the
+    // daemon, so its internals stay its own.
+    let client = deps("ergodic-client");
+    assert!(client.iter().any(|d| d == "ergodic-protocol"));
+    for name in [
+        "ergodic-client",
+        "ergodic-tools",
+        "ergodic-protocol",
+        "ergodic-engine",
+    ] {
+        assert!(
+            !deps(name).iter().any(|d| d == "ergodic-daemon"),
+            "{name} depends on the daemon"
+        );
+    }
+    let daemon = deps("ergodic-daemon");
+    for needed in ["ergodic-engine", "ergodic-protocol", "zenoh"] {
+        assert!(daemon.iter().any(|d| d == needed), "daemon lacks {needed}");
+    }
 }
