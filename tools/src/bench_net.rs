@@ -12,6 +12,8 @@ use ergodic_engine::control::Controller;
 use ergodic_engine::preprocess::{preprocess, tt_controller};
 use ergodic_protocol::{CreateSession, Encoding, Envelope, Message, Observation, State, encode};
 use zenoh::Wait;
+
+use crate::remote::runtime;
 use zenoh::qos::CongestionControl;
 
 /// Options of the benchmark.
@@ -91,14 +93,6 @@ pub fn echo(args: &Echo) -> Result<()> {
         std::future::pending::<()>().await;
         Ok(())
     })
-}
-
-fn runtime() -> Result<tokio::runtime::Runtime> {
-    tokio::runtime::Builder::new_multi_thread()
-        .worker_threads(2)
-        .enable_all()
-        .build()
-        .context("cannot start the async runtime")
 }
 
 fn free_port() -> Result<u16> {

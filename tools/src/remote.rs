@@ -97,7 +97,8 @@ pub enum SessionCmd {
     Stats,
 }
 
-fn runtime() -> Result<tokio::runtime::Runtime> {
+/// The async runtime the network commands share (two workers: this machine's cores).
+pub(crate) fn runtime() -> Result<tokio::runtime::Runtime> {
     tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
