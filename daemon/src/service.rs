@@ -322,10 +322,11 @@ impl Inner {
             .map_err(|(e, _)| e.with_seq(seq))
         });
         if let Err(e) = result {
-            // A flood of full-queue drops is counted, not answered one by one.
-            if e.code != ErrorCode::Unavailable {
-                self.count_refusal(&e);
+            // A flood of full-queue drops is counted (in `dropped`), not answered one by one.
+            if e.code == ErrorCode::Unavailable {
+                return;
             }
+            self.count_refusal(&e);
             if let Some(id) = session {
                 let bytes = encode_or_internal(Message::Error(e), encoding);
                 let _ = self
@@ -500,7 +501,6 @@ impl Inner {
         req: CreateSession,
         queue_depth: usize,
     ) -> Result<(Handle, ergodic_protocol::SessionInfo), ErrorReply> {
-        let id = checked.session.clone();
         let this = self.clone();
         let built = tokio::task::spawn_blocking(move || -> Result<_, ErrorReply> {
             let (what, preprocess_us) = compute_what(&checked)?;
@@ -543,7 +543,6 @@ impl Inner {
             .launch(session, files, queue_depth)
             .await
             .map_err(|e| ErrorReply::new(ErrorCode::Internal, e.to_string()))?;
-        let _ = id;
         Ok((handle, info))
     }
 

@@ -143,7 +143,6 @@ pub fn spawn(
     let steps = shared.steps.clone();
     let busy_since = shared.busy_since.clone();
     steps.store(session.steps(), Ordering::Relaxed);
-    let counters = shared.counters.clone();
     let recording = files.recording.is_some();
     let name = session.id().to_string();
     let logged = Arc::new(AtomicU64::new(session.next_index()));
@@ -160,7 +159,6 @@ pub fn spawn(
                 writer: wtx,
                 publisher,
                 logged,
-                counters,
                 last_snapshot: Instant::now(),
                 dirty: false,
                 recording,
@@ -183,7 +181,6 @@ struct Worker {
     publisher: zenoh::pubsub::Publisher<'static>,
     /// Records the writer has written: the log holds indices below this.
     logged: Arc<AtomicU64>,
-    counters: Arc<Counters>,
     last_snapshot: Instant,
     dirty: bool,
     recording: bool,
@@ -306,7 +303,7 @@ impl Worker {
         let point = match self.session.check(&state) {
             Ok(p) => p,
             Err(e) => {
-                Counters::bump(&self.counters.rejected);
+                Counters::bump(&self.shared.counters.rejected);
                 self.out(Message::Error(e), encoding, reply);
                 return;
             }
@@ -339,7 +336,7 @@ impl Worker {
             Ok(c) => c.clone(),
             Err(e) => {
                 // Checked states do not fail; if one did, the restore fails on it alike.
-                Counters::bump(&self.counters.rejected);
+                Counters::bump(&self.shared.counters.rejected);
                 self.out(Message::Error(e), encoding, reply);
                 return;
             }
@@ -350,7 +347,7 @@ impl Worker {
             compute_us: us,
             ..cmd
         };
-        Counters::bump(&self.counters.states);
+        Counters::bump(&self.shared.counters.states);
         self.shared
             .steps
             .store(self.session.steps(), Ordering::Relaxed);
@@ -365,7 +362,7 @@ impl Worker {
         });
         self.wait_logged(index);
         if self.out(Message::Command(cmd), encoding, reply) {
-            Counters::bump(&self.counters.commands);
+            Counters::bump(&self.shared.counters.commands);
         }
         if let Some(Some(line)) = line {
             self.send(ToWriter::Record(line));
