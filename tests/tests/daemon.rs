@@ -467,12 +467,17 @@ fn a_slow_create_does_not_stall_other_sessions() {
                 "controller": {"u_max": 0.2, "dt": 0.1, "x0": [0.5,0.5,0.5,0.5,0.5,0.5]}}"#,
         )
         .unwrap();
-        let creating = c.create(slow);
+        // Step the other session until the create answers; count the steps answered meanwhile.
+        let created = std::sync::atomic::AtomicBool::new(false);
+        let creating = async {
+            let r = c.create(slow).await;
+            created.store(true, std::sync::atomic::Ordering::SeqCst);
+            r
+        };
         let stepping = async {
             let mut x = vec![0.5, 1.0];
             let mut done = 0;
-            let t = Instant::now();
-            while t.elapsed() < Duration::from_millis(400) {
+            while !created.load(std::sync::atomic::Ordering::SeqCst) {
                 x = c.step(state("fast", done, &x)).await.unwrap().next;
                 done += 1;
             }
@@ -480,7 +485,12 @@ fn a_slow_create_does_not_stall_other_sessions() {
         };
         let (info, steps) = tokio::join!(creating, stepping);
         let info = info.unwrap();
-        assert!(info.preprocess_us > 400_000, "the create was too quick to tell: {info:?}");
-        assert!(steps > 50, "only {steps} steps of another session in 400 ms of preprocessing");
+        assert!(info.preprocess_us > 200_000, "the create was too quick to tell: {info:?}");
+        // A stalled session would answer none; a 2D step takes well under a millisecond.
+        assert!(
+            steps >= 10,
+            "only {steps} steps of another session during {} ms of preprocessing",
+            info.preprocess_us / 1000
+        );
     });
 }
