@@ -56,6 +56,7 @@ struct RawConfig {
     shutdown_timeout_s: Option<f64>,
     record: Option<bool>,
     log_level: Option<String>,
+    rerun: Option<String>,
     #[serde(default)]
     zenoh: RawZenoh,
     #[serde(default)]
@@ -135,6 +136,8 @@ pub struct Config {
     pub record: bool,
     /// A tracing filter (`info`, `ergodic_daemon=debug`, ...).
     pub log_level: String,
+    /// Where the Rerun views go: off, an `.rrd` file, or a viewer's URL.
+    pub rerun: ergodic_viz::Target,
     /// Zenoh settings.
     pub zenoh: ZenohSettings,
     /// Limits.
@@ -193,6 +196,11 @@ impl Config {
         let shutdown_timeout = seconds("shutdown_timeout_s", raw.shutdown_timeout_s, 10.0, 600.0)?;
         let log_level = raw.log_level.unwrap_or_else(|| "info".into());
         check_log_level(&log_level)?;
+        let rerun = match raw.rerun.as_deref().unwrap_or("off").parse() {
+            Ok(ergodic_viz::Target::Save(p)) => ergodic_viz::Target::Save(base.join(p)),
+            Ok(t) => t,
+            Err(e) => return Err(bad("rerun", raw.rerun.unwrap_or_default(), e.to_string())),
+        };
 
         let z = raw.zenoh;
         let mode = match z.mode.as_deref().unwrap_or("peer") {
@@ -257,6 +265,7 @@ impl Config {
             shutdown_timeout,
             record: raw.record.unwrap_or(false),
             log_level,
+            rerun,
             zenoh: ZenohSettings {
                 mode,
                 listen,
@@ -374,6 +383,7 @@ mod tests {
             ("[zenoh]\nmode = \"client\"", "zenoh.connect"),
             ("[zenoh]\nconfig_file = \"nope.json5\"", "zenoh.config_file"),
             ("[limits]\nmax_dim = 0", "limits.max_dim"),
+            ("rerun = \"viewer\"", "rerun"),
             ("[limits]\nqueue_depth = 1000000", "limits.queue_depth"),
         ] {
             match parse(text) {

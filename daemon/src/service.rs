@@ -71,11 +71,13 @@ struct Inner {
     snapshot_interval: Duration,
     record: bool,
     epoch: Instant,
+    viz: ergodic_viz::SinkHandle,
 }
 
 /// A running daemon.
 pub struct Daemon {
     inner: Arc<Inner>,
+    viz: ergodic_viz::Sink,
     _states: zenoh::pubsub::Subscriber<()>,
     _steps: zenoh::query::Queryable<()>,
     _token: zenoh::liveliness::LivelinessToken,
@@ -96,6 +98,8 @@ impl Daemon {
         let dir = sessions_dir(&config.state_dir);
         std::fs::create_dir_all(&dir)
             .map_err(|e| DaemonError::State(format!("{}: {e}", dir.display())))?;
+        let viz = ergodic_viz::Sink::start(&config.rerun, "ergodicd")
+            .map_err(|e| DaemonError::State(format!("rerun: {e}")))?;
         let zenoh = zenoh::open(config.zenoh_config()?).await.map_err(zerr)?;
         let inner = Arc::new(Inner {
             keys: config.keys.clone(),
@@ -108,6 +112,7 @@ impl Daemon {
             snapshot_interval: config.snapshot_interval,
             record: config.record,
             epoch: Instant::now(),
+            viz: viz.handle(),
         });
         inner.restore_all().await?;
 
@@ -145,6 +150,7 @@ impl Daemon {
         tracing::info!(prefix = inner.keys.prefix(), listen = ?config.zenoh.listen, sessions = read(&inner.registry).sessions.len(), "listening");
         Ok(Self {
             inner,
+            viz,
             _states: states,
             _steps: steps,
             _token: token,
@@ -204,6 +210,13 @@ impl Daemon {
             }
         }
         drop(self._token);
+        let dropped = self.viz.dropped();
+        // Handles in the (now stopped) sessions are gone; this flushes the recording.
+        let viz = self.viz;
+        let _ = tokio::task::spawn_blocking(move || viz.close()).await;
+        if dropped > 0 {
+            tracing::warn!(dropped, "rerun frames dropped under pressure");
+        }
         self.inner.zenoh.close().await.map_err(zerr)
     }
 }
@@ -566,6 +579,7 @@ impl Inner {
             busy_since: Arc::new(AtomicU64::new(0)),
             steps: Arc::new(AtomicU64::new(0)),
             epoch: self.epoch,
+            viz: self.viz.clone(),
         };
         spawn(session, files, publisher, shared, queue_depth)
             .map_err(|e| DaemonError::State(format!("cannot start a session thread: {e}")))

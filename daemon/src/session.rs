@@ -83,6 +83,11 @@ impl Session {
         &self.ctrl
     }
 
+    /// Control time step, seconds.
+    pub fn dt(&self) -> f64 {
+        self.dt
+    }
+
     /// Index the next applied record gets.
     pub fn next_index(&self) -> u64 {
         self.next_index

@@ -19,6 +19,9 @@ use tokio::sync::oneshot;
 use zenoh::Wait;
 use zenoh::query::Query;
 
+use ergodic_engine::control::Controller;
+use ergodic_viz::{Frame, SinkHandle};
+
 use crate::session::Session;
 use crate::stats::{Clock, Counters};
 use crate::store::{SessionDir, SnapshotFile, TrainData, WalRecord, frame};
@@ -95,7 +98,12 @@ pub struct Shared {
     pub steps: Arc<AtomicU64>,
     /// The daemon's start, the origin of `busy_since`.
     pub epoch: Instant,
+    /// The Rerun sink (frames are built only when it is on).
+    pub viz: SinkHandle,
 }
+
+/// Coverage images are refreshed at most this often.
+const COVERAGE_PERIOD: Duration = Duration::from_millis(250);
 
 /// A running session: its job queue and threads.
 pub struct Handle {
@@ -153,17 +161,19 @@ pub fn spawn(
     let worker = std::thread::Builder::new()
         .name(format!("step-{name}"))
         .spawn(move || {
-            Worker {
+            let w = Worker {
                 session,
                 shared,
                 writer: wtx,
                 publisher,
                 logged,
                 last_snapshot: Instant::now(),
+                last_coverage: Instant::now(),
                 dirty: false,
                 recording,
-            }
-            .run(rx)
+            };
+            w.show_session();
+            w.run(rx)
         })?;
     Ok(Handle {
         tx,
@@ -182,11 +192,51 @@ struct Worker {
     /// Records the writer has written: the log holds indices below this.
     logged: Arc<AtomicU64>,
     last_snapshot: Instant,
+    last_coverage: Instant,
     dirty: bool,
     recording: bool,
 }
 
 impl Worker {
+    fn show_session(&self) {
+        if self.shared.viz.enabled() {
+            self.shared.viz.send(Frame::Session {
+                session: self.session.id().to_string(),
+                dt: self.session.dt(),
+                what: self.session.controller().what().clone(),
+            });
+        }
+    }
+
+    /// Sends the step (and, a few times a second, the coverage) to the Rerun sink.
+    fn show_step(&mut self, index: u64, point: &[f64], cmd: &ergodic_protocol::Command) {
+        let viz = &self.shared.viz;
+        if !viz.enabled() {
+            return;
+        }
+        let ctrl = self.session.controller();
+        let steps = ctrl.steps();
+        viz.send(Frame::Step {
+            session: self.session.id().to_string(),
+            index,
+            steps,
+            point: point.to_vec(),
+            next: cmd.next.clone(),
+            metric: cmd.metric,
+            compute_us: cmd.compute_us,
+            w_rank: ctrl.w_ranks().into_iter().max().unwrap_or(1),
+        });
+        if self.last_coverage.elapsed() >= COVERAGE_PERIOD {
+            self.last_coverage = Instant::now();
+            viz.send(Frame::Coverage {
+                session: self.session.id().to_string(),
+                index,
+                steps,
+                y: ctrl.y(),
+            });
+        }
+    }
+
     /// Waits until the writer has logged record `index` (normally it already has).
     fn wait_logged(&self, index: u64) {
         let mut tries = 0u32;
@@ -351,20 +401,20 @@ impl Worker {
         self.shared
             .steps
             .store(self.session.steps(), Ordering::Relaxed);
-        let line = self.recording.then(|| {
-            self.line(&RecordLine::Step(RecordStep {
+        self.wait_logged(index);
+        if self.out(Message::Command(cmd.clone()), encoding, reply) {
+            Counters::bump(&self.shared.counters.commands);
+        }
+        self.show_step(index, &point, &cmd);
+        if self.recording
+            && let Some(line) = self.line(&RecordLine::Step(RecordStep {
                 index,
                 daemon_ns,
                 state,
                 point,
-                command: cmd.clone(),
+                command: cmd,
             }))
-        });
-        self.wait_logged(index);
-        if self.out(Message::Command(cmd), encoding, reply) {
-            Counters::bump(&self.shared.counters.commands);
-        }
-        if let Some(Some(line)) = line {
+        {
             self.send(ToWriter::Record(line));
         }
     }

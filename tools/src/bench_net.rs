@@ -34,6 +34,9 @@ pub struct RoundTrip {
     /// Output CSV of the summary.
     #[arg(long, default_value = "bench-roundtrip.csv")]
     pub out: PathBuf,
+    /// The daemon's Rerun sink: `off`, or `on` (an .rrd file in a temporary directory).
+    #[arg(long, default_value = "off", value_parser = ["off", "on"])]
+    pub daemon_rerun: String,
 }
 
 /// Options of the echo process (started by the benchmark).
@@ -256,7 +259,12 @@ pub fn roundtrip(args: &RoundTrip) -> Result<()> {
     std::fs::write(
         &config,
         format!(
-            "prefix = \"{prefix}\"\nstate_dir = \"state\"\nlog_level = \"warn\"\n[zenoh]\nlisten = [\"tcp/127.0.0.1:{dport}\"]\n[limits]\nmax_sessions = {}\n",
+            "prefix = \"{prefix}\"\nstate_dir = \"state\"\nlog_level = \"warn\"\nrerun = \"{}\"\n[zenoh]\nlisten = [\"tcp/127.0.0.1:{dport}\"]\n[limits]\nmax_sessions = {}\n",
+            if args.daemon_rerun == "on" {
+                "bench.rrd"
+            } else {
+                "off"
+            },
             args.sessions + 2
         ),
     )?;

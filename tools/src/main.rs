@@ -77,13 +77,22 @@ enum Command {
         #[command(flatten)]
         connect: remote::Connect,
     },
-    /// Re-run a session recorded by ergodicd and check every command.
+    /// Re-run a session recorded by ergodicd: check every command, show it in Rerun.
     Replay {
         /// The recording (`<state_dir>/recordings/<session>-<ms>.jsonl`).
         recording: PathBuf,
         /// Check that every command is reproduced bit for bit.
         #[arg(long)]
         verify: bool,
+        /// Write the Rerun views to this .rrd file.
+        #[arg(long, conflicts_with = "connect")]
+        rrd: Option<PathBuf>,
+        /// Stream the Rerun views to a viewer, e.g. rerun+http://127.0.0.1:9876/proxy.
+        #[arg(long)]
+        connect: Option<String>,
+        /// Pace at this many times the recorded speed (0: as fast as possible).
+        #[arg(long, default_value_t = 0.0)]
+        speed: f64,
     },
     /// The paper's simulated studies (section VI-A: target detection).
     Study {
@@ -107,7 +116,22 @@ fn main() -> ExitCode {
         Command::Bench { which } => bench::run(which),
         Command::Session { cmd, connect } => remote::session(cmd, &connect),
         Command::Drive { args, connect } => remote::drive(args, &connect),
-        Command::Replay { recording, verify } => replay::run(&recording, verify),
+        Command::Replay {
+            recording,
+            verify,
+            rrd,
+            connect,
+            speed,
+        } => replay::target(rrd, connect).and_then(|rerun| {
+            replay::run(
+                &recording,
+                &replay::Output {
+                    verify,
+                    rerun,
+                    speed,
+                },
+            )
+        }),
         Command::Study { which } => study::run(which),
     };
     match result {

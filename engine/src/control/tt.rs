@@ -322,6 +322,11 @@ impl TtController {
         )
     }
 
+    /// Y(t) = Lambda^(1/2) (.) W(t) in the modes' own order (for display; allocates).
+    pub fn y(&self) -> TensorTrain {
+        self.y_forward()
+    }
+
     /// Steps since the start or the last reset.
     pub fn steps(&self) -> u64 {
         self.kin.steps()
