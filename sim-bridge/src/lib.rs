@@ -1,0 +1,18 @@
+//! # ergodic-sim
+//!
+//! A simulated Franka Emika Panda doing sensorless peg-in-hole insertion (paper section VI):
+//! a torque-controlled arm holding a peg with an unknown grasp error explores the 6D pose of
+//! its end effector under a Cartesian impedance controller, with no force sensing.
+//!
+//! - [`panda`]: the controller's model of the arm (DH kinematics, limits, identified inertial
+//!   parameters, RNEA gravity/Coriolis/mass matrix, Jacobian, operational-space inertia).
+//! - [`scene`]: the physics, a rapier3d-f64 multibody with a peg and the benchmark's hole,
+//!   with every non-default rapier setting and its reason in one config.
+//! - [`impedance`]: the Cartesian impedance law of section VI-B, evaluated at 1 kHz.
+//!
+//! Determinism: rapier is deterministic on one platform and every computation here is
+//! sequential, so a scripted run gives the same bits twice.
+
+pub mod impedance;
+pub mod panda;
+pub mod scene;

@@ -1,0 +1,443 @@
+//! The physics: the Panda as a rapier3d-f64 multibody (reduced coordinates) driven by joint
+//! torques under gravity, a cylindrical peg fixed in the hand at the trial's grasp error, and
+//! the Siemens-gear-benchmark hole as a compound of convex sectors with a chamfer.
+//!
+//! Every rapier setting that differs from its default is in [`SceneConfig`] with the reason.
+//! The arm's links carry no colliders: only the peg touches the hole (the fingers and links
+//! never come near it in this task).
+
+use nalgebra::{Isometry3, Translation3, UnitQuaternion, Vector3};
+use rapier3d_f64::prelude::*;
+
+use crate::panda::{self, DOF, Inertial, JointVector, Panda};
+
+/// Density of the aluminium peg, kg/m^3.
+pub const PEG_DENSITY: f64 = 2700.0;
+
+/// The peg and the hole (Siemens gear benchmark: 25.4 mm peg, 26.29 mm bore, 47 mm deep).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Geometry {
+    /// Peg radius, m.
+    pub peg_radius: f64,
+    /// Peg length, m.
+    pub peg_length: f64,
+    /// Distance from the hand's TCP to the peg's tip along the TCP's z axis (nominal grasp), m.
+    pub tip_beyond_tcp: f64,
+    /// Bore radius, m.
+    pub bore_radius: f64,
+    /// Bore depth, m.
+    pub bore_depth: f64,
+    /// 45-degree chamfer at the bore's mouth, m.
+    pub chamfer: f64,
+    /// Half-width of the square plate the bore is cut into, m.
+    pub plate_half_width: f64,
+    /// Sectors the bore's wall is made of (a multiple of 8, so the plate's corners fall on
+    /// sector boundaries and every sector is convex).
+    pub sectors: usize,
+    /// The centre of the bore's mouth, world frame; the bore's axis is world z.
+    pub hole_top: Vector3<f64>,
+}
+
+impl Default for Geometry {
+    fn default() -> Self {
+        Self {
+            peg_radius: 0.0254 / 2.0,
+            peg_length: 0.09,
+            tip_beyond_tcp: 0.06,
+            bore_radius: 0.02629 / 2.0,
+            bore_depth: 0.047,
+            chamfer: 0.001,
+            plate_half_width: 0.1,
+            sectors: 64,
+            hole_top: Vector3::new(0.5, 0.0, 0.15),
+        }
+    }
+}
+
+impl Geometry {
+    /// The peg as a payload in frame 7 at grasp `error` (applied in the peg-tip frame).
+    pub fn peg_inertial(&self, error: &Isometry3<f64>) -> Inertial {
+        let r = self.peg_radius;
+        let l = self.peg_length;
+        let mass = PEG_DENSITY * std::f64::consts::PI * r * r * l;
+        let ixx = mass * (3.0 * r * r + l * l) / 12.0;
+        let izz = mass * r * r / 2.0;
+        let local = Inertial {
+            mass,
+            com: Vector3::new(0.0, 0.0, -l / 2.0),
+            inertia: nalgebra::Matrix3::from_diagonal(&Vector3::new(ixx, ixx, izz)),
+        };
+        local.transformed(&(self.nominal_tip_in_link7() * error))
+    }
+
+    /// Frame 7 -> the peg's tip at the nominal grasp (z along the peg, out of the hand).
+    pub fn nominal_tip_in_link7(&self) -> Isometry3<f64> {
+        panda::tcp_in_link7() * Isometry3::translation(0.0, 0.0, self.tip_beyond_tcp)
+    }
+
+    /// The hand and the peg (at grasp `error`) as one payload on link 7.
+    pub fn payload(&self, error: &Isometry3<f64>) -> Inertial {
+        panda::HAND
+            .transformed(&panda::hand_in_link7())
+            .combined(&self.peg_inertial(error))
+    }
+
+    /// The controller's model: the arm with the hand and a peg at the nominal grasp, the tool
+    /// frame at the nominal peg tip. It does not know the grasp error.
+    pub fn controller_model(&self) -> Panda {
+        Panda::with_payload(
+            &self.payload(&Isometry3::identity()),
+            self.nominal_tip_in_link7(),
+        )
+    }
+
+    /// How deep the tip at `tip` is inside the bore (negative above the mouth); `None` when
+    /// the tip is not within the bore's radius.
+    pub fn insertion_depth(&self, tip: &Vector3<f64>) -> Option<f64> {
+        let d = tip - self.hole_top;
+        let lateral = (d.x * d.x + d.y * d.y).sqrt();
+        (lateral <= self.bore_radius).then_some(-d.z)
+    }
+
+    /// The tip frame that puts the peg `depth` inside the bore, on its axis, pointing down.
+    pub fn tip_in_hole(&self, depth: f64) -> Isometry3<f64> {
+        Isometry3::from_parts(
+            Translation3::from(self.hole_top - Vector3::z() * depth),
+            UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::PI),
+        )
+    }
+}
+
+/// Rapier settings, each with the reason it is not the default.
+#[derive(Debug, Clone, PartialEq)]
+pub struct SceneConfig {
+    /// Physics step, s: 1 kHz, the rate libfranka's torque loop runs at; the impedance law
+    /// is evaluated at every step (a 100 Hz zero-order hold of the torque oscillates).
+    pub dt: f64,
+    /// Off: a recycled contact keeps points up to `contact_recycle_distance` (5 cm by default)
+    /// stale, far more than the 0.445 mm radial clearance, so the peg jams on phantom contacts.
+    pub contact_recycling: bool,
+    /// 0: a skin is a margin added around each collider, and any skin of the order of the
+    /// clearance closes the gap between peg and bore.
+    pub contact_skin: f64,
+    /// 0 on every joint: rapier gives each multibody joint 0.1 N m s/rad of damping by default,
+    /// a torque the controller's model does not have (it would fight the impedance law and
+    /// bias the gravity hold).
+    pub joint_damping: f64,
+    /// Friction coefficient peg/hole (aluminium on aluminium, dry ~ 0.3-0.6; lubricated lower).
+    pub friction: f64,
+    /// Solver iterations per step (rapier's default, 4, holds the peg within 0.03 mm).
+    pub solver_iterations: usize,
+}
+
+impl Default for SceneConfig {
+    fn default() -> Self {
+        Self {
+            dt: 1e-3,
+            contact_recycling: false,
+            contact_skin: 0.0,
+            joint_damping: 0.0,
+            friction: 0.3,
+            solver_iterations: 4,
+        }
+    }
+}
+
+fn v(x: &Vector3<f64>) -> Vector {
+    Vector::new(x.x, x.y, x.z)
+}
+
+fn nv(x: Vector) -> Vector3<f64> {
+    Vector3::new(x.x, x.y, x.z)
+}
+
+/// Rotation taking x to z (rapier's revolute axis is its joint frame's x).
+fn x_to_z() -> Pose {
+    Pose::from_rotation(Rotation::from_axis_angle(
+        Vector::Y,
+        -std::f64::consts::FRAC_PI_2,
+    ))
+}
+
+/// The simulated world.
+pub struct Scene {
+    world: PhysicsWorld,
+    links: [RigidBodyHandle; DOF],
+    joint: MultibodyJointHandle,
+    peg: ColliderHandle,
+    peg_tip_in_link7: Isometry3<f64>,
+    geometry: Geometry,
+    time: f64,
+}
+
+/// Why a scene could not be built.
+#[derive(Debug, thiserror::Error)]
+pub enum SceneError {
+    /// The sector count is not a positive multiple of 8.
+    #[error("geometry.sectors = {0}: must be a positive multiple of 8")]
+    Sectors(usize),
+    /// A sector of the hole is degenerate.
+    #[error("hole sector {0} has no convex hull")]
+    Hull(usize),
+    /// Rapier refused the multibody.
+    #[error("rapier refused joint {0} of the multibody")]
+    Joint(usize),
+}
+
+impl Scene {
+    /// Builds the arm at `q0` with the peg at grasp `error` (in the nominal peg-tip frame).
+    pub fn new(
+        config: &SceneConfig,
+        geometry: &Geometry,
+        error: &Isometry3<f64>,
+        q0: &JointVector,
+    ) -> Result<Self, SceneError> {
+        let mut world = PhysicsWorld::new();
+        world.gravity = Vector::new(0.0, 0.0, -panda::GRAVITY);
+        let p = &mut world.integration_parameters;
+        p.dt = config.dt;
+        p.contact_recycling = config.contact_recycling;
+        p.num_solver_iterations = config.solver_iterations;
+
+        let base = world.bodies.insert(RigidBodyBuilder::fixed().build());
+        let payload = geometry.payload(error);
+        let mut links = [base; DOF];
+        let mut parent = base;
+        let mut joint = None;
+        for i in 0..DOF {
+            let l = if i == DOF - 1 {
+                panda::LINKS[i].combined(&payload)
+            } else {
+                panda::LINKS[i]
+            };
+            let m = &l.inertia;
+            let inertia = Matrix::from_cols(
+                Vector::new(m[(0, 0)], m[(1, 0)], m[(2, 0)]),
+                Vector::new(m[(0, 1)], m[(1, 1)], m[(2, 1)]),
+                Vector::new(m[(0, 2)], m[(1, 2)], m[(2, 2)]),
+            );
+            let props = MassProperties::with_inertia_matrix(v(&l.com), l.mass, inertia);
+            let body = RigidBodyBuilder::dynamic()
+                .additional_mass_properties(props)
+                .can_sleep(false)
+                .build();
+            let h = world.bodies.insert(body);
+            let fixed: Pose = panda::joint_transform(i, 0.0).into();
+            let data = GenericJointBuilder::new(JointAxesMask::LOCKED_REVOLUTE_AXES)
+                .local_frame1(fixed * x_to_z())
+                .local_frame2(x_to_z())
+                .limits(JointAxis::AngX, [panda::Q_MIN[i], panda::Q_MAX[i]])
+                .contacts_enabled(false)
+                .build();
+            let jh = world
+                .multibody_joints
+                .insert(parent, h, data, true)
+                .ok_or(SceneError::Joint(i))?;
+            joint = Some(jh);
+            links[i] = h;
+            parent = h;
+        }
+        let joint = joint.ok_or(SceneError::Joint(0))?;
+
+        let peg_tip_in_link7 = geometry.nominal_tip_in_link7() * error;
+        let peg_center = peg_tip_in_link7
+            * Isometry3::from_parts(
+                Translation3::new(0.0, 0.0, -geometry.peg_length / 2.0),
+                UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::FRAC_PI_2),
+            );
+        let peg = ColliderBuilder::cylinder(geometry.peg_length / 2.0, geometry.peg_radius)
+            .position(peg_center.into())
+            .density(0.0) // its mass is in the link's mass properties (the payload)
+            .friction(config.friction)
+            .contact_skin(config.contact_skin)
+            .build();
+        let peg = world
+            .colliders
+            .insert_with_parent(peg, links[DOF - 1], &mut world.bodies);
+
+        let hole = world.bodies.insert(
+            RigidBodyBuilder::fixed()
+                .translation(v(&geometry.hole_top))
+                .build(),
+        );
+        for c in hole_sectors(geometry)? {
+            let c = c
+                .friction(config.friction)
+                .contact_skin(config.contact_skin)
+                .build();
+            world
+                .colliders
+                .insert_with_parent(c, hole, &mut world.bodies);
+        }
+
+        let mut scene = Self {
+            world,
+            links,
+            joint,
+            peg,
+            peg_tip_in_link7,
+            geometry: geometry.clone(),
+            time: 0.0,
+        };
+        if let Some((mb, _)) = scene.world.multibody_joints.get_mut(joint) {
+            let n = mb.damping().len();
+            *mb.damping_mut() = nalgebra::DVector::from_element(n, config.joint_damping);
+        }
+        scene.set_joints(q0, &JointVector::zeros());
+        Ok(scene)
+    }
+
+    /// Puts the arm at `q` with velocity `qd` (no physics step).
+    pub fn set_joints(&mut self, q: &JointVector, qd: &JointVector) {
+        let now = self.joints();
+        let bodies = &mut self.world.bodies;
+        if let Some((mb, _)) = self.world.multibody_joints.get_mut(self.joint) {
+            let disp: Vec<f64> = (0..DOF).map(|i| q[i] - now.0[i]).collect();
+            mb.apply_displacements(&disp);
+            mb.generalized_velocity_mut().copy_from_slice(qd.as_slice());
+            mb.forward_kinematics(bodies, false);
+            mb.update_rigid_bodies(bodies, true);
+        }
+    }
+
+    /// Joint positions and velocities.
+    pub fn joints(&self) -> (JointVector, JointVector) {
+        let mut q = JointVector::zeros();
+        let mut qd = JointVector::zeros();
+        if let Some((mb, _)) = self.world.multibody_joints.get(self.joint) {
+            for i in 0..DOF {
+                if let Some(link) = mb.link(i + 1) {
+                    q[i] = link.joint().coords()[3];
+                }
+            }
+            qd.copy_from_slice(mb.generalized_velocity().as_slice());
+        }
+        (q, qd)
+    }
+
+    /// One physics step with joint torques `tau` applied (as equal and opposite torques about
+    /// each joint's axis on the two links it joins).
+    pub fn step(&mut self, tau: &JointVector) {
+        for &h in &self.links {
+            if let Some(b) = self.world.bodies.get_mut(h) {
+                b.reset_torques(false);
+            }
+        }
+        for i in 0..DOF {
+            let Some(child) = self.world.bodies.get(self.links[i]) else {
+                continue;
+            };
+            let pose: Isometry3<f64> = (*child.position()).into();
+            let axis = pose.rotation * Vector3::z() * tau[i];
+            if let Some(b) = self.world.bodies.get_mut(self.links[i]) {
+                b.add_torque(v(&axis), true);
+            }
+            if i > 0
+                && let Some(b) = self.world.bodies.get_mut(self.links[i - 1])
+            {
+                b.add_torque(v(&-axis), true);
+            }
+        }
+        self.world.step();
+        self.time += self.world.integration_parameters.dt;
+    }
+
+    /// Simulated time, s.
+    pub fn time(&self) -> f64 {
+        self.time
+    }
+
+    /// The actual peg tip (with the grasp error), world frame.
+    pub fn peg_tip(&self) -> Isometry3<f64> {
+        let link7: Isometry3<f64> = self
+            .world
+            .bodies
+            .get(self.links[DOF - 1])
+            .map(|b| (*b.position()).into())
+            .unwrap_or_else(Isometry3::identity);
+        link7 * self.peg_tip_in_link7
+    }
+
+    /// Link 7's pose as rapier has it.
+    pub fn link7_pose(&self) -> Isometry3<f64> {
+        self.world
+            .bodies
+            .get(self.links[DOF - 1])
+            .map(|b| (*b.position()).into())
+            .unwrap_or_else(Isometry3::identity)
+    }
+
+    /// How far the peg's bottom face is below the plate's top surface, m (0 if above). Only
+    /// meaningful where the peg is over the plate, not the bore.
+    pub fn surface_penetration(&self) -> f64 {
+        let tip = self.peg_tip();
+        let axis = tip.rotation * Vector3::z();
+        let low =
+            tip.translation.z - self.geometry.peg_radius * (1.0 - axis.z * axis.z).max(0.0).sqrt();
+        (self.geometry.hole_top.z - low).max(0.0)
+    }
+
+    /// Number of contact points between the peg and the hole right now.
+    pub fn peg_contacts(&self) -> usize {
+        self.world
+            .narrow_phase
+            .contact_pairs_with(self.peg)
+            .map(|p| p.manifolds().iter().map(|m| m.points.len()).sum::<usize>())
+            .sum()
+    }
+
+    /// The geometry.
+    pub fn geometry(&self) -> &Geometry {
+        &self.geometry
+    }
+}
+
+/// Link 7's world pose `link7` as a position and the rapier vector helpers, for tests.
+pub fn to_nalgebra(x: Vector) -> Vector3<f64> {
+    nv(x)
+}
+
+/// The plate with its bore, in the hole body's frame (origin at the bore's mouth): `sectors`
+/// convex wedges whose inner faces circumscribe the bore's circle (so the clearance is never
+/// less than nominal) and whose outer faces lie on the plate's square edge, each with a
+/// 45-degree chamfer at the mouth, and a floor at the bore's bottom.
+fn hole_sectors(g: &Geometry) -> Result<Vec<ColliderBuilder>, SceneError> {
+    let n = g.sectors;
+    if n == 0 || n % 8 != 0 {
+        return Err(SceneError::Sectors(n));
+    }
+    let step = std::f64::consts::TAU / n as f64;
+    // Inner vertices at r / cos(step/2): the flat inner faces are then tangent to the bore circle.
+    let r_in = g.bore_radius / (step / 2.0).cos();
+    let r_ch = (g.bore_radius + g.chamfer) / (step / 2.0).cos();
+    let h = g.plate_half_width;
+    let depth = g.bore_depth;
+    let on_square = |theta: f64| {
+        let (s, c) = theta.sin_cos();
+        let k = h / c.abs().max(s.abs());
+        (k * c, k * s)
+    };
+    let mut out = Vec::with_capacity(n + 1);
+    for i in 0..n {
+        let mut pts = Vec::with_capacity(10);
+        for theta in [i as f64 * step, (i + 1) as f64 * step] {
+            let (s, c) = theta.sin_cos();
+            let (ox, oy) = on_square(theta);
+            pts.push(Vector::new(r_in * c, r_in * s, -depth));
+            pts.push(Vector::new(r_in * c, r_in * s, -g.chamfer));
+            pts.push(Vector::new(r_ch * c, r_ch * s, 0.0));
+            pts.push(Vector::new(ox, oy, 0.0));
+            pts.push(Vector::new(ox, oy, -depth));
+        }
+        out.push(ColliderBuilder::convex_hull(&pts).ok_or(SceneError::Hull(i))?);
+    }
+    let floor = 0.01;
+    out.push(
+        ColliderBuilder::cuboid(h, h, floor / 2.0).translation(Vector::new(
+            0.0,
+            0.0,
+            -depth - floor / 2.0,
+        )),
+    );
+    Ok(out)
+}
