@@ -280,6 +280,8 @@ impl Scene {
             time: 0.0,
         };
         if let Some((mb, _)) = scene.world.multibody_joints.get_mut(joint) {
+            // The multibody learns that its root is fixed (7 dofs, not 6 + 7) here.
+            mb.forward_kinematics(&scene.world.bodies, true);
             let n = mb.damping().len();
             *mb.damping_mut() = nalgebra::DVector::from_element(n, config.joint_damping);
         }
@@ -292,9 +294,16 @@ impl Scene {
         let now = self.joints();
         let bodies = &mut self.world.bodies;
         if let Some((mb, _)) = self.world.multibody_joints.get_mut(self.joint) {
-            let disp: Vec<f64> = (0..DOF).map(|i| q[i] - now.0[i]).collect();
+            let mut disp = vec![0.0; mb.ndofs()];
+            let mut vel = vec![0.0; mb.ndofs()];
+            for i in 0..DOF {
+                if let Some(link) = mb.link(i + 1) {
+                    disp[link.assembly_id()] = q[i] - now.0[i];
+                    vel[link.assembly_id()] = qd[i];
+                }
+            }
             mb.apply_displacements(&disp);
-            mb.generalized_velocity_mut().copy_from_slice(qd.as_slice());
+            mb.generalized_velocity_mut().copy_from_slice(&vel);
             mb.forward_kinematics(bodies, false);
             mb.update_rigid_bodies(bodies, true);
         }
@@ -310,7 +319,11 @@ impl Scene {
                     q[i] = link.joint().coords()[3];
                 }
             }
-            qd.copy_from_slice(mb.generalized_velocity().as_slice());
+            for i in 0..DOF {
+                if let Some(link) = mb.link(i + 1) {
+                    qd[i] = mb.joint_velocity(link)[0];
+                }
+            }
         }
         (q, qd)
     }
@@ -441,3 +454,6 @@ fn hole_sectors(g: &Geometry) -> Result<Vec<ColliderBuilder>, SceneError> {
     );
     Ok(out)
 }
+
+#[cfg(test)]
+mod tests;

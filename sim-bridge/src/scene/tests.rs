@@ -1,0 +1,202 @@
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+use super::*;
+use crate::impedance::{Gains, Impedance};
+use crate::panda::{Q_READY, TAU_MAX};
+use ergodic_engine::rng::Rng;
+
+fn ready() -> JointVector {
+    JointVector::from_row_slice(&Q_READY)
+}
+
+/// The joint configuration that puts the nominal tip at `tip`.
+fn arm_at(g: &Geometry, tip: &Isometry3<f64>) -> JointVector {
+    g.controller_model().ik(tip, &ready()).expect("reachable")
+}
+
+#[test]
+fn a_pose_held_with_gravity_torques_does_not_drift() {
+    // tau = g(q) + c(q, 0) = g(q) from the controller's model, with the same payload as
+    // the physics (no grasp error). Any mismatch in kinematics, inertials, the torque
+    // mapping or rapier's damping would accelerate the arm: 1e-3 N m of error on the wrist
+    // (~0.02 kg m^2) gives ~0.05 rad/s^2, 0.1 rad in 2 s. What remains is rounding
+    // (measured 3e-14 rad); the bound, 1e-9 rad over 2 s, is 1e8 times below a 1e-3 N m
+    // error and leaves rounding four orders of magnitude.
+    let g = Geometry::default();
+    let model = g.controller_model();
+    let mut rng = Rng::new(11);
+    for trial in 0..3 {
+        let q0 = if trial == 0 {
+            ready()
+        } else {
+            ready() + JointVector::from_fn(|_, _| rng.uniform_in(-0.5, 0.5))
+        };
+        let mut scene =
+            Scene::new(&SceneConfig::default(), &g, &Isometry3::identity(), &q0).unwrap();
+        let mut drift: f64 = 0.0;
+        for _ in 0..2000 {
+            let (q, qd) = scene.joints();
+            scene.step(&(model.gravity(&q) + model.coriolis(&q, &qd)));
+            drift = drift.max((scene.joints().0 - q0).abs().max());
+        }
+        assert!(drift < 1e-9, "configuration {trial}: drift {drift:e} rad");
+    }
+}
+
+#[test]
+fn without_gravity_torques_the_arm_falls() {
+    // The converse, so the hold above cannot pass by a frozen simulation.
+    let g = Geometry::default();
+    let mut scene = Scene::new(
+        &SceneConfig::default(),
+        &g,
+        &Isometry3::identity(),
+        &ready(),
+    )
+    .unwrap();
+    for _ in 0..200 {
+        scene.step(&JointVector::zeros());
+    }
+    assert!((scene.joints().0 - ready()).abs().max() > 1e-2);
+}
+
+#[test]
+fn rapier_accelerates_as_the_model_says() {
+    // tau = M qdd + c + g for a chosen qdd at a moving state: after one short step the
+    // velocity change over dt must be qdd. rapier integrates the Coriolis term
+    // semi-implicitly, so the error is O(dt): at dt = 1e-5 s and |qd| ~ 1 rad/s, ~1e-4
+    // relative (measured 0.6-2.6e-4); the bound is 1e-3 of |qdd|.
+    let g = Geometry::default();
+    let model = g.controller_model();
+    let config = SceneConfig {
+        dt: 1e-5,
+        ..SceneConfig::default()
+    };
+    let mut rng = Rng::new(12);
+    for _ in 0..5 {
+        let q = ready() + JointVector::from_fn(|_, _| rng.uniform_in(-0.4, 0.4));
+        let qd = JointVector::from_fn(|_, _| rng.uniform_in(-1.0, 1.0));
+        let qdd = JointVector::from_fn(|_, _| rng.uniform_in(-2.0, 2.0));
+        let mut scene = Scene::new(&config, &g, &Isometry3::identity(), &q).unwrap();
+        scene.set_joints(&q, &qd);
+        let tau = model.mass_matrix(&q) * qdd + model.coriolis(&q, &qd) + model.gravity(&q);
+        scene.step(&tau);
+        let got = (scene.joints().1 - qd) / config.dt;
+        assert!(
+            (got - qdd).abs().max() < 1e-3 * qdd.abs().max(),
+            "{got} vs {qdd}"
+        );
+    }
+}
+
+#[test]
+fn the_physics_link7_sits_where_the_model_says() {
+    let g = Geometry::default();
+    let q = ready();
+    let scene = Scene::new(&SceneConfig::default(), &g, &Isometry3::identity(), &q).unwrap();
+    let model = g.controller_model();
+    let a = scene.link7_pose();
+    let b = model.link_frames(&q)[DOF - 1];
+    assert!((a.translation.vector - b.translation.vector).norm() < 1e-12);
+    assert!((a.rotation * b.rotation.conjugate()).angle() < 1e-12);
+}
+
+/// Runs the impedance law at every physics step towards `target(t)` for `seconds`.
+fn run(
+    scene: &mut Scene,
+    ctl: &Impedance,
+    seconds: f64,
+    target: impl Fn(f64) -> Isometry3<f64>,
+) -> usize {
+    let mut saturated = 0;
+    let steps = (seconds / 1e-3).round() as usize;
+    for _ in 0..steps {
+        let (q, qd) = scene.joints();
+        let cmd = ctl.torque(&q, &qd, &target(scene.time()));
+        saturated += usize::from(cmd.saturated());
+        assert!(cmd.tau.iter().zip(TAU_MAX).all(|(t, m)| t.abs() <= m));
+        scene.step(&cmd.tau);
+    }
+    saturated
+}
+
+#[test]
+fn impedance_control_converges_to_a_nearby_pose() {
+    // Free space, 4 cm and 8 degrees away. With the model matching the physics the steady
+    // state has no error but the solver's; after 3 s (Kp/Kd gives a time constant of
+    // ~0.1-0.3 s with the arm's ~3-10 kg apparent mass) 0.5 mm and 0.1 degree.
+    let g = Geometry::default();
+    let start = g.tip_in_hole(-0.10);
+    let q0 = arm_at(&g, &start);
+    let mut scene = Scene::new(&SceneConfig::default(), &g, &Isometry3::identity(), &q0).unwrap();
+    let ctl = Impedance::new(g.controller_model(), Gains::default(), q0);
+    let target = Isometry3::from_parts(
+        Translation3::from(start.translation.vector + Vector3::new(0.03, -0.02, 0.0173)),
+        UnitQuaternion::from_scaled_axis(Vector3::new(0.1, -0.08, 0.06)) * start.rotation,
+    );
+    run(&mut scene, &ctl, 3.0, |_| target);
+    let model = g.controller_model();
+    let got = model.tool_pose(&scene.joints().0);
+    let dp = (got.translation.vector - target.translation.vector).norm();
+    let dr = (got.rotation * target.rotation.conjugate()).angle();
+    assert!(dp < 5e-4, "position error {dp} m");
+    assert!(dr < 0.1f64.to_radians(), "orientation error {dr} rad");
+}
+
+#[test]
+fn an_aligned_peg_slides_to_full_depth() {
+    // Start 2 cm above the mouth, move the desired tip down at 2 cm/s to 10 mm past the
+    // bottom: the impedance pushes ~5 N at the end. The peg must reach the floor (47 mm)
+    // within 0.5 mm: the polygonal bore circumscribes the nominal circle, so nothing but
+    // friction holds it back.
+    let g = Geometry::default();
+    let q0 = arm_at(&g, &g.tip_in_hole(-0.02));
+    let mut scene = Scene::new(&SceneConfig::default(), &g, &Isometry3::identity(), &q0).unwrap();
+    let ctl = Impedance::new(g.controller_model(), Gains::default(), q0);
+    let t0 = std::time::Instant::now();
+    run(&mut scene, &ctl, 5.0, |t| {
+        g.tip_in_hole((-0.02 + 0.02 * t).min(g.bore_depth + 0.01))
+    });
+    let wall = t0.elapsed().as_secs_f64();
+    let depth = g
+        .insertion_depth(&scene.peg_tip().translation.vector)
+        .expect("inside the bore");
+    eprintln!(
+        "aligned insertion: depth {:.2} mm, {:.1}x real time",
+        depth * 1e3,
+        scene.time() / wall
+    );
+    assert!(depth > g.bore_depth - 5e-4, "depth {depth}");
+    assert!(depth < g.bore_depth + 1e-4, "through the floor: {depth}");
+}
+
+#[test]
+fn a_peg_5mm_off_rests_on_the_surface() {
+    // 5 mm off the axis the peg's face overlaps the plate; pushing 20 mm below the surface
+    // (~10 N) must leave it on the surface, penetrating less than 0.03 mm (measured 4e-3 mm),
+    // not in the bore.
+    let g = Geometry::default();
+    let off = Vector3::new(0.005, 0.0, 0.0);
+    let above = g.tip_in_hole(-0.02);
+    let q0 = arm_at(&g, &(Translation3::from(off) * above));
+    let mut scene = Scene::new(&SceneConfig::default(), &g, &Isometry3::identity(), &q0).unwrap();
+    let ctl = Impedance::new(g.controller_model(), Gains::default(), q0);
+    let mut worst: f64 = 0.0;
+    let steps = 4000;
+    for k in 0..steps {
+        let (q, qd) = scene.joints();
+        let t = scene.time();
+        let target = Translation3::from(off) * g.tip_in_hole((-0.02 + 0.02 * t).min(0.02));
+        scene.step(&ctl.torque(&q, &qd, &target).tau);
+        if k > 1000 {
+            worst = worst.max(scene.surface_penetration());
+        }
+    }
+    let tip = scene.peg_tip().translation.vector;
+    assert!(scene.peg_contacts() > 0, "the peg is not touching anything");
+    assert!(worst < 3e-5, "penetration {worst} m");
+    assert!(
+        (tip.z - g.hole_top.z).abs() < 1e-3,
+        "tip {} m from the surface",
+        tip.z - g.hole_top.z
+    );
+}
