@@ -8,11 +8,13 @@
 //!   parameters, RNEA gravity/Coriolis/mass matrix, Jacobian, operational-space inertia).
 //! - [`scene`]: the physics, a rapier3d-f64 multibody with a peg and the benchmark's hole,
 //!   with every non-default rapier setting and its reason in one config.
+//! - [`grasp`]: grasp errors, synthetic demonstrations, the fitted reference and the session.
 //! - [`impedance`]: the Cartesian impedance law of section VI-B, evaluated at 1 kHz.
 //!
 //! Determinism: rapier is deterministic on one platform and every computation here is
 //! sequential, so a scripted run gives the same bits twice.
 
+pub mod grasp;
 pub mod impedance;
 pub mod panda;
 pub mod scene;

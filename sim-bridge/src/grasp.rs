@@ -1,0 +1,300 @@
+//! Grasp errors, synthetic kinesthetic demonstrations and the reference distribution.
+//!
+//! A grasp error is a rigid transform of the peg in the nominal peg-tip frame. A
+//! demonstration is an end-effector pose (the nominal tip frame the controller sees) that puts
+//! the *actual* peg somewhere near or inside the hole for some grasp: about half of them with
+//! the peg inside the bore. The poses map to R^6 (position + `Log` of the orientation at the
+//! demonstrations' Riemannian mean, paper eqs. 9-13), are scaled to the unit box and fitted
+//! with a GMM of 8 full-covariance components and a 5e-3 isotropic prior (the paper's).
+
+use ergodic_engine::density::{FitOptions, Gmm};
+use ergodic_engine::manifold::{self, Pose};
+use ergodic_engine::rng::Rng;
+use ergodic_engine::spec::{
+    BasisSpec, ControllerSpec, DomainSpec, Method, PerAxis, ReferenceSpec, Spec,
+};
+use ergodic_protocol::{CreateSession, Orientation};
+use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
+
+use crate::scene::Geometry;
+
+/// What went wrong building the reference.
+#[derive(Debug, thiserror::Error)]
+pub enum GraspError {
+    /// The demonstrations' orientations could not be averaged.
+    #[error("demonstrations: {0}")]
+    Mean(#[from] manifold::ManifoldError),
+    /// EM failed on the demonstrations.
+    #[error("GMM fit: {0}")]
+    Fit(#[from] ergodic_engine::density::DensityError),
+}
+
+/// How large the grasp errors are.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct GraspLimits {
+    /// Per-axis position error bound, m.
+    pub position: f64,
+    /// Bound of the rotation angle, rad.
+    pub rotation: f64,
+}
+
+impl Default for GraspLimits {
+    /// About 15 mm per axis and 10 degrees, as the issue states for the paper's setting.
+    fn default() -> Self {
+        Self {
+            position: 0.015,
+            rotation: 10f64.to_radians(),
+        }
+    }
+}
+
+/// A grasp error: position uniform in the cube, rotation vector uniform in the ball.
+pub fn sample_grasp(rng: &mut Rng, limits: &GraspLimits) -> Isometry3<f64> {
+    let p = Vector3::from_fn(|_, _| rng.uniform_in(-limits.position, limits.position));
+    let r = loop {
+        let v = Vector3::from_fn(|_, _| rng.uniform_in(-1.0, 1.0));
+        if v.norm() <= 1.0 {
+            break v * limits.rotation;
+        }
+    };
+    Isometry3::from_parts(Translation3::from(p), UnitQuaternion::from_scaled_axis(r))
+}
+
+/// The grasp error as `[dx, dy, dz, rx, ry, rz]` (m, rotation vector in rad).
+pub fn grasp_row(e: &Isometry3<f64>) -> [f64; 6] {
+    let (p, r) = (e.translation.vector, e.rotation.scaled_axis());
+    [p.x, p.y, p.z, r.x, r.y, r.z]
+}
+
+/// A demonstration: the end-effector pose and whether the peg was inside the bore.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Demo {
+    /// The nominal tip frame (what the robot's kinematics report).
+    pub pose: Isometry3<f64>,
+    /// The actual peg was inside the bore.
+    pub inside: bool,
+}
+
+/// `n` demonstration poses from `grasps` different grasps, alternating inside the bore (tip
+/// 5-40 mm deep, on the axis, up to 5 degrees about it) and on the approach (tip up to 25 mm
+/// from the axis, 0-20 mm above the surface, tilted up to 3 degrees).
+pub fn demonstrations(
+    g: &Geometry,
+    rng: &mut Rng,
+    n: usize,
+    grasps: usize,
+    limits: &GraspLimits,
+) -> Vec<Demo> {
+    let errors: Vec<Isometry3<f64>> = (0..grasps.max(1))
+        .map(|_| sample_grasp(rng, limits))
+        .collect();
+    (0..n)
+        .map(|i| {
+            let e = errors[i % errors.len()];
+            let inside = i % 2 == 0;
+            let tip = if inside {
+                let yaw = rng.uniform_in(-5.0, 5.0).to_radians();
+                g.tip_in_hole(rng.uniform_in(0.005, 0.040))
+                    * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw)
+            } else {
+                let (r, a) = (
+                    0.025 * rng.uniform().sqrt(),
+                    rng.uniform_in(0.0, std::f64::consts::TAU),
+                );
+                let lift = Vector3::new(r * a.cos(), r * a.sin(), rng.uniform_in(0.0, 0.02));
+                let tilt = Vector3::from_fn(|_, _| rng.uniform_in(-3.0, 3.0).to_radians());
+                Translation3::from(lift)
+                    * g.tip_in_hole(0.0)
+                    * UnitQuaternion::from_scaled_axis(tilt)
+            };
+            Demo {
+                pose: tip * e.inverse(),
+                inside,
+            }
+        })
+        .collect()
+}
+
+/// The reference distribution of a session, in the domain's units.
+#[derive(Debug, Clone)]
+pub struct Reference {
+    /// The orientation base: the demonstrations' Riemannian mean.
+    pub base: UnitQuaternion<f64>,
+    /// The box, `[x, y, z, log_x, log_y, log_z]`.
+    pub lower: [f64; 6],
+    /// Its upper corner.
+    pub upper: [f64; 6],
+    /// The fitted mixture, domain units.
+    pub gmm: Gmm,
+    /// The demonstrations in R^6.
+    pub points: Vec<[f64; 6]>,
+}
+
+impl Reference {
+    /// Fits the reference to `demos`: the box is their bounding box widened by a quarter of
+    /// its extent on each side (at least 1 cm / 0.02 in the tangent space).
+    pub fn fit(demos: &[Demo], seed: u64) -> Result<Self, GraspError> {
+        let qs: Vec<Quaternion<f64>> = demos.iter().map(|d| d.pose.rotation.into_inner()).collect();
+        let base = manifold::riemannian_mean(&qs, 1e-12, 100)?;
+        let points: Vec<[f64; 6]> = demos
+            .iter()
+            .map(|d| manifold::pose_to_r6(&to_pose(&d.pose), &base))
+            .collect();
+        let (mut lower, mut upper) = ([f64::INFINITY; 6], [f64::NEG_INFINITY; 6]);
+        for p in &points {
+            for i in 0..6 {
+                lower[i] = lower[i].min(p[i]);
+                upper[i] = upper[i].max(p[i]);
+            }
+        }
+        for i in 0..6 {
+            let min_extent = if i < 3 { 0.01 } else { 0.02 };
+            let pad = ((upper[i] - lower[i]) * 0.25).max(min_extent);
+            lower[i] -= pad;
+            upper[i] += pad;
+        }
+        let unit: Vec<Vec<f64>> = points
+            .iter()
+            .map(|p| {
+                (0..6)
+                    .map(|i| (p[i] - lower[i]) / (upper[i] - lower[i]))
+                    .collect()
+            })
+            .collect();
+        let options = FitOptions {
+            seed,
+            ..FitOptions::default()
+        };
+        let (fit, _) = Gmm::fit(&unit, &options)?;
+        let offset: Vec<f64> = (0..6).map(|i| -lower[i] / (upper[i] - lower[i])).collect();
+        let scale: Vec<f64> = (0..6).map(|i| 1.0 / (upper[i] - lower[i])).collect();
+        let gmm = fit.affine(&offset, &scale)?;
+        Ok(Self {
+            base,
+            lower,
+            upper,
+            gmm,
+            points,
+        })
+    }
+
+    /// `pose` in R^6 at this reference's base.
+    pub fn to_r6(&self, pose: &Isometry3<f64>) -> [f64; 6] {
+        manifold::pose_to_r6(&to_pose(pose), &self.base)
+    }
+
+    /// The pose of a point of R^6 (paper eq. 14).
+    pub fn to_pose(&self, x: &[f64; 6]) -> Isometry3<f64> {
+        let p = manifold::r6_to_pose(x, &self.base);
+        Isometry3::from_parts(Translation3::from(p.position), p.orientation)
+    }
+
+    /// `x` clamped into the box.
+    pub fn clamp(&self, x: &[f64; 6]) -> [f64; 6] {
+        std::array::from_fn(|i| x[i].clamp(self.lower[i], self.upper[i]))
+    }
+
+    /// The session: the paper's basis (K = 10, N = 10, 1e-2), 100 Hz, speed `u_max` (domain
+    /// units per second), starting at `x0`, the orientation in dimensions 3..6.
+    pub fn session(&self, id: &str, u_max: f64, x0: &[f64; 6]) -> CreateSession {
+        let g = &self.gmm;
+        let spec = Spec {
+            domain: DomainSpec {
+                lower: self.lower.to_vec(),
+                upper: self.upper.to_vec(),
+            },
+            basis: BasisSpec {
+                k: PerAxis::One(10),
+                quadrature: Some(10),
+                tolerance: Some(1e-2),
+                max_rank: None,
+                method: Method::Quadrature,
+            },
+            reference: ReferenceSpec::Gmm {
+                weights: g.weights().to_vec(),
+                means: g.means().to_vec(),
+                covariances: (0..g.n_components())
+                    .map(|c| g.covariance(c).to_vec())
+                    .collect(),
+            },
+            controller: ControllerSpec {
+                u_max,
+                dt: 0.01,
+                x0: self.clamp(x0).to_vec(),
+                max_rank: None,
+            },
+        };
+        let q = self.base;
+        CreateSession {
+            session: id.to_string(),
+            spec,
+            orientation: Some(Orientation {
+                first_dim: 3,
+                base: [q.w, q.i, q.j, q.k],
+            }),
+        }
+    }
+}
+
+fn to_pose(iso: &Isometry3<f64>) -> Pose {
+    Pose {
+        position: iso.translation.vector,
+        orientation: iso.rotation,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    #[test]
+    fn grasp_errors_stay_within_their_bounds_and_fill_them() {
+        let lim = GraspLimits::default();
+        let mut rng = Rng::new(3);
+        let rows: Vec<[f64; 6]> = (0..500)
+            .map(|_| grasp_row(&sample_grasp(&mut rng, &lim)))
+            .collect();
+        for r in &rows {
+            assert!(r[..3].iter().all(|p| p.abs() <= lim.position));
+            assert!(Vector3::new(r[3], r[4], r[5]).norm() <= lim.rotation + 1e-12);
+        }
+        // Uniform in the cube: the largest of 500 draws is within 1 % of the bound.
+        let max = rows.iter().map(|r| r[0].abs()).fold(0.0, f64::max);
+        assert!(max > 0.99 * lim.position);
+    }
+
+    #[test]
+    fn inside_demonstrations_put_the_actual_peg_in_the_bore() {
+        let g = Geometry::default();
+        let mut rng = Rng::new(4);
+        let lim = GraspLimits::default();
+        let e = sample_grasp(&mut rng, &lim);
+        let demos = demonstrations(&g, &mut Rng::new(4), 204, 12, &lim);
+        assert_eq!(demos.iter().filter(|d| d.inside).count(), 102);
+        // Replaying the generator's first grasp: the actual tip = pose * error is in the bore.
+        let d = demos[0];
+        let tip = d.pose * e;
+        let depth = g.insertion_depth(&tip.translation.vector).unwrap();
+        assert!((0.005..=0.040).contains(&depth), "{depth}");
+    }
+
+    #[test]
+    fn the_reference_covers_the_demonstrations_and_maps_back() {
+        let g = Geometry::default();
+        let demos = demonstrations(&g, &mut Rng::new(5), 204, 12, &GraspLimits::default());
+        let r = Reference::fit(&demos, 0).unwrap();
+        assert_eq!(r.gmm.n_components(), 8);
+        for (d, x) in demos.iter().zip(&r.points) {
+            assert!((0..6).all(|i| x[i] > r.lower[i] && x[i] < r.upper[i]));
+            let back = r.to_pose(x);
+            assert!((back.translation.vector - d.pose.translation.vector).norm() < 1e-12);
+            assert!((back.rotation * d.pose.rotation.conjugate()).angle() < 1e-9);
+        }
+        // The mixture puts more density on demonstrations than on the box's corner.
+        let mean_demo: f64 =
+            r.points.iter().map(|p| r.gmm.log_pdf(p)).sum::<f64>() / r.points.len() as f64;
+        assert!(mean_demo > r.gmm.log_pdf(&r.lower) + 10.0);
+        assert!(r.session("s", 0.05, &r.points[0]).orientation.is_some());
+    }
+}
