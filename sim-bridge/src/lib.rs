@@ -10,6 +10,8 @@
 //!   with every non-default rapier setting and its reason in one config.
 //! - [`grasp`]: grasp errors, synthetic demonstrations, the fitted reference and the session.
 //! - [`impedance`]: the Cartesian impedance law of section VI-B, evaluated at 1 kHz.
+//! - [`safety`]: the watchdog between the daemon and the arm (stale, non-finite, outside).
+//! - [`trial`]: one insertion trial per strategy (closed loop, open loop, sampling).
 //!
 //! Determinism: rapier is deterministic on one platform and every computation here is
 //! sequential, so a scripted run gives the same bits twice.
@@ -17,4 +19,6 @@
 pub mod grasp;
 pub mod impedance;
 pub mod panda;
+pub mod safety;
 pub mod scene;
+pub mod trial;

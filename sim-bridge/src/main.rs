@@ -1,5 +1,332 @@
-//! `sim-bridge`: a simulated Franka Panda doing peg-in-hole through `ergodicd`.
+//! `sim-bridge`: a simulated Franka Panda doing sensorless peg-in-hole through `ergodicd`.
 
-fn main() {
-    eprintln!("sim-bridge: the trial runner is not built yet; see the crate's library");
+use std::io::Write;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, Result};
+use clap::{Parser, Subcommand, ValueEnum};
+use ergodic_client::{Client, peer_config};
+use ergodic_engine::rng::Rng;
+use ergodic_protocol::{Observation, Pose, State};
+use ergodic_sim::grasp::{self, Reference};
+use ergodic_sim::scene::Geometry;
+use ergodic_sim::trial::{self, Offer, Pacing, Policy, TrialConfig, TrialError, TrialOutcome};
+use nalgebra::Isometry3;
+
+#[derive(Parser)]
+#[command(about = "A simulated Franka Panda doing sensorless peg-in-hole through ergodicd")]
+struct Cli {
+    #[command(subcommand)]
+    command: Cmd,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum, Debug)]
+enum Strategy {
+    /// The online ergodic controller fed the observed pose.
+    ClosedLoop,
+    /// A trajectory generated offline by the same controller, then tracked.
+    OpenLoop,
+    /// Samples of the reference tracked one after another.
+    Sampling,
+}
+
+impl Strategy {
+    fn name(self) -> &'static str {
+        match self {
+            Self::ClosedLoop => "closed-loop",
+            Self::OpenLoop => "open-loop",
+            Self::Sampling => "sampling",
+        }
+    }
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Runs insertion trials and prints the paper's Table IV.
+    Trials {
+        #[arg(long, value_enum, default_value = "closed-loop")]
+        strategy: Strategy,
+        #[arg(long, default_value_t = 10)]
+        trials: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// One CSV row per trial.
+        #[arg(long)]
+        out: Option<std::path::PathBuf>,
+        /// The daemon's Zenoh endpoint.
+        #[arg(long, default_value = "tcp/127.0.0.1:7447")]
+        connect: String,
+        #[arg(long, default_value = "ergodic")]
+        prefix: String,
+        #[arg(long, default_value = "sim-bridge")]
+        session: String,
+        /// Longest trial, simulated seconds.
+        #[arg(long, default_value_t = 40.0)]
+        max_time: f64,
+        /// Tip depth in the bore that counts as inserted, m.
+        #[arg(long, default_value_t = 0.02)]
+        success_depth: f64,
+        /// Exploration speed, domain units (m, tangent rad) per second.
+        #[arg(long, default_value_t = 0.05)]
+        u_max: f64,
+        /// Pace by the wall clock instead of waiting for each command.
+        #[arg(long)]
+        realtime: bool,
+    },
+}
+
+/// The online controller: each observed pose goes to the daemon, its answer is the next
+/// desired pose.
+struct Daemon<'a> {
+    rt: &'a tokio::runtime::Runtime,
+    client: &'a Client,
+    session: String,
+    seq: u64,
+    pacing: Pacing,
+    wall: Instant,
+}
+
+impl Daemon<'_> {
+    fn wall_ns(&self) -> u64 {
+        self.wall.elapsed().as_nanos() as u64
+    }
+}
+
+impl Policy for Daemon<'_> {
+    fn start(&mut self) -> Result<(), TrialError> {
+        self.wall = Instant::now();
+        self.rt
+            .block_on(self.client.reset(&self.session))
+            .map_err(|e| TrialError::Policy(e.to_string()))
+    }
+
+    fn command(
+        &mut self,
+        now_ns: u64,
+        observed: &Isometry3<f64>,
+    ) -> Result<Option<Offer>, TrialError> {
+        let stamp_ns = if self.pacing == Pacing::RealTime {
+            self.wall_ns()
+        } else {
+            now_ns
+        };
+        let Offer {
+            position,
+            orientation,
+            ..
+        } = Offer::of(stamp_ns, observed);
+        self.seq += 1;
+        let state = State {
+            session: self.session.clone(),
+            agent: 0,
+            seq: self.seq,
+            stamp_ns,
+            observation: Observation::Pose(Pose {
+                position,
+                orientation,
+            }),
+        };
+        let cmd = self
+            .rt
+            .block_on(self.client.step(state))
+            .map_err(|e| TrialError::Policy(e.to_string()))?;
+        Ok(cmd.pose.map(|p| Offer {
+            stamp_ns: cmd.stamp_ns,
+            position: p.position,
+            orientation: p.orientation,
+        }))
+    }
+
+    fn now_ns(&self, sim_ns: u64, _wall_ns: u64) -> u64 {
+        if self.pacing == Pacing::RealTime {
+            self.wall_ns()
+        } else {
+            sim_ns
+        }
+    }
+}
+
+/// The open-loop trajectory: the daemon's controller fed its own commands, offline.
+fn offline_trajectory(
+    rt: &tokio::runtime::Runtime,
+    client: &Client,
+    session: &str,
+    x0: [f64; 6],
+    steps: usize,
+) -> Result<Vec<[f64; 6]>> {
+    rt.block_on(client.reset(session))?;
+    let mut x = x0;
+    let mut out = Vec::with_capacity(steps);
+    for seq in 0..steps as u64 {
+        let state = State {
+            session: session.to_string(),
+            agent: 0,
+            seq: seq + 1,
+            stamp_ns: seq * 10_000_000,
+            observation: Observation::Point(x.to_vec()),
+        };
+        let cmd = rt.block_on(client.step(state))?;
+        x = std::array::from_fn(|i| cmd.next.get(i).copied().unwrap_or(x[i]));
+        out.push(x);
+    }
+    Ok(out)
+}
+
+fn mean_sd(v: &[f64]) -> (f64, f64) {
+    if v.is_empty() {
+        return (f64::NAN, f64::NAN);
+    }
+    let m = v.iter().sum::<f64>() / v.len() as f64;
+    let var = if v.len() > 1 {
+        v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (v.len() - 1) as f64
+    } else {
+        0.0
+    };
+    (m, var.sqrt())
+}
+
+fn main() -> Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "warn".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
+    let Cmd::Trials {
+        strategy,
+        trials,
+        seed,
+        out,
+        connect,
+        prefix,
+        session,
+        max_time,
+        success_depth,
+        u_max,
+        realtime,
+    } = Cli::parse().command;
+    let config = TrialConfig {
+        max_time,
+        success_depth,
+        pacing: if realtime {
+            Pacing::RealTime
+        } else {
+            Pacing::Lockstep
+        },
+        ..TrialConfig::default()
+    };
+    let g: Geometry = config.geometry.clone();
+    let mut rng = Rng::new(seed);
+    let demos = grasp::demonstrations(&g, &mut rng, 204, 12, &config.grasp);
+    let reference =
+        Reference::fit(&demos, seed).context("fitting the reference to the demonstrations")?;
+    let x0 = reference.clamp(&reference.to_r6(&trial::start_pose(&g, config.start_height)));
+
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    let client = rt.block_on(async {
+        let c = Client::open(peer_config(std::slice::from_ref(&connect))?, &prefix)
+            .await?
+            .with_timeout(Duration::from_secs(30));
+        c.wait_for_daemon(Duration::from_secs(20)).await?;
+        Ok::<_, ergodic_client::ClientError>(c)
+    })?;
+    if strategy != Strategy::Sampling {
+        let _ = rt.block_on(client.delete(&session));
+        let info = rt.block_on(client.create(reference.session(&session, u_max, &x0)))?;
+        eprintln!(
+            "session {session}: W-hat ranks {:?}, preprocessed in {:.2} s",
+            info.what_ranks,
+            info.preprocess_us as f64 * 1e-6
+        );
+    }
+    let steps = (max_time / config.policy_dt).round() as usize;
+    let mut policy: Box<dyn Policy + '_> = match strategy {
+        Strategy::ClosedLoop => Box::new(Daemon {
+            rt: &rt,
+            client: &client,
+            session: session.clone(),
+            seq: 0,
+            pacing: config.pacing,
+            wall: Instant::now(),
+        }),
+        Strategy::OpenLoop => {
+            let traj = offline_trajectory(&rt, &client, &session, x0, steps)?;
+            Box::new(trial::Trajectory::new(traj, reference.clone()))
+        }
+        Strategy::Sampling => Box::new(trial::Sampling::new(
+            reference.clone(),
+            seed,
+            u_max,
+            config.policy_dt,
+        )),
+    };
+
+    let mut grasp_rng = Rng::new(seed ^ 0x9e37_79b9_7f4a_7c15);
+    let mut rows: Vec<TrialOutcome> = Vec::with_capacity(trials);
+    for i in 0..trials {
+        let e = grasp::sample_grasp(&mut grasp_rng, &config.grasp);
+        let o = trial::run_trial(&config, &reference, &e, policy.as_mut())?;
+        eprintln!(
+            "trial {i}: {} ({:.1} s simulated in {:.1} s, {} refused, {} saturated steps)",
+            o.time_s
+                .map_or("fail".to_string(), |t| format!("inserted at {t:.2} s")),
+            o.sim_s,
+            o.wall_s,
+            o.safety.total(),
+            o.torque_saturated_steps
+        );
+        rows.push(o);
+    }
+    if strategy != Strategy::Sampling {
+        let _ = rt.block_on(client.delete(&session));
+    }
+    let times: Vec<f64> = rows.iter().filter_map(|r| r.time_s).collect();
+    let (m, sd) = mean_sd(&times);
+    let (sim, wall): (f64, f64) = rows
+        .iter()
+        .fold((0.0, 0.0), |(s, w), r| (s + r.sim_s, w + r.wall_s));
+    println!("| strategy | trials | successes | time to insert (s) |");
+    println!("|---|---|---|---|");
+    println!(
+        "| {} | {} | {} | {:.1} +- {:.1} |",
+        strategy.name(),
+        trials,
+        times.len(),
+        m,
+        sd
+    );
+    eprintln!(
+        "{:.1} s simulated in {:.1} s of wall time ({:.1}x real time)",
+        sim,
+        wall,
+        sim / wall.max(1e-9)
+    );
+    if let Some(path) = out {
+        let mut f =
+            std::fs::File::create(&path).with_context(|| format!("creating {}", path.display()))?;
+        writeln!(
+            f,
+            "trial,strategy,success,time_s,grasp_dx,grasp_dy,grasp_dz,grasp_rx,grasp_ry,grasp_rz"
+        )?;
+        for (i, r) in rows.iter().enumerate() {
+            let g = r.grasp;
+            writeln!(
+                f,
+                "{i},{},{},{},{},{},{},{},{},{}",
+                strategy.name(),
+                r.time_s.is_some(),
+                r.time_s.map_or(String::new(), |t| format!("{t:.3}")),
+                g[0],
+                g[1],
+                g[2],
+                g[3],
+                g[4],
+                g[5]
+            )?;
+        }
+    }
+    Ok(())
 }

@@ -1,0 +1,451 @@
+//! One insertion trial: a fresh grasp error, the arm started above the hole, the 1 kHz
+//! impedance loop, and at 100 Hz a policy that sets the desired pose through the
+//! [`Watchdog`]. Success is the actual peg tip at least `success_depth` inside the bore.
+
+use std::time::{Duration, Instant};
+
+use ergodic_engine::rng::Rng;
+use nalgebra::{Isometry3, Translation3, Vector3};
+
+use crate::grasp::{self, GraspLimits, Reference};
+use crate::impedance::{Gains, Impedance};
+use crate::panda::{DOF, JointVector, Q_MAX, Q_MIN, Q_READY};
+use crate::safety::{SafetyCounters, Watchdog};
+use crate::scene::{Geometry, Scene, SceneConfig, SceneError};
+
+/// Why a trial could not run.
+#[derive(Debug, thiserror::Error)]
+pub enum TrialError {
+    /// The scene could not be built.
+    #[error(transparent)]
+    Scene(#[from] SceneError),
+    /// The start pose is out of the arm's reach.
+    #[error("no joint configuration reaches the start pose")]
+    Unreachable,
+    /// The policy failed (the daemon did not answer, say).
+    #[error("policy: {0}")]
+    Policy(String),
+}
+
+/// A desired pose offered by a policy for the state stamped `stamp_ns`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Offer {
+    /// Stamp of the state the command answers (same clock as the trial's `now_ns`).
+    pub stamp_ns: u64,
+    /// Position.
+    pub position: [f64; 3],
+    /// Orientation `[w, x, y, z]`.
+    pub orientation: [f64; 4],
+}
+
+impl Offer {
+    /// An offer of `pose` made at `stamp_ns`.
+    pub fn of(stamp_ns: u64, pose: &Isometry3<f64>) -> Self {
+        let (p, q) = (pose.translation.vector, pose.rotation);
+        Self {
+            stamp_ns,
+            position: [p.x, p.y, p.z],
+            orientation: [q.w, q.i, q.j, q.k],
+        }
+    }
+}
+
+/// What sets the desired pose at 100 Hz.
+pub trait Policy {
+    /// Starts a trial (reset the session, draw new samples).
+    fn start(&mut self) -> Result<(), TrialError>;
+    /// The next desired pose, given the observed pose at `now_ns`; `None` when no command
+    /// came (the arm holds).
+    fn command(
+        &mut self,
+        now_ns: u64,
+        observed: &Isometry3<f64>,
+    ) -> Result<Option<Offer>, TrialError>;
+    /// The clock the trial reads `now_ns` from after the command (lockstep: simulated time).
+    fn now_ns(&self, sim_ns: u64, wall_ns: u64) -> u64 {
+        let _ = wall_ns;
+        sim_ns
+    }
+}
+
+/// How the simulation is paced.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Pacing {
+    /// The sim waits for each command: deterministic, as fast as the machine allows.
+    Lockstep,
+    /// Paced by the wall clock; commands' ages are wall-clock ages.
+    RealTime,
+}
+
+/// Settings of a trial.
+#[derive(Debug, Clone)]
+pub struct TrialConfig {
+    /// Scene settings.
+    pub scene: SceneConfig,
+    /// Peg and hole.
+    pub geometry: Geometry,
+    /// Impedance gains.
+    pub gains: Gains,
+    /// Grasp error bounds.
+    pub grasp: GraspLimits,
+    /// Longest trial, s of simulated time.
+    pub max_time: f64,
+    /// Depth of the actual tip in the bore that counts as inserted, m.
+    pub success_depth: f64,
+    /// Policy period, s (100 Hz).
+    pub policy_dt: f64,
+    /// Commands older than this are not applied, ns.
+    pub max_age_ns: u64,
+    /// Height of the nominal tip above the mouth at the start, m.
+    pub start_height: f64,
+    /// Pacing.
+    pub pacing: Pacing,
+}
+
+impl Default for TrialConfig {
+    fn default() -> Self {
+        Self {
+            scene: SceneConfig::default(),
+            geometry: Geometry::default(),
+            gains: Gains::default(),
+            grasp: GraspLimits::default(),
+            max_time: 40.0,
+            success_depth: 0.02,
+            policy_dt: 0.01,
+            max_age_ns: 100_000_000,
+            start_height: 0.03,
+            pacing: Pacing::Lockstep,
+        }
+    }
+}
+
+/// What happened in a trial.
+#[derive(Debug, Clone, PartialEq)]
+pub struct TrialOutcome {
+    /// The grasp error, `[dx, dy, dz, rx, ry, rz]`.
+    pub grasp: [f64; 6],
+    /// Simulated time to insertion, s, on success.
+    pub time_s: Option<f64>,
+    /// Refused commands.
+    pub safety: SafetyCounters,
+    /// Physics steps at which some torque was clamped.
+    pub torque_saturated_steps: u64,
+    /// Physics steps with some joint within 0.05 rad of its limit.
+    pub joint_limit_steps: u64,
+    /// Simulated seconds run.
+    pub sim_s: f64,
+    /// Wall-clock seconds.
+    pub wall_s: f64,
+}
+
+/// The nominal tip at the start: `height` above the mouth, pointing down.
+pub fn start_pose(g: &Geometry, height: f64) -> Isometry3<f64> {
+    g.tip_in_hole(-height)
+}
+
+/// The workspace box the watchdog allows: the reference's position box widened by 5 cm.
+pub fn workspace(r: &Reference) -> (Vector3<f64>, Vector3<f64>) {
+    let m = 0.05;
+    (
+        Vector3::new(r.lower[0] - m, r.lower[1] - m, r.lower[2] - m),
+        Vector3::new(r.upper[0] + m, r.upper[1] + m, r.upper[2] + m),
+    )
+}
+
+/// Runs one trial with grasp error `error`.
+pub fn run_trial(
+    config: &TrialConfig,
+    reference: &Reference,
+    error: &Isometry3<f64>,
+    policy: &mut dyn Policy,
+) -> Result<TrialOutcome, TrialError> {
+    let g = &config.geometry;
+    let model = g.controller_model();
+    let start = start_pose(g, config.start_height);
+    let q0 = model
+        .ik(&start, &JointVector::from_row_slice(&Q_READY))
+        .ok_or(TrialError::Unreachable)?;
+    let mut scene = Scene::new(&config.scene, g, error, &q0)?;
+    let ctl = Impedance::new(model.clone(), config.gains.clone(), q0);
+    let (lo, hi) = workspace(reference);
+    let mut dog = Watchdog::new(config.max_age_ns, lo, hi, start);
+    policy.start()?;
+    let per_policy = (config.policy_dt / config.scene.dt).round().max(1.0) as usize;
+    let steps = (config.max_time / config.scene.dt).round() as usize;
+    let wall = Instant::now();
+    let (mut saturated, mut at_limit) = (0u64, 0u64);
+    let mut time_s = None;
+    for k in 0..steps {
+        let (q, qd) = scene.joints();
+        if k % per_policy == 0 {
+            let observed = model.tool_pose(&q);
+            let sim_ns = (scene.time() * 1e9).round() as u64;
+            if let Some(offer) = policy.command(sim_ns, &observed)? {
+                let now = policy.now_ns(sim_ns, wall.elapsed().as_nanos() as u64);
+                let _ = dog.offer(now, offer.stamp_ns, offer.position, offer.orientation);
+            }
+            if config.pacing == Pacing::RealTime {
+                let ahead = scene.time() - wall.elapsed().as_secs_f64();
+                if ahead > 0.0 {
+                    std::thread::sleep(Duration::from_secs_f64(ahead));
+                }
+            }
+        }
+        let cmd = ctl.torque(&q, &qd, dog.safe_pose());
+        saturated += u64::from(cmd.saturated());
+        at_limit += u64::from((0..DOF).any(|i| q[i] < Q_MIN[i] + 0.05 || q[i] > Q_MAX[i] - 0.05));
+        scene.step(&cmd.tau);
+        if g.insertion_depth(&scene.peg_tip().translation.vector)
+            .is_some_and(|d| d >= config.success_depth)
+        {
+            time_s = Some(scene.time());
+            break;
+        }
+    }
+    let outcome = TrialOutcome {
+        grasp: grasp::grasp_row(error),
+        time_s,
+        safety: dog.counters(),
+        torque_saturated_steps: saturated,
+        joint_limit_steps: at_limit,
+        sim_s: scene.time(),
+        wall_s: wall.elapsed().as_secs_f64(),
+    };
+    if outcome.safety.total() > 0 {
+        tracing::warn!(?outcome.safety, "commands refused by the watchdog; the arm held its last safe pose");
+    }
+    if saturated > 0 || at_limit > 0 {
+        tracing::warn!(
+            saturated,
+            at_limit,
+            "torque or joint limits reached (steps)"
+        );
+    }
+    Ok(outcome)
+}
+
+/// Tracks a precomputed trajectory of R^6 points, one per policy period (open loop).
+pub struct Trajectory {
+    points: Vec<[f64; 6]>,
+    reference: Reference,
+    k: usize,
+}
+
+impl Trajectory {
+    /// The trajectory to track.
+    pub fn new(points: Vec<[f64; 6]>, reference: Reference) -> Self {
+        Self {
+            points,
+            reference,
+            k: 0,
+        }
+    }
+}
+
+impl Policy for Trajectory {
+    fn start(&mut self) -> Result<(), TrialError> {
+        self.k = 0;
+        Ok(())
+    }
+
+    fn command(
+        &mut self,
+        now_ns: u64,
+        _observed: &Isometry3<f64>,
+    ) -> Result<Option<Offer>, TrialError> {
+        let Some(x) = self
+            .points
+            .get(self.k.min(self.points.len().saturating_sub(1)))
+        else {
+            return Ok(None);
+        };
+        self.k += 1;
+        Ok(Some(Offer::of(now_ns, &self.reference.to_pose(x))))
+    }
+}
+
+/// Tracks samples of the reference one after another at `u_max` (domain units per second),
+/// drawing the next when the desired point reaches the current one.
+pub struct Sampling {
+    reference: Reference,
+    rng: Rng,
+    seed: u64,
+    u_max: f64,
+    dt: f64,
+    desired: Option<[f64; 6]>,
+    goal: [f64; 6],
+}
+
+impl Sampling {
+    /// A sampler seeded with `seed`.
+    pub fn new(reference: Reference, seed: u64, u_max: f64, dt: f64) -> Self {
+        Self {
+            reference,
+            rng: Rng::new(seed),
+            seed,
+            u_max,
+            dt,
+            desired: None,
+            goal: [0.0; 6],
+        }
+    }
+
+    fn draw(&mut self) -> [f64; 6] {
+        let s = self.reference.gmm.sample(&mut self.rng, 1);
+        let x: [f64; 6] = std::array::from_fn(|i| s.first().map_or(0.0, |v| v[i]));
+        self.reference.clamp(&x)
+    }
+}
+
+impl Policy for Sampling {
+    fn start(&mut self) -> Result<(), TrialError> {
+        self.seed = self.seed.wrapping_add(1);
+        self.rng = Rng::new(self.seed);
+        self.desired = None;
+        self.goal = self.draw();
+        Ok(())
+    }
+
+    fn command(
+        &mut self,
+        now_ns: u64,
+        observed: &Isometry3<f64>,
+    ) -> Result<Option<Offer>, TrialError> {
+        let mut x = self
+            .desired
+            .unwrap_or_else(|| self.reference.to_r6(observed));
+        let d: Vec<f64> = (0..6).map(|i| self.goal[i] - x[i]).collect();
+        let n = d.iter().map(|v| v * v).sum::<f64>().sqrt();
+        let step = self.u_max * self.dt;
+        if n <= step {
+            x = self.goal;
+            self.goal = self.draw();
+        } else {
+            for i in 0..6 {
+                x[i] += d[i] / n * step;
+            }
+        }
+        self.desired = Some(x);
+        Ok(Some(Offer::of(now_ns, &self.reference.to_pose(&x))))
+    }
+}
+
+/// A fixed desired pose (scripted tests).
+pub struct Hold(pub Isometry3<f64>);
+
+impl Policy for Hold {
+    fn start(&mut self) -> Result<(), TrialError> {
+        Ok(())
+    }
+    fn command(
+        &mut self,
+        now_ns: u64,
+        _observed: &Isometry3<f64>,
+    ) -> Result<Option<Offer>, TrialError> {
+        Ok(Some(Offer::of(now_ns, &self.0)))
+    }
+}
+
+/// Moves the peg's desired tip straight down into the hole at 2 cm/s (a scripted insertion
+/// that compensates the grasp error exactly: an oracle, for tests).
+pub fn oracle_target(
+    g: &Geometry,
+    error: &Isometry3<f64>,
+    t: f64,
+    start_height: f64,
+) -> Isometry3<f64> {
+    let depth = (-start_height + 0.02 * t).min(g.bore_depth + 0.01);
+    Translation3::identity() * g.tip_in_hole(depth) * error.inverse()
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+    use crate::grasp::demonstrations;
+
+    fn reference() -> Reference {
+        let g = Geometry::default();
+        Reference::fit(
+            &demonstrations(&g, &mut Rng::new(1), 204, 12, &GraspLimits::default()),
+            0,
+        )
+        .unwrap()
+    }
+
+    /// An oracle that knows the grasp error.
+    struct Oracle(Geometry, Isometry3<f64>);
+    impl Policy for Oracle {
+        fn start(&mut self) -> Result<(), TrialError> {
+            Ok(())
+        }
+        fn command(
+            &mut self,
+            now_ns: u64,
+            _o: &Isometry3<f64>,
+        ) -> Result<Option<Offer>, TrialError> {
+            Ok(Some(Offer::of(
+                now_ns,
+                &oracle_target(&self.0, &self.1, now_ns as f64 * 1e-9, 0.03),
+            )))
+        }
+    }
+
+    #[test]
+    fn an_oracle_that_knows_the_grasp_inserts_and_holding_above_does_not() {
+        let config = TrialConfig {
+            max_time: 5.0,
+            ..TrialConfig::default()
+        };
+        let r = reference();
+        let e = grasp::sample_grasp(&mut Rng::new(9), &config.grasp);
+        let ok = run_trial(&config, &r, &e, &mut Oracle(config.geometry.clone(), e)).unwrap();
+        assert!(ok.time_s.is_some(), "{ok:?}");
+        assert_eq!(ok.safety.total(), 0);
+        let hold = start_pose(&config.geometry, config.start_height);
+        let miss = run_trial(
+            &TrialConfig {
+                max_time: 1.0,
+                ..config
+            },
+            &r,
+            &e,
+            &mut Hold(hold),
+        )
+        .unwrap();
+        assert!(miss.time_s.is_none());
+    }
+
+    /// Offers poses from a clock that lags: every command is 150 ms old.
+    struct Late(Isometry3<f64>);
+    impl Policy for Late {
+        fn start(&mut self) -> Result<(), TrialError> {
+            Ok(())
+        }
+        fn command(
+            &mut self,
+            now_ns: u64,
+            _o: &Isometry3<f64>,
+        ) -> Result<Option<Offer>, TrialError> {
+            Ok(Some(Offer::of(now_ns.saturating_sub(150_000_000), &self.0)))
+        }
+    }
+
+    #[test]
+    fn stale_commands_are_not_applied_and_the_arm_holds() {
+        // The late policy asks for a pose 5 cm lower; after the first 150 ms every command
+        // is stale, so the arm holds the start pose (the first ones are "fresh" because
+        // the clock saturates at 0 and are applied: that is the lag, not the data).
+        let config = TrialConfig {
+            max_time: 1.0,
+            ..TrialConfig::default()
+        };
+        let g = &config.geometry;
+        let start = start_pose(g, config.start_height);
+        let lower = Translation3::new(0.0, 0.0, -0.05) * start;
+        let r = reference();
+        let out = run_trial(&config, &r, &Isometry3::identity(), &mut Late(lower)).unwrap();
+        assert!(out.safety.stale >= 80, "{:?}", out.safety);
+        assert!(out.time_s.is_none());
+    }
+}
