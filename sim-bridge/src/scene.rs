@@ -416,7 +416,7 @@ pub fn to_nalgebra(x: Vector) -> Vector3<f64> {
 /// 45-degree chamfer at the mouth, and a floor at the bore's bottom.
 fn hole_sectors(g: &Geometry) -> Result<Vec<ColliderBuilder>, SceneError> {
     let n = g.sectors;
-    if n == 0 || n % 8 != 0 {
+    if n == 0 || !n.is_multiple_of(8) {
         return Err(SceneError::Sectors(n));
     }
     let step = std::f64::consts::TAU / n as f64;

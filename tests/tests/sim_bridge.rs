@@ -1,0 +1,57 @@
+//! The simulated Panda against the real ergodicd: a short lockstep closed-loop run.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+mod common;
+
+use std::process::Command;
+
+#[test]
+fn a_short_lockstep_closed_loop_run_goes_through_the_daemon() {
+    let dir = common::scratch("sim-bridge");
+    let daemon = common::Daemon::start(&dir, "");
+    let csv = dir.join("trials.csv");
+    // 2 s of simulated time per trial keeps the test short; what it checks is the loop:
+    // the session is created, 200 steps go through the daemon, the table and CSV come out.
+    let out = Command::new(common::bin("sim-bridge"))
+        .args([
+            "trials",
+            "--strategy",
+            "closed-loop",
+            "--trials",
+            "1",
+            "--seed",
+            "3",
+            "--max-time",
+            "2",
+        ])
+        .args([
+            "--connect",
+            &daemon.endpoint,
+            "--prefix",
+            &daemon.prefix,
+            "--out",
+        ])
+        .arg(&csv)
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{stderr}\n--- daemon ---\n{}",
+        daemon.log_text()
+    );
+    assert!(stdout.contains("| closed-loop | 1 |"), "{stdout}");
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let mut lines = text.lines();
+    assert_eq!(
+        lines.next().unwrap(),
+        "trial,strategy,success,time_s,grasp_dx,grasp_dy,grasp_dz,grasp_rx,grasp_ry,grasp_rz"
+    );
+    let row: Vec<&str> = lines.next().unwrap().split(',').collect();
+    assert_eq!(row.len(), 10);
+    assert_eq!(row[1], "closed-loop");
+    // The daemon stepped: the trial log says how long it ran, and nothing was refused.
+    assert!(stderr.contains("2.0 s simulated"), "{stderr}");
+    assert!(stderr.contains(" 0 refused"), "{stderr}");
+}
