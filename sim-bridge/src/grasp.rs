@@ -189,6 +189,21 @@ impl Reference {
         Isometry3::from_parts(Translation3::from(p.position), p.orientation)
     }
 
+    /// The share of `n` samples of the mixture whose pose satisfies `pred`.
+    pub fn mass_where(
+        &self,
+        rng: &mut Rng,
+        n: usize,
+        pred: impl Fn(&Isometry3<f64>) -> bool,
+    ) -> f64 {
+        let s = self.gmm.sample(rng, n);
+        let hits = s
+            .iter()
+            .filter(|v| pred(&self.to_pose(&std::array::from_fn(|i| v[i]))))
+            .count();
+        hits as f64 / n.max(1) as f64
+    }
+
     /// `x` clamped into the box.
     pub fn clamp(&self, x: &[f64; 6]) -> [f64; 6] {
         std::array::from_fn(|i| x[i].clamp(self.lower[i], self.upper[i]))

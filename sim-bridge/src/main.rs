@@ -40,6 +40,16 @@ impl Strategy {
     }
 }
 
+/// What the closed loop's desired pose is.
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum, Debug)]
+enum Lead {
+    /// The ergodic trajectory's own state, moved by the daemon's velocity and kept within a
+    /// leash of the observed pose (1 cm, 0.05 rad).
+    Desired,
+    /// The daemon's `observed + u dt` (0.5 mm ahead at 0.05 m/s).
+    Observed,
+}
+
 #[derive(Subcommand)]
 enum Cmd {
     /// Runs insertion trials and prints the paper's Table IV.
@@ -72,6 +82,19 @@ enum Cmd {
         /// Pace by the wall clock instead of waiting for each command.
         #[arg(long)]
         realtime: bool,
+        /// What the closed loop commands: its own integrated state (`desired`) or the
+        /// daemon's one-step lookahead of the observed pose (`observed`).
+        #[arg(long, value_enum, default_value = "desired")]
+        lead: Lead,
+        /// With `--lead desired`: how far the desired position may lead the observed one, m.
+        #[arg(long, default_value_t = trial::Leash::default().position)]
+        leash_position: f64,
+        /// ... and the desired orientation, rad (in the tangent space).
+        #[arg(long, default_value_t = trial::Leash::default().orientation)]
+        leash_orientation: f64,
+        /// Write each trial's trace (10 Hz) to DIR/trial-N.csv.
+        #[arg(long)]
+        trace: Option<std::path::PathBuf>,
     },
 }
 
@@ -84,6 +107,11 @@ struct Daemon<'a> {
     seq: u64,
     pacing: Pacing,
     wall: Instant,
+    lead: Lead,
+    leash: trial::Leash,
+    reference: Reference,
+    desired: Option<[f64; 6]>,
+    dt: f64,
 }
 
 impl Daemon<'_> {
@@ -95,6 +123,7 @@ impl Daemon<'_> {
 impl Policy for Daemon<'_> {
     fn start(&mut self) -> Result<(), TrialError> {
         self.wall = Instant::now();
+        self.desired = None;
         self.rt
             .block_on(self.client.reset(&self.session))
             .map_err(|e| TrialError::Policy(e.to_string()))
@@ -130,11 +159,23 @@ impl Policy for Daemon<'_> {
             .rt
             .block_on(self.client.step(state))
             .map_err(|e| TrialError::Policy(e.to_string()))?;
-        Ok(cmd.pose.map(|p| Offer {
-            stamp_ns: cmd.stamp_ns,
-            position: p.position,
-            orientation: p.orientation,
-        }))
+        if self.lead == Lead::Observed {
+            return Ok(cmd.pose.map(|p| Offer {
+                stamp_ns: cmd.stamp_ns,
+                position: p.position,
+                orientation: p.orientation,
+            }));
+        }
+        let x_obs = self.reference.to_r6(observed);
+        let x = self.reference.clamp(&trial::lead(
+            self.desired,
+            &x_obs,
+            &cmd.velocity,
+            self.dt,
+            &self.leash,
+        ));
+        self.desired = Some(x);
+        Ok(Some(Offer::of(cmd.stamp_ns, &self.reference.to_pose(&x))))
     }
 
     fn now_ns(&self, sim_ns: u64, _wall_ns: u64) -> u64 {
@@ -172,6 +213,102 @@ fn offline_trajectory(
     Ok(out)
 }
 
+/// Largest tilt from which a 20 mm insertion is geometrically possible with the
+/// Siemens clearance, degrees (two-point contact: (D_b - D cos t) / sin t >= 20 mm).
+const MAX_TILT_DEG: f64 = 2.5;
+
+/// Prints, for one trial: the reference's mass that is insertable for this grasp and inside
+/// the bore, the share of the time the desired pose was insertable, the closest the actual
+/// tip came to the axis near the mouth, the deepest it went, and the mean command gap.
+fn diagnose(g: &Geometry, r: &Reference, e: &Isometry3<f64>, o: &TrialOutcome, seed: u64) {
+    let mut rng = Rng::new(seed);
+    let ins = r.mass_where(&mut rng, 20_000, |p| {
+        trial::insertable(g, &(p * e), MAX_TILT_DEG)
+    });
+    let inside = r.mass_where(&mut rng, 20_000, |p| {
+        let tip = p * e;
+        trial::insertable(g, &tip, MAX_TILT_DEG) && trial::tip_relative_to_hole(g, &tip).1 > 0.0
+    });
+    if o.trace.is_empty() {
+        eprintln!(
+            "  reference: {:.4} insertable, {:.4} inside for this grasp",
+            ins, inside
+        );
+        return;
+    }
+    let n = o.trace.len() as f64;
+    let capture = g.bore_radius - g.peg_radius + g.chamfer;
+    let des_ins = o
+        .trace
+        .iter()
+        .filter(|t| t.desired_lateral <= capture && t.desired_tilt_deg <= MAX_TILT_DEG)
+        .count() as f64
+        / n;
+    let act_ins = o
+        .trace
+        .iter()
+        .filter(|t| t.lateral <= capture && t.tilt_deg <= MAX_TILT_DEG)
+        .count() as f64
+        / n;
+    let near = o
+        .trace
+        .iter()
+        .filter(|t| t.depth > -0.003)
+        .map(|t| t.lateral)
+        .fold(f64::INFINITY, f64::min);
+    let deepest = o
+        .trace
+        .iter()
+        .map(|t| t.depth)
+        .fold(f64::NEG_INFINITY, f64::max);
+    let min_tilt = o
+        .trace
+        .iter()
+        .map(|t| t.tilt_deg)
+        .fold(f64::INFINITY, f64::min);
+    let gap = o.trace.iter().map(|t| t.gap).sum::<f64>() / n;
+    let gap_z = o.trace.iter().map(|t| t.gap_z).sum::<f64>() / n;
+    eprintln!(
+        "  reference: {ins:.4} insertable, {inside:.4} inside for this grasp; desired insertable \
+         {des_ins:.3} of the time, actual {act_ins:.3}; closest to the axis within 3 mm of the \
+         mouth {:.1} mm; deepest {:.1} mm; least tilt {min_tilt:.1} deg; mean gap {:.2} mm \
+         (vertical {:.2} mm)",
+        near * 1e3,
+        deepest * 1e3,
+        gap * 1e3,
+        gap_z * 1e3
+    );
+}
+
+fn write_trace(path: &std::path::Path, o: &TrialOutcome) -> Result<()> {
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir)?;
+    }
+    let mut f =
+        std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
+    writeln!(
+        f,
+        "t,lateral,depth,tilt_deg,gap,gap_z,gap_deg,desired_lateral,desired_depth,desired_tilt_deg"
+    )?;
+    for t in &o.trace {
+        writeln!(
+            f,
+            "{:.3},{:.6},{:.6},{:.3},{:.6},{:.6},{:.3},{:.6},{:.6},{:.3}",
+            t.t,
+            t.lateral,
+            t.depth,
+            t.tilt_deg,
+            t.gap,
+            t.gap_z,
+            t.gap_deg,
+            t.desired_lateral,
+            t.desired_depth,
+            t.desired_tilt_deg
+        )?;
+    }
+    Ok(())
+}
+
 fn mean_sd(v: &[f64]) -> (f64, f64) {
     if v.is_empty() {
         return (f64::NAN, f64::NAN);
@@ -204,6 +341,10 @@ fn main() -> Result<()> {
         success_depth,
         u_max,
         realtime,
+        lead,
+        leash_position,
+        leash_orientation,
+        trace,
     } = Cli::parse().command;
     let config = TrialConfig {
         max_time,
@@ -213,6 +354,7 @@ fn main() -> Result<()> {
         } else {
             Pacing::Lockstep
         },
+        trace_every: if trace.is_some() { 10 } else { 0 },
         ..TrialConfig::default()
     };
     let g: Geometry = config.geometry.clone();
@@ -251,6 +393,14 @@ fn main() -> Result<()> {
             seq: 0,
             pacing: config.pacing,
             wall: Instant::now(),
+            lead,
+            leash: trial::Leash {
+                position: leash_position,
+                orientation: leash_orientation,
+            },
+            reference: reference.clone(),
+            desired: None,
+            dt: config.policy_dt,
         }),
         Strategy::OpenLoop => {
             let traj = offline_trajectory(&rt, &client, &session, x0, steps)?;
@@ -278,6 +428,10 @@ fn main() -> Result<()> {
             o.safety.total(),
             o.torque_saturated_steps
         );
+        diagnose(&g, &reference, &e, &o, seed.wrapping_add(i as u64));
+        if let Some(dir) = &trace {
+            write_trace(&dir.join(format!("trial-{i}.csv")), &o)?;
+        }
         rows.push(o);
     }
     if strategy != Strategy::Sampling {

@@ -100,6 +100,8 @@ pub struct TrialConfig {
     pub start_height: f64,
     /// Pacing.
     pub pacing: Pacing,
+    /// Record a [`TraceRow`] every this many policy periods (0: none).
+    pub trace_every: usize,
 }
 
 impl Default for TrialConfig {
@@ -115,6 +117,7 @@ impl Default for TrialConfig {
             max_age_ns: 100_000_000,
             start_height: 0.03,
             pacing: Pacing::Lockstep,
+            trace_every: 0,
         }
     }
 }
@@ -136,6 +139,52 @@ pub struct TrialOutcome {
     pub sim_s: f64,
     /// Wall-clock seconds.
     pub wall_s: f64,
+    /// The trace, when asked for.
+    pub trace: Vec<TraceRow>,
+}
+
+/// Where the actual peg is, and where the desired pose would put it, at one instant.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct TraceRow {
+    /// Simulated time, s.
+    pub t: f64,
+    /// The actual tip's distance to the bore's axis, m.
+    pub lateral: f64,
+    /// The actual tip's depth below the mouth, m (negative above).
+    pub depth: f64,
+    /// Angle between the actual peg's axis and the bore's, degrees.
+    pub tilt_deg: f64,
+    /// Desired minus observed end-effector position, norm, m.
+    pub gap: f64,
+    /// Desired minus observed end-effector position, vertical component, m.
+    pub gap_z: f64,
+    /// Angle between desired and observed end-effector orientations, degrees.
+    pub gap_deg: f64,
+    /// Where the desired pose would put the actual tip (with this grasp): distance to the axis, m.
+    pub desired_lateral: f64,
+    /// ... its depth below the mouth, m.
+    pub desired_depth: f64,
+    /// ... and the peg's tilt, degrees.
+    pub desired_tilt_deg: f64,
+}
+
+/// Distance to the axis, depth below the mouth and tilt (degrees) of a peg tip frame.
+pub fn tip_relative_to_hole(g: &Geometry, tip: &Isometry3<f64>) -> (f64, f64, f64) {
+    let d = tip.translation.vector - g.hole_top;
+    let axis = tip.rotation * Vector3::z();
+    let tilt = axis
+        .dot(&-Vector3::z())
+        .clamp(-1.0, 1.0)
+        .acos()
+        .to_degrees();
+    ((d.x * d.x + d.y * d.y).sqrt(), -d.z, tilt)
+}
+
+/// Whether a tip frame is one from which pressing along the bore's axis inserts: the tip
+/// over the chamfer's capture (radial clearance plus chamfer) and tilted at most `max_tilt_deg`.
+pub fn insertable(g: &Geometry, tip: &Isometry3<f64>, max_tilt_deg: f64) -> bool {
+    let (lateral, _, tilt) = tip_relative_to_hole(g, tip);
+    lateral <= g.bore_radius - g.peg_radius + g.chamfer && tilt <= max_tilt_deg
 }
 
 /// The nominal tip at the start: `height` above the mouth, pointing down.
@@ -175,10 +224,21 @@ pub fn run_trial(
     let wall = Instant::now();
     let (mut saturated, mut at_limit) = (0u64, 0u64);
     let mut time_s = None;
+    let mut trace = Vec::new();
     for k in 0..steps {
         let (q, qd) = scene.joints();
         if k % per_policy == 0 {
             let observed = model.tool_pose(&q);
+            if config.trace_every > 0 && (k / per_policy).is_multiple_of(config.trace_every) {
+                trace.push(trace_row(
+                    g,
+                    scene.time(),
+                    &scene.peg_tip(),
+                    &observed,
+                    dog.safe_pose(),
+                    error,
+                ));
+            }
             let sim_ns = (scene.time() * 1e9).round() as u64;
             if let Some(offer) = policy.command(sim_ns, &observed)? {
                 let now = policy.now_ns(sim_ns, wall.elapsed().as_nanos() as u64);
@@ -210,6 +270,7 @@ pub fn run_trial(
         joint_limit_steps: at_limit,
         sim_s: scene.time(),
         wall_s: wall.elapsed().as_secs_f64(),
+        trace,
     };
     if outcome.safety.total() > 0 {
         tracing::warn!(?outcome.safety, "commands refused by the watchdog; the arm held its last safe pose");
@@ -222,6 +283,34 @@ pub fn run_trial(
         );
     }
     Ok(outcome)
+}
+
+fn trace_row(
+    g: &Geometry,
+    t: f64,
+    tip: &Isometry3<f64>,
+    observed: &Isometry3<f64>,
+    desired: &Isometry3<f64>,
+    error: &Isometry3<f64>,
+) -> TraceRow {
+    let (lateral, depth, tilt_deg) = tip_relative_to_hole(g, tip);
+    let (desired_lateral, desired_depth, desired_tilt_deg) =
+        tip_relative_to_hole(g, &(desired * error));
+    let gap = desired.translation.vector - observed.translation.vector;
+    TraceRow {
+        t,
+        lateral,
+        depth,
+        tilt_deg,
+        gap: gap.norm(),
+        gap_z: gap.z,
+        gap_deg: (desired.rotation * observed.rotation.conjugate())
+            .angle()
+            .to_degrees(),
+        desired_lateral,
+        desired_depth,
+        desired_tilt_deg,
+    }
 }
 
 /// Tracks a precomputed trajectory of R^6 points, one per policy period (open loop).
@@ -330,6 +419,57 @@ impl Policy for Sampling {
     }
 }
 
+/// How far the closed loop's desired pose may run ahead of the observed one: `position` m
+/// in the first three dimensions, `orientation` in the tangent space (rad) in the last three.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Leash {
+    /// Position, m.
+    pub position: f64,
+    /// Orientation, rad.
+    pub orientation: f64,
+}
+
+impl Default for Leash {
+    /// 1 cm and 0.05 rad: against a blocked arm the impedance (500 N/m, 160 N m/rad) then
+    /// presses with at most 5 N and 8 N m, enough to slide the peg over the chamfer.
+    fn default() -> Self {
+        Self {
+            position: 0.01,
+            orientation: 0.05,
+        }
+    }
+}
+
+/// The closed loop's desired point after one period: the ergodic trajectory's own state
+/// `desired` moved by the daemon's velocity `u` (computed from the observed history), then
+/// pulled back to within `leash` of `observed` (what the arm reached) so that a blocked arm
+/// does not wind the command up. `None` as `desired` starts at the observed point.
+pub fn lead(
+    desired: Option<[f64; 6]>,
+    observed: &[f64; 6],
+    u: &[f64],
+    dt: f64,
+    leash: &Leash,
+) -> [f64; 6] {
+    let mut x = desired.unwrap_or(*observed);
+    for (i, xi) in x.iter_mut().enumerate() {
+        *xi += u.get(i).copied().unwrap_or(0.0) * dt;
+    }
+    for (range, max) in [(0..3, leash.position), (3..6, leash.orientation)] {
+        let n = range
+            .clone()
+            .map(|i| (x[i] - observed[i]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        if n > max {
+            for i in range {
+                x[i] = observed[i] + (x[i] - observed[i]) * max / n;
+            }
+        }
+    }
+    x
+}
+
 /// A fixed desired pose (scripted tests).
 pub struct Hold(pub Isometry3<f64>);
 
@@ -414,6 +554,27 @@ mod tests {
         )
         .unwrap();
         assert!(miss.time_s.is_none());
+    }
+
+    #[test]
+    fn the_lead_integrates_its_own_state_and_stays_on_the_leash() {
+        let leash = Leash::default();
+        let u = [0.05, 0.0, -0.05, 0.0, 0.0, 0.1];
+        // A free arm that is exactly where it was told: the desired point moves by u dt.
+        let x = lead(None, &[0.0; 6], &u, 0.01, &leash);
+        assert!((x[0] - 5e-4).abs() < 1e-15 && (x[2] + 5e-4).abs() < 1e-15);
+        assert!((x[5] - 1e-3).abs() < 1e-15);
+        // A blocked arm (the observed point never moves): after 10 s the desired point has
+        // run ahead by exactly the leash, in the direction of u, not by u * 10 s.
+        let mut d = None;
+        for _ in 0..1000 {
+            d = Some(lead(d, &[0.0; 6], &u, 0.01, &leash));
+        }
+        let d = d.unwrap();
+        let p = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
+        assert!((p - leash.position).abs() < 1e-12, "{d:?}");
+        assert!((d[0] + d[2]).abs() < 1e-12 && d[0] > 0.0);
+        assert!((d[5] - leash.orientation).abs() < 1e-12);
     }
 
     /// Offers poses from a clock that lags: every command is 150 ms old.
