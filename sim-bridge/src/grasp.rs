@@ -73,6 +73,8 @@ pub struct Demo {
     pub pose: Isometry3<f64>,
     /// The actual peg was inside the bore.
     pub inside: bool,
+    /// The grasp error the demonstration was made with.
+    pub grasp: Isometry3<f64>,
 }
 
 /// `n` demonstration poses from `grasps` different grasps, alternating inside the bore (tip
@@ -110,6 +112,7 @@ pub fn demonstrations(
             Demo {
                 pose: tip * e.inverse(),
                 inside,
+                grasp: e,
             }
         })
         .collect()
@@ -289,6 +292,7 @@ mod tests {
         assert_eq!(demos.iter().filter(|d| d.inside).count(), 102);
         // Replaying the generator's first grasp: the actual tip = pose * error is in the bore.
         let d = demos[0];
+        assert_eq!(d.grasp, e);
         let tip = d.pose * e;
         let depth = g.insertion_depth(&tip.translation.vector).unwrap();
         assert!((0.005..=0.040).contains(&depth), "{depth}");

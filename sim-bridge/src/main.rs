@@ -95,6 +95,10 @@ enum Cmd {
         /// Write each trial's trace (10 Hz) to DIR/trial-N.csv.
         #[arg(long)]
         trace: Option<std::path::PathBuf>,
+        /// Trials cycle through the grasps the demonstrations were made with (the paper's
+        /// trials used two grasps it had demonstrated) instead of drawing new ones.
+        #[arg(long)]
+        demonstrated_grasps: bool,
     },
 }
 
@@ -345,6 +349,7 @@ fn main() -> Result<()> {
         leash_position,
         leash_orientation,
         trace,
+        demonstrated_grasps,
     } = Cli::parse().command;
     let config = TrialConfig {
         max_time,
@@ -417,7 +422,11 @@ fn main() -> Result<()> {
     let mut grasp_rng = Rng::new(seed ^ 0x9e37_79b9_7f4a_7c15);
     let mut rows: Vec<TrialOutcome> = Vec::with_capacity(trials);
     for i in 0..trials {
-        let e = grasp::sample_grasp(&mut grasp_rng, &config.grasp);
+        let e = if demonstrated_grasps {
+            demos[i % demos.len()].grasp
+        } else {
+            grasp::sample_grasp(&mut grasp_rng, &config.grasp)
+        };
         let o = trial::run_trial(&config, &reference, &e, policy.as_mut())?;
         eprintln!(
             "trial {i}: {} ({:.1} s simulated in {:.1} s, {} refused, {} saturated steps)",
