@@ -557,6 +557,23 @@ mod tests {
     }
 
     #[test]
+    fn the_hole_relative_measures_see_depth_offset_and_tilt() {
+        let g = Geometry::default();
+        let (lat, depth, tilt) = tip_relative_to_hole(&g, &g.tip_in_hole(0.01));
+        assert!(lat < 1e-12 && (depth - 0.01).abs() < 1e-12 && tilt < 1e-6);
+        assert!(insertable(&g, &g.tip_in_hole(0.0), 2.5));
+        // 1 mm off the axis is within the capture (0.445 mm clearance + 1 mm chamfer), 2 mm
+        // is not; a 3 degree tilt about a horizontal axis is not insertable at 2.5 degrees.
+        let off = |d: f64| Translation3::new(d, 0.0, 0.0) * g.tip_in_hole(0.0);
+        assert!(insertable(&g, &off(0.001), 2.5) && !insertable(&g, &off(0.002), 2.5));
+        let tilted = g.tip_in_hole(0.0)
+            * nalgebra::UnitQuaternion::from_axis_angle(&Vector3::x_axis(), 3f64.to_radians());
+        let (_, _, t) = tip_relative_to_hole(&g, &tilted);
+        assert!((t - 3.0).abs() < 1e-9, "{t}");
+        assert!(!insertable(&g, &tilted, 2.5));
+    }
+
+    #[test]
     fn the_lead_integrates_its_own_state_and_stays_on_the_leash() {
         let leash = Leash::default();
         let u = [0.05, 0.0, -0.05, 0.0, 0.0, 0.1];
