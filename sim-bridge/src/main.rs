@@ -99,6 +99,9 @@ enum Cmd {
         /// trials used two grasps it had demonstrated) instead of drawing new ones.
         #[arg(long)]
         demonstrated_grasps: bool,
+        /// How many grasps the 204 demonstrations are made with.
+        #[arg(long, default_value_t = 12)]
+        grasps: usize,
     },
 }
 
@@ -350,6 +353,7 @@ fn main() -> Result<()> {
         leash_orientation,
         trace,
         demonstrated_grasps,
+        grasps,
     } = Cli::parse().command;
     let config = TrialConfig {
         max_time,
@@ -364,7 +368,7 @@ fn main() -> Result<()> {
     };
     let g: Geometry = config.geometry.clone();
     let mut rng = Rng::new(seed);
-    let demos = grasp::demonstrations(&g, &mut rng, 204, 12, &config.grasp);
+    let demos = grasp::demonstrations(&g, &mut rng, 204, grasps, &config.grasp);
     let reference =
         Reference::fit(&demos, seed).context("fitting the reference to the demonstrations")?;
     let x0 = reference.clamp(&reference.to_r6(&trial::start_pose(&g, config.start_height)));
