@@ -137,6 +137,16 @@ impl Reference {
     /// Fits the reference to `demos`: the box is their bounding box widened by a quarter of
     /// its extent on each side (at least 1 cm / 0.02 in the tangent space).
     pub fn fit(demos: &[Demo], seed: u64) -> Result<Self, GraspError> {
+        Self::fit_with_prior(demos, seed, FitOptions::default().regularization)
+    }
+
+    /// [`Reference::fit`] with isotropic prior `regularization` (unit-box units) instead of
+    /// the paper's 5e-3.
+    pub fn fit_with_prior(
+        demos: &[Demo],
+        seed: u64,
+        regularization: f64,
+    ) -> Result<Self, GraspError> {
         let qs: Vec<Quaternion<f64>> = demos.iter().map(|d| d.pose.rotation.into_inner()).collect();
         let base = manifold::riemannian_mean(&qs, 1e-12, 100)?;
         let points: Vec<[f64; 6]> = demos
@@ -166,6 +176,7 @@ impl Reference {
             .collect();
         let options = FitOptions {
             seed,
+            regularization,
             ..FitOptions::default()
         };
         let (fit, _) = Gmm::fit(&unit, &options)?;

@@ -102,6 +102,9 @@ enum Cmd {
         /// How many grasps the 204 demonstrations are made with.
         #[arg(long, default_value_t = 12)]
         grasps: usize,
+        /// The GMM's isotropic covariance prior in the unit box (the paper's 5e-3).
+        #[arg(long, default_value_t = 5e-3)]
+        prior: f64,
     },
 }
 
@@ -354,6 +357,7 @@ fn main() -> Result<()> {
         trace,
         demonstrated_grasps,
         grasps,
+        prior,
     } = Cli::parse().command;
     let config = TrialConfig {
         max_time,
@@ -369,8 +373,8 @@ fn main() -> Result<()> {
     let g: Geometry = config.geometry.clone();
     let mut rng = Rng::new(seed);
     let demos = grasp::demonstrations(&g, &mut rng, 204, grasps, &config.grasp);
-    let reference =
-        Reference::fit(&demos, seed).context("fitting the reference to the demonstrations")?;
+    let reference = Reference::fit_with_prior(&demos, seed, prior)
+        .context("fitting the reference to the demonstrations")?;
     let x0 = reference.clamp(&reference.to_r6(&trial::start_pose(&g, config.start_height)));
 
     let rt = tokio::runtime::Builder::new_multi_thread()
