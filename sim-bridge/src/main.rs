@@ -99,6 +99,12 @@ enum Cmd {
         /// trials used two grasps it had demonstrated) instead of drawing new ones.
         #[arg(long)]
         demonstrated_grasps: bool,
+        /// How many grasps the 204 demonstrations are made with.
+        #[arg(long, default_value_t = 12)]
+        grasps: usize,
+        /// The GMM's isotropic covariance prior in the unit box (the paper's 5e-3).
+        #[arg(long, default_value_t = 5e-3)]
+        prior: f64,
     },
 }
 
@@ -350,6 +356,8 @@ fn main() -> Result<()> {
         leash_orientation,
         trace,
         demonstrated_grasps,
+        grasps,
+        prior,
     } = Cli::parse().command;
     let config = TrialConfig {
         max_time,
@@ -364,9 +372,9 @@ fn main() -> Result<()> {
     };
     let g: Geometry = config.geometry.clone();
     let mut rng = Rng::new(seed);
-    let demos = grasp::demonstrations(&g, &mut rng, 204, 12, &config.grasp);
-    let reference =
-        Reference::fit(&demos, seed).context("fitting the reference to the demonstrations")?;
+    let demos = grasp::demonstrations(&g, &mut rng, 204, grasps, &config.grasp);
+    let reference = Reference::fit_with_prior(&demos, seed, prior)
+        .context("fitting the reference to the demonstrations")?;
     let x0 = reference.clamp(&reference.to_r6(&trial::start_pose(&g, config.start_height)));
 
     let rt = tokio::runtime::Builder::new_multi_thread()
