@@ -22,10 +22,10 @@ use crate::scene::Geometry;
 #[derive(Debug, thiserror::Error)]
 pub enum GraspError {
     /// The demonstrations' orientations could not be averaged.
-    #[error("demonstrations: {0}")]
+    #[error(transparent)]
     Mean(#[from] manifold::ManifoldError),
     /// EM failed on the demonstrations.
-    #[error("GMM fit: {0}")]
+    #[error(transparent)]
     Fit(#[from] ergodic_engine::density::DensityError),
 }
 

@@ -359,6 +359,29 @@ fn main() -> Result<()> {
         grasps,
         prior,
     } = Cli::parse().command;
+    let positive = |flag: &str, v: f64| {
+        anyhow::ensure!(
+            v.is_finite() && v > 0.0,
+            "--{flag} must be a positive number, got {v}"
+        );
+        Ok(())
+    };
+    anyhow::ensure!(trials >= 1, "--trials must be at least 1");
+    anyhow::ensure!(
+        (1..=204).contains(&grasps),
+        "--grasps must be 1..=204 (there are 204 demonstrations), got {grasps}"
+    );
+    positive("max-time", max_time)?;
+    positive("u-max", u_max)?;
+    positive("leash-position", leash_position)?;
+    positive("leash-orientation", leash_orientation)?;
+    positive("prior", prior)?;
+    positive("success-depth", success_depth)?;
+    let bore = TrialConfig::default().geometry.bore_depth;
+    anyhow::ensure!(
+        success_depth <= bore,
+        "--success-depth {success_depth} m is deeper than the bore ({bore} m)"
+    );
     let config = TrialConfig {
         max_time,
         success_depth,
