@@ -455,15 +455,16 @@ fn a_slow_create_does_not_stall_other_sessions() {
     rt.block_on(async {
         let c = d.client(Encoding::Bincode).await;
         c.create(create("fast")).await.unwrap();
-        // A 6D session with a fine basis: its preprocessing takes a while.
+        // A 6D session with a fine basis and correlated components (high TT ranks): its
+        // preprocessing takes seconds (diagonal covariances were separable, rank 2, and quick).
         let mut slow = create("slow");
         slow.spec = serde_json::from_str(
             r#"{"domain": {"lower": [0,0,0,0,0,0], "upper": [1,1,1,1,1,1]},
                 "basis": {"k": 16, "quadrature": 40, "tolerance": 1e-4},
                 "reference": {"kind": "gmm", "weights": [0.5, 0.5],
-                  "means": [[0.3,0.3,0.3,0.3,0.3,0.3],[0.7,0.7,0.7,0.7,0.7,0.7]],
-                  "covariances": [[[0.01,0,0,0,0,0],[0,0.01,0,0,0,0],[0,0,0.01,0,0,0],[0,0,0,0.01,0,0],[0,0,0,0,0.01,0],[0,0,0,0,0,0.01]],
-                                  [[0.02,0,0,0,0,0],[0,0.02,0,0,0,0],[0,0,0.02,0,0,0],[0,0,0,0.02,0,0],[0,0,0,0,0.02,0],[0,0,0,0,0,0.02]]]},
+                  "means": [[0.3,0.3,0.3,0.3,0.3,0.3],[0.7,0.4,0.6,0.3,0.5,0.7]],
+                  "covariances": [[[0.02,0.015,0.015,0.015,0.015,0.015],[0.015,0.02,0.015,0.015,0.015,0.015],[0.015,0.015,0.02,0.015,0.015,0.015],[0.015,0.015,0.015,0.02,0.015,0.015],[0.015,0.015,0.015,0.015,0.02,0.015],[0.015,0.015,0.015,0.015,0.015,0.02]],
+                                  [[0.02,-0.01,0,0,0,0],[-0.01,0.02,0.01,0,0,0],[0,0.01,0.02,-0.01,0,0],[0,0,-0.01,0.02,0.01,0],[0,0,0,0.01,0.02,-0.01],[0,0,0,0,-0.01,0.02]]]},
                 "controller": {"u_max": 0.2, "dt": 0.1, "x0": [0.5,0.5,0.5,0.5,0.5,0.5]}}"#,
         )
         .unwrap();
