@@ -57,6 +57,7 @@ struct RawConfig {
     record: Option<bool>,
     log_level: Option<String>,
     rerun: Option<String>,
+    rerun_recording_id: Option<String>,
     #[serde(default)]
     zenoh: RawZenoh,
     #[serde(default)]
@@ -138,6 +139,9 @@ pub struct Config {
     pub log_level: String,
     /// Where the Rerun views go: off, an `.rrd` file, or a viewer's URL.
     pub rerun: ergodic_viz::Target,
+    /// The Rerun recording id; a process logging under the same id (`sim-bridge --rerun-recording-id`)
+    /// is merged with this one into one recording.
+    pub rerun_recording_id: Option<String>,
     /// Zenoh settings.
     pub zenoh: ZenohSettings,
     /// Limits.
@@ -198,9 +202,19 @@ impl Config {
         check_log_level(&log_level)?;
         let rerun = match raw.rerun.as_deref().unwrap_or("off").parse() {
             Ok(ergodic_viz::Target::Save(p)) => ergodic_viz::Target::Save(base.join(p)),
+            Ok(ergodic_viz::Target::Both(p, u)) => ergodic_viz::Target::Both(base.join(p), u),
             Ok(t) => t,
             Err(e) => return Err(bad("rerun", raw.rerun.unwrap_or_default(), e.to_string())),
         };
+        if let Some(id) = &raw.rerun_recording_id
+            && !ergodic_viz::valid_recording_id(id)
+        {
+            return Err(bad(
+                "rerun_recording_id",
+                id.clone(),
+                "use 1-64 letters, digits, '-', '_' or '.'",
+            ));
+        }
 
         let z = raw.zenoh;
         let mode = match z.mode.as_deref().unwrap_or("peer") {
@@ -266,6 +280,7 @@ impl Config {
             record: raw.record.unwrap_or(false),
             log_level,
             rerun,
+            rerun_recording_id: raw.rerun_recording_id,
             zenoh: ZenohSettings {
                 mode,
                 listen,
@@ -384,6 +399,7 @@ mod tests {
             ("[zenoh]\nconfig_file = \"nope.json5\"", "zenoh.config_file"),
             ("[limits]\nmax_dim = 0", "limits.max_dim"),
             ("rerun = \"viewer\"", "rerun"),
+            ("rerun_recording_id = \"a b\"", "rerun_recording_id"),
             ("[limits]\nqueue_depth = 1000000", "limits.queue_depth"),
         ] {
             match parse(text) {

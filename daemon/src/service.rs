@@ -98,8 +98,14 @@ impl Daemon {
         let dir = sessions_dir(&config.state_dir);
         std::fs::create_dir_all(&dir)
             .map_err(|e| DaemonError::State(format!("{}: {e}", dir.display())))?;
-        let viz = ergodic_viz::Sink::start(&config.rerun, "ergodicd")
-            .map_err(|e| DaemonError::State(format!("rerun: {e}")))?;
+        let viz = ergodic_viz::Sink::start(
+            &config.rerun,
+            ergodic_viz::StreamOptions {
+                recording_id: config.rerun_recording_id.clone(),
+                blueprint: None,
+            },
+        )
+        .map_err(|e| DaemonError::State(format!("rerun: {e}")))?;
         let zenoh = zenoh::open(config.zenoh_config()?).await.map_err(zerr)?;
         let inner = Arc::new(Inner {
             keys: config.keys.clone(),

@@ -12,6 +12,8 @@
 //! - [`impedance`]: the Cartesian impedance law of section VI-B, evaluated at 1 kHz.
 //! - [`safety`]: the watchdog between the daemon and the arm (stale, non-finite, outside).
 //! - [`trial`]: one insertion trial per strategy (closed loop, open loop, sampling).
+//! - [`views`]: the trial in Rerun (arm, peg, hole, paths, reference, depth) and the
+//!   demo's blueprint.
 //!
 //! Determinism: rapier is deterministic on one platform and every computation here is
 //! sequential, so a scripted run gives the same bits twice.
@@ -22,3 +24,4 @@ pub mod panda;
 pub mod safety;
 pub mod scene;
 pub mod trial;
+pub mod views;

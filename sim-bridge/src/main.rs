@@ -11,6 +11,7 @@ use ergodic_protocol::{Observation, Pose, State};
 use ergodic_sim::grasp::{self, Reference};
 use ergodic_sim::scene::Geometry;
 use ergodic_sim::trial::{self, Offer, Pacing, Policy, TrialConfig, TrialError, TrialOutcome};
+use ergodic_sim::views::{self, SimFrame};
 use nalgebra::Isometry3;
 
 #[derive(Parser)]
@@ -105,6 +106,14 @@ enum Cmd {
         /// The GMM's isotropic covariance prior in the unit box (the paper's 5e-3).
         #[arg(long, default_value_t = 5e-3)]
         prior: f64,
+        /// Rerun views: `off`, a file ending in `.rrd`, or a viewer's URL
+        /// (`rerun+http://127.0.0.1:9876/proxy`).
+        #[arg(long, default_value = "off")]
+        rerun: ergodic_viz::Target,
+        /// The Rerun recording id; `ergodicd` logging under the same id (its
+        /// `rerun_recording_id`) is merged with this run into one recording.
+        #[arg(long)]
+        rerun_recording_id: Option<String>,
     },
 }
 
@@ -122,6 +131,7 @@ struct Daemon<'a> {
     reference: Reference,
     desired: Option<[f64; 6]>,
     dt: f64,
+    round_trip_s: Option<f64>,
 }
 
 impl Daemon<'_> {
@@ -165,10 +175,12 @@ impl Policy for Daemon<'_> {
                 orientation,
             }),
         };
+        let asked = Instant::now();
         let cmd = self
             .rt
             .block_on(self.client.step(state))
             .map_err(|e| TrialError::Policy(e.to_string()))?;
+        self.round_trip_s = Some(asked.elapsed().as_secs_f64());
         if self.lead == Lead::Observed {
             return Ok(cmd.pose.map(|p| Offer {
                 stamp_ns: cmd.stamp_ns,
@@ -194,6 +206,10 @@ impl Policy for Daemon<'_> {
         } else {
             sim_ns
         }
+    }
+
+    fn round_trip_s(&self) -> Option<f64> {
+        self.round_trip_s
     }
 }
 
@@ -358,6 +374,8 @@ fn main() -> Result<()> {
         demonstrated_grasps,
         grasps,
         prior,
+        rerun,
+        rerun_recording_id,
     } = Cli::parse().command;
     let positive = |flag: &str, v: f64| {
         anyhow::ensure!(
@@ -377,6 +395,12 @@ fn main() -> Result<()> {
     positive("leash-orientation", leash_orientation)?;
     positive("prior", prior)?;
     positive("success-depth", success_depth)?;
+    if let Some(id) = &rerun_recording_id {
+        anyhow::ensure!(
+            ergodic_viz::valid_recording_id(id),
+            "--rerun-recording-id {id:?}: use 1-64 letters, digits, '-', '_' or '.'"
+        );
+    }
     let bore = TrialConfig::default().geometry.bore_depth;
     anyhow::ensure!(
         success_depth <= bore,
@@ -437,6 +461,7 @@ fn main() -> Result<()> {
             reference: reference.clone(),
             desired: None,
             dt: config.policy_dt,
+            round_trip_s: None,
         }),
         Strategy::OpenLoop => {
             let traj = offline_trajectory(&rt, &client, &session, x0, steps)?;
@@ -450,6 +475,21 @@ fn main() -> Result<()> {
         )),
     };
 
+    let sink = ergodic_viz::Sink::start_with(
+        &rerun,
+        ergodic_viz::StreamOptions {
+            recording_id: rerun_recording_id,
+            blueprint: Some(views::blueprint(&session, &ergodic_viz::coverage_pairs(6))),
+        },
+        views::SimViews::new,
+    )
+    .context("--rerun")?;
+    sink.send_wait(SimFrame::Setup {
+        geometry: g.clone(),
+        reference: Box::new(reference.clone()),
+        inside: demos.iter().map(|d| d.inside).collect(),
+    });
+    let mut step0 = 0u64;
     let mut grasp_rng = Rng::new(seed ^ 0x9e37_79b9_7f4a_7c15);
     let mut rows: Vec<TrialOutcome> = Vec::with_capacity(trials);
     for i in 0..trials {
@@ -458,7 +498,21 @@ fn main() -> Result<()> {
         } else {
             grasp::sample_grasp(&mut grasp_rng, &config.grasp)
         };
-        let o = trial::run_trial(&config, &reference, &e, policy.as_mut())?;
+        sink.send_wait(SimFrame::Trial {
+            n: i,
+            grasp: grasp::grasp_row(&e),
+        });
+        let handle = sink.handle();
+        let watch = trial::Watch {
+            sink: &handle,
+            step0,
+        };
+        let o = trial::run_trial_watched(&config, &reference, &e, policy.as_mut(), Some(watch))?;
+        step0 += (o.sim_s / config.policy_dt).ceil() as u64 + 1;
+        sink.send_wait(SimFrame::Outcome {
+            n: i,
+            time_s: o.time_s,
+        });
         eprintln!(
             "trial {i}: {} ({:.1} s simulated in {:.1} s, {} refused, {} saturated steps)",
             o.time_s
@@ -476,6 +530,13 @@ fn main() -> Result<()> {
     }
     if strategy != Strategy::Sampling {
         let _ = rt.block_on(client.delete(&session));
+    }
+    if sink.enabled() {
+        let dropped = sink.dropped();
+        sink.close();
+        if dropped > 0 {
+            eprintln!("rerun: {dropped} frames dropped (the sink's queue was full)");
+        }
     }
     let times: Vec<f64> = rows.iter().filter_map(|r| r.time_s).collect();
     let (m, sd) = mean_sd(&times);

@@ -12,6 +12,8 @@ use crate::impedance::{Gains, Impedance};
 use crate::panda::{DOF, JointVector, Q_MAX, Q_MIN, Q_READY};
 use crate::safety::{SafetyCounters, Watchdog};
 use crate::scene::{Geometry, Scene, SceneConfig, SceneError};
+use crate::views::{SimFrame, Tick};
+use ergodic_viz::SinkHandle;
 
 /// Why a trial could not run.
 #[derive(Debug, thiserror::Error)]
@@ -65,6 +67,30 @@ pub trait Policy {
     fn now_ns(&self, sim_ns: u64, wall_ns: u64) -> u64 {
         let _ = wall_ns;
         sim_ns
+    }
+    /// The wall-clock seconds the last [`Policy::command`] waited for its answer, for a
+    /// policy that asks someone (the daemon).
+    fn round_trip_s(&self) -> Option<f64> {
+        None
+    }
+}
+
+/// Where a trial's frames go, and the tick count they continue from.
+pub struct Watch<'a> {
+    /// The sink.
+    pub sink: &'a SinkHandle<SimFrame>,
+    /// Policy ticks before this trial (the `step` timeline runs on across trials).
+    pub step0: u64,
+}
+
+impl Watch<'_> {
+    /// Lockstep runs wait for room in the queue (nothing is lost and no real-time loop
+    /// waits); real-time runs drop and count.
+    fn send(&self, pacing: Pacing, frame: SimFrame) {
+        match pacing {
+            Pacing::Lockstep => self.sink.send_wait(frame),
+            Pacing::RealTime => self.sink.send(frame),
+        }
     }
 }
 
@@ -208,6 +234,18 @@ pub fn run_trial(
     error: &Isometry3<f64>,
     policy: &mut dyn Policy,
 ) -> Result<TrialOutcome, TrialError> {
+    run_trial_watched(config, reference, error, policy, None)
+}
+
+/// [`run_trial`], showing every policy tick on `watch` when given (never blocking: frames
+/// that find the sink's queue full are dropped and counted there).
+pub fn run_trial_watched(
+    config: &TrialConfig,
+    reference: &Reference,
+    error: &Isometry3<f64>,
+    policy: &mut dyn Policy,
+    watch: Option<Watch<'_>>,
+) -> Result<TrialOutcome, TrialError> {
     let g = &config.geometry;
     let model = g.controller_model();
     let start = start_pose(g, config.start_height);
@@ -243,6 +281,25 @@ pub fn run_trial(
             if let Some(offer) = policy.command(sim_ns, &observed)? {
                 let now = policy.now_ns(sim_ns, wall.elapsed().as_nanos() as u64);
                 let _ = dog.offer(now, offer.stamp_ns, offer.position, offer.orientation);
+            }
+            if let Some(w) = &watch
+                && w.sink.enabled()
+            {
+                let desired = *dog.safe_pose();
+                w.send(
+                    config.pacing,
+                    SimFrame::Tick(Tick {
+                        step: w.step0 + (k / per_policy) as u64,
+                        t: scene.time(),
+                        links: model.link_frames(&q),
+                        observed,
+                        desired,
+                        peg_tip: scene.peg_tip(),
+                        observed_r6: reference.to_r6(&observed),
+                        desired_r6: reference.to_r6(&desired),
+                        round_trip_s: policy.round_trip_s(),
+                    }),
+                );
             }
             if config.pacing == Pacing::RealTime {
                 let ahead = scene.time() - wall.elapsed().as_secs_f64();

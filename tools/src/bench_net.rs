@@ -3,7 +3,7 @@
 //! step beside it; 16 sessions at 100 Hz; memory per session.
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow, bail};
@@ -13,6 +13,7 @@ use ergodic_engine::preprocess::{preprocess, tt_controller};
 use ergodic_protocol::{CreateSession, Encoding, Envelope, Message, Observation, State, encode};
 use zenoh::Wait;
 
+use crate::procs::{Proc, free_port, sibling};
 use crate::remote::runtime;
 use zenoh::qos::CongestionControl;
 
@@ -96,38 +97,6 @@ pub fn echo(args: &Echo) -> Result<()> {
         std::future::pending::<()>().await;
         Ok(())
     })
-}
-
-fn free_port() -> Result<u16> {
-    Ok(std::net::TcpListener::bind("127.0.0.1:0")?
-        .local_addr()?
-        .port())
-}
-
-/// A child process killed on drop.
-struct Proc(Child);
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn sibling(name: &str) -> Result<PathBuf> {
-    let me = std::env::current_exe()?;
-    let p = me
-        .parent()
-        .map(|d| d.join(name))
-        .ok_or_else(|| anyhow!("no directory for {}", me.display()))?;
-    if !p.exists() {
-        bail!(
-            "{} not found beside {}: build the workspace (cargo build --release --workspace)",
-            p.display(),
-            me.display()
-        );
-    }
-    Ok(p)
 }
 
 fn rss_kib(pid: u32) -> Result<u64> {

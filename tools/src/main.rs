@@ -1,15 +1,17 @@
 //! `ergodic`: the command line for tensor-train ergodic control.
 //!
-//! `explore` runs a controller offline and writes its trajectory; `preprocess` writes W-hat as
+//! `demo` runs the whole system once (daemon, simulated arm, Rerun recording); `explore` runs a controller offline and writes its trajectory; `preprocess` writes W-hat as
 //! NumPy arrays; `bench` prints the paper's tables next to ours; `study` runs the paper's
 //! simulated target-detection study; `session`, `drive` and `replay` talk to (and check the
 //! recordings of) a running `ergodicd`.
 
 mod bench;
 mod bench_net;
+mod demo;
 mod explore;
 mod npz;
 mod plot;
+mod procs;
 mod remote;
 mod replay;
 mod specfile;
@@ -30,6 +32,9 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// The whole system at once: ergodicd and sim-bridge on loopback, a closed-loop
+    /// peg-in-hole insertion, one Rerun recording of both.
+    Demo(demo::DemoArgs),
     /// Run the controller offline from a spec and write the trajectory as CSV.
     Explore {
         /// The exploration spec (TOML).
@@ -104,6 +109,7 @@ enum Command {
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
+        Command::Demo(args) => demo::run(&args),
         Command::Explore {
             spec,
             steps,

@@ -61,7 +61,7 @@ pub fn run(path: &Path, out: &Output) -> Result<()> {
             out.speed
         );
     }
-    let sink = Sink::start(&out.rerun, "ergodic-replay")?;
+    let sink = Sink::start(&out.rerun, ergodic_viz::StreamOptions::default())?;
     let v = replay_file(path, out.verify, &sink, out.speed)?;
     let dropped = sink.dropped();
     sink.close();
@@ -87,6 +87,10 @@ pub fn run(path: &Path, out: &Output) -> Result<()> {
             p.display()
         ),
         Target::Connect(u) => println!("streamed to {u} ({dropped} frames dropped)"),
+        Target::Both(p, u) => println!(
+            "wrote {} and streamed to {u} ({dropped} frames dropped)",
+            p.display()
+        ),
     }
     Ok(())
 }

@@ -9,5 +9,5 @@ pub mod coverage;
 pub mod sink;
 pub mod views;
 
-pub use sink::{Sink, SinkHandle, Target, VizError};
+pub use sink::{APP, Show, Sink, SinkHandle, StreamOptions, Target, VizError, valid_recording_id};
 pub use views::{Frame, Views, coverage_pairs};

@@ -1,5 +1,6 @@
 //! The sink: a bounded queue to a thread that owns the Rerun recording stream. Sending never
-//! blocks; a frame that finds the queue full is dropped and counted.
+//! blocks; a frame that finds the queue full is dropped and counted. What the thread does with
+//! a frame is a [`Show`]: the session [`Views`] here, the simulation's views in `sim-bridge`.
 
 use std::path::PathBuf;
 use std::str::FromStr;
@@ -12,6 +13,10 @@ use thiserror::Error;
 
 use crate::views::{Frame, Views};
 
+/// The application id every process logs under, so that the viewer merges the streams of one
+/// recording id (the daemon's and the simulation's) and applies one blueprint to them.
+pub const APP: &str = "ergodic";
+
 /// Where frames go.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Target {
@@ -21,6 +26,8 @@ pub enum Target {
     Save(PathBuf),
     /// A viewer (or server) at a gRPC URL, `rerun+http://127.0.0.1:9876/proxy`.
     Connect(String),
+    /// Both: written as `FILE.rrd,URL`.
+    Both(PathBuf, String),
 }
 
 /// A sink that cannot be set up.
@@ -28,7 +35,7 @@ pub enum Target {
 pub enum VizError {
     /// The target text is none of the three forms.
     #[error(
-        "rerun target {0:?}: use \"off\", a file ending in .rrd, or a URL like rerun+http://127.0.0.1:9876/proxy"
+        "rerun target {0:?}: use \"off\", a file ending in .rrd, a URL like rerun+http://127.0.0.1:9876/proxy, or FILE.rrd,URL for both"
     )]
     BadTarget(String),
     /// Rerun refused to open the stream.
@@ -43,6 +50,12 @@ impl FromStr for Target {
     type Err = VizError;
 
     fn from_str(s: &str) -> Result<Self, Self::Err> {
+        if let Some((file, url)) = s.split_once(',') {
+            return match (file.parse(), url.parse()) {
+                (Ok(Self::Save(p)), Ok(Self::Connect(u))) => Ok(Self::Both(p, u)),
+                _ => Err(VizError::BadTarget(s.to_string())),
+            };
+        }
         if s == "off" {
             Ok(Self::Off)
         } else if s.starts_with("rerun+http://") || s.starts_with("rerun+https://") {
@@ -57,21 +70,67 @@ impl FromStr for Target {
 
 /// What the queue carries: frames, and the stop that ends the thread even while handles
 /// live on elsewhere.
-enum Msg {
-    Frame(Frame),
+enum Msg<F> {
+    Frame(F),
     Stop,
+}
+
+/// What the sink's thread does with frames.
+pub trait Show: Send + 'static {
+    /// What is sent.
+    type Frame: Send + 'static;
+    /// Logs one frame.
+    fn show(&mut self, frame: Self::Frame);
+    /// Flushes, once the queue is closed.
+    fn finish(self);
+}
+
+impl Show for Views {
+    type Frame = Frame;
+    fn show(&mut self, frame: Frame) {
+        self.log(frame);
+    }
+    fn finish(self) {
+        Views::finish(self);
+    }
+}
+
+/// Whether `id` can name a recording: 1-64 letters, digits, `-`, `_` or `.` (it travels on
+/// command lines and in file names).
+pub fn valid_recording_id(id: &str) -> bool {
+    (1..=64).contains(&id.len())
+        && id
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'))
+}
+
+/// How the recording stream is opened.
+#[derive(Default)]
+pub struct StreamOptions {
+    /// The recording id; processes that share one are merged into one recording by the
+    /// viewer (random when `None`).
+    pub recording_id: Option<String>,
+    /// The layout the viewer opens with (the viewer's own when `None`).
+    pub blueprint: Option<rerun::blueprint::Blueprint>,
 }
 
 /// Frames queued before new ones are dropped.
 pub const QUEUE: usize = 4096;
 
-/// A running sink.
-pub struct Sink {
-    handle: SinkHandle,
+/// A running sink of frames `F`.
+pub struct Sink<F: Send + 'static = Frame> {
+    handle: SinkHandle<F>,
     thread: Option<JoinHandle<()>>,
 }
 
-impl Sink {
+impl Sink<Frame> {
+    /// Starts a sink of session frames shown by [`Views`].
+    pub fn start(target: &Target, options: StreamOptions) -> Result<Self, VizError> {
+        Self::start_with(target, options, Views::new)
+    }
+}
+
+impl<F: Send + 'static> Sink<F> {
     /// A sink that does nothing.
     pub fn off() -> Self {
         Self {
@@ -80,22 +139,45 @@ impl Sink {
         }
     }
 
-    /// Opens the target and starts the sink's thread; `app` names the recording.
-    pub fn start(target: &Target, app: &'static str) -> Result<Self, VizError> {
-        let builder = rerun::RecordingStreamBuilder::new(app);
+    /// Opens the target and starts the sink's thread, which shows frames with the [`Show`]
+    /// that `views` makes from the stream.
+    pub fn start_with<V, M>(
+        target: &Target,
+        options: StreamOptions,
+        views: M,
+    ) -> Result<Self, VizError>
+    where
+        V: Show<Frame = F>,
+        M: FnOnce(rerun::RecordingStream) -> V + Send + 'static,
+    {
+        let mut builder = rerun::RecordingStreamBuilder::new(APP);
+        if let Some(id) = options.recording_id {
+            builder = builder.recording_id(id);
+        }
+        if let Some(bp) = options.blueprint {
+            builder = builder.with_blueprint(bp);
+        }
         let rec = match target {
             Target::Off => return Ok(Self::off()),
             Target::Save(p) => builder.save(p),
             Target::Connect(url) => builder.connect_grpc_opts(url.clone()),
+            Target::Both(p, url) => {
+                let uri: rerun::external::re_uri::ProxyUri = url
+                    .parse()
+                    .map_err(|e| VizError::Rerun(format!("{url}: {e}")))?;
+                let file = rerun::sink::FileSink::new(p)
+                    .map_err(|e| VizError::Rerun(format!("{}: {e}", p.display())))?;
+                builder.set_sinks((rerun::sink::GrpcSink::new(uri), file))
+            }
         }
         .map_err(|e| VizError::Rerun(e.to_string()))?;
-        let (tx, rx) = sync_channel::<Msg>(QUEUE);
+        let (tx, rx) = sync_channel::<Msg<F>>(QUEUE);
         let thread = std::thread::Builder::new()
             .name("rerun".into())
             .spawn(move || {
-                let mut views = Views::new(rec);
+                let mut views = views(rec);
                 while let Ok(Msg::Frame(f)) = rx.recv() {
-                    views.log(f);
+                    views.show(f);
                 }
                 views.finish();
             })
@@ -115,17 +197,13 @@ impl Sink {
     }
 
     /// Queues a frame, or drops and counts it when the queue is full. Never blocks.
-    pub fn send(&self, frame: Frame) {
+    pub fn send(&self, frame: F) {
         self.handle.send(frame);
     }
 
     /// Queues a frame, waiting for room: for offline tools, where nothing must be dropped.
-    pub fn send_wait(&self, frame: Frame) {
-        if let Some(tx) = &self.handle.tx
-            && tx.send(Msg::Frame(frame)).is_err()
-        {
-            self.handle.dropped.fetch_add(1, Ordering::Relaxed);
-        }
+    pub fn send_wait(&self, frame: F) {
+        self.handle.send_wait(frame);
     }
 
     /// Frames dropped so far.
@@ -134,7 +212,7 @@ impl Sink {
     }
 
     /// A handle that sends to the same queue.
-    pub fn handle(&self) -> SinkHandle {
+    pub fn handle(&self) -> SinkHandle<F> {
         self.handle.clone()
     }
 
@@ -153,20 +231,28 @@ impl Sink {
     }
 }
 
-impl Drop for Sink {
+impl<F: Send + 'static> Drop for Sink<F> {
     fn drop(&mut self) {
         self.stop();
     }
 }
 
 /// A clonable sender into a [`Sink`] (one per session thread).
-#[derive(Clone)]
-pub struct SinkHandle {
-    tx: Option<SyncSender<Msg>>,
+pub struct SinkHandle<F: Send + 'static = Frame> {
+    tx: Option<SyncSender<Msg<F>>>,
     dropped: Arc<AtomicU64>,
 }
 
-impl SinkHandle {
+impl<F: Send + 'static> Clone for SinkHandle<F> {
+    fn clone(&self) -> Self {
+        Self {
+            tx: self.tx.clone(),
+            dropped: self.dropped.clone(),
+        }
+    }
+}
+
+impl<F: Send + 'static> SinkHandle<F> {
     /// A handle that sends nowhere.
     pub fn off() -> Self {
         Self {
@@ -180,8 +266,18 @@ impl SinkHandle {
         self.tx.is_some()
     }
 
+    /// Queues a frame, waiting for room: for offline runs (a lockstep simulation), where
+    /// nothing must be dropped and no real-time loop waits.
+    pub fn send_wait(&self, frame: F) {
+        if let Some(tx) = &self.tx
+            && tx.send(Msg::Frame(frame)).is_err()
+        {
+            self.dropped.fetch_add(1, Ordering::Relaxed);
+        }
+    }
+
     /// Queues a frame, or drops and counts it when the queue is full. Never blocks.
-    pub fn send(&self, frame: Frame) {
+    pub fn send(&self, frame: F) {
         if let Some(tx) = &self.tx {
             match tx.try_send(Msg::Frame(frame)) {
                 Ok(()) => {}
@@ -210,13 +306,20 @@ mod tests {
                 .unwrap(),
             Target::Connect(_)
         ));
+        assert_eq!(
+            "a.rrd,rerun+http://127.0.0.1:9876/proxy"
+                .parse::<Target>()
+                .unwrap(),
+            Target::Both("a.rrd".into(), "rerun+http://127.0.0.1:9876/proxy".into())
+        );
+        assert!("a.rrd,b.rrd".parse::<Target>().is_err());
         let e = "viewer".parse::<Target>().unwrap_err().to_string();
         assert!(e.contains("rerun+http"), "{e}");
     }
 
     #[test]
     fn an_off_sink_takes_frames_and_does_nothing() {
-        let s = Sink::off();
+        let s = Sink::<Frame>::off();
         assert!(!s.enabled());
         s.send(Frame::Reset {
             session: "a".into(),
