@@ -500,6 +500,7 @@ fn main() -> Result<()> {
         };
         sink.send_wait(SimFrame::Trial {
             n: i,
+            step: step0,
             grasp: grasp::grasp_row(&e),
         });
         let handle = sink.handle();

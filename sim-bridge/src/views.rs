@@ -32,6 +32,8 @@ pub const POSE_EVERY: u64 = 4;
 pub const FRAME_EVERY: u64 = 25;
 
 /// One thing to show.
+// Ticks are nearly every frame: boxing the large variant would allocate once per tick.
+#[allow(clippy::large_enum_variant)]
 pub enum SimFrame {
     /// The scene and the reference, once per run.
     Setup {
@@ -46,6 +48,8 @@ pub enum SimFrame {
     Trial {
         /// Trial number, from 0.
         n: usize,
+        /// Policy ticks before this trial.
+        step: u64,
         /// The grasp error, `[dx, dy, dz, rx, ry, rz]` (m, rad).
         grasp: [f64; 6],
     },
@@ -228,12 +232,11 @@ impl SimViews {
                 .iter()
                 .map(|p| [p[offset] as f32, p[offset + 1] as f32, p[offset + 2] as f32])
                 .collect();
-            let radius = if offset == 0 { 0.0015 } else { 0.0015 };
             rec.log_static(
                 format!("{base}/demos"),
                 &rerun::Points3D::new(pts)
                     .with_colors(colors.clone())
-                    .with_radii([radius]),
+                    .with_radii([0.0015]),
             )?;
             let (mut centers, mut halves, mut rots) = (Vec::new(), Vec::new(), Vec::new());
             for c in 0..gmm.n_components() {
@@ -413,20 +416,24 @@ impl SimViews {
                 reference,
                 inside,
             } => self.setup(&geometry, &reference, &inside),
-            SimFrame::Trial { n, grasp } => self.clear_paths().and_then(|_| {
-                self.rec.log(
-                    "sim/log",
-                    &rerun::TextLog::new(format!(
-                        "trial {n}: grasp error {:.1} {:.1} {:.1} mm, {:.1} {:.1} {:.1} deg",
-                        grasp[0] * 1e3,
-                        grasp[1] * 1e3,
-                        grasp[2] * 1e3,
-                        grasp[3].to_degrees(),
-                        grasp[4].to_degrees(),
-                        grasp[5].to_degrees()
-                    )),
-                )
-            }),
+            SimFrame::Trial { n, step, grasp } => {
+                self.rec.set_time_sequence("step", step as i64);
+                self.rec.set_duration_secs("time", 0.0);
+                self.clear_paths().and_then(|_| {
+                    self.rec.log(
+                        "sim/log",
+                        &rerun::TextLog::new(format!(
+                            "trial {n}: grasp error {:.1} {:.1} {:.1} mm, {:.1} {:.1} {:.1} deg",
+                            grasp[0] * 1e3,
+                            grasp[1] * 1e3,
+                            grasp[2] * 1e3,
+                            grasp[3].to_degrees(),
+                            grasp[4].to_degrees(),
+                            grasp[5].to_degrees()
+                        )),
+                    )
+                })
+            }
             SimFrame::Tick(k) => self.tick(&k),
             SimFrame::Outcome { n, time_s } => self.rec.log(
                 "sim/log",
@@ -458,9 +465,10 @@ impl ergodic_viz::Show for SimViews {
 /// the orientation's tangent space; the coverage images of session `session` (reference
 /// beside trajectory, for each of `pairs`); and the time series.
 pub fn blueprint(session: &str, pairs: &[(usize, usize)]) -> rerun::blueprint::Blueprint {
+    use rerun::blueprint::components::{PanelState, PlayState};
     use rerun::blueprint::{
-        Blueprint, ContainerLike, Grid, Horizontal, Spatial2DView, Spatial3DView, TimeSeriesView,
-        Vertical,
+        Blueprint, BlueprintPanel, ContainerLike, Grid, Horizontal, SelectionPanel, Spatial2DView,
+        Spatial3DView, TimePanel, TimeSeriesView, Vertical,
     };
     let s = format!("sessions/{session}");
     let scene: Vec<ContainerLike> = vec![
@@ -520,6 +528,16 @@ pub fn blueprint(session: &str, pairs: &[(usize, usize)]) -> rerun::blueprint::B
         .with_row_shares([5.0, 2.0, 2.0]),
     )
     .with_auto_views(false)
+    // The views fill the window; the panels are one click away. Time follows the newest
+    // data, so a live run and a finished recording both open at the latest state.
+    .with_blueprint_panel(BlueprintPanel::from_state(PanelState::Collapsed))
+    .with_selection_panel(SelectionPanel::from_state(PanelState::Collapsed))
+    .with_time_panel(
+        TimePanel::new()
+            .with_state(PanelState::Collapsed)
+            .with_timeline("time")
+            .with_play_state(PlayState::Following),
+    )
 }
 
 #[cfg(test)]

@@ -5,84 +5,11 @@
 mod common;
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Duration;
 
-use common::{Daemon, bin, runtime, scratch, spec_2d};
+use common::{Daemon, bin, entities, rerun_cli, runtime, scratch, spec_2d};
 use ergodic_protocol::{CreateSession, Encoding, Observation, State};
-
-/// The `rerun` CLI of rerun-sdk 0.36.3 (the version the crate is pinned to).
-fn rerun_cli(dir: &Path) -> PathBuf {
-    let ok = |p: &Path| {
-        Command::new(p)
-            .arg("--version")
-            .output()
-            .is_ok_and(|o| String::from_utf8_lossy(&o.stdout).contains("0.36.3"))
-    };
-    if ok(Path::new("rerun")) {
-        return PathBuf::from("rerun");
-    }
-    let target = dir.parent().unwrap().join("python-rerun");
-    let cli = target.join("rerun_sdk/rerun_cli/rerun");
-    if !ok(&cli) {
-        let st = Command::new("python3")
-            .args(["-m", "pip", "install", "--quiet", "--no-deps", "--target"])
-            .arg(&target)
-            .arg("rerun-sdk==0.36.3")
-            .status()
-            .unwrap();
-        assert!(st.success(), "pip could not install rerun-sdk==0.36.3");
-    }
-    assert!(ok(&cli), "{} is not rerun 0.36.3", cli.display());
-    cli
-}
-
-/// Entity path -> rows, from `rerun rrd print`.
-fn entities(cli: &Path, rrd: &Path) -> BTreeMap<String, usize> {
-    let v = Command::new(cli)
-        .args(["rrd", "verify"])
-        .arg(rrd)
-        .output()
-        .unwrap();
-    assert!(
-        v.status.success(),
-        "rrd verify: {}",
-        String::from_utf8_lossy(&v.stderr)
-    );
-    let out = Command::new(cli)
-        .args(["rrd", "print"])
-        .arg(rrd)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let text = String::from_utf8_lossy(&out.stdout);
-    let mut map = BTreeMap::new();
-    for line in text.lines() {
-        // Chunk headers look like: Chunk(<id>) with <n> rows (<bytes>) - <entity path> - columns: [...]
-        if let Some(i) = line.find(" rows") {
-            let head = &line[..i];
-            let rows: usize = head
-                .rsplit(' ')
-                .next()
-                .and_then(|n| n.parse().ok())
-                .unwrap_or(0);
-            if let Some(path) = line.split(" - ").nth(1) {
-                *map.entry(path.trim().to_string()).or_insert(0) += rows;
-            }
-        }
-    }
-    assert!(
-        !map.is_empty(),
-        "no chunks found in:\n{}",
-        &text[..text.len().min(3000)]
-    );
-    map
-}
 
 #[test]
 fn a_live_daemon_and_a_replay_show_the_same_entities() {

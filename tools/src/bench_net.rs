@@ -209,13 +209,34 @@ pub fn roundtrip(args: &RoundTrip) -> Result<()> {
     let mut ctrl = tt_controller(&valid, preprocess(&valid)?.what)?;
     let mut x = valid.x0.clone();
     let mut local = Vec::with_capacity(args.rounds);
-    for i in 0..args.rounds + 100 {
+    // Interleaved with the plain step: the step as ergodicd's worker does it with the Rerun
+    // sink off (the handle's check, and nothing built), to show that costs nothing measurable.
+    let mut local_sink_off = Vec::with_capacity(args.rounds);
+    let off = std::hint::black_box(ergodic_viz::SinkHandle::<ergodic_viz::Frame>::off());
+    for i in 0..2 * (args.rounds + 100) {
+        let with_sink = i % 2 == 1;
         let t = Instant::now();
         let s = ctrl.step(&x)?;
+        if with_sink && off.enabled() {
+            off.send(ergodic_viz::Frame::Step {
+                session: String::new(),
+                index: i as u64,
+                steps: 0,
+                point: x.clone(),
+                next: s.next.to_vec(),
+                metric: s.metric,
+                compute_us: 0,
+                w_rank: 0,
+            });
+        }
         let us = t.elapsed().as_secs_f64() * 1e6;
         x.copy_from_slice(s.next);
-        if i >= 100 {
-            local.push(us);
+        if i >= 200 {
+            if with_sink {
+                local_sink_off.push(us);
+            } else {
+                local.push(us);
+            }
         }
     }
 
@@ -376,8 +397,20 @@ pub fn roundtrip(args: &RoundTrip) -> Result<()> {
         csv += &format!("{},{},{d50:.1},{d99:.1}\n", names[d], samples[d].len());
     }
     let (l50, l99) = (pct(&mut local, 0.5), pct(&mut local, 0.99));
+    let (o50, o99) = (
+        pct(&mut local_sink_off, 0.5),
+        pct(&mut local_sink_off, 0.99),
+    );
     println!("\nin-process step (same spec, same run): p50 {l50:.0} us, p99 {l99:.0} us");
+    println!(
+        "in-process step with the Rerun sink off, interleaved: p50 {o50:.0} us, p99 {o99:.0} us ({:.3}x the plain step's p50)",
+        o50 / l50
+    );
     csv += &format!("in-process step,{},{l50:.1},{l99:.1}\n", local.len());
+    csv += &format!(
+        "in-process step sink off,{},{o50:.1},{o99:.1}\n",
+        local_sink_off.len()
+    );
     let (a50, a99) = (pct(&mut all, 0.5), pct(&mut all, 0.99));
     println!(
         "{} sessions at 100 Hz for {steps} steps each: {late} of {} steps late (> 10 ms), round trip p50 {a50:.0} us, p99 {a99:.0} us",

@@ -80,7 +80,7 @@ pub fn run(args: &DemoArgs) -> Result<()> {
     std::fs::write(
         &config,
         format!(
-            "prefix = \"{PREFIX}\"\nstate_dir = \"state\"\nlog_level = \"warn\"\n\
+            "prefix = \"{PREFIX}\"\nstate_dir = \"state\"\nlog_level = \"warn\"\nrecord = true\n\
              rerun = \"{}\"\nrerun_recording_id = \"{recording_id}\"\n\
              [zenoh]\nmode = \"peer\"\nlisten = [\"tcp/127.0.0.1:{port}\"]\nmulticast_scouting = false\n",
             target("daemon.rrd")
@@ -182,6 +182,8 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         );
     }
     merged?;
+    let session_log = args.out.with_extension("jsonl");
+    keep_recording(&dir.join("state").join("recordings"), &session_log)?;
     let outcomes = read_outcomes(&trials_csv)?;
     let inserted: Vec<f64> = outcomes.iter().filter_map(|t| *t).collect();
     for (i, t) in outcomes.iter().enumerate() {
@@ -194,11 +196,14 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         }
     }
     println!(
-        "{} of {} inserted; recording: {} (open it with `rerun {}`); {elapsed:.0} s in all",
+        "{} of {} inserted; recording: {} (open it with `rerun {}`); the daemon's session \
+         recording: {} (`ergodic replay {} --verify`); {elapsed:.0} s in all",
         inserted.len(),
         outcomes.len(),
         args.out.display(),
-        args.out.display()
+        args.out.display(),
+        session_log.display(),
+        session_log.display()
     );
     let _ = std::fs::remove_dir_all(&dir);
     if inserted.len() < outcomes.len() {
@@ -268,6 +273,24 @@ fn merge(parts: &[PathBuf], out: &Path) -> Result<()> {
         std::fs::create_dir_all(parent)?;
     }
     std::fs::write(out, bytes).with_context(|| format!("writing {}", out.display()))
+}
+
+/// Copies the daemon's recording of the demo's session (the newest) to `to`.
+fn keep_recording(dir: &Path, to: &Path) -> Result<()> {
+    let newest = std::fs::read_dir(dir)
+        .with_context(|| format!("reading {}", dir.display()))?
+        .flatten()
+        .map(|e| e.path())
+        .filter(|p| {
+            p.extension().is_some_and(|e| e == "jsonl")
+                && p.file_name()
+                    .is_some_and(|n| n.to_string_lossy().starts_with(&format!("{SESSION}-")))
+        })
+        .max()
+        .ok_or_else(|| anyhow!("{}: the daemon recorded no session", dir.display()))?;
+    std::fs::copy(&newest, to)
+        .with_context(|| format!("copying {} to {}", newest.display(), to.display()))?;
+    Ok(())
 }
 
 /// Per trial, the simulated seconds to insertion (`None`: not inserted), from the bridge's CSV.
