@@ -55,3 +55,33 @@ fn a_short_lockstep_closed_loop_run_goes_through_the_daemon() {
     assert!(stderr.contains("2.0 s simulated"), "{stderr}");
     assert!(stderr.contains(" 0 refused"), "{stderr}");
 }
+
+#[test]
+fn the_real_time_mode_is_paced_by_the_wall_clock_and_its_commands_are_fresh() {
+    let dir = common::scratch("sim-bridge-rt");
+    let daemon = common::Daemon::start(&dir, "");
+    let started = std::time::Instant::now();
+    let out = Command::new(common::bin("sim-bridge"))
+        .args(["trials", "--trials", "1", "--seed", "3", "--max-time", "1.5"])
+        .arg("--realtime")
+        .args(["--connect", &daemon.endpoint, "--prefix", &daemon.prefix])
+        .output()
+        .unwrap();
+    let wall = started.elapsed().as_secs_f64();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{stderr}");
+    // "trial 0: fail (1.5 s simulated in W s, R refused, ...)": the trial took at least its
+    // simulated time on the wall clock (lockstep runs this in a fraction of it), and every
+    // command was younger than 100 ms by the wall clock, so none was refused.
+    let line = stderr.lines().find(|l| l.starts_with("trial 0:")).unwrap();
+    let w: f64 = line
+        .split("simulated in ")
+        .nth(1)
+        .and_then(|r| r.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("no wall time in {line}"));
+    assert!(line.contains("1.5 s simulated"), "{line}");
+    assert!(w >= 1.45, "{line}");
+    assert!(wall >= 1.5, "the process ran {wall} s");
+    assert!(line.contains(" 0 refused"), "{line}");
+}
