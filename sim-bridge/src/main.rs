@@ -51,6 +51,15 @@ enum Lead {
     Observed,
 }
 
+/// How the closed loop talks to the daemon.
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum Transport {
+    /// Publish the state on `<session>/state`, take the command from `<session>/command`.
+    Pubsub,
+    /// Query `<session>/step` (request/response).
+    Query,
+}
+
 #[derive(Subcommand)]
 enum Cmd {
     /// Runs insertion trials and prints the paper's Table IV.
@@ -106,6 +115,10 @@ enum Cmd {
         /// The GMM's isotropic covariance prior in the unit box (the paper's 5e-3).
         #[arg(long, default_value_t = 5e-3)]
         prior: f64,
+        /// How the closed loop reaches the daemon: publish states and subscribe to commands,
+        /// or query the step.
+        #[arg(long, value_enum, default_value = "pubsub")]
+        transport: Transport,
         /// Rerun views: `off`, a file ending in `.rrd`, or a viewer's URL
         /// (`rerun+http://127.0.0.1:9876/proxy`).
         #[arg(long, default_value = "off")]
@@ -132,6 +145,69 @@ struct Daemon<'a> {
     desired: Option<[f64; 6]>,
     dt: f64,
     round_trip_s: Option<f64>,
+    /// With [`Transport::Pubsub`], the session's command subscription.
+    commands: Option<ergodic_client::CommandSubscriber>,
+}
+
+/// How long the lockstep loop waits for a command before it publishes the state again (the
+/// daemon answers a repeated `(agent, seq)` with the logged command, applying nothing).
+const RESEND_AFTER: Duration = Duration::from_secs(1);
+
+impl Daemon<'_> {
+    /// Publishes `state` and waits for the command answering its `seq`: in lockstep until it
+    /// comes (resending it a few times), in real time at most the command's 100 ms shelf
+    /// life, after which `None` (the arm holds).
+    fn publish_and_wait(
+        &self,
+        state: State,
+    ) -> Result<Option<ergodic_protocol::Command>, TrialError> {
+        let Some(sub) = &self.commands else {
+            return Err(TrialError::Policy("no command subscription".into()));
+        };
+        let (seq, tries, wait) = match self.pacing {
+            Pacing::Lockstep => (state.seq, 5, RESEND_AFTER),
+            Pacing::RealTime => (state.seq, 1, Duration::from_millis(100)),
+        };
+        for _ in 0..tries {
+            self.client
+                .publish_state(state.clone())
+                .map_err(|e| TrialError::Policy(e.to_string()))?;
+            let deadline = tokio::time::Instant::now() + wait;
+            let got = self.rt.block_on(async {
+                loop {
+                    let sample = match tokio::time::timeout_at(deadline, sub.recv_async()).await {
+                        Err(_) => return Ok(None),
+                        Ok(Err(e)) => {
+                            return Err(TrialError::Policy(format!("command subscription: {e}")));
+                        }
+                        Ok(Ok(s)) => s,
+                    };
+                    match ergodic_client::decode_sample(&sample) {
+                        Ok(ergodic_protocol::Message::Command(c)) if c.seq == seq => {
+                            return Ok(Some(c));
+                        }
+                        Ok(ergodic_protocol::Message::Error(e)) if e.seq == Some(seq) => {
+                            return Err(TrialError::Policy(format!(
+                                "the daemon refused state {seq}: {}",
+                                e.message
+                            )));
+                        }
+                        // Older commands, other agents' commands, undecodable samples: not ours.
+                        _ => {}
+                    }
+                }
+            })?;
+            if got.is_some() {
+                return Ok(got);
+            }
+        }
+        match self.pacing {
+            Pacing::Lockstep => Err(TrialError::Policy(format!(
+                "no command for state {seq} after {tries} tries of {wait:?}"
+            ))),
+            Pacing::RealTime => Ok(None),
+        }
+    }
 }
 
 impl Daemon<'_> {
@@ -176,10 +252,19 @@ impl Policy for Daemon<'_> {
             }),
         };
         let asked = Instant::now();
-        let cmd = self
-            .rt
-            .block_on(self.client.step(state))
-            .map_err(|e| TrialError::Policy(e.to_string()))?;
+        let cmd = if self.commands.is_some() {
+            match self.publish_and_wait(state)? {
+                Some(c) => c,
+                None => {
+                    self.round_trip_s = None;
+                    return Ok(None);
+                }
+            }
+        } else {
+            self.rt
+                .block_on(self.client.step(state))
+                .map_err(|e| TrialError::Policy(e.to_string()))?
+        };
         self.round_trip_s = Some(asked.elapsed().as_secs_f64());
         if self.lead == Lead::Observed {
             return Ok(cmd.pose.map(|p| Offer {
@@ -374,6 +459,7 @@ fn main() -> Result<()> {
         demonstrated_grasps,
         grasps,
         prior,
+        transport,
         rerun,
         rerun_recording_id,
     } = Cli::parse().command;
@@ -462,6 +548,10 @@ fn main() -> Result<()> {
             desired: None,
             dt: config.policy_dt,
             round_trip_s: None,
+            commands: match transport {
+                Transport::Pubsub => Some(rt.block_on(client.subscribe_commands(&session))?),
+                Transport::Query => None,
+            },
         }),
         Strategy::OpenLoop => {
             let traj = offline_trajectory(&rt, &client, &session, x0, steps)?;

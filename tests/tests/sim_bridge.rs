@@ -1,4 +1,5 @@
-//! The simulated Panda against the real ergodicd: a short lockstep closed-loop run.
+//! The simulated Panda against the real ergodicd: short closed-loop runs, lockstep over
+//! publish/subscribe, then real time over queries.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 mod common;
@@ -6,7 +7,7 @@ mod common;
 use std::process::Command;
 
 #[test]
-fn a_short_lockstep_closed_loop_run_goes_through_the_daemon() {
+fn the_bridge_closes_the_loop_through_the_daemon_in_lockstep_and_in_real_time() {
     let dir = common::scratch("sim-bridge");
     let daemon = common::Daemon::start(&dir, "");
     let csv = dir.join("trials.csv");
@@ -51,19 +52,27 @@ fn a_short_lockstep_closed_loop_run_goes_through_the_daemon() {
     let row: Vec<&str> = lines.next().unwrap().split(',').collect();
     assert_eq!(row.len(), 10);
     assert_eq!(row[1], "closed-loop");
-    // The daemon stepped: the trial log says how long it ran, and nothing was refused.
+    // The daemon stepped (over publish/subscribe, the default): the trial log says how long
+    // it ran, and nothing was refused.
     assert!(stderr.contains("2.0 s simulated"), "{stderr}");
     assert!(stderr.contains(" 0 refused"), "{stderr}");
-}
 
-#[test]
-fn the_real_time_mode_is_paced_by_the_wall_clock_and_its_commands_are_fresh() {
-    let dir = common::scratch("sim-bridge-rt");
-    let daemon = common::Daemon::start(&dir, "");
+    // Then the real-time mode, after the lockstep run rather than beside it: its commands'
+    // ages are wall-clock ages, which a second simulation competing for the 2 cores would
+    // stretch.
     let started = std::time::Instant::now();
     let out = Command::new(common::bin("sim-bridge"))
-        .args(["trials", "--trials", "1", "--seed", "3", "--max-time", "1.5"])
-        .arg("--realtime")
+        .args([
+            "trials",
+            "--trials",
+            "1",
+            "--seed",
+            "3",
+            "--max-time",
+            "1.5",
+        ])
+        // Query steps here; the lockstep test above uses the default, publish/subscribe.
+        .args(["--realtime", "--transport", "query"])
         .args(["--connect", &daemon.endpoint, "--prefix", &daemon.prefix])
         .output()
         .unwrap();
