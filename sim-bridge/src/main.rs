@@ -9,7 +9,7 @@ use ergodic_client::{Client, peer_config};
 use ergodic_engine::rng::Rng;
 use ergodic_protocol::{Observation, Pose, State};
 use ergodic_sim::grasp::{self, Reference};
-use ergodic_sim::scene::Geometry;
+use ergodic_sim::scene::{Geometry, GraspModel, SceneConfig};
 use ergodic_sim::trial::{self, Offer, Pacing, Policy, TrialConfig, TrialError, TrialOutcome};
 use nalgebra::Isometry3;
 
@@ -48,6 +48,15 @@ enum Lead {
     Desired,
     /// The daemon's `observed + u dt` (0.5 mm ahead at 0.05 m/s).
     Observed,
+}
+
+/// How the simulated fingers hold the peg.
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum, Debug)]
+enum GraspArg {
+    /// `GraspModel::default()`: the peg turns in the fingers against angular springs.
+    Compliant,
+    /// The peg welded to the hand.
+    Rigid,
 }
 
 #[derive(Subcommand)]
@@ -105,6 +114,10 @@ enum Cmd {
         /// The GMM's isotropic covariance prior in the unit box (the paper's 5e-3).
         #[arg(long, default_value_t = 5e-3)]
         prior: f64,
+        /// How the simulated fingers hold the peg: `compliant` (it turns in them, the
+        /// default) or `rigid` (welded to the hand, as before).
+        #[arg(long, value_enum, default_value = "compliant")]
+        grasp: GraspArg,
     },
 }
 
@@ -358,6 +371,7 @@ fn main() -> Result<()> {
         demonstrated_grasps,
         grasps,
         prior,
+        grasp: grasp_arg,
     } = Cli::parse().command;
     let positive = |flag: &str, v: f64| {
         anyhow::ensure!(
@@ -391,6 +405,13 @@ fn main() -> Result<()> {
             Pacing::Lockstep
         },
         trace_every: if trace.is_some() { 10 } else { 0 },
+        scene: SceneConfig {
+            grasp: match grasp_arg {
+                GraspArg::Compliant => GraspModel::default(),
+                GraspArg::Rigid => GraspModel::Rigid,
+            },
+            ..SceneConfig::default()
+        },
         ..TrialConfig::default()
     };
     let g: Geometry = config.geometry.clone();

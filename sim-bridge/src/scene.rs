@@ -1,5 +1,6 @@
 //! The physics: the Panda as a rapier3d-f64 multibody (reduced coordinates) driven by joint
-//! torques under gravity, a cylindrical peg fixed in the hand at the trial's grasp error, and
+//! torques under gravity, a cylindrical peg held in the hand at the trial's grasp error (by
+//! default through a compliant grasp that lets it turn in the fingers, [`GraspModel`]), and
 //! the Siemens-gear-benchmark hole as a compound of convex sectors with a chamfer.
 //!
 //! Every rapier setting that differs from its default is in [`SceneConfig`] with the reason.
@@ -108,6 +109,51 @@ impl Geometry {
     }
 }
 
+/// How the fingers hold the peg in the physics. The controller's model always believes the
+/// peg is rigid at the nominal grasp ([`Geometry::controller_model`]); this is only what the
+/// simulated world does.
+#[derive(Debug, Clone, PartialEq)]
+pub enum GraspModel {
+    /// The peg is welded to link 7 at the grasp error (its mass in link 7's mass properties):
+    /// the dynamics then match the controller's model exactly, which the tests of the
+    /// model (gravity hold, accelerations) need.
+    Rigid,
+    /// The peg is its own rigid body (aluminium, its own mass and inertia) held at the
+    /// point between the fingertips (the TCP) by a joint that locks translation and has an
+    /// angular spring-damper about each TCP axis, rest pose the grasp error.
+    ///
+    /// Translation is locked: two fingers at up to 70 N (the Franka Hand's continuous force)
+    /// and dry friction 0.3 hold ~40 N along the peg, eight times the 5 N the leashed
+    /// impedance presses with. Rotation is not: a cylinder pinched between two fingertips
+    /// turns about the axis through the two contacts (the fingers' closing axis, TCP y)
+    /// against only the torsional friction and the pads' shear compliance (a soft-finger
+    /// contact of a few mm radius carries at most (2/3) mu F a ~ 0.05-0.1 N m per finger),
+    /// so that axis is soft; tilting across the pads (about TCP x) compresses the line
+    /// contacts along the pads' ~2 cm and is stiffer; turning about the peg's own axis does
+    /// not move a cylinder's surface. These stiffnesses are estimates of that mechanism,
+    /// not measurements of a Franka Hand.
+    Compliant {
+        /// Rotational stiffness about the TCP's x, y, z axes, N m/rad.
+        stiffness: [f64; 3],
+        /// Rotational damping about the same axes, N m s/rad.
+        damping: [f64; 3],
+    },
+}
+
+impl Default for GraspModel {
+    /// 20 N m/rad across the pads, 2 N m/rad about the closing axis and the peg's axis:
+    /// the 0.3 N m that 5 N at the peg's tip (6 cm below the fingertips) exerts turns it
+    /// 0.9 and 8.6 degrees, so the chamfer and the bore's wall can straighten a tilted peg,
+    /// which with the arm's 80 N m/rad alone they cannot (0.2 degrees). Damping ~critical
+    /// for the peg's 1.2e-4 kg m^2 about the fingertips (0.1 and 0.03 N m s/rad).
+    fn default() -> Self {
+        Self::Compliant {
+            stiffness: [20.0, 2.0, 2.0],
+            damping: [0.1, 0.03, 0.03],
+        }
+    }
+}
+
 /// Rapier settings, each with the reason it is not the default.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SceneConfig {
@@ -128,6 +174,18 @@ pub struct SceneConfig {
     pub friction: f64,
     /// Solver iterations per step (rapier's default, 4, holds the peg within 0.03 mm).
     pub solver_iterations: usize,
+    /// How the fingers hold the peg (the simulated world's, not the controller's model).
+    pub grasp: GraspModel,
+}
+
+impl SceneConfig {
+    /// The default with the peg welded to the hand (dynamics identical to the model's).
+    pub fn rigid_grasp() -> Self {
+        Self {
+            grasp: GraspModel::Rigid,
+            ..Self::default()
+        }
+    }
 }
 
 impl Default for SceneConfig {
@@ -139,6 +197,7 @@ impl Default for SceneConfig {
             joint_damping: 0.0,
             friction: 0.3,
             solver_iterations: 4,
+            grasp: GraspModel::default(),
         }
     }
 }
@@ -166,6 +225,8 @@ pub struct Scene {
     joint: MultibodyJointHandle,
     peg: ColliderHandle,
     peg_tip_in_link7: Isometry3<f64>,
+    /// The peg's own body, with a compliant grasp, and its pose in link 7 at rest.
+    peg_body: Option<(RigidBodyHandle, Isometry3<f64>)>,
     geometry: Geometry,
     time: f64,
 }
@@ -200,7 +261,10 @@ impl Scene {
         p.num_solver_iterations = config.solver_iterations;
 
         let base = world.bodies.insert(RigidBodyBuilder::fixed().build());
-        let payload = geometry.payload(error);
+        let payload = match config.grasp {
+            GraspModel::Rigid => geometry.payload(error),
+            GraspModel::Compliant { .. } => panda::HAND.transformed(&panda::hand_in_link7()),
+        };
         let mut links = [base; DOF];
         let mut parent = base;
         let mut joint = None;
@@ -245,15 +309,52 @@ impl Scene {
                 Translation3::new(0.0, 0.0, -geometry.peg_length / 2.0),
                 UnitQuaternion::from_axis_angle(&Vector3::x_axis(), std::f64::consts::FRAC_PI_2),
             );
-        let peg = ColliderBuilder::cylinder(geometry.peg_length / 2.0, geometry.peg_radius)
-            .position(peg_center.into())
-            .density(0.0) // its mass is in the link's mass properties (the payload)
+        let cylinder = ColliderBuilder::cylinder(geometry.peg_length / 2.0, geometry.peg_radius)
             .friction(config.friction)
-            .contact_skin(config.contact_skin)
-            .build();
-        let peg = world
-            .colliders
-            .insert_with_parent(peg, links[DOF - 1], &mut world.bodies);
+            .contact_skin(config.contact_skin);
+        let (peg, peg_body) = match &config.grasp {
+            GraspModel::Rigid => {
+                let c = cylinder
+                    .position(peg_center.into())
+                    .density(0.0) // its mass is in the link's mass properties (the payload)
+                    .build();
+                let h = world
+                    .colliders
+                    .insert_with_parent(c, links[DOF - 1], &mut world.bodies);
+                (h, None)
+            }
+            GraspModel::Compliant { stiffness, damping } => {
+                // Placed at its rest pose by `set_joints` below, once link 7 is where q0 puts it.
+                let body = world
+                    .bodies
+                    .insert(RigidBodyBuilder::dynamic().can_sleep(false).build());
+                let c = cylinder.density(PEG_DENSITY).build();
+                let h = world
+                    .colliders
+                    .insert_with_parent(c, body, &mut world.bodies);
+                let tcp = panda::tcp_in_link7();
+                let mut joint = GenericJointBuilder::new(JointAxesMask::LIN_AXES)
+                    .local_frame1(tcp.into())
+                    .local_frame2((peg_center.inverse() * tcp).into())
+                    .contacts_enabled(false);
+                // Rapier's angular motor acts on sin(angle / 2) (the quaternion's vector
+                // part), so a stiffness K N m/rad is 2 K on that error; damping acts on the
+                // angular velocity directly. Force-based: the numbers are N m, not scaled by
+                // the bodies' inertia.
+                for (i, axis) in [JointAxis::AngX, JointAxis::AngY, JointAxis::AngZ]
+                    .into_iter()
+                    .enumerate()
+                {
+                    joint = joint
+                        .motor_model(axis, MotorModel::ForceBased)
+                        .motor_position(axis, 0.0, 2.0 * stiffness[i], damping[i]);
+                }
+                world
+                    .impulse_joints
+                    .insert(links[DOF - 1], body, joint.build(), true);
+                (h, Some((body, peg_center)))
+            }
+        };
 
         let hole = world.bodies.insert(
             RigidBodyBuilder::fixed()
@@ -276,6 +377,7 @@ impl Scene {
             joint,
             peg,
             peg_tip_in_link7,
+            peg_body,
             geometry: geometry.clone(),
             time: 0.0,
         };
@@ -289,7 +391,8 @@ impl Scene {
         Ok(scene)
     }
 
-    /// Puts the arm at `q` with velocity `qd` (no physics step).
+    /// Puts the arm at `q` with velocity `qd` (no physics step); a compliant peg is put at
+    /// its rest pose in the hand, moving with link 7.
     pub fn set_joints(&mut self, q: &JointVector, qd: &JointVector) {
         let now = self.joints();
         let bodies = &mut self.world.bodies;
@@ -306,6 +409,20 @@ impl Scene {
             mb.generalized_velocity_mut().copy_from_slice(&vel);
             mb.forward_kinematics(bodies, false);
             mb.update_rigid_bodies(bodies, true);
+        }
+        let Some((body, rest)) = self.peg_body else {
+            return;
+        };
+        let Some(link7) = bodies.get(self.links[DOF - 1]) else {
+            return;
+        };
+        let pose: Isometry3<f64> = (*link7.position()).into();
+        let (w, com7, v7) = (link7.angvel(), link7.center_of_mass(), link7.linvel());
+        if let Some(peg) = bodies.get_mut(body) {
+            peg.set_position((pose * rest).into(), true);
+            let com = peg.center_of_mass();
+            peg.set_linvel(v7 + w.cross(com - com7), true);
+            peg.set_angvel(w, true);
         }
     }
 
@@ -360,15 +477,32 @@ impl Scene {
         self.time
     }
 
-    /// The actual peg tip (with the grasp error), world frame.
+    /// The actual peg tip (with the grasp error and, with a compliant grasp, as far as the
+    /// peg has turned in the fingers), world frame.
     pub fn peg_tip(&self) -> Isometry3<f64> {
-        let link7: Isometry3<f64> = self
-            .world
+        match self.peg_body {
+            Some((body, rest)) => self.body_pose(body) * rest.inverse() * self.peg_tip_in_link7,
+            None => self.link7_pose() * self.peg_tip_in_link7,
+        }
+    }
+
+    /// How far the peg has turned in the fingers from its grasp, rad (0 with a rigid grasp).
+    pub fn grasp_deflection(&self) -> f64 {
+        match self.peg_body {
+            Some((body, rest)) => {
+                let at_rest = self.link7_pose() * rest;
+                (self.body_pose(body).rotation * at_rest.rotation.conjugate()).angle()
+            }
+            None => 0.0,
+        }
+    }
+
+    fn body_pose(&self, h: RigidBodyHandle) -> Isometry3<f64> {
+        self.world
             .bodies
-            .get(self.links[DOF - 1])
+            .get(h)
             .map(|b| (*b.position()).into())
-            .unwrap_or_else(Isometry3::identity);
-        link7 * self.peg_tip_in_link7
+            .unwrap_or_else(Isometry3::identity)
     }
 
     /// Link 7's pose as rapier has it.

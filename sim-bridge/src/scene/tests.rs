@@ -30,8 +30,10 @@ fn a_pose_held_with_gravity_torques_does_not_drift() {
         } else {
             ready() + JointVector::from_fn(|_, _| rng.uniform_in(-0.5, 0.5))
         };
+        // The rigid grasp: a compliant peg is a separate body whose spring sags under
+        // gravity, which the model (a rigid peg) does not have.
         let mut scene =
-            Scene::new(&SceneConfig::default(), &g, &Isometry3::identity(), &q0).unwrap();
+            Scene::new(&SceneConfig::rigid_grasp(), &g, &Isometry3::identity(), &q0).unwrap();
         let mut drift: f64 = 0.0;
         for _ in 0..2000 {
             let (q, qd) = scene.joints();
@@ -67,9 +69,11 @@ fn rapier_accelerates_as_the_model_says() {
     // relative (measured 0.6-2.6e-4); the bound is 1e-3 of |qdd|.
     let g = Geometry::default();
     let model = g.controller_model();
+    // The rigid grasp: with a compliant one the peg's inertia reaches link 7 only through
+    // the grasp's spring, not within one 10 us step.
     let config = SceneConfig {
         dt: 1e-5,
-        ..SceneConfig::default()
+        ..SceneConfig::rigid_grasp()
     };
     let mut rng = Rng::new(12);
     for _ in 0..5 {
@@ -198,5 +202,49 @@ fn a_peg_5mm_off_rests_on_the_surface() {
         (tip.z - g.hole_top.z).abs() < 1e-3,
         "tip {} m from the surface",
         tip.z - g.hole_top.z
+    );
+}
+
+#[test]
+fn a_compliant_grasp_lets_the_bore_straighten_a_tilted_peg() {
+    // The peg held 4 degrees off about the fingers' closing axis (TCP y, the soft one), the
+    // desired pose putting the actual tip on the bore's axis but not correcting the tilt:
+    // rigidly held, no insertion past ~17 mm is possible from 4 degrees (2.5 degrees is the
+    // limit for 20 mm with this clearance); with the compliant grasp the chamfer and the
+    // wall turn the peg in the fingers and it reaches 30 mm. The arm's desired pose stays
+    // straight: it is the one that would be right for an untilted peg.
+    let g = Geometry::default();
+    let error = Isometry3::from_parts(
+        Translation3::identity(),
+        UnitQuaternion::from_axis_angle(&Vector3::y_axis(), 4f64.to_radians()),
+    );
+    // The nominal tip, pointing straight down, that puts the actual tip at `depth` on the
+    // axis (the tilt uncorrected).
+    let target = |depth: f64| {
+        let nominal = g.tip_in_hole(depth);
+        let actual = nominal * error;
+        Translation3::from(nominal.translation.vector - actual.translation.vector) * nominal
+    };
+    let depth_after = |config: &SceneConfig| {
+        let q0 = arm_at(&g, &target(-0.02));
+        let mut scene = Scene::new(config, &g, &error, &q0).unwrap();
+        let ctl = Impedance::new(g.controller_model(), Gains::default(), q0);
+        run(&mut scene, &ctl, 4.0, |t| {
+            target((-0.02 + 0.02 * t).min(0.04))
+        });
+        let tip = scene.peg_tip().translation.vector;
+        (tip.z - g.hole_top.z, scene.grasp_deflection())
+    };
+    let (rigid, none) = depth_after(&SceneConfig::rigid_grasp());
+    let (compliant, turned) = depth_after(&SceneConfig::default());
+    assert_eq!(none, 0.0);
+    assert!(rigid > -0.02, "rigid grasp: tip {rigid} m below the mouth");
+    assert!(
+        compliant < -0.03,
+        "compliant grasp: tip {compliant} m below the mouth"
+    );
+    assert!(
+        turned > 1f64.to_radians(),
+        "turned {turned} rad in the fingers"
     );
 }
