@@ -77,6 +77,25 @@ pub struct Demo {
     pub grasp: Isometry3<f64>,
 }
 
+/// Where the approach half of the demonstrations puts the actual tip.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Approach {
+    /// Largest distance of the tip from the bore's axis, m.
+    pub radius: f64,
+    /// Largest height of the tip above the plate's surface, m.
+    pub lift: f64,
+}
+
+impl Default for Approach {
+    /// Up to 25 mm from the axis and 20 mm above the surface.
+    fn default() -> Self {
+        Self {
+            radius: 0.025,
+            lift: 0.02,
+        }
+    }
+}
+
 /// `n` demonstration poses from `grasps` different grasps, alternating inside the bore (tip
 /// 5-40 mm deep, on the axis, up to 5 degrees about it) and on the approach (tip up to 25 mm
 /// from the axis, 0-20 mm above the surface, tilted up to 3 degrees).
@@ -86,6 +105,18 @@ pub fn demonstrations(
     n: usize,
     grasps: usize,
     limits: &GraspLimits,
+) -> Vec<Demo> {
+    demonstrations_with(g, rng, n, grasps, limits, &Approach::default())
+}
+
+/// [`demonstrations`] with the approach poses drawn within `approach` instead.
+pub fn demonstrations_with(
+    g: &Geometry,
+    rng: &mut Rng,
+    n: usize,
+    grasps: usize,
+    limits: &GraspLimits,
+    approach: &Approach,
 ) -> Vec<Demo> {
     let errors: Vec<Isometry3<f64>> = (0..grasps.max(1))
         .map(|_| sample_grasp(rng, limits))
@@ -100,10 +131,11 @@ pub fn demonstrations(
                     * UnitQuaternion::from_axis_angle(&Vector3::z_axis(), yaw)
             } else {
                 let (r, a) = (
-                    0.025 * rng.uniform().sqrt(),
+                    approach.radius * rng.uniform().sqrt(),
                     rng.uniform_in(0.0, std::f64::consts::TAU),
                 );
-                let lift = Vector3::new(r * a.cos(), r * a.sin(), rng.uniform_in(0.0, 0.02));
+                let lift =
+                    Vector3::new(r * a.cos(), r * a.sin(), rng.uniform_in(0.0, approach.lift));
                 let tilt = Vector3::from_fn(|_, _| rng.uniform_in(-3.0, 3.0).to_radians());
                 Translation3::from(lift)
                     * g.tip_in_hole(0.0)

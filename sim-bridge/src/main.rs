@@ -118,6 +118,17 @@ enum Cmd {
         /// default) or `rigid` (welded to the hand, as before).
         #[arg(long, value_enum, default_value = "compliant")]
         grasp: GraspArg,
+        /// With `--grasp compliant`: the rotational stiffness about the TCP's x (across the
+        /// pads), y (the fingers' closing axis) and z (the peg's axis), N m/rad, instead of
+        /// `GraspModel::default()`'s; the damping is scaled to stay as near critical.
+        #[arg(long, value_delimiter = ',')]
+        grasp_stiffness: Option<Vec<f64>>,
+        /// Largest distance from the bore's axis of the approach demonstrations' tip, m.
+        #[arg(long, default_value_t = grasp::Approach::default().radius)]
+        approach_radius: f64,
+        /// Largest height above the surface of the approach demonstrations' tip, m.
+        #[arg(long, default_value_t = grasp::Approach::default().lift)]
+        approach_lift: f64,
     },
 }
 
@@ -190,13 +201,8 @@ impl Policy for Daemon<'_> {
             }));
         }
         let x_obs = self.reference.to_r6(observed);
-        let x = self.reference.clamp(&trial::lead(
-            self.desired,
-            &x_obs,
-            &cmd.velocity,
-            self.dt,
-            &self.leash,
-        ));
+        let x = trial::lead(self.desired, &x_obs, &cmd.velocity, self.dt, &self.leash);
+        let x = self.reference.clamp(&x);
         self.desired = Some(x);
         Ok(Some(Offer::of(cmd.stamp_ns, &self.reference.to_pose(&x))))
     }
@@ -372,6 +378,9 @@ fn main() -> Result<()> {
         grasps,
         prior,
         grasp: grasp_arg,
+        grasp_stiffness,
+        approach_radius,
+        approach_lift,
     } = Cli::parse().command;
     let positive = |flag: &str, v: f64| {
         anyhow::ensure!(
@@ -391,6 +400,18 @@ fn main() -> Result<()> {
     positive("leash-orientation", leash_orientation)?;
     positive("prior", prior)?;
     positive("success-depth", success_depth)?;
+    positive("approach-radius", approach_radius)?;
+    if let Some(k) = &grasp_stiffness {
+        anyhow::ensure!(
+            k.len() == 3,
+            "--grasp-stiffness takes three numbers (x,y,z), got {}",
+            k.len()
+        );
+    }
+    for k in grasp_stiffness.iter().flatten() {
+        positive("grasp-stiffness", *k)?;
+    }
+    positive("approach-lift", approach_lift)?;
     let bore = TrialConfig::default().geometry.bore_depth;
     anyhow::ensure!(
         success_depth <= bore,
@@ -406,9 +427,10 @@ fn main() -> Result<()> {
         },
         trace_every: if trace.is_some() { 10 } else { 0 },
         scene: SceneConfig {
-            grasp: match grasp_arg {
-                GraspArg::Compliant => GraspModel::default(),
-                GraspArg::Rigid => GraspModel::Rigid,
+            grasp: match (grasp_arg, &grasp_stiffness) {
+                (GraspArg::Rigid, _) => GraspModel::Rigid,
+                (GraspArg::Compliant, None) => GraspModel::default(),
+                (GraspArg::Compliant, Some(k)) => GraspModel::with_stiffness([k[0], k[1], k[2]]),
             },
             ..SceneConfig::default()
         },
@@ -416,7 +438,11 @@ fn main() -> Result<()> {
     };
     let g: Geometry = config.geometry.clone();
     let mut rng = Rng::new(seed);
-    let demos = grasp::demonstrations(&g, &mut rng, 204, grasps, &config.grasp);
+    let approach = grasp::Approach {
+        radius: approach_radius,
+        lift: approach_lift,
+    };
+    let demos = grasp::demonstrations_with(&g, &mut rng, 204, grasps, &config.grasp, &approach);
     let reference = Reference::fit_with_prior(&demos, seed, prior)
         .context("fitting the reference to the demonstrations")?;
     let x0 = reference.clamp(&reference.to_r6(&trial::start_pose(&g, config.start_height)));

@@ -140,6 +140,11 @@ pub enum GraspModel {
     },
 }
 
+/// [`GraspModel::default`]'s stiffness about the TCP's x, y, z, N m/rad.
+pub const GRASP_STIFFNESS: [f64; 3] = [20.0, 2.0, 2.0];
+/// [`GraspModel::default`]'s damping, N m s/rad.
+pub const GRASP_DAMPING: [f64; 3] = [0.1, 0.03, 0.03];
+
 impl Default for GraspModel {
     /// 20 N m/rad across the pads, 2 N m/rad about the closing axis and the peg's axis:
     /// the 0.3 N m that 5 N at the peg's tip (6 cm below the fingertips) exerts turns it
@@ -148,8 +153,20 @@ impl Default for GraspModel {
     /// for the peg's 1.2e-4 kg m^2 about the fingertips (0.1 and 0.03 N m s/rad).
     fn default() -> Self {
         Self::Compliant {
-            stiffness: [20.0, 2.0, 2.0],
-            damping: [0.1, 0.03, 0.03],
+            stiffness: GRASP_STIFFNESS,
+            damping: GRASP_DAMPING,
+        }
+    }
+}
+
+impl GraspModel {
+    /// A compliant grasp with `stiffness` (N m/rad about the TCP's x, y, z) and damping
+    /// that keeps the default's ratio to critical (`c ~ sqrt(k)`).
+    pub fn with_stiffness(stiffness: [f64; 3]) -> Self {
+        let (k0, c0) = (GRASP_STIFFNESS, GRASP_DAMPING);
+        Self::Compliant {
+            stiffness,
+            damping: std::array::from_fn(|i| c0[i] * (stiffness[i] / k0[i]).sqrt()),
         }
     }
 }
