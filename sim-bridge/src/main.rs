@@ -129,6 +129,10 @@ enum Cmd {
         /// Largest height above the surface of the approach demonstrations' tip, m.
         #[arg(long, default_value_t = grasp::Approach::default().lift)]
         approach_lift: f64,
+        /// The closed loop does not shrink its leash and press down once the observed pose
+        /// proves the peg is in the bore (`trial::Plunge`).
+        #[arg(long)]
+        no_plunge: bool,
     },
 }
 
@@ -146,6 +150,7 @@ struct Daemon<'a> {
     reference: Reference,
     desired: Option<[f64; 6]>,
     dt: f64,
+    plunge: Option<trial::Plunge>,
 }
 
 impl Daemon<'_> {
@@ -201,7 +206,10 @@ impl Policy for Daemon<'_> {
             }));
         }
         let x_obs = self.reference.to_r6(observed);
-        let x = trial::lead(self.desired, &x_obs, &cmd.velocity, self.dt, &self.leash);
+        let mut x = trial::lead(self.desired, &x_obs, &cmd.velocity, self.dt, &self.leash);
+        if let Some(p) = &self.plunge {
+            x = p.apply(x, observed, &x_obs, &self.leash);
+        }
         let x = self.reference.clamp(&x);
         self.desired = Some(x);
         Ok(Some(Offer::of(cmd.stamp_ns, &self.reference.to_pose(&x))))
@@ -381,6 +389,7 @@ fn main() -> Result<()> {
         grasp_stiffness,
         approach_radius,
         approach_lift,
+        no_plunge,
     } = Cli::parse().command;
     let positive = |flag: &str, v: f64| {
         anyhow::ensure!(
@@ -484,6 +493,7 @@ fn main() -> Result<()> {
             reference: reference.clone(),
             desired: None,
             dt: config.policy_dt,
+            plunge: (!no_plunge).then(|| trial::Plunge::new(&g, &config.grasp)),
         }),
         Strategy::OpenLoop => {
             let traj = offline_trajectory(&rt, &client, &session, x0, steps)?;

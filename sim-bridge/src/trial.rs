@@ -470,6 +470,82 @@ pub fn lead(
     x
 }
 
+/// What the closed loop does once the observed pose proves the peg is in the bore: the
+/// nominal tip (what the kinematics report) is so low that, for any grasp error within the
+/// limits, the actual tip is below the plate's surface, which only the bore allows. This is
+/// proprioception (the arm's own joint angles, the plate's height the demonstrations show
+/// and the grasp-error bound), not force or contact sensing, and never the true grasp error.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Plunge {
+    /// Height of the plate's surface (the bore's mouth), world z, m.
+    pub surface_z: f64,
+    /// Per-axis bound of the grasp's position error, m.
+    pub grasp_position: f64,
+    /// How far below the surface the actual tip must be for sure, m.
+    pub margin: f64,
+    /// The leash once inside: position (lateral), m, and orientation, rad. Vertically the
+    /// desired pose is put the full position leash below the observed one, so the impedance
+    /// keeps pressing the peg in instead of the exploration pulling it out laterally.
+    pub inside: Leash,
+}
+
+impl Plunge {
+    /// The plate's surface from `g`, the bound from `limits`, 1 mm of margin and a 1 mm /
+    /// 0.005 rad leash inside (a tenth of the outside one).
+    pub fn new(g: &Geometry, limits: &GraspLimits) -> Self {
+        Self {
+            surface_z: g.hole_top.z,
+            grasp_position: limits.position,
+            margin: 0.001,
+            inside: Leash {
+                position: 0.001,
+                orientation: 0.005,
+            },
+        }
+    }
+
+    /// Whether the nominal tip at `observed` puts every grasp's actual tip `margin` below
+    /// the surface: the actual tip is `observed * error`, whose height is at most the
+    /// nominal one plus `grasp_position` times the 1-norm of the rotation's third row.
+    pub fn inside(&self, observed: &Isometry3<f64>) -> bool {
+        let r = observed.rotation.to_rotation_matrix();
+        let reach = self.grasp_position * (0..3).map(|k| r[(2, k)].abs()).sum::<f64>();
+        observed.translation.z + reach < self.surface_z - self.margin
+    }
+
+    /// `desired` (from [`lead`]) as the plunge has it when `observed` (the pose, and
+    /// `x_obs` the same in R^6) is inside; unchanged otherwise.
+    pub fn apply(
+        &self,
+        desired: [f64; 6],
+        observed: &Isometry3<f64>,
+        x_obs: &[f64; 6],
+        outside: &Leash,
+    ) -> [f64; 6] {
+        if !self.inside(observed) {
+            return desired;
+        }
+        let mut x = desired;
+        for (range, max) in [
+            (0..2, self.inside.position),
+            (3..6, self.inside.orientation),
+        ] {
+            let n = range
+                .clone()
+                .map(|i| (x[i] - x_obs[i]).powi(2))
+                .sum::<f64>()
+                .sqrt();
+            if n > max {
+                for i in range {
+                    x[i] = x_obs[i] + (x[i] - x_obs[i]) * max / n;
+                }
+            }
+        }
+        x[2] = x_obs[2] - outside.position;
+        x
+    }
+}
+
 /// A fixed desired pose (scripted tests).
 pub struct Hold(pub Isometry3<f64>);
 
@@ -592,6 +668,36 @@ mod tests {
         assert!((p - leash.position).abs() < 1e-12, "{d:?}");
         assert!((d[0] + d[2]).abs() < 1e-12 && d[0] > 0.0);
         assert!((d[5] - leash.orientation).abs() < 1e-12);
+    }
+
+    #[test]
+    fn the_plunge_acts_only_when_every_grasp_puts_the_tip_below_the_surface() {
+        let g = Geometry::default();
+        let lim = GraspLimits::default();
+        let p = Plunge::new(&g, &lim);
+        // Pointing straight down, the actual tip is at most 15 mm lower or higher than the
+        // nominal one: a nominal tip 15.5 mm deep may still have the peg on the surface, one
+        // 16.5 mm deep cannot.
+        assert!(!p.inside(&g.tip_in_hole(0.0155)));
+        assert!(p.inside(&g.tip_in_hole(0.0165)));
+        // Tilted 10 degrees, the bound grows by 15 mm * (|sin| + cos - 1) ~ 2.4 mm.
+        let tilt =
+            nalgebra::UnitQuaternion::from_axis_angle(&Vector3::x_axis(), 10f64.to_radians());
+        assert!(!p.inside(&(g.tip_in_hole(0.0175) * tilt)));
+        assert!(p.inside(&(g.tip_in_hole(0.0195) * tilt)));
+        // Inside: the lateral and angular lead shrink to the inside leash, the vertical one
+        // is the full leash downwards; outside nothing changes.
+        let leash = Leash::default();
+        let obs = [0.0, 0.0, 0.1, 0.0, 0.0, 0.0];
+        let desired = [0.006, 0.008, 0.105, 0.03, 0.0, 0.04];
+        let x = p.apply(desired, &g.tip_in_hole(0.02), &obs, &leash);
+        assert!(
+            (x[0].hypot(x[1]) - p.inside.position).abs() < 1e-12,
+            "{x:?}"
+        );
+        assert!((x[2] - (obs[2] - leash.position)).abs() < 1e-15);
+        assert!((x[3].hypot(x[5]) - p.inside.orientation).abs() < 1e-12);
+        assert_eq!(p.apply(desired, &g.tip_in_hole(0.0), &obs, &leash), desired);
     }
 
     /// Offers poses from a clock that lags: every command is 150 ms old.
