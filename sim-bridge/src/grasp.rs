@@ -179,6 +179,17 @@ impl Reference {
         seed: u64,
         regularization: f64,
     ) -> Result<Self, GraspError> {
+        Self::fit_with(demos, seed, regularization, 0.25)
+    }
+
+    /// [`Reference::fit_with_prior`] with the box's padding `pad` times the extent on each
+    /// side instead of a quarter (its minimum, 1 cm / 0.02 at a quarter, scales with it).
+    pub fn fit_with(
+        demos: &[Demo],
+        seed: u64,
+        regularization: f64,
+        pad: f64,
+    ) -> Result<Self, GraspError> {
         let qs: Vec<Quaternion<f64>> = demos.iter().map(|d| d.pose.rotation.into_inner()).collect();
         let base = manifold::riemannian_mean(&qs, 1e-12, 100)?;
         let points: Vec<[f64; 6]> = demos
@@ -193,8 +204,8 @@ impl Reference {
             }
         }
         for i in 0..6 {
-            let min_extent = if i < 3 { 0.01 } else { 0.02 };
-            let pad = ((upper[i] - lower[i]) * 0.25).max(min_extent);
+            let min_extent = if i < 3 { 0.01 } else { 0.02 } * pad / 0.25;
+            let pad = ((upper[i] - lower[i]) * pad).max(min_extent);
             lower[i] -= pad;
             upper[i] += pad;
         }

@@ -114,6 +114,10 @@ enum Cmd {
         /// The GMM's isotropic covariance prior in the unit box (the paper's 5e-3).
         #[arg(long, default_value_t = 5e-3)]
         prior: f64,
+        /// The reference's box: the demonstrations' bounding box padded by this share of
+        /// its extent on each side.
+        #[arg(long, default_value_t = 0.25)]
+        box_pad: f64,
         /// How the simulated fingers hold the peg: `compliant` (it turns in them, the
         /// default) or `rigid` (welded to the hand, as before).
         #[arg(long, value_enum, default_value = "compliant")]
@@ -385,6 +389,7 @@ fn main() -> Result<()> {
         demonstrated_grasps,
         grasps,
         prior,
+        box_pad,
         grasp: grasp_arg,
         grasp_stiffness,
         approach_radius,
@@ -408,6 +413,7 @@ fn main() -> Result<()> {
     positive("leash-position", leash_position)?;
     positive("leash-orientation", leash_orientation)?;
     positive("prior", prior)?;
+    positive("box-pad", box_pad)?;
     positive("success-depth", success_depth)?;
     positive("approach-radius", approach_radius)?;
     if let Some(k) = &grasp_stiffness {
@@ -452,7 +458,7 @@ fn main() -> Result<()> {
         lift: approach_lift,
     };
     let demos = grasp::demonstrations_with(&g, &mut rng, 204, grasps, &config.grasp, &approach);
-    let reference = Reference::fit_with_prior(&demos, seed, prior)
+    let reference = Reference::fit_with(&demos, seed, prior, box_pad)
         .context("fitting the reference to the demonstrations")?;
     let x0 = reference.clamp(&reference.to_r6(&trial::start_pose(&g, config.start_height)));
 
