@@ -173,16 +173,14 @@ fn an_aligned_peg_slides_to_full_depth() {
     assert!(depth < g.bore_depth + 1e-4, "through the floor: {depth}");
 }
 
-#[test]
-fn a_peg_5mm_off_rests_on_the_surface() {
-    // 5 mm off the axis the peg's face overlaps the plate; pushing 20 mm below the surface
-    // (~10 N) must leave it on the surface, penetrating less than 0.03 mm (measured 4e-3 mm),
-    // not in the bore.
+/// Pushes the peg `off` the axis 20 mm below the surface (~10 N) for 4 s; returns the
+/// contact count, the worst penetration of the plate after the first second and the tip's
+/// height above the surface at the end.
+fn press_off_axis(config: &SceneConfig, off: Vector3<f64>) -> (usize, f64, f64) {
     let g = Geometry::default();
-    let off = Vector3::new(0.005, 0.0, 0.0);
     let above = g.tip_in_hole(-0.02);
     let q0 = arm_at(&g, &(Translation3::from(off) * above));
-    let mut scene = Scene::new(&SceneConfig::default(), &g, &Isometry3::identity(), &q0).unwrap();
+    let mut scene = Scene::new(config, &g, &Isometry3::identity(), &q0).unwrap();
     let ctl = Impedance::new(g.controller_model(), Gains::default(), q0);
     let mut worst: f64 = 0.0;
     let steps = 4000;
@@ -196,13 +194,29 @@ fn a_peg_5mm_off_rests_on_the_surface() {
         }
     }
     let tip = scene.peg_tip().translation.vector;
-    assert!(scene.peg_contacts() > 0, "the peg is not touching anything");
+    (scene.peg_contacts(), worst, tip.z - g.hole_top.z)
+}
+
+#[test]
+fn a_peg_5mm_off_rests_on_the_surface() {
+    // 5 mm off the axis the peg's face overlaps the plate; pushing 20 mm below the surface
+    // (~10 N) must leave it on the surface, penetrating less than 0.03 mm (measured 4e-3 mm),
+    // not in the bore. The rigid grasp: with the compliant one a 5 mm offset along the
+    // fingers' soft axis tips the peg into the bore (measured: 3 and 5 mm enter, 7 mm not),
+    // which is what the compliance is for.
+    let (contacts, worst, height) =
+        press_off_axis(&SceneConfig::rigid_grasp(), Vector3::new(0.005, 0.0, 0.0));
+    assert!(contacts > 0, "the peg is not touching anything");
     assert!(worst < 3e-5, "penetration {worst} m");
-    assert!(
-        (tip.z - g.hole_top.z).abs() < 1e-3,
-        "tip {} m from the surface",
-        tip.z - g.hole_top.z
-    );
+    assert!(height.abs() < 1e-3, "tip {height} m from the surface");
+    // Compliant, 10 mm off along world x (the tip frame's x: the soft axis turns the tip
+    // along it): the peg turns in the fingers but stays on the surface (measured 1.6e-5 m
+    // of penetration, 0.9 mm of height: the tilted face's low edge is on the plate).
+    let (contacts, worst, height) =
+        press_off_axis(&SceneConfig::default(), Vector3::new(0.010, 0.0, 0.0));
+    assert!(contacts > 0, "the peg is not touching anything");
+    assert!(worst < 3e-5, "penetration {worst} m");
+    assert!(height.abs() < 2e-3, "tip {height} m from the surface");
 }
 
 #[test]
