@@ -31,6 +31,12 @@ fn bad_numbers_are_refused_naming_the_flag() {
         (&["--grasps", "205"], "--grasps"),
         (&["--leash-position=-0.01"], "--leash-position"),
         (&["--success-depth", "0.5"], "--success-depth"),
+        (&["--box-pad", "0"], "--box-pad"),
+        (&["--approach-radius=-1"], "--approach-radius"),
+        (&["--approach-lift", "NaN"], "--approach-lift"),
+        (&["--grasp-stiffness", "1,2"], "--grasp-stiffness"),
+        (&["--grasp-stiffness", "0,2,2"], "--grasp-stiffness"),
+        (&["--grasp", "wobbly"], "--grasp"),
     ] {
         let err = refused(args);
         assert!(err.contains(flag), "{args:?}: {err}");
