@@ -9,7 +9,7 @@ use ergodic_client::{Client, peer_config};
 use ergodic_engine::rng::Rng;
 use ergodic_protocol::{Observation, Pose, State};
 use ergodic_sim::grasp::{self, Reference};
-use ergodic_sim::scene::Geometry;
+use ergodic_sim::scene::{Geometry, GraspModel, SceneConfig};
 use ergodic_sim::trial::{self, Offer, Pacing, Policy, TrialConfig, TrialError, TrialOutcome};
 use ergodic_sim::views::{self, SimFrame};
 use nalgebra::Isometry3;
@@ -58,6 +58,15 @@ enum Transport {
     Pubsub,
     /// Query `<session>/step` (request/response).
     Query,
+}
+
+/// How the simulated fingers hold the peg.
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum, Debug)]
+enum GraspArg {
+    /// `GraspModel::default()`: the peg turns in the fingers against angular springs.
+    Compliant,
+    /// The peg welded to the hand.
+    Rigid,
 }
 
 #[derive(Subcommand)]
@@ -127,6 +136,29 @@ enum Cmd {
         /// `rerun_recording_id`) is merged with this run into one recording.
         #[arg(long)]
         rerun_recording_id: Option<String>,
+        /// The reference's box: the demonstrations' bounding box padded by this share of
+        /// its extent on each side.
+        #[arg(long, default_value_t = 0.25)]
+        box_pad: f64,
+        /// How the simulated fingers hold the peg: `compliant` (it turns in them, the
+        /// default) or `rigid` (welded to the hand, as before).
+        #[arg(long, value_enum, default_value = "compliant")]
+        grasp: GraspArg,
+        /// With `--grasp compliant`: the rotational stiffness about the TCP's x (across the
+        /// pads), y (the fingers' closing axis) and z (the peg's axis), N m/rad, instead of
+        /// `GraspModel::default()`'s; the damping is scaled to stay as near critical.
+        #[arg(long, value_delimiter = ',')]
+        grasp_stiffness: Option<Vec<f64>>,
+        /// Largest distance from the bore's axis of the approach demonstrations' tip, m.
+        #[arg(long, default_value_t = grasp::Approach::default().radius)]
+        approach_radius: f64,
+        /// Largest height above the surface of the approach demonstrations' tip, m.
+        #[arg(long, default_value_t = grasp::Approach::default().lift)]
+        approach_lift: f64,
+        /// The closed loop does not shrink its leash and press down once the observed pose
+        /// proves the peg is in the bore (`trial::Plunge`).
+        #[arg(long)]
+        no_plunge: bool,
     },
 }
 
@@ -147,6 +179,7 @@ struct Daemon<'a> {
     round_trip_s: Option<f64>,
     /// With [`Transport::Pubsub`], the session's command subscription.
     commands: Option<ergodic_client::CommandSubscriber>,
+    plunge: Option<trial::Plunge>,
 }
 
 /// How long the lockstep loop waits for a command before it publishes the state again (the
@@ -274,13 +307,11 @@ impl Policy for Daemon<'_> {
             }));
         }
         let x_obs = self.reference.to_r6(observed);
-        let x = self.reference.clamp(&trial::lead(
-            self.desired,
-            &x_obs,
-            &cmd.velocity,
-            self.dt,
-            &self.leash,
-        ));
+        let mut x = trial::lead(self.desired, &x_obs, &cmd.velocity, self.dt, &self.leash);
+        if let Some(p) = &self.plunge {
+            x = p.apply(x, observed, &x_obs, &self.leash);
+        }
+        let x = self.reference.clamp(&x);
         self.desired = Some(x);
         Ok(Some(Offer::of(cmd.stamp_ns, &self.reference.to_pose(&x))))
     }
@@ -462,6 +493,12 @@ fn main() -> Result<()> {
         transport,
         rerun,
         rerun_recording_id,
+        box_pad,
+        grasp: grasp_arg,
+        grasp_stiffness,
+        approach_radius,
+        approach_lift,
+        no_plunge,
     } = Cli::parse().command;
     let positive = |flag: &str, v: f64| {
         anyhow::ensure!(
@@ -480,6 +517,7 @@ fn main() -> Result<()> {
     positive("leash-position", leash_position)?;
     positive("leash-orientation", leash_orientation)?;
     positive("prior", prior)?;
+    positive("box-pad", box_pad)?;
     positive("success-depth", success_depth)?;
     if let Some(id) = &rerun_recording_id {
         anyhow::ensure!(
@@ -487,6 +525,18 @@ fn main() -> Result<()> {
             "--rerun-recording-id {id:?}: use 1-64 letters, digits, '-', '_' or '.'"
         );
     }
+    positive("approach-radius", approach_radius)?;
+    if let Some(k) = &grasp_stiffness {
+        anyhow::ensure!(
+            k.len() == 3,
+            "--grasp-stiffness takes three numbers (x,y,z), got {}",
+            k.len()
+        );
+    }
+    for k in grasp_stiffness.iter().flatten() {
+        positive("grasp-stiffness", *k)?;
+    }
+    positive("approach-lift", approach_lift)?;
     let bore = TrialConfig::default().geometry.bore_depth;
     anyhow::ensure!(
         success_depth <= bore,
@@ -501,12 +551,24 @@ fn main() -> Result<()> {
             Pacing::Lockstep
         },
         trace_every: if trace.is_some() { 10 } else { 0 },
+        scene: SceneConfig {
+            grasp: match (grasp_arg, &grasp_stiffness) {
+                (GraspArg::Rigid, _) => GraspModel::Rigid,
+                (GraspArg::Compliant, None) => GraspModel::default(),
+                (GraspArg::Compliant, Some(k)) => GraspModel::with_stiffness([k[0], k[1], k[2]]),
+            },
+            ..SceneConfig::default()
+        },
         ..TrialConfig::default()
     };
     let g: Geometry = config.geometry.clone();
     let mut rng = Rng::new(seed);
-    let demos = grasp::demonstrations(&g, &mut rng, 204, grasps, &config.grasp);
-    let reference = Reference::fit_with_prior(&demos, seed, prior)
+    let approach = grasp::Approach {
+        radius: approach_radius,
+        lift: approach_lift,
+    };
+    let demos = grasp::demonstrations_with(&g, &mut rng, 204, grasps, &config.grasp, &approach);
+    let reference = Reference::fit_with(&demos, seed, prior, box_pad)
         .context("fitting the reference to the demonstrations")?;
     let x0 = reference.clamp(&reference.to_r6(&trial::start_pose(&g, config.start_height)));
 
@@ -552,6 +614,7 @@ fn main() -> Result<()> {
                 Transport::Pubsub => Some(rt.block_on(client.subscribe_commands(&session))?),
                 Transport::Query => None,
             },
+            plunge: (!no_plunge).then(|| trial::Plunge::new(&g, &config.grasp)),
         }),
         Strategy::OpenLoop => {
             let traj = offline_trajectory(&rt, &client, &session, x0, steps)?;
