@@ -774,16 +774,18 @@ mod tests {
 
     #[test]
     fn stale_commands_are_not_applied_and_the_arm_holds() {
-        // The late policy asks for a pose 5 cm lower; after the first 150 ms every command
-        // is stale, so the arm holds the start pose (the first ones are "fresh" because
-        // the clock saturates at 0 and are applied: that is the lag, not the data).
+        // The late policy asks for a pose 5 cm lower and 2 cm to the side (onto the plate,
+        // so that an arm that did follow could not end the trial by inserting); after the
+        // first 150 ms every command is stale, so the arm holds the start pose (the first
+        // ones are "fresh" because the clock saturates at 0 and are applied: that is the
+        // lag, not the data).
         let config = TrialConfig {
             max_time: 1.0,
             ..TrialConfig::default()
         };
         let g = &config.geometry;
         let start = start_pose(g, config.start_height);
-        let lower = Translation3::new(0.0, 0.0, -0.05) * start;
+        let lower = Translation3::new(0.02, 0.0, -0.05) * start;
         let r = reference();
         let out = run_trial(&config, &r, &Isometry3::identity(), &mut Late(lower)).unwrap();
         assert!(out.safety.stale >= 80, "{:?}", out.safety);
