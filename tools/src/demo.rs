@@ -1,5 +1,6 @@
 //! `ergodic demo`: the whole system at once. Starts `ergodicd` and `sim-bridge` on loopback,
-//! runs closed-loop insertions through the daemon, saves one Rerun recording of both
+//! runs closed-loop insertions through the daemon (the paper's protocol by default: the
+//! demonstrations are made with two grasps and the trials use them in turn), saves one Rerun recording of both
 //! processes (and streams it to a viewer if one is named), stops both and says how it went.
 //! The exit status is non-zero when an insertion fails or a process dies.
 
@@ -34,6 +35,13 @@ pub struct DemoArgs {
     /// Pace the simulation by the wall clock (default: lockstep, as fast as it goes).
     #[arg(long)]
     realtime: bool,
+    /// How many grasps the 204 demonstrations are made with (the paper's protocol: 2).
+    #[arg(long, default_value_t = 2)]
+    grasps: usize,
+    /// Draw a new grasp error for each trial instead of using the demonstrated grasps in
+    /// turn (the paper's protocol): harder, see docs/PEG_IN_HOLE.md.
+    #[arg(long)]
+    new_grasps: bool,
 }
 
 /// The session id the demo's blueprint and views use.
@@ -45,6 +53,12 @@ const PREFIX: &str = "demo";
 pub fn run(args: &DemoArgs) -> Result<()> {
     if args.trials == 0 {
         bail!("--trials must be at least 1");
+    }
+    if !(1..=204).contains(&args.grasps) {
+        bail!(
+            "--grasps must be 1..=204 (there are 204 demonstrations), got {}",
+            args.grasps
+        );
     }
     if !(args.max_time.is_finite() && args.max_time > 0.0) {
         bail!(
@@ -120,6 +134,10 @@ pub fn run(args: &DemoArgs) -> Result<()> {
         .args(["--rerun-recording-id", &recording_id])
         .stdout(Stdio::null())
         .stderr(Stdio::piped());
+    cmd.args(["--grasps", &args.grasps.to_string()]);
+    if !args.new_grasps {
+        cmd.arg("--demonstrated-grasps");
+    }
     if args.realtime {
         cmd.arg("--realtime");
     }
