@@ -124,7 +124,10 @@ pub fn demonstrations_with(
     (0..n)
         .map(|i| {
             let e = errors[i % errors.len()];
-            let inside = i % 2 == 0;
+            // Alternate per round over the grasps, not per demonstration: with `i % 2` an
+            // even number of grasps gave the even grasps only inside demonstrations and the
+            // odd ones only approaches.
+            let inside = (i / errors.len()).is_multiple_of(2);
             let tip = if inside {
                 let yaw = rng.uniform_in(-5.0, 5.0).to_radians();
                 g.tip_in_hole(rng.uniform_in(0.005, 0.040))
@@ -334,6 +337,25 @@ mod tests {
         // Uniform in the cube: the largest of 500 draws is within 1 % of the bound.
         let max = rows.iter().map(|r| r[0].abs()).fold(0.0, f64::max);
         assert!(max > 0.99 * lim.position);
+    }
+
+    #[test]
+    fn every_grasp_is_demonstrated_both_inside_and_on_the_approach() {
+        let g = Geometry::default();
+        for grasps in [1, 2, 3, 12] {
+            let demos = demonstrations(&g, &mut Rng::new(6), 204, grasps, &GraspLimits::default());
+            for k in 0..grasps {
+                let mine: Vec<&Demo> = demos.iter().skip(k).step_by(grasps).collect();
+                assert!(mine.iter().all(|d| d.grasp == mine[0].grasp));
+                let inside = mine.iter().filter(|d| d.inside).count();
+                // Half of each grasp's demonstrations inside, within one.
+                assert!(
+                    inside.abs_diff(mine.len() - inside) <= 1,
+                    "{grasps} grasps, grasp {k}: {inside} of {} inside",
+                    mine.len()
+                );
+            }
+        }
     }
 
     #[test]
