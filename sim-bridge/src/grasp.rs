@@ -96,7 +96,8 @@ impl Default for Approach {
     }
 }
 
-/// `n` demonstration poses from `grasps` different grasps, alternating inside the bore (tip
+/// `n` demonstration poses from `grasps` different grasps used in turn, each grasp
+/// alternating from one round over the grasps to the next between inside the bore (tip
 /// 5-40 mm deep, on the axis, up to 5 degrees about it) and on the approach (tip up to 25 mm
 /// from the axis, 0-20 mm above the surface, tilted up to 3 degrees).
 pub fn demonstrations(
@@ -365,7 +366,8 @@ mod tests {
         let lim = GraspLimits::default();
         let e = sample_grasp(&mut rng, &lim);
         let demos = demonstrations(&g, &mut Rng::new(4), 204, 12, &lim);
-        assert_eq!(demos.iter().filter(|d| d.inside).count(), 102);
+        // Rounds over the 12 grasps alternate inside / approach: 17 rounds, 9 of them inside.
+        assert_eq!(demos.iter().filter(|d| d.inside).count(), 9 * 12);
         // Replaying the generator's first grasp: the actual tip = pose * error is in the bore.
         let d = demos[0];
         assert_eq!(d.grasp, e);
