@@ -87,10 +87,13 @@ pub struct Approach {
 }
 
 impl Default for Approach {
-    /// Up to 25 mm from the axis and 20 mm above the surface.
+    /// Up to 10 mm from the axis (over the mouth: the bore's radius is 13 mm) and 20 mm
+    /// above the surface. With 25 mm the reference spread half its mass over the plate
+    /// around the hole: the paper's protocol inserted 5/10 instead of 9/10 (seeds 0-4,
+    /// docs/PEG_IN_HOLE.md).
     fn default() -> Self {
         Self {
-            radius: 0.025,
+            radius: 0.010,
             lift: 0.02,
         }
     }
@@ -98,8 +101,9 @@ impl Default for Approach {
 
 /// `n` demonstration poses from `grasps` different grasps used in turn, each grasp
 /// alternating from one round over the grasps to the next between inside the bore (tip
-/// 5-40 mm deep, on the axis, up to 5 degrees about it) and on the approach (tip up to 25 mm
-/// from the axis, 0-20 mm above the surface, tilted up to 3 degrees).
+/// 5-40 mm deep, on the axis, up to 5 degrees about it) and on the approach (tip within
+/// `approach`'s radius of the axis, 10 mm by default, up to 20 mm above the surface, tilted
+/// up to 3 degrees).
 pub fn demonstrations(
     g: &Geometry,
     rng: &mut Rng,
