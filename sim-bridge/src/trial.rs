@@ -513,18 +513,24 @@ pub fn lead(
         *xi += u.get(i).copied().unwrap_or(0.0) * dt;
     }
     for (range, max) in [(0..3, leash.position), (3..6, leash.orientation)] {
-        let n = range
-            .clone()
-            .map(|i| (x[i] - observed[i]).powi(2))
-            .sum::<f64>()
-            .sqrt();
-        if n > max {
-            for i in range {
-                x[i] = observed[i] + (x[i] - observed[i]) * max / n;
-            }
-        }
+        pull_within(&mut x, observed, range, max);
     }
     x
+}
+
+/// Pulls the coordinates `range` of `x` back along the line to `center` until they are
+/// within `max` of it (Euclidean over the range).
+fn pull_within(x: &mut [f64; 6], center: &[f64; 6], range: std::ops::Range<usize>, max: f64) {
+    let n = range
+        .clone()
+        .map(|i| (x[i] - center[i]).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    if n > max {
+        for i in range {
+            x[i] = center[i] + (x[i] - center[i]) * max / n;
+        }
+    }
 }
 
 /// What the closed loop does once the observed pose proves the peg is in the bore: the
@@ -587,16 +593,7 @@ impl Plunge {
             (0..2, self.inside.position),
             (3..6, self.inside.orientation),
         ] {
-            let n = range
-                .clone()
-                .map(|i| (x[i] - x_obs[i]).powi(2))
-                .sum::<f64>()
-                .sqrt();
-            if n > max {
-                for i in range {
-                    x[i] = x_obs[i] + (x[i] - x_obs[i]) * max / n;
-                }
-            }
+            pull_within(&mut x, x_obs, range, max);
         }
         x[2] = x_obs[2] - outside.position;
         x
