@@ -197,9 +197,10 @@ impl Daemon<'_> {
         let Some(sub) = &self.commands else {
             return Err(TrialError::Policy("no command subscription".into()));
         };
-        let (seq, tries, wait) = match self.pacing {
-            Pacing::Lockstep => (state.seq, 5, RESEND_AFTER),
-            Pacing::RealTime => (state.seq, 1, Duration::from_millis(100)),
+        let seq = state.seq;
+        let (tries, wait) = match self.pacing {
+            Pacing::Lockstep => (5, RESEND_AFTER),
+            Pacing::RealTime => (1, Duration::from_millis(100)),
         };
         for _ in 0..tries {
             self.client
