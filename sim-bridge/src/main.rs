@@ -156,9 +156,18 @@ enum Cmd {
         #[arg(long, default_value_t = grasp::Approach::default().lift)]
         approach_lift: f64,
         /// The closed loop does not shrink its leash and press down once the observed pose
-        /// proves the peg is in the bore (`trial::Plunge`).
+        /// says the peg is in the bore (`trial::Plunge`).
         #[arg(long)]
         no_plunge: bool,
+        /// How far below the plate's surface the plunge needs the actual tip to be for every
+        /// grasp within the limits before it presses, m (`0.001`: a proof). The default is
+        /// minus the grasp bound: a peg pointing down presses once its nominal tip is below
+        /// the surface, and lets go if the arm does not descend (it is on the plate).
+        #[arg(long, allow_hyphen_values = true)]
+        plunge_margin: Option<f64>,
+        /// How long a plunge presses without descending 2 mm before it lets go, s.
+        #[arg(long, default_value_t = trial::Plunge::PATIENCE)]
+        plunge_patience: f64,
     },
 }
 
@@ -254,6 +263,9 @@ impl Policy for Daemon<'_> {
     fn start(&mut self) -> Result<(), TrialError> {
         self.wall = Instant::now();
         self.desired = None;
+        if let Some(p) = &mut self.plunge {
+            p.reset();
+        }
         self.rt
             .block_on(self.client.reset(&self.session))
             .map_err(|e| TrialError::Policy(e.to_string()))
@@ -309,8 +321,8 @@ impl Policy for Daemon<'_> {
         }
         let x_obs = self.reference.to_r6(observed);
         let mut x = trial::lead(self.desired, &x_obs, &cmd.velocity, self.dt, &self.leash);
-        if let Some(p) = &self.plunge {
-            x = p.apply(x, observed, &x_obs, &self.leash);
+        if let Some(p) = &mut self.plunge {
+            x = p.apply(now_ns as f64 * 1e-9, x, observed, &x_obs, &self.leash);
         }
         let x = self.reference.clamp(&x);
         self.desired = Some(x);
@@ -500,6 +512,8 @@ fn main() -> Result<()> {
         approach_radius,
         approach_lift,
         no_plunge,
+        plunge_margin,
+        plunge_patience,
     } = Cli::parse().command;
     let positive = |flag: &str, v: f64| {
         anyhow::ensure!(
@@ -518,6 +532,10 @@ fn main() -> Result<()> {
     positive("leash-position", leash_position)?;
     positive("leash-orientation", leash_orientation)?;
     positive("prior", prior)?;
+    positive("plunge-patience", plunge_patience)?;
+    if let Some(m) = plunge_margin {
+        anyhow::ensure!(m.is_finite(), "--plunge-margin must be a number, got {m}");
+    }
     positive("box-pad", box_pad)?;
     positive("success-depth", success_depth)?;
     if let Some(id) = &rerun_recording_id {
@@ -615,7 +633,12 @@ fn main() -> Result<()> {
                 Transport::Pubsub => Some(rt.block_on(client.subscribe_commands(&session))?),
                 Transport::Query => None,
             },
-            plunge: (!no_plunge).then(|| trial::Plunge::new(&g, &config.grasp)),
+            plunge: (!no_plunge).then(|| {
+                let mut p = trial::Plunge::new(&g, &config.grasp);
+                p.margin = plunge_margin.unwrap_or(p.margin);
+                p.patience = plunge_patience;
+                p
+            }),
         }),
         Strategy::OpenLoop => {
             let traj = offline_trajectory(&rt, &client, &session, x0, steps)?;
