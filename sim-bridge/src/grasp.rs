@@ -269,6 +269,41 @@ impl Reference {
         hits as f64 / n.max(1) as f64
     }
 
+    /// The orientation (tangent space, dimensions 3..6) the demonstrations held at
+    /// `position`: Gaussian mixture regression, the mixture conditioned on the position
+    /// (each component's conditional mean, weighted by its responsibility for the position).
+    /// `None` where no component's responsibility is finite (a position far from all).
+    pub fn orientation_at(&self, position: &[f64; 3]) -> Option<[f64; 3]> {
+        let g = &self.gmm;
+        let p = Vector3::from_column_slice(position);
+        // A streaming log-sum-exp: the weights are kept relative to the largest so far.
+        let (mut top, mut sum, mut o) = (f64::NEG_INFINITY, 0.0, Vector3::zeros());
+        for c in 0..g.n_components() {
+            let (mu, cov) = (&g.means()[c], g.covariance(c));
+            let block = |r: usize, k: usize| nalgebra::Matrix3::from_fn(|i, j| cov[r + i][k + j]);
+            let chol = block(0, 0).cholesky()?;
+            let d = p - Vector3::new(mu[0], mu[1], mu[2]);
+            let solved = chol.solve(&d);
+            let log_det = 2.0 * (0..3).map(|i| chol.l()[(i, i)].ln()).sum::<f64>();
+            let log_w = g.weights()[c].ln() - 0.5 * d.dot(&solved) - 0.5 * log_det;
+            if !log_w.is_finite() {
+                continue;
+            }
+            if log_w > top {
+                let shrink = (top - log_w).exp();
+                (sum, o, top) = (sum * shrink, o * shrink, log_w);
+            }
+            let w = (log_w - top).exp();
+            sum += w;
+            o += (Vector3::new(mu[3], mu[4], mu[5]) + block(3, 0) * solved) * w;
+        }
+        if sum <= 0.0 {
+            return None;
+        }
+        o /= sum;
+        Some([o.x, o.y, o.z])
+    }
+
     /// `x` clamped into the box.
     pub fn clamp(&self, x: &[f64; 6]) -> [f64; 6] {
         std::array::from_fn(|i| x[i].clamp(self.lower[i], self.upper[i]))
@@ -397,5 +432,50 @@ mod tests {
             r.points.iter().map(|p| r.gmm.log_pdf(p)).sum::<f64>() / r.points.len() as f64;
         assert!(mean_demo > r.gmm.log_pdf(&r.lower) + 10.0);
         assert!(r.session("s", 0.05, &r.points[0]).orientation.is_some());
+    }
+
+    #[test]
+    fn orientation_at_is_the_mixtures_conditional_mean() {
+        // Two components 10 cm apart in x, orientations 0.1 and -0.1 about the first
+        // tangent axis; in the first the orientation also follows y with slope
+        // cov(o, y) / var(y) = 2e-5 / 1e-4 = 0.2 rad/m. Closed form: near a component its
+        // conditional mean, halfway the average by the (equal) responsibilities.
+        let cov = |oy: f64| -> Vec<Vec<f64>> {
+            let mut c = vec![vec![0.0; 6]; 6];
+            for (i, row) in c.iter_mut().enumerate() {
+                row[i] = if i < 3 { 1e-4 } else { 1e-3 };
+            }
+            c[3][1] = oy;
+            c[1][3] = oy;
+            c
+        };
+        let gmm = Gmm::new(
+            vec![0.5, 0.5],
+            vec![
+                vec![0.0, 0.0, 0.0, 0.1, 0.0, 0.0],
+                vec![0.1, 0.0, 0.0, -0.1, 0.0, 0.0],
+            ],
+            vec![cov(2e-5), cov(0.0)],
+        )
+        .unwrap();
+        let r = Reference {
+            base: UnitQuaternion::identity(),
+            lower: [-1.0; 6],
+            upper: [1.0; 6],
+            gmm,
+            points: vec![],
+        };
+        let near = r.orientation_at(&[0.0, 0.01, 0.0]).unwrap();
+        // The other component's responsibility there is exp(-0.5 * 0.1^2 / 1e-4) ~ 2e-22.
+        assert!((near[0] - (0.1 + 0.2 * 0.01)).abs() < 1e-12, "{near:?}");
+        assert!(near[1].abs() < 1e-15 && near[2].abs() < 1e-15);
+        let far = r.orientation_at(&[0.1, 0.0, 0.0]).unwrap();
+        assert!((far[0] + 0.1).abs() < 1e-12, "{far:?}");
+        let mid = r.orientation_at(&[0.05, 0.0, 0.0]).unwrap();
+        assert!(mid[0].abs() < 1e-12, "{mid:?}");
+        // So far out that every responsibility underflows: the largest one still decides
+        // (the weights are relative), the answer stays finite.
+        let out = r.orientation_at(&[50.0, 0.0, 0.0]).unwrap();
+        assert!((out[0] + 0.1).abs() < 1e-9, "{out:?}");
     }
 }

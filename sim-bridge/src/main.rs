@@ -168,6 +168,11 @@ enum Cmd {
         /// How long a plunge presses without descending 2 mm before it lets go, s.
         #[arg(long, default_value_t = trial::Plunge::PATIENCE)]
         plunge_patience: f64,
+        /// While plunging, hold the hand's orientation instead of turning it toward the one
+        /// the demonstrations held at the observed position (Gaussian mixture regression of
+        /// the reference).
+        #[arg(long)]
+        no_plunge_align: bool,
     },
 }
 
@@ -189,6 +194,8 @@ struct Daemon<'a> {
     /// With [`Transport::Pubsub`], the session's command subscription.
     commands: Option<ergodic_client::CommandSubscriber>,
     plunge: Option<trial::Plunge>,
+    /// Turn the hand toward the demonstrations' orientation while plunging.
+    plunge_align: bool,
 }
 
 /// How long the lockstep loop waits for a command before it publishes the state again (the
@@ -322,7 +329,21 @@ impl Policy for Daemon<'_> {
         let x_obs = self.reference.to_r6(observed);
         let mut x = trial::lead(self.desired, &x_obs, &cmd.velocity, self.dt, &self.leash);
         if let Some(p) = &mut self.plunge {
-            x = p.apply(now_ns as f64 * 1e-9, x, observed, &x_obs, &self.leash);
+            let align = self
+                .plunge_align
+                .then(|| {
+                    self.reference
+                        .orientation_at(&[x_obs[0], x_obs[1], x_obs[2]])
+                })
+                .flatten();
+            x = p.apply(
+                now_ns as f64 * 1e-9,
+                x,
+                observed,
+                &x_obs,
+                &self.leash,
+                align.as_ref(),
+            );
         }
         let x = self.reference.clamp(&x);
         self.desired = Some(x);
@@ -514,6 +535,7 @@ fn main() -> Result<()> {
         no_plunge,
         plunge_margin,
         plunge_patience,
+        no_plunge_align,
     } = Cli::parse().command;
     let positive = |flag: &str, v: f64| {
         anyhow::ensure!(
@@ -639,6 +661,7 @@ fn main() -> Result<()> {
                 p.patience = plunge_patience;
                 p
             }),
+            plunge_align: !no_plunge_align,
         }),
         Strategy::OpenLoop => {
             let traj = offline_trajectory(&rt, &client, &session, x0, steps)?;

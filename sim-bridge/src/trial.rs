@@ -611,6 +611,9 @@ impl Plunge {
 
     /// `desired` (from [`lead`]) as the plunge has it at time `t` (s) when `observed` (the
     /// pose, and `x_obs` the same in R^6) is inside and not refuted; unchanged otherwise.
+    /// With `align` (an orientation in the tangent space, where the demonstrations held the
+    /// hand at this position) the plunge turns the hand toward it within the outside
+    /// orientation leash instead of holding the orientation.
     pub fn apply(
         &mut self,
         t: f64,
@@ -618,6 +621,7 @@ impl Plunge {
         observed: &Isometry3<f64>,
         x_obs: &[f64; 6],
         outside: &Leash,
+        align: Option<&[f64; 3]>,
     ) -> [f64; 6] {
         if !self.inside(observed) {
             self.reset();
@@ -640,11 +644,13 @@ impl Plunge {
             _ => st.since = Some((t, z)),
         }
         let mut x = desired;
-        for (range, max) in [
-            (0..2, self.inside.position),
-            (3..6, self.inside.orientation),
-        ] {
-            pull_within(&mut x, x_obs, range, max);
+        pull_within(&mut x, x_obs, 0..2, self.inside.position);
+        match align {
+            Some(o) => {
+                x[3..6].copy_from_slice(o);
+                pull_within(&mut x, x_obs, 3..6, outside.orientation);
+            }
+            None => pull_within(&mut x, x_obs, 3..6, self.inside.orientation),
         }
         x[2] = x_obs[2] - outside.position;
         x
@@ -800,15 +806,36 @@ mod tests {
         let leash = Leash::default();
         let obs = [0.0, 0.0, 0.1, 0.0, 0.0, 0.0];
         let desired = [0.006, 0.008, 0.105, 0.03, 0.0, 0.04];
-        let x = p.apply(0.0, desired, &g.tip_in_hole(0.02), &obs, &leash);
+        let x = p.apply(0.0, desired, &g.tip_in_hole(0.02), &obs, &leash, None);
         assert!(
             (x[0].hypot(x[1]) - p.inside.position).abs() < 1e-12,
             "{x:?}"
         );
         assert!((x[2] - (obs[2] - leash.position)).abs() < 1e-15);
         assert!((x[3].hypot(x[5]) - p.inside.orientation).abs() < 1e-12);
+        // Aligning, the orientation goes to the one given, or toward it by the outside
+        // leash when it is farther.
+        let near = [0.01, 0.0, -0.02];
+        let x = p.apply(
+            0.0,
+            desired,
+            &g.tip_in_hole(0.02),
+            &obs,
+            &leash,
+            Some(&near),
+        );
+        assert_eq!(&x[3..6], &near);
+        let x = p.apply(
+            0.0,
+            desired,
+            &g.tip_in_hole(0.02),
+            &obs,
+            &leash,
+            Some(&[0.2, 0.0, 0.0]),
+        );
+        assert!((x[3] - leash.orientation).abs() < 1e-12 && x[4] == 0.0 && x[5] == 0.0);
         assert_eq!(
-            p.apply(0.0, desired, &g.tip_in_hole(0.0), &obs, &leash),
+            p.apply(0.0, desired, &g.tip_in_hole(0.0), &obs, &leash, None),
             desired
         );
     }
@@ -828,13 +855,13 @@ mod tests {
         let rest = g.tip_in_hole(0.005);
         for k in 0..50 {
             assert!(
-                pressed(p.apply(k as f64 * 0.01, desired, &rest, &obs, &leash)),
+                pressed(p.apply(k as f64 * 0.01, desired, &rest, &obs, &leash, None)),
                 "{k}"
             );
         }
         for k in 52..200 {
             assert!(
-                !pressed(p.apply(k as f64 * 0.01, desired, &rest, &obs, &leash)),
+                !pressed(p.apply(k as f64 * 0.01, desired, &rest, &obs, &leash, None)),
                 "{k}"
             );
         }
@@ -845,18 +872,19 @@ mod tests {
             desired,
             &g.tip_in_hole(0.006),
             &obs,
-            &leash
+            &leash,
+            None
         )));
         for k in 0..100 {
             let pose = g.tip_in_hole(0.0075 + 0.0005 * k as f64);
             assert!(
-                pressed(p.apply(2.0 + k as f64 * 0.01, desired, &pose, &obs, &leash)),
+                pressed(p.apply(2.0 + k as f64 * 0.01, desired, &pose, &obs, &leash, None)),
                 "{k}"
             );
         }
         // Leaving the zone forgets the refutation: back at the old height it presses.
-        p.apply(4.0, desired, &g.tip_in_hole(-0.01), &obs, &leash);
-        assert!(pressed(p.apply(4.1, desired, &rest, &obs, &leash)));
+        p.apply(4.0, desired, &g.tip_in_hole(-0.01), &obs, &leash, None);
+        assert!(pressed(p.apply(4.1, desired, &rest, &obs, &leash, None)));
     }
 
     /// Offers poses from a clock that lags: every command is 150 ms old.
