@@ -815,24 +815,11 @@ mod tests {
         assert!((x[3].hypot(x[5]) - p.inside.orientation).abs() < 1e-12);
         // Aligning, the orientation goes to the one given, or toward it by the outside
         // leash when it is farther.
+        let inside = g.tip_in_hole(0.02);
+        let mut aligned = |o: [f64; 3]| p.apply(0.0, desired, &inside, &obs, &leash, Some(&o));
         let near = [0.01, 0.0, -0.02];
-        let x = p.apply(
-            0.0,
-            desired,
-            &g.tip_in_hole(0.02),
-            &obs,
-            &leash,
-            Some(&near),
-        );
-        assert_eq!(&x[3..6], &near);
-        let x = p.apply(
-            0.0,
-            desired,
-            &g.tip_in_hole(0.02),
-            &obs,
-            &leash,
-            Some(&[0.2, 0.0, 0.0]),
-        );
+        assert_eq!(&aligned(near)[3..6], &near);
+        let x = aligned([0.2, 0.0, 0.0]);
         assert!((x[3] - leash.orientation).abs() < 1e-12 && x[4] == 0.0 && x[5] == 0.0);
         assert_eq!(
             p.apply(0.0, desired, &g.tip_in_hole(0.0), &obs, &leash, None),
