@@ -329,8 +329,8 @@ impl Policy for Daemon<'_> {
         let x_obs = self.reference.to_r6(observed);
         let mut x = trial::lead(self.desired, &x_obs, &cmd.velocity, self.dt, &self.leash);
         if let Some(p) = &mut self.plunge {
-            let align = self
-                .plunge_align
+            // The regression is needed only where the plunge may press.
+            let align = (self.plunge_align && p.inside(observed))
                 .then(|| {
                     self.reference
                         .orientation_at(&[x_obs[0], x_obs[1], x_obs[2]])

@@ -37,6 +37,8 @@ fn bad_numbers_are_refused_naming_the_flag() {
         (&["--grasp-stiffness", "1,2"], "--grasp-stiffness"),
         (&["--grasp-stiffness", "0,2,2"], "--grasp-stiffness"),
         (&["--grasp", "wobbly"], "--grasp"),
+        (&["--plunge-patience", "0"], "--plunge-patience"),
+        (&["--plunge-margin", "NaN"], "--plunge-margin"),
     ] {
         let err = refused(args);
         assert!(err.contains(flag), "{args:?}: {err}");
