@@ -464,12 +464,12 @@ fn write_trace(path: &std::path::Path, o: &TrialOutcome) -> Result<()> {
         std::fs::File::create(path).with_context(|| format!("creating {}", path.display()))?;
     writeln!(
         f,
-        "t,lateral,depth,tilt_deg,gap,gap_z,gap_deg,desired_lateral,desired_depth,desired_tilt_deg"
+        "t,lateral,depth,tilt_deg,gap,gap_z,gap_deg,desired_lateral,desired_depth,desired_tilt_deg,penetration"
     )?;
     for t in &o.trace {
         writeln!(
             f,
-            "{:.3},{:.6},{:.6},{:.3},{:.6},{:.6},{:.3},{:.6},{:.6},{:.3}",
+            "{:.3},{:.6},{:.6},{:.3},{:.6},{:.6},{:.3},{:.6},{:.6},{:.3},{:.6}",
             t.t,
             t.lateral,
             t.depth,
@@ -479,7 +479,8 @@ fn write_trace(path: &std::path::Path, o: &TrialOutcome) -> Result<()> {
             t.gap_deg,
             t.desired_lateral,
             t.desired_depth,
-            t.desired_tilt_deg
+            t.desired_tilt_deg,
+            t.penetration
         )?;
     }
     Ok(())

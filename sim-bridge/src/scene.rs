@@ -189,7 +189,16 @@ pub struct SceneConfig {
     pub joint_damping: f64,
     /// Friction coefficient peg/hole (aluminium on aluminium, dry ~ 0.3-0.6; lubricated lower).
     pub friction: f64,
-    /// Solver iterations per step (rapier's default, 4, holds the peg within 0.03 mm).
+    /// The contacts' softness, natural frequency (Hz) and damping ratio, for the peg against
+    /// the hole (rapier's `static_contact_softness`, also used for `contact_softness`).
+    /// Rapier's defaults (60 Hz, damping ratio 10, against a fixed body) let a tilted peg
+    /// 0.4-0.6 mm deeper than the geometry admits, and in the closed loop a jammed peg sank
+    /// 0.5 mm into the bore's wall (more than the 0.445 mm clearance) and crept in at 7-9
+    /// degrees; 1 kHz holds a jam where the closed form puts it, within 0.02 mm.
+    pub contact_softness: (f64, f64),
+    /// Solver iterations per step: 8. With rapier's 4 the light peg, held by the compliant
+    /// grasp's joint between the arm and the plate, hops 1-5 mm at about 10 Hz while pressed
+    /// onto the surface; 8 hold it within 0.03 mm.
     pub solver_iterations: usize,
     /// How the fingers hold the peg (the simulated world's, not the controller's model).
     pub grasp: GraspModel,
@@ -213,7 +222,8 @@ impl Default for SceneConfig {
             contact_skin: 0.0,
             joint_damping: 0.0,
             friction: 0.3,
-            solver_iterations: 4,
+            contact_softness: (1000.0, 10.0),
+            solver_iterations: 8,
             grasp: GraspModel::default(),
         }
     }
@@ -276,6 +286,9 @@ impl Scene {
         p.dt = config.dt;
         p.contact_recycling = config.contact_recycling;
         p.num_solver_iterations = config.solver_iterations;
+        let (hz, zeta) = config.contact_softness;
+        p.contact_softness = SpringCoefficients::new(hz, zeta);
+        p.static_contact_softness = p.contact_softness;
 
         let base = world.bodies.insert(RigidBodyBuilder::fixed().build());
         let payload = match config.grasp {
@@ -548,6 +561,19 @@ impl Scene {
             .contact_pairs_with(self.peg)
             .map(|p| p.manifolds().iter().map(|m| m.points.len()).sum::<usize>())
             .sum()
+    }
+
+    /// The deepest overlap between the peg and the hole right now, m (0 without contact):
+    /// how far the solver's soft contacts let the peg into the plate, which a rigid peg
+    /// could not enter at all.
+    pub fn peg_penetration(&self) -> f64 {
+        self.world
+            .narrow_phase
+            .contact_pairs_with(self.peg)
+            .flat_map(|p| p.manifolds().iter())
+            .flat_map(|m| m.points.iter())
+            .map(|c| -c.dist)
+            .fold(0.0, f64::max)
     }
 
     /// The geometry.

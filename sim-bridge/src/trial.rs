@@ -192,6 +192,8 @@ pub struct TraceRow {
     pub desired_depth: f64,
     /// ... and the peg's tilt, degrees.
     pub desired_tilt_deg: f64,
+    /// The deepest overlap of the peg with the hole, m ([`Scene::peg_penetration`]).
+    pub penetration: f64,
 }
 
 /// Distance to the axis, depth below the mouth and tilt (degrees) of a peg tip frame.
@@ -268,14 +270,7 @@ pub fn run_trial_watched(
         if k % per_policy == 0 {
             let observed = model.tool_pose(&q);
             if config.trace_every > 0 && (k / per_policy).is_multiple_of(config.trace_every) {
-                trace.push(trace_row(
-                    g,
-                    scene.time(),
-                    &scene.peg_tip(),
-                    &observed,
-                    dog.safe_pose(),
-                    error,
-                ));
+                trace.push(trace_row(g, &scene, &observed, dog.safe_pose(), error));
             }
             let sim_ns = (scene.time() * 1e9).round() as u64;
             if let Some(offer) = policy.command(sim_ns, &observed)? {
@@ -344,18 +339,17 @@ pub fn run_trial_watched(
 
 fn trace_row(
     g: &Geometry,
-    t: f64,
-    tip: &Isometry3<f64>,
+    scene: &Scene,
     observed: &Isometry3<f64>,
     desired: &Isometry3<f64>,
     error: &Isometry3<f64>,
 ) -> TraceRow {
-    let (lateral, depth, tilt_deg) = tip_relative_to_hole(g, tip);
+    let (lateral, depth, tilt_deg) = tip_relative_to_hole(g, &scene.peg_tip());
     let (desired_lateral, desired_depth, desired_tilt_deg) =
         tip_relative_to_hole(g, &(desired * error));
     let gap = desired.translation.vector - observed.translation.vector;
     TraceRow {
-        t,
+        t: scene.time(),
         lateral,
         depth,
         tilt_deg,
@@ -367,6 +361,7 @@ fn trace_row(
         desired_lateral,
         desired_depth,
         desired_tilt_deg,
+        penetration: scene.peg_penetration(),
     }
 }
 

@@ -200,31 +200,33 @@ fn press_off_axis(config: &SceneConfig, off: Vector3<f64>) -> (usize, f64, f64) 
 #[test]
 fn a_peg_5mm_off_rests_on_the_surface() {
     // 5 mm off the axis the peg's face overlaps the plate; pushing 20 mm below the surface
-    // (~10 N) must leave it on the surface, penetrating less than 0.03 mm (measured 4e-3 mm),
-    // not in the bore. The rigid grasp: with the compliant one a 5 mm offset along the
-    // fingers' soft axis tips the peg into the bore (measured: 3 and 5 mm enter, 7 mm not),
-    // which is what the compliance is for.
+    // (~10 N) must leave it on the surface, penetrating less than 0.03 mm (measured 2e-3 mm),
+    // not in the bore. The rigid grasp: with the compliant one a small offset along the
+    // fingers' soft axis tips the peg into the bore (measured: 3 mm enters, 5 and 7 mm do
+    // not), which is what the compliance is for.
     let (contacts, worst, height) =
         press_off_axis(&SceneConfig::rigid_grasp(), Vector3::new(0.005, 0.0, 0.0));
+    eprintln!("rigid, 5 mm off: penetration {worst} m, tip {height} m");
     assert!(contacts > 0, "the peg is not touching anything");
     assert!(worst < 3e-5, "penetration {worst} m");
     assert!(height.abs() < 1e-3, "tip {height} m from the surface");
     // Compliant, 10 mm off along world x (the tip frame's x: the soft axis turns the tip
-    // along it): the peg turns in the fingers but stays on the surface (measured 1.6e-5 m
-    // of penetration, 0.9 mm of height: the tilted face's low edge is on the plate).
+    // along it): the peg stays on the surface, and still (measured 1.5e-5 m of penetration,
+    // 3e-6 m of height; with rapier's 4 solver iterations it hopped 1-5 mm at about 10 Hz).
     let (contacts, worst, height) =
         press_off_axis(&SceneConfig::default(), Vector3::new(0.010, 0.0, 0.0));
+    eprintln!("compliant, 10 mm off: penetration {worst} m, tip {height} m");
     assert!(contacts > 0, "the peg is not touching anything");
     assert!(worst < 3e-5, "penetration {worst} m");
-    assert!(height.abs() < 2e-3, "tip {height} m from the surface");
+    assert!(height.abs() < 1e-3, "tip {height} m from the surface");
 }
 
 #[test]
 fn a_compliant_grasp_lets_the_bore_straighten_a_tilted_peg() {
     // The peg held 4 degrees off about the fingers' closing axis (TCP y, the soft one), the
     // desired pose putting the actual tip on the bore's axis but not correcting the tilt:
-    // rigidly held, no insertion past ~17 mm is possible from 4 degrees (2.5 degrees is the
-    // limit for 20 mm with this clearance); with the compliant grasp the chamfer and the
+    // rigidly held, no insertion past ~14.5 mm is possible from 4 degrees (the jam test's
+    // closed form; 2.7 degrees is the limit for 20 mm); with the compliant grasp the chamfer and the
     // wall turn the peg in the fingers and it reaches 30 mm. The arm's desired pose stays
     // straight: it is the one that would be right for an untilted peg.
     let g = Geometry::default();
@@ -261,4 +263,47 @@ fn a_compliant_grasp_lets_the_bore_straighten_a_tilted_peg() {
         turned > 1f64.to_radians(),
         "turned {turned} rad in the fingers"
     );
+}
+
+#[test]
+fn a_rigidly_held_tilted_peg_jams_where_the_geometry_says() {
+    // Held rigidly at a tilt and pushed down its axis, the peg wedges between the bottom
+    // face's low edge on one wall and its side on the chamfer's lower edge across: the tip
+    // stops at depth (2 R - 2 r cos t) / tan t - r sin t + chamfer (a two-point contact,
+    // at the tilt measured at the end, which the wall's moment changes by a few hundredths
+    // of a degree). Within 0.1 mm (a quarter of the clearance; measured 0.02-0.03 mm):
+    // rapier's default contact softness lets it 0.4-0.7 mm deeper, into the wall.
+    let g = Geometry::default();
+    for deg in [3.0f64, 4.0, 6.0] {
+        let error = Isometry3::from_parts(
+            Translation3::identity(),
+            UnitQuaternion::from_axis_angle(&Vector3::y_axis(), deg.to_radians()),
+        );
+        // The nominal tip that puts the actual one at `depth` on the axis, tilt uncorrected.
+        let target = |depth: f64| {
+            let nominal = g.tip_in_hole(depth);
+            let actual = nominal * error;
+            Translation3::from(nominal.translation.vector - actual.translation.vector) * nominal
+        };
+        let q0 = arm_at(&g, &target(-0.02));
+        let mut scene = Scene::new(&SceneConfig::rigid_grasp(), &g, &error, &q0).unwrap();
+        let ctl = Impedance::new(g.controller_model(), Gains::default(), q0);
+        let mut worst: f64 = 0.0;
+        for _ in 0..4000 {
+            let (q, qd) = scene.joints();
+            let t = scene.time();
+            let cmd = ctl.torque(&q, &qd, &target((-0.02 + 0.02 * t).min(0.04)));
+            scene.step(&cmd.tau);
+            worst = worst.max(scene.peg_penetration());
+        }
+        let (_, depth, tilt) = crate::trial::tip_relative_to_hole(&g, &scene.peg_tip());
+        let t = tilt.to_radians();
+        let (r, rb) = (g.peg_radius, g.bore_radius);
+        let jam = (2.0 * rb - 2.0 * r * t.cos()) / t.tan() - r * t.sin() + g.chamfer;
+        assert!(
+            (depth - jam).abs() < 1e-4,
+            "{deg} degrees: tip {depth} m deep at {tilt} degrees, the geometry says {jam} m"
+        );
+        assert!(worst < 1e-5, "{deg} degrees: {worst} m into the hole");
+    }
 }
