@@ -270,8 +270,8 @@ fn a_rigidly_held_tilted_peg_jams_where_the_geometry_says() {
     // Held rigidly at a tilt and pushed down its axis, the peg wedges between the bottom
     // face's low edge on one wall and its side on the chamfer's lower edge across: the tip
     // stops at depth (2 R - 2 r cos t) / tan t - r sin t + chamfer (a two-point contact,
-    // at the tilt measured at the end, which the wall's moment changes by a few hundredths
-    // of a degree). Within 0.1 mm (a quarter of the clearance; measured 0.02-0.03 mm):
+    // at the tilt measured at the end: the wall's moment turns the impedance-held arm by
+    // 0.1-0.2 degrees). Within 0.1 mm (a quarter of the clearance; measured 0.01-0.03 mm):
     // rapier's default contact softness lets it 0.4-0.7 mm deeper, into the wall.
     let g = Geometry::default();
     for deg in [3.0f64, 4.0, 6.0] {
@@ -300,6 +300,11 @@ fn a_rigidly_held_tilted_peg_jams_where_the_geometry_says() {
         let t = tilt.to_radians();
         let (r, rb) = (g.peg_radius, g.bore_radius);
         let jam = (2.0 * rb - 2.0 * r * t.cos()) / t.tan() - r * t.sin() + g.chamfer;
+        eprintln!(
+            "{deg} degrees: jammed {:.2} mm deep at {tilt:.2} degrees, closed form {:.2} mm",
+            depth * 1e3,
+            jam * 1e3
+        );
         assert!(
             (depth - jam).abs() < 1e-4,
             "{deg} degrees: tip {depth} m deep at {tilt} degrees, the geometry says {jam} m"
