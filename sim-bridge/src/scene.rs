@@ -191,10 +191,10 @@ pub struct SceneConfig {
     pub friction: f64,
     /// The contacts' softness, natural frequency (Hz) and damping ratio, for the peg against
     /// the hole (rapier's `static_contact_softness`, also used for `contact_softness`).
-    /// Rapier's defaults (60 Hz, damping ratio 10, against a fixed body) let a tilted peg
-    /// 0.4-0.6 mm deeper than the geometry admits, and in the closed loop a jammed peg sank
+    /// Rapier's defaults (60 Hz, damping ratio 10, against a fixed body) let a tilted peg go
+    /// 0.4-0.7 mm deeper than the geometry admits, and in the closed loop a jammed peg sank
     /// 0.5 mm into the bore's wall (more than the 0.445 mm clearance) and crept in at 7-9
-    /// degrees; 1 kHz holds a jam where the closed form puts it, within 0.02 mm.
+    /// degrees; 1 kHz holds a jam where the closed form puts it, within 0.03 mm.
     pub contact_softness: (f64, f64),
     /// Solver iterations per step: 8. With rapier's 4 the light peg, held by the compliant
     /// grasp's joint between the arm and the plate, hops 1-5 mm at about 10 Hz while pressed

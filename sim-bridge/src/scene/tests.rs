@@ -226,9 +226,9 @@ fn a_compliant_grasp_lets_the_bore_straighten_a_tilted_peg() {
     // The peg held 4 degrees off about the fingers' closing axis (TCP y, the soft one), the
     // desired pose putting the actual tip on the bore's axis but not correcting the tilt:
     // rigidly held, no insertion past ~14.5 mm is possible from 4 degrees (the jam test's
-    // closed form; 2.7 degrees is the limit for 20 mm); with the compliant grasp the chamfer and the
-    // wall turn the peg in the fingers and it reaches 30 mm. The arm's desired pose stays
-    // straight: it is the one that would be right for an untilted peg.
+    // closed form; 2.7 degrees is the limit for 20 mm); with the compliant grasp the chamfer
+    // and the wall turn the peg in the fingers and it reaches 30 mm. The arm's desired pose
+    // stays straight: it is the one that would be right for an untilted peg.
     let g = Geometry::default();
     let error = Isometry3::from_parts(
         Translation3::identity(),
