@@ -162,7 +162,7 @@ enum Cmd {
         /// How far below the plate's surface the plunge needs the actual tip to be for every
         /// grasp within the limits before it presses, m (`0.001`: a proof). The default is
         /// minus the grasp bound: a peg pointing down presses once its nominal tip is below
-        /// the surface, and lets go if the arm does not descend (it is on the plate).
+        /// the surface, and lets go if the arm does not descend (it is on the plate, or jammed).
         #[arg(long, allow_hyphen_values = true)]
         plunge_margin: Option<f64>,
         /// How long a plunge presses without descending 2 mm before it lets go, s.

@@ -535,8 +535,9 @@ fn pull_within(x: &mut [f64; 6], center: &[f64; 6], range: std::ops::Range<usize
 /// proof: for every grasp within the limits the actual tip is below the surface, which only
 /// the bore allows. A negative margin starts on likelihood instead, and the plunge is then
 /// checked by its own result: an arm that does not go `progress` deeper within `patience`
-/// is resting on the plate (the grasp holds the peg higher than assumed), so the plunge lets
-/// go and waits until the arm is `progress` below where that happened.
+/// is resting on the plate (the grasp holds the peg higher than assumed) or jammed in the
+/// bore, so the plunge lets go and waits until the arm is `progress` below where that
+/// happened.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Plunge {
     /// Height of the plate's surface (the bore's mouth), world z, m.
