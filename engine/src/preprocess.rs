@@ -109,7 +109,7 @@ pub fn preprocess_dense(spec: &ValidSpec, limit_bytes: u128) -> Result<Vec<f64>,
 
 /// The point-mass settings of a spec.
 pub fn motion(spec: &ValidSpec) -> Result<Motion, ControlError> {
-    Motion::new(spec.domain.clone(), spec.u_max, spec.dt)
+    Ok(Motion::new(spec.domain.clone(), spec.u_max, spec.dt)?.with_units(spec.speed_units))
 }
 
 /// The TT controller for a spec, from its W-hat.
@@ -140,6 +140,7 @@ pub fn dense_controller(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::control::SpeedUnits;
     use crate::density::Gmm;
     use crate::spectral::{CosineBasis, Domain};
     use crate::tt::cross;
@@ -154,6 +155,7 @@ mod tests {
             method: Method::Quadrature,
             reference: ValidReference::Gmm(gmm),
             u_max: 0.1,
+            speed_units: SpeedUnits::Domain,
             dt: 0.01,
             x0: vec![0.5; d],
             w_max_rank: None,

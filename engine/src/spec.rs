@@ -5,6 +5,7 @@
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
+use crate::control::SpeedUnits;
 use crate::density::{DensityError, FitOptions, Gmm};
 use crate::spectral::{CosineBasis, Domain};
 
@@ -114,7 +115,7 @@ pub enum ReferenceSpec {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ControllerSpec {
-    /// Speed, domain units per second.
+    /// Speed, in `speed_units` per second.
     pub u_max: f64,
     /// Time step, seconds.
     pub dt: f64,
@@ -123,6 +124,9 @@ pub struct ControllerSpec {
     /// Rank cap of W(t); default see `control::default_w_rank`.
     #[serde(default)]
     pub max_rank: Option<usize>,
+    /// What `u_max` measures: `domain` units (the default) or `unit_box` sides.
+    #[serde(default)]
+    pub speed_units: Option<SpeedUnits>,
 }
 
 /// The whole spec, as written.
@@ -191,6 +195,8 @@ pub struct ValidSpec {
     pub reference: ValidReference,
     /// Speed.
     pub u_max: f64,
+    /// What the speed measures.
+    pub speed_units: SpeedUnits,
     /// Time step.
     pub dt: f64,
     /// Start point.
@@ -335,6 +341,7 @@ impl Spec {
             method: self.basis.method,
             reference,
             u_max: c.u_max,
+            speed_units: c.speed_units.unwrap_or_default(),
             dt: c.dt,
             x0: c.x0.clone(),
             w_max_rank: c.max_rank,

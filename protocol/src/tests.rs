@@ -34,6 +34,7 @@ fn spec(d: usize) -> Spec {
             dt: 0.01,
             x0: vec![0.5; d],
             max_rank: Some(6),
+            speed_units: None,
         },
     }
 }

@@ -95,6 +95,38 @@ fn explore_writes_the_trajectory_for_both_controllers() {
 }
 
 #[test]
+fn unit_box_speed_measures_each_step_in_box_sides() {
+    // GOOD's box is 2 x 1: in box sides every step is u_max * dt, so the long side's steps
+    // are up to twice what domain units would allow.
+    let dir = tmpdir("unit-box");
+    let spec = write(
+        &dir,
+        "spec.toml",
+        &GOOD.replace("dt = 0.01", "dt = 0.01\nspeed_units = \"unit_box\""),
+    );
+    let out = dir.join("traj.csv");
+    let o = bin()
+        .arg("explore")
+        .arg(&spec)
+        .args(["--steps", "300", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (_, rows) = read_csv(&out);
+    let mut longest = 0.0f64;
+    for w in rows.windows(2) {
+        let in_sides = ((w[1][2] - w[0][2]) / 2.0).hypot(w[1][3] - w[0][3]);
+        assert!(in_sides <= 0.2 * 0.01 + 1e-8, "step {in_sides} box sides");
+        longest = longest.max((w[1][2] - w[0][2]).hypot(w[1][3] - w[0][3]));
+    }
+    assert!(
+        longest > 0.2 * 0.01 * 1.5,
+        "longest step {longest} in domain units"
+    );
+}
+
+#[test]
 fn preprocess_writes_numpy_cores_of_the_cosine_transform() {
     let dir = tmpdir("preprocess");
     let spec = write(&dir, "spec.toml", GOOD);
@@ -226,6 +258,12 @@ fn bad_specs_fail_with_the_field_and_the_value() {
             GOOD.replace("dt = 0.01", "dt = 0.01\nspeed = 3"),
             &[],
             &["speed"],
+        ),
+        (
+            "speed-units",
+            GOOD.replace("dt = 0.01", "dt = 0.01\nspeed_units = \"furlongs\""),
+            &[],
+            &["speed_units", "furlongs", "unit_box"],
         ),
         (
             "dense-limit",

@@ -12,6 +12,7 @@ mod tt;
 pub use dense::{DENSE_MAX_DIM, DenseController};
 pub use tt::{TtController, TtControllerOptions, TtState, default_w_rank};
 
+use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::spectral::{Domain, SpectralError};
@@ -58,15 +59,31 @@ pub enum ControlError {
     Spectral(#[from] SpectralError),
 }
 
+/// What `u_max` measures, and so in which metric the command is the steepest descent.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SpeedUnits {
+    /// Domain units per second: u = -u_max g/|g| with g the gradient in domain units. An
+    /// axis's share of the speed grows as its side shrinks, so in a box of mixed units (m and
+    /// rad) the short sides are explored far faster, relative to their extent, than the long.
+    #[default]
+    Domain,
+    /// Box sides per second: the steepest descent in the unit box (the paper's Omega with
+    /// L = 1), mapped back; every axis moves in proportion to its side.
+    UnitBox,
+}
+
 /// Speed limit and time step shared by both controllers.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Motion {
     /// The box the state lives in.
     pub domain: Domain,
-    /// Speed (domain units per second).
+    /// Speed, in `units` per second.
     pub u_max: f64,
     /// Time step (seconds).
     pub dt: f64,
+    /// What `u_max` measures; [`Motion::new`] sets domain units.
+    pub units: SpeedUnits,
 }
 
 impl Motion {
@@ -86,7 +103,17 @@ impl Motion {
                 why: "must be finite and > 0",
             });
         }
-        Ok(Self { domain, u_max, dt })
+        Ok(Self {
+            domain,
+            u_max,
+            dt,
+            units: SpeedUnits::Domain,
+        })
+    }
+
+    /// The same motion with `u_max` measured in `units`.
+    pub fn with_units(self, units: SpeedUnits) -> Self {
+        Self { units, ..self }
     }
 }
 
@@ -179,13 +206,18 @@ impl Kinematics {
         Ok(1.0 / self.steps as f64)
     }
 
-    /// u = -u_max g/|g| with g the gradient in domain units (b_i / L_i), next = clamp(x + u dt).
+    /// u = -u_max g/|g| with g the gradient in domain units (b_i / L_i), or in the unit box
+    /// (b_i, then u_i scaled by L_i) with [`SpeedUnits::UnitBox`]; next = clamp(x + u dt).
     pub(crate) fn command(&mut self, metric: f64) -> Step<'_> {
         let dom = &self.motion.domain;
+        let units = self.motion.units;
         let d = self.b.len();
         let mut norm = 0.0;
         for i in 0..d {
-            let g = self.b[i] / dom.length(i);
+            let g = match units {
+                SpeedUnits::Domain => self.b[i] / dom.length(i),
+                SpeedUnits::UnitBox => self.b[i],
+            };
             self.velocity[i] = g;
             norm += g * g;
         }
@@ -196,8 +228,11 @@ impl Kinematics {
             0.0
         };
         for i in 0..d {
-            self.velocity[i] *= scale;
             let (lo, len) = (dom.lower()[i], dom.length(i));
+            self.velocity[i] *= match units {
+                SpeedUnits::Domain => scale,
+                SpeedUnits::UnitBox => scale * len,
+            };
             let x = lo + self.y[i] * len;
             let (a, b) = (lo + FACE_MARGIN * len, lo + (1.0 - FACE_MARGIN) * len);
             self.next[i] = (x + self.velocity[i] * self.motion.dt).clamp(a, b);

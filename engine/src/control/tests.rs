@@ -302,3 +302,75 @@ fn restoring_a_state_reproduces_the_next_commands_exactly() {
     assert_eq!(a.time(), 0.0);
     assert_eq!(a.w_ranks(), vec![1, 1]);
 }
+
+#[test]
+fn unit_box_speed_is_the_unit_domain_path_stretched() {
+    // The unit-box steepest descent must not depend on the box's sides: on a stretched box
+    // its path is the unit box's path (domain units there are box sides) mapped by the
+    // affine map, for the dense and the TT controller alike. Domain units on the stretched
+    // box are a different path: its short side gets most of the speed.
+    let g = mixture(2);
+    let pdf = |y: &[f64]| g.pdf(y);
+    let s = setup(2, 8, &pdf, 1e-10);
+    let (lo, len) = ([1.0, -0.05], [2.0, 0.1]);
+    let stretched = Domain::new(vec![lo[0], lo[1]], vec![lo[0] + len[0], lo[1] + len[1]]).unwrap();
+    let on = |units| {
+        Motion::new(stretched.clone(), s.motion.u_max, s.motion.dt)
+            .unwrap()
+            .with_units(units)
+    };
+    let x0 = [0.2, 0.6];
+    let x0_stretched: Vec<f64> = (0..2).map(|i| lo[i] + len[i] * x0[i]).collect();
+    let unit = |p: &[Vec<f64>]| -> Vec<Vec<f64>> {
+        p.iter()
+            .map(|x| (0..2).map(|i| (x[i] - lo[i]) / len[i]).collect())
+            .collect()
+    };
+    let max_gap = |a: &[Vec<f64>], b: &[Vec<f64>]| {
+        a.iter()
+            .zip(b)
+            .flat_map(|(x, y)| x.iter().zip(y).map(|(u, v)| (u - v).abs()))
+            .fold(0.0, f64::max)
+    };
+    let opts = TtControllerOptions::default();
+    let (reference, _) = run(&mut s.dense(), &x0, 500);
+    let (tt_reference, _) = run(&mut s.tt(&opts), &x0, 500);
+    for (name, mut c, reference) in [
+        (
+            "dense",
+            Box::new(
+                DenseController::new(
+                    on(SpeedUnits::UnitBox),
+                    &s.basis,
+                    s.dense_what.clone(),
+                    1 << 30,
+                )
+                .unwrap(),
+            ) as Box<dyn Controller>,
+            &reference,
+        ),
+        (
+            "tt",
+            Box::new(
+                TtController::new(on(SpeedUnits::UnitBox), &s.basis, s.tt_what.clone(), &opts)
+                    .unwrap(),
+            ),
+            &tt_reference,
+        ),
+    ] {
+        let (path, _) = run(c.as_mut(), &x0_stretched, 500);
+        // Rounding only: the same arithmetic up to the affine map's.
+        let gap = max_gap(&unit(&path), reference);
+        assert!(gap < 1e-9, "{name}: {gap}");
+    }
+    let mut domain_units = DenseController::new(
+        on(SpeedUnits::Domain),
+        &s.basis,
+        s.dense_what.clone(),
+        1 << 30,
+    )
+    .unwrap();
+    let (path, _) = run(&mut domain_units, &x0_stretched, 500);
+    let gap = max_gap(&unit(&path), &reference);
+    assert!(gap > 0.1, "domain units on a stretched box: {gap}");
+}

@@ -252,6 +252,7 @@ impl Setting {
                 dt: cfg.dt,
                 x0: start(d),
                 max_rank: cfg.w_rank.or_else(|| default_w_rank(d, k)),
+                speed_units: None,
             },
         }
         .validate()?;
