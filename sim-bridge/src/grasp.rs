@@ -7,6 +7,7 @@
 //! demonstrations' Riemannian mean, paper eqs. 9-13), are scaled to the unit box and fitted
 //! with a GMM of 8 full-covariance components and a 5e-3 isotropic prior (the paper's).
 
+use ergodic_engine::control::SpeedUnits;
 use ergodic_engine::density::{FitOptions, Gmm};
 use ergodic_engine::manifold::{self, Pose};
 use ergodic_engine::rng::Rng;
@@ -309,9 +310,9 @@ impl Reference {
         std::array::from_fn(|i| x[i].clamp(self.lower[i], self.upper[i]))
     }
 
-    /// The session: the paper's basis (K = 10, N = 10, 1e-2), 100 Hz, speed `u_max` (domain
-    /// units per second), starting at `x0`, the orientation in dimensions 3..6.
-    pub fn session(&self, id: &str, u_max: f64, x0: &[f64; 6]) -> CreateSession {
+    /// The session: the paper's basis (K = 10, N = 10, 1e-2), 100 Hz, speed `u_max` (`units`
+    /// per second), starting at `x0`, the orientation in dimensions 3..6.
+    pub fn session(&self, id: &str, u_max: f64, units: SpeedUnits, x0: &[f64; 6]) -> CreateSession {
         let g = &self.gmm;
         let spec = Spec {
             domain: DomainSpec {
@@ -337,6 +338,7 @@ impl Reference {
                 dt: 0.01,
                 x0: self.clamp(x0).to_vec(),
                 max_rank: None,
+                speed_units: Some(units),
             },
         };
         let q = self.base;
@@ -431,7 +433,11 @@ mod tests {
         let mean_demo: f64 =
             r.points.iter().map(|p| r.gmm.log_pdf(p)).sum::<f64>() / r.points.len() as f64;
         assert!(mean_demo > r.gmm.log_pdf(&r.lower) + 10.0);
-        assert!(r.session("s", 0.05, &r.points[0]).orientation.is_some());
+        assert!(
+            r.session("s", 0.05, SpeedUnits::Domain, &r.points[0])
+                .orientation
+                .is_some()
+        );
     }
 
     #[test]

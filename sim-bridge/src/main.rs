@@ -6,6 +6,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result};
 use clap::{Parser, Subcommand, ValueEnum};
 use ergodic_client::{Client, peer_config};
+use ergodic_engine::control::SpeedUnits;
 use ergodic_engine::rng::Rng;
 use ergodic_protocol::{Observation, Pose, State};
 use ergodic_sim::grasp::{self, Reference};
@@ -60,6 +61,37 @@ enum Transport {
     Query,
 }
 
+/// What `--u-max` measures ([`SpeedUnits`]).
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum, Debug)]
+enum SpeedArg {
+    /// Domain units (m, tangent rad) per second.
+    Domain,
+    /// Box sides per second.
+    UnitBox,
+}
+
+impl SpeedArg {
+    /// `--u-max` when it is not given. 3 box sides per second: on seeds 0-19 the closed
+    /// loop's mean time fell from 7.4 s at 1 to 4.0 s at 3, and not further at 5 or 10
+    /// (docs/PEG_IN_HOLE.md); the leash still bounds the lead to 1 cm / 0.05 rad. 0.05 m
+    /// (or rad) per second in domain units, the default before.
+    fn default_u_max(self) -> f64 {
+        match self {
+            Self::Domain => 0.05,
+            Self::UnitBox => 3.0,
+        }
+    }
+}
+
+impl From<SpeedArg> for SpeedUnits {
+    fn from(a: SpeedArg) -> Self {
+        match a {
+            SpeedArg::Domain => SpeedUnits::Domain,
+            SpeedArg::UnitBox => SpeedUnits::UnitBox,
+        }
+    }
+}
+
 /// How the simulated fingers hold the peg.
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum, Debug)]
 enum GraspArg {
@@ -95,9 +127,15 @@ enum Cmd {
         /// Tip depth in the bore that counts as inserted, m.
         #[arg(long, default_value_t = 0.02)]
         success_depth: f64,
-        /// Exploration speed, domain units (m, tangent rad) per second.
-        #[arg(long, default_value_t = 0.05)]
-        u_max: f64,
+        /// Exploration speed, per second, in `--speed-units` (default 3 box sides, or 0.05 in
+        /// domain units).
+        #[arg(long)]
+        u_max: Option<f64>,
+        /// What `--u-max` measures: `unit-box` sides (the steepest descent in the unit box,
+        /// the paper's Omega with L = 1: every axis moves in proportion to its side) or
+        /// `domain` units (m and tangent rad: the short position sides get most of the speed).
+        #[arg(long, value_enum, default_value = "unit-box")]
+        speed_units: SpeedArg,
         /// Pace by the wall clock instead of waiting for each command.
         #[arg(long)]
         realtime: bool,
@@ -517,6 +555,7 @@ fn main() -> Result<()> {
         max_time,
         success_depth,
         u_max,
+        speed_units,
         realtime,
         lead,
         leash_position,
@@ -551,6 +590,7 @@ fn main() -> Result<()> {
         "--grasps must be 1..=204 (there are 204 demonstrations), got {grasps}"
     );
     positive("max-time", max_time)?;
+    let u_max = u_max.unwrap_or(speed_units.default_u_max());
     positive("u-max", u_max)?;
     positive("leash-position", leash_position)?;
     positive("leash-orientation", leash_orientation)?;
@@ -627,7 +667,12 @@ fn main() -> Result<()> {
     })?;
     if strategy != Strategy::Sampling {
         let _ = rt.block_on(client.delete(&session));
-        let info = rt.block_on(client.create(reference.session(&session, u_max, &x0)))?;
+        let info = rt.block_on(client.create(reference.session(
+            &session,
+            u_max,
+            speed_units.into(),
+            &x0,
+        )))?;
         eprintln!(
             "session {session}: W-hat ranks {:?}, preprocessed in {:.2} s",
             info.what_ranks,
@@ -672,6 +717,7 @@ fn main() -> Result<()> {
             reference.clone(),
             seed,
             u_max,
+            speed_units.into(),
             config.policy_dt,
         )),
     };

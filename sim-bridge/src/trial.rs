@@ -4,6 +4,7 @@
 
 use std::time::{Duration, Instant};
 
+use ergodic_engine::control::SpeedUnits;
 use ergodic_engine::rng::Rng;
 use nalgebra::{Isometry3, Translation3, Vector3};
 
@@ -405,22 +406,30 @@ impl Policy for Trajectory {
     }
 }
 
-/// Tracks samples of the reference one after another at `u_max` (domain units per second),
-/// drawing the next when the desired point reaches the current one.
+/// Tracks samples of the reference one after another at `u_max` (`units` per second: the
+/// straight line is measured in domain units or in box sides), drawing the next when the
+/// desired point reaches the current one.
 pub struct Sampling {
     reference: Reference,
     rng: Rng,
     seed: u64,
     u_max: f64,
     dt: f64,
+    /// What a unit of distance is on each axis.
+    unit: [f64; 6],
     desired: Option<[f64; 6]>,
     goal: [f64; 6],
 }
 
 impl Sampling {
     /// A sampler seeded with `seed`.
-    pub fn new(reference: Reference, seed: u64, u_max: f64, dt: f64) -> Self {
+    pub fn new(reference: Reference, seed: u64, u_max: f64, units: SpeedUnits, dt: f64) -> Self {
+        let unit = match units {
+            SpeedUnits::Domain => [1.0; 6],
+            SpeedUnits::UnitBox => std::array::from_fn(|i| reference.upper[i] - reference.lower[i]),
+        };
         Self {
+            unit,
             reference,
             rng: Rng::new(seed),
             seed,
@@ -455,8 +464,11 @@ impl Policy for Sampling {
         let mut x = self
             .desired
             .unwrap_or_else(|| self.reference.to_r6(observed));
-        let d: Vec<f64> = (0..6).map(|i| self.goal[i] - x[i]).collect();
-        let n = d.iter().map(|v| v * v).sum::<f64>().sqrt();
+        let d: [f64; 6] = std::array::from_fn(|i| self.goal[i] - x[i]);
+        let n = (0..6)
+            .map(|i| (d[i] / self.unit[i]).powi(2))
+            .sum::<f64>()
+            .sqrt();
         let step = self.u_max * self.dt;
         if n <= step {
             x = self.goal;
