@@ -349,14 +349,21 @@ impl SessionDir {
 
     /// Opens the log file that starts at record `start` for appending.
     pub fn open_wal(&self, start: u64) -> Result<File, StoreError> {
+        let f = self.open_wal_unsynced(start)?;
+        sync_dir(&self.path)?;
+        Ok(f)
+    }
+
+    /// [`SessionDir::open_wal`] without the directory's fsync, for a caller that must not
+    /// wait on the disk: the file's entry is durable after the next fsync of the directory
+    /// (a snapshot's), and survives a kill of the daemon before it.
+    pub fn open_wal_unsynced(&self, start: u64) -> Result<File, StoreError> {
         let p = self.path.join(format!("wal-{start:020}.log"));
-        let f = OpenOptions::new()
+        OpenOptions::new()
             .create(true)
             .append(true)
             .open(&p)
-            .map_err(io_err(&p))?;
-        sync_dir(&self.path)?;
-        Ok(f)
+            .map_err(io_err(&p))
     }
 
     /// Removes log files that hold only records before `next_index` (a snapshot covers

@@ -1,15 +1,18 @@
-//! Each session runs on two threads of its own. The *worker* validates a state, hands its log
-//! record to the *writer*, steps the controller while the writer appends the record to the
-//! write-ahead log, and sends the command once the record is in the log (the writer is
+//! Each session runs on three threads of its own. The *worker* validates a state, hands its
+//! log record to the *writer*, steps the controller while the writer appends the record to
+//! the write-ahead log, and sends the command once the record is in the log (the writer is
 //! normally done long before the step is), so a command a robot has seen is always in the
 //! log and the worker never touches the disk. Snapshots are taken by the worker (a copy of
-//! Y(t)) and written by the writer, as are recordings. Both queues are bounded.
+//! Y(t)); the writer starts a new log file at the snapshot's index and hands the snapshot to
+//! the *snapshotter*, which does its fsyncs, so appends never queue behind them (under heavy
+//! disk load a snapshot took 0.1-0.4 s, and every command waited for it). Recordings are
+//! written by the writer. Every queue is bounded.
 
 use std::fs::File;
 use std::io::Write;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, sync_channel};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError, sync_channel};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -155,9 +158,7 @@ pub fn spawn(
     let name = session.id().to_string();
     let logged = Arc::new(AtomicU64::new(session.next_index()));
     let l = logged.clone();
-    let writer = std::thread::Builder::new()
-        .name(format!("wal-{name}"))
-        .spawn(move || writer_loop(files, wrx, l))?;
+    let writer = start_writer(&name, files, wrx, l, write_snapshot)?;
     let worker = std::thread::Builder::new()
         .name(format!("step-{name}"))
         .spawn(move || {
@@ -450,7 +451,48 @@ pub fn encode_or_internal(message: Message, encoding: Encoding) -> Vec<u8> {
     })
 }
 
-fn writer_loop(mut files: Files, rx: Receiver<ToWriter>, logged: Arc<AtomicU64>) {
+/// A snapshot for the snapshotter: the log file it closes and the recording to sync first.
+struct SnapshotJob {
+    snap: Box<SnapshotFile>,
+    closed_wal: File,
+    recording: Option<File>,
+    ack: Option<Ack>,
+}
+
+/// Snapshots the snapshotter may hold before the writer skips one (one is every 10 s).
+const SNAPSHOT_QUEUE: usize = 4;
+
+/// Starts the session's snapshotter, with `write` to write a snapshot (tests hold it back to
+/// show that appends do not wait for it), and its writer, which owns the snapshotter and
+/// waits for it when it stops; the writer's handle.
+fn start_writer<W>(
+    name: &str,
+    files: Files,
+    rx: Receiver<ToWriter>,
+    logged: Arc<AtomicU64>,
+    write: W,
+) -> std::io::Result<JoinHandle<()>>
+where
+    W: Fn(&SessionDir, &SnapshotJob) -> Result<(), String> + Send + 'static,
+{
+    let (stx, srx) = sync_channel::<SnapshotJob>(SNAPSHOT_QUEUE);
+    let dir = files.dir.clone();
+    let snapshotter = std::thread::Builder::new()
+        .name(format!("snap-{name}"))
+        .spawn(move || snapshot_loop(&dir, srx, write))?;
+    std::thread::Builder::new()
+        .name(format!("wal-{name}"))
+        .spawn(move || writer_loop(files, rx, logged, stx, snapshotter))
+}
+
+fn writer_loop(
+    mut files: Files,
+    rx: Receiver<ToWriter>,
+    logged: Arc<AtomicU64>,
+    snapshots: SyncSender<SnapshotJob>,
+    snapshotter: JoinHandle<()>,
+) {
+    let (mut snapshots, mut snapshotter) = (Some(snapshots), Some(snapshotter));
     let mut failing = false;
     while let Ok(w) = rx.recv() {
         match w {
@@ -478,15 +520,17 @@ fn writer_loop(mut files: Files, rx: Receiver<ToWriter>, logged: Arc<AtomicU64>)
                 }
             }
             ToWriter::Snapshot { snap, ack } => {
-                let r = write_snapshot(&mut files, &snap);
-                if let Err(e) = &r {
+                if let Err((e, ack)) = hand_over(&mut files, snapshots.as_ref(), snap, ack) {
                     tracing::error!(dir = %files.dir.path().display(), "snapshot failed: {e}");
-                }
-                if let Some(ack) = ack {
-                    let _ = ack.send(r.map_err(|e| ErrorReply::new(ErrorCode::Internal, e)));
+                    if let Some(ack) = ack {
+                        let _ = ack.send(Err(ErrorReply::new(ErrorCode::Internal, e)));
+                    }
                 }
             }
             ToWriter::Stop { delete, ack } => {
+                // The pending snapshots first: a deletion must not race their writes, and a
+                // final snapshot must be on disk before the stop is acknowledged.
+                finish_snapshots(&mut snapshots, &mut snapshotter);
                 let r = if delete {
                     files
                         .dir
@@ -503,22 +547,80 @@ fn writer_loop(mut files: Files, rx: Receiver<ToWriter>, logged: Arc<AtomicU64>)
             }
         }
     }
+    finish_snapshots(&mut snapshots, &mut snapshotter);
 }
 
-fn write_snapshot(files: &mut Files, snap: &SnapshotFile) -> Result<(), String> {
-    files.wal.sync_data().map_err(|e| e.to_string())?;
-    if let Some(r) = files.recording.as_mut() {
+/// Closes the snapshotter's queue and waits for the snapshots in it to be written.
+fn finish_snapshots(
+    snapshots: &mut Option<SyncSender<SnapshotJob>>,
+    snapshotter: &mut Option<JoinHandle<()>>,
+) {
+    drop(snapshots.take());
+    if let Some(t) = snapshotter.take() {
+        let _ = t.join();
+    }
+}
+
+/// Starts the log file at the snapshot's index (so the old ones can be dropped once it is
+/// written) and queues the snapshot for the snapshotter; on failure, why and the ack back.
+fn hand_over(
+    files: &mut Files,
+    snapshots: Option<&SyncSender<SnapshotJob>>,
+    snap: Box<SnapshotFile>,
+    ack: Option<Ack>,
+) -> Result<(), (String, Option<Ack>)> {
+    let Some(snapshots) = snapshots else {
+        return Err(("the snapshotter has stopped".into(), ack));
+    };
+    let wal = match files.dir.open_wal_unsynced(snap.next_index) {
+        Ok(f) => f,
+        Err(e) => return Err((e.to_string(), ack)),
+    };
+    let job = SnapshotJob {
+        snap,
+        closed_wal: std::mem::replace(&mut files.wal, wal),
+        recording: files.recording.as_ref().and_then(|r| r.try_clone().ok()),
+        ack,
+    };
+    snapshots.try_send(job).map_err(|e| {
+        let job = match e {
+            TrySendError::Full(j) | TrySendError::Disconnected(j) => j,
+        };
+        (
+            format!(
+                "{SNAPSHOT_QUEUE} snapshots are still being written (the disk is slow); this \
+                 one is skipped, the log keeps every record"
+            ),
+            job.ack,
+        )
+    })
+}
+
+fn snapshot_loop<W>(dir: &SessionDir, rx: Receiver<SnapshotJob>, write: W)
+where
+    W: Fn(&SessionDir, &SnapshotJob) -> Result<(), String>,
+{
+    while let Ok(job) = rx.recv() {
+        let r = write(dir, &job);
+        if let Err(e) = &r {
+            tracing::error!(dir = %dir.path().display(), "snapshot failed: {e}");
+        }
+        if let Some(ack) = job.ack {
+            let _ = ack.send(r.map_err(|e| ErrorReply::new(ErrorCode::Internal, e)));
+        }
+    }
+}
+
+/// Syncs the log file the snapshot closes and the recording, writes the snapshot (its
+/// directory fsync also makes the new log file's entry durable), then drops the log files
+/// it covers.
+fn write_snapshot(dir: &SessionDir, job: &SnapshotJob) -> Result<(), String> {
+    job.closed_wal.sync_data().map_err(|e| e.to_string())?;
+    if let Some(r) = &job.recording {
         let _ = r.sync_data();
     }
-    files.dir.write_snapshot(snap).map_err(|e| e.to_string())?;
-    // New records go to a new file, so the old ones can be dropped once covered.
-    files.wal = files
-        .dir
-        .open_wal(snap.next_index)
-        .map_err(|e| e.to_string())?;
-    files
-        .dir
-        .prune_wal(snap.next_index)
+    dir.write_snapshot(&job.snap).map_err(|e| e.to_string())?;
+    dir.prune_wal(job.snap.next_index)
         .map_err(|e| e.to_string())
 }
 
@@ -540,5 +642,108 @@ fn send(publisher: &zenoh::pubsub::Publisher<'static>, out: Out) -> bool {
             tracing::debug!("cannot send a command: {e}");
             false
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used, clippy::expect_used)]
+
+    use super::*;
+    use ergodic_engine::tt::TensorTrain;
+    use std::sync::Mutex;
+
+    fn append(index: u64) -> ToWriter {
+        let mut buf = Vec::new();
+        frame(
+            &WalRecord::Reset {
+                index,
+                daemon_ns: index,
+            },
+            &mut buf,
+        );
+        ToWriter::Append {
+            index,
+            frame: buf,
+            ack: None,
+        }
+    }
+
+    fn snapshot(next_index: u64) -> Box<SnapshotFile> {
+        Box::new(SnapshotFile {
+            next_index,
+            y: TrainData::of(&TensorTrain::zeros(&[2, 2]).unwrap()),
+            steps: next_index,
+            reversed: false,
+            canonical: false,
+            agents: Vec::new(),
+        })
+    }
+
+    fn wait_for(logged: &AtomicU64, n: u64) -> bool {
+        let start = Instant::now();
+        while logged.load(Ordering::Acquire) < n {
+            if start.elapsed() > Duration::from_secs(10) {
+                return false;
+            }
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        true
+    }
+
+    #[test]
+    fn appends_are_logged_while_a_snapshot_is_still_being_written() {
+        let path = std::env::temp_dir().join(format!("ergodicd-writer-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&path);
+        std::fs::create_dir_all(&path).unwrap();
+        let dir = SessionDir::at(path.clone());
+        let files = Files {
+            dir: dir.clone(),
+            wal: dir.open_wal(0).unwrap(),
+            recording: None,
+        };
+        // The snapshotter's write waits until the test lets it go: a disk whose fsyncs take
+        // as long as the test wants.
+        let (go_tx, go_rx) = std::sync::mpsc::channel::<()>();
+        let go_rx = Mutex::new(go_rx);
+        let write = move |d: &SessionDir, j: &SnapshotJob| {
+            go_rx.lock().unwrap().recv().unwrap();
+            write_snapshot(d, j)
+        };
+        let (tx, rx) = sync_channel(16);
+        let logged = Arc::new(AtomicU64::new(0));
+        let l = logged.clone();
+        let writer = start_writer("test", files, rx, l, write).unwrap();
+        for i in 0..3 {
+            tx.send(append(i)).unwrap();
+        }
+        let (ack, acked) = oneshot::channel();
+        tx.send(ToWriter::Snapshot {
+            snap: snapshot(3),
+            ack: Some(ack),
+        })
+        .unwrap();
+        for i in 3..6 {
+            tx.send(append(i)).unwrap();
+        }
+        // Every record is in the log while the snapshot is held back.
+        assert!(
+            wait_for(&logged, 6),
+            "logged {}",
+            logged.load(Ordering::Acquire)
+        );
+        assert!(dir.read_snapshot().unwrap().is_none());
+        go_tx.send(()).unwrap();
+        acked.blocking_recv().unwrap().unwrap();
+        // Written: the snapshot covers records 0-2, their log file is gone, and the log
+        // still holds 3-5 for a restore.
+        assert_eq!(dir.read_snapshot().unwrap().unwrap().next_index, 3);
+        let left: Vec<u64> = dir.read_wal().unwrap().iter().map(|r| r.index()).collect();
+        assert_eq!(left, vec![3, 4, 5]);
+        let (ack, acked) = oneshot::channel();
+        tx.send(ToWriter::Stop { delete: true, ack }).unwrap();
+        acked.blocking_recv().unwrap().unwrap();
+        writer.join().unwrap();
+        assert!(!path.exists());
     }
 }
