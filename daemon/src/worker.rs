@@ -5,8 +5,8 @@
 //! log and the worker never touches the disk. Snapshots are taken by the worker (a copy of
 //! Y(t)); the writer starts a new log file at the snapshot's index and hands the snapshot to
 //! the *snapshotter*, which does its fsyncs, so appends never queue behind them (under heavy
-//! disk load a snapshot took 0.1-0.4 s, and every command waited for it). Recordings are
-//! written by the writer. Every queue is bounded.
+//! disk load commands waited 0.34-0.42 s for them, `scripts/latency-under-disk-load.sh`).
+//! Recordings are written by the writer. Every queue is bounded.
 
 use std::fs::File;
 use std::io::Write;
@@ -459,7 +459,8 @@ struct SnapshotJob {
     ack: Option<Ack>,
 }
 
-/// Snapshots the snapshotter may hold before the writer skips one (one is every 10 s).
+/// Snapshots the snapshotter may hold before the writer skips one (one is taken every
+/// `snapshot_interval_s` while stepping, and on request).
 const SNAPSHOT_QUEUE: usize = 4;
 
 /// Starts the session's snapshotter, with `write` to write a snapshot (tests hold it back to
@@ -492,7 +493,6 @@ fn writer_loop(
     snapshots: SyncSender<SnapshotJob>,
     snapshotter: JoinHandle<()>,
 ) {
-    let (mut snapshots, mut snapshotter) = (Some(snapshots), Some(snapshotter));
     let mut failing = false;
     while let Ok(w) = rx.recv() {
         match w {
@@ -520,7 +520,7 @@ fn writer_loop(
                 }
             }
             ToWriter::Snapshot { snap, ack } => {
-                if let Err((e, ack)) = hand_over(&mut files, snapshots.as_ref(), snap, ack) {
+                if let Err((e, ack)) = hand_over(&mut files, &snapshots, snap, ack) {
                     tracing::error!(dir = %files.dir.path().display(), "snapshot failed: {e}");
                     if let Some(ack) = ack {
                         let _ = ack.send(Err(ErrorReply::new(ErrorCode::Internal, e)));
@@ -530,7 +530,7 @@ fn writer_loop(
             ToWriter::Stop { delete, ack } => {
                 // The pending snapshots first: a deletion must not race their writes, and a
                 // final snapshot must be on disk before the stop is acknowledged.
-                finish_snapshots(&mut snapshots, &mut snapshotter);
+                finish_snapshots(snapshots, snapshotter);
                 let r = if delete {
                     files
                         .dir
@@ -547,31 +547,23 @@ fn writer_loop(
             }
         }
     }
-    finish_snapshots(&mut snapshots, &mut snapshotter);
+    finish_snapshots(snapshots, snapshotter);
 }
 
 /// Closes the snapshotter's queue and waits for the snapshots in it to be written.
-fn finish_snapshots(
-    snapshots: &mut Option<SyncSender<SnapshotJob>>,
-    snapshotter: &mut Option<JoinHandle<()>>,
-) {
-    drop(snapshots.take());
-    if let Some(t) = snapshotter.take() {
-        let _ = t.join();
-    }
+fn finish_snapshots(snapshots: SyncSender<SnapshotJob>, snapshotter: JoinHandle<()>) {
+    drop(snapshots);
+    let _ = snapshotter.join();
 }
 
 /// Starts the log file at the snapshot's index (so the old ones can be dropped once it is
 /// written) and queues the snapshot for the snapshotter; on failure, why and the ack back.
 fn hand_over(
     files: &mut Files,
-    snapshots: Option<&SyncSender<SnapshotJob>>,
+    snapshots: &SyncSender<SnapshotJob>,
     snap: Box<SnapshotFile>,
     ack: Option<Ack>,
 ) -> Result<(), (String, Option<Ack>)> {
-    let Some(snapshots) = snapshots else {
-        return Err(("the snapshotter has stopped".into(), ack));
-    };
     let wal = match files.dir.open_wal_unsynced(snap.next_index) {
         Ok(f) => f,
         Err(e) => return Err((e.to_string(), ack)),

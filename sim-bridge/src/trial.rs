@@ -708,6 +708,38 @@ mod tests {
         .unwrap()
     }
 
+    #[test]
+    fn sampling_moves_u_max_dt_per_period_in_its_units() {
+        // In domain units each period's step is u_max dt long in metres and radians; in box
+        // sides it is u_max dt long once every axis is divided by its side.
+        let r = reference();
+        let side: [f64; 6] = std::array::from_fn(|i| r.upper[i] - r.lower[i]);
+        let start = start_pose(&Geometry::default(), 0.03);
+        for (units, scale) in [(SpeedUnits::Domain, [1.0; 6]), (SpeedUnits::UnitBox, side)] {
+            let mut s = Sampling::new(r.clone(), 3, 0.5, units, 0.01);
+            s.start().unwrap();
+            let mut full = 0;
+            for k in 0..200 {
+                let before = s.desired;
+                let goal = s.goal;
+                s.command(k, &start).unwrap();
+                let (Some(a), Some(b)) = (before, s.desired) else {
+                    continue;
+                };
+                if b == goal {
+                    continue; // the step that reaches a sample may be shorter
+                }
+                let n = (0..6)
+                    .map(|i| ((b[i] - a[i]) / scale[i]).powi(2))
+                    .sum::<f64>()
+                    .sqrt();
+                assert!((n - 0.005).abs() < 1e-12, "{units:?} step {k}: {n}");
+                full += 1;
+            }
+            assert!(full > 100, "{units:?}: {full} full steps");
+        }
+    }
+
     /// An oracle that knows the grasp error.
     struct Oracle(Geometry, Isometry3<f64>);
     impl Policy for Oracle {
