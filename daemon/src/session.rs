@@ -198,6 +198,8 @@ impl Session {
             w_ranks: bonds(&self.ctrl.w_ranks()),
             preprocess_us: self.preprocess_us,
             steps: self.steps(),
+            // The worker fills in what its writer could not log.
+            unlogged: 0,
         }
     }
 

@@ -18,6 +18,12 @@ pub struct Counters {
     pub malformed: AtomicU64,
     /// States dropped because a queue was full.
     pub dropped: AtomicU64,
+    /// States answered as retries.
+    pub retries: AtomicU64,
+    /// Commands sent whose state could not be logged (degraded mode).
+    pub unlogged: AtomicU64,
+    /// Closed recording files deleted by the retention.
+    pub recordings_pruned: AtomicU64,
 }
 
 impl Counters {
@@ -36,6 +42,9 @@ impl Counters {
             rejected: get(&self.rejected),
             malformed: get(&self.malformed),
             dropped: get(&self.dropped),
+            retries: get(&self.retries),
+            unlogged: get(&self.unlogged),
+            recordings_pruned: get(&self.recordings_pruned),
         }
     }
 }

@@ -15,7 +15,7 @@ import json
 
 import zenoh
 
-VERSION = 1
+VERSION = 2
 JSON = "application/json"
 
 

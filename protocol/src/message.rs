@@ -3,8 +3,9 @@
 use ergodic_engine::spec::Spec;
 use serde::{Deserialize, Serialize};
 
-/// The protocol version this crate speaks; a message with any other is refused.
-pub const VERSION: u16 = 1;
+/// The protocol version this crate speaks; a message with any other is refused. Version 2
+/// changed the wire (README, "Changes in version 2"), so version-1 peers are refused by name.
+pub const VERSION: u16 = 2;
 
 /// What crosses the wire: a version and one message.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -123,6 +124,9 @@ pub struct SessionInfo {
     pub preprocess_us: u64,
     /// Steps taken so far.
     pub steps: u64,
+    /// Commands this session sent whose state could not be written to the log (only in the
+    /// degraded mode, `log_failure = "continue"`; a kill -9 loses them).
+    pub unlogged: u64,
 }
 
 /// A short line per session.
@@ -214,6 +218,12 @@ pub struct Stats {
     pub malformed: u64,
     /// States dropped because a queue was full.
     pub dropped: u64,
+    /// States answered as retries (the agent's last seq and observation again).
+    pub retries: u64,
+    /// Commands sent whose state could not be written to the log (degraded mode only).
+    pub unlogged: u64,
+    /// Closed recording files deleted by the recording retention.
+    pub recordings_pruned: u64,
 }
 
 /// Why something was refused, by kind.
@@ -240,6 +250,9 @@ pub enum ErrorCode {
     WrongKey,
     /// A failure inside the daemon.
     Internal,
+    /// A state reuses its agent's last applied seq with another observation (a client bug: a
+    /// retry repeats the observation bit for bit).
+    SeqReused,
 }
 
 /// A structured error.

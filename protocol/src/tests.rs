@@ -80,6 +80,7 @@ fn samples(rng: &mut Rng) -> Vec<Message> {
             w_ranks: vec![2; d - 1],
             preprocess_us: rng.next_u64(),
             steps: rng.next_u64(),
+            unlogged: rng.next_u64(),
         }),
         Message::State(State {
             session: name(rng),
@@ -125,6 +126,9 @@ fn samples(rng: &mut Rng) -> Vec<Message> {
             rejected: 3,
             malformed: 4,
             dropped: 5,
+            retries: 6,
+            unlogged: 7,
+            recordings_pruned: rng.next_u64(),
         }),
         Message::Done(SessionRef { session: name(rng) }),
         Message::Error(ErrorReply {
@@ -184,17 +188,19 @@ fn decoding_is_strict() {
     ));
     // JSON: version, trailing garbage, unknown field, missing version, wrong type
     let j = |s: &str| decode(s.as_bytes(), Encoding::Json);
-    assert!(j(r#"{"version":1,"message":{"reset":{"session":"s1"}}}"#).is_ok());
-    assert_eq!(
-        j(r#"{"version":2,"message":"list"}"#),
-        Err(CodecError::UnsupportedVersion { got: 2 })
-    );
+    assert!(j(r#"{"version":2,"message":{"reset":{"session":"s1"}}}"#).is_ok());
+    // A version-1 peer is told which version this side speaks.
+    let v1 = j(r#"{"version":1,"message":"list"}"#);
+    assert_eq!(v1, Err(CodecError::UnsupportedVersion { got: 1 }));
+    let reply = ErrorReply::from(&v1.unwrap_err());
+    assert_eq!(reply.code, ErrorCode::UnsupportedVersion);
+    assert!(reply.message.contains("speaks 2"), "{}", reply.message);
     assert!(matches!(
-        j(r#"{"version":1,"message":"list"} x"#),
+        j(r#"{"version":2,"message":"list"} x"#),
         Err(CodecError::Malformed(_))
     ));
     assert!(matches!(
-        j(r#"{"version":1,"message":{"reset":{"session":"s1","extra":1}}}"#),
+        j(r#"{"version":2,"message":{"reset":{"session":"s1","extra":1}}}"#),
         Err(CodecError::Malformed(_))
     ));
     assert!(matches!(
@@ -202,7 +208,7 @@ fn decoding_is_strict() {
         Err(CodecError::Malformed(_))
     ));
     assert!(matches!(
-        j(r#"{"version":1,"message":{"reset":{"session":5}}}"#),
+        j(r#"{"version":2,"message":{"reset":{"session":5}}}"#),
         Err(CodecError::Malformed(_))
     ));
     // oversize
