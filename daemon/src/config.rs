@@ -296,8 +296,12 @@ impl Config {
     pub fn zenoh_config(&self) -> Result<zenoh::Config, ConfigError> {
         let z = &self.zenoh;
         let mut c = match &z.config_file {
-            Some(p) => zenoh::Config::from_file(p)
-                .map_err(|e| bad("zenoh.config_file", p, e.to_string()))?,
+            Some(p) => {
+                let mut c = zenoh::Config::from_file(p)
+                    .map_err(|e| bad("zenoh.config_file", p, e.to_string()))?;
+                anchor_zenoh_paths(&mut c, p)?;
+                c
+            }
             None => zenoh::Config::default(),
         };
         let list = |v: &[String]| {
@@ -328,6 +332,101 @@ impl Config {
             .map_err(|e| bad("zenoh", &max, e.to_string()))?;
         Ok(c)
     }
+}
+
+/// The keys of a Zenoh 1.10 configuration whose values name files (zenoh-config's `UsrPwdConf`,
+/// `PubKeyConf` and `TLSConf`).
+const ZENOH_PATH_KEYS: [&str; 9] = [
+    "transport/auth/usrpwd/dictionary_file",
+    "transport/auth/pubkey/public_key_file",
+    "transport/auth/pubkey/private_key_file",
+    "transport/auth/pubkey/known_keys_file",
+    "transport/link/tls/root_ca_certificate",
+    "transport/link/tls/listen_private_key",
+    "transport/link/tls/listen_certificate",
+    "transport/link/tls/connect_private_key",
+    "transport/link/tls/connect_certificate",
+];
+
+/// Resolves the relative file paths in a Zenoh configuration read from `file` against `file`'s
+/// directory, and checks that each names a file. Zenoh itself would resolve them against the
+/// working directory, which under systemd is `/`.
+fn anchor_zenoh_paths(c: &mut zenoh::Config, file: &Path) -> Result<(), ConfigError> {
+    let dir = std::path::absolute(file)
+        .map_err(|e| bad("zenoh.config_file", file, e.to_string()))?
+        .parent()
+        .map(Path::to_path_buf)
+        .unwrap_or_default();
+    for key in ZENOH_PATH_KEYS {
+        let name = || format!("{} in {}", key.replace('/', "."), file.display());
+        let json = c
+            .get_json(key)
+            .map_err(|e| bad(name(), key, e.to_string()))?;
+        let Ok(serde_json::Value::String(value)) = serde_json::from_str(&json) else {
+            continue; // null: not set
+        };
+        let path = dir.join(&value);
+        if !path.is_file() {
+            return Err(bad(name(), &path, "no such file"));
+        }
+        let text = path
+            .to_str()
+            .ok_or_else(|| bad(name(), &path, "the path is not UTF-8"))?;
+        let quoted = serde_json::Value::String(text.to_string()).to_string();
+        c.insert_json5(key, &quoted)
+            .map_err(|e| bad(name(), &path, e.to_string()))?;
+    }
+    Ok(())
+}
+
+/// `[recording]` as written.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawRecording {
+    max_file_bytes: Option<u64>,
+    max_file_age_s: Option<f64>,
+    retain_bytes: Option<u64>,
+    retain_files: Option<u64>,
+    compress: Option<bool>,
+}
+
+/// Checks `[recording]`, defaults from [`RecordingSettings::default`].
+fn check_recording(r: RawRecording) -> Result<RecordingSettings, ConfigError> {
+    let d = RecordingSettings::default();
+    let within = |key: &str, v: Option<u64>, default: u64, lo: u64, hi: u64| {
+        let v = v.unwrap_or(default);
+        if (lo..=hi).contains(&v) {
+            Ok(v)
+        } else {
+            Err(bad(
+                format!("recording.{key}"),
+                v,
+                format!("must be in {lo}..={hi}"),
+            ))
+        }
+    };
+    let age = r.max_file_age_s.unwrap_or(d.max_file_age.as_secs_f64());
+    if !(age.is_finite() && age > 0.0 && age <= 31_536_000.0) {
+        return Err(bad(
+            "recording.max_file_age_s",
+            age,
+            "must be a number of seconds in (0, 31536000] (a year)",
+        ));
+    }
+    Ok(RecordingSettings {
+        // A part must hold at least a create request or a 32-dimensional step.
+        max_file_bytes: within(
+            "max_file_bytes",
+            r.max_file_bytes,
+            d.max_file_bytes,
+            4096,
+            1 << 40,
+        )?,
+        max_file_age: Duration::from_secs_f64(age),
+        retain_bytes: within("retain_bytes", r.retain_bytes, d.retain_bytes, 0, 1 << 50)?,
+        retain_files: within("retain_files", r.retain_files, d.retain_files, 0, 1_000_000)?,
+        compress: r.compress.unwrap_or(d.compress),
+    })
 }
 
 /// Checks a tracing filter without installing it.
@@ -418,6 +517,120 @@ mod tests {
             let e = parse(text).unwrap_err().to_string();
             assert!(e.contains(needle), "{e}");
         }
+    }
+
+    /// A fresh directory for one test.
+    fn scratch(name: &str) -> PathBuf {
+        let p = std::env::temp_dir().join(format!("ergodic-config-{}-{name}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&p);
+        std::fs::create_dir_all(&p).unwrap();
+        p
+    }
+
+    fn zenoh_string(c: &zenoh::Config, key: &str) -> Option<String> {
+        serde_json::from_str(&c.get_json(key).unwrap()).unwrap()
+    }
+
+    #[test]
+    fn zenoh_file_paths_are_resolved_against_the_json5_file_not_the_working_directory() {
+        let dir = scratch("anchor");
+        std::fs::create_dir_all(dir.join("zenoh/certs")).unwrap();
+        let absolute = dir.join("elsewhere.pem");
+        for f in [
+            "zenoh/users.txt",
+            "zenoh/certs/ca.pem",
+            "zenoh/certs/key.pem",
+        ] {
+            std::fs::write(dir.join(f), "x").unwrap();
+        }
+        std::fs::write(&absolute, "x").unwrap();
+        std::fs::write(
+            dir.join("zenoh/z.json5"),
+            format!(
+                "{{ transport: {{ auth: {{ usrpwd: {{ dictionary_file: \"users.txt\" }} }},
+                   link: {{ tls: {{ root_ca_certificate: \"certs/ca.pem\",
+                                    listen_private_key: \"./certs/key.pem\",
+                                    listen_certificate: {:?} }} }} }} }}",
+                absolute.to_str().unwrap()
+            ),
+        )
+        .unwrap();
+        let c = Config::parse(
+            "[zenoh]\nconfig_file = \"zenoh/z.json5\"",
+            &dir.join("ergodicd.toml"),
+        )
+        .unwrap()
+        .zenoh_config()
+        .unwrap();
+        let z = dir.join("zenoh");
+        for (key, want) in [
+            ("transport/auth/usrpwd/dictionary_file", z.join("users.txt")),
+            (
+                "transport/link/tls/root_ca_certificate",
+                z.join("certs/ca.pem"),
+            ),
+            (
+                "transport/link/tls/listen_private_key",
+                z.join("./certs/key.pem"),
+            ),
+            ("transport/link/tls/listen_certificate", absolute.clone()),
+        ] {
+            let got = zenoh_string(&c, key).unwrap();
+            assert_eq!(Path::new(&got), want, "{key}");
+        }
+        // Unset keys stay unset.
+        assert_eq!(
+            zenoh_string(&c, "transport/link/tls/connect_certificate"),
+            None
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_missing_file_in_the_zenoh_config_is_named_with_its_key_and_resolved_path() {
+        let dir = scratch("missing");
+        std::fs::write(
+            dir.join("z.json5"),
+            "{ transport: { auth: { usrpwd: { dictionary_file: \"nope.txt\" } } } }",
+        )
+        .unwrap();
+        let e = Config::parse(
+            "[zenoh]\nconfig_file = \"z.json5\"",
+            &dir.join("ergodicd.toml"),
+        )
+        .unwrap()
+        .zenoh_config()
+        .unwrap_err();
+        match e {
+            ConfigError::Value { key, value, why } => {
+                assert!(
+                    key.starts_with("transport.auth.usrpwd.dictionary_file in "),
+                    "{key}"
+                );
+                assert!(
+                    value.contains(dir.join("nope.txt").to_str().unwrap()),
+                    "{value}"
+                );
+                assert_eq!(why, "no such file");
+            }
+            other => panic!("{other:?}"),
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn the_shipped_secure_config_finds_its_credentials_beside_itself() {
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/ergodicd.toml");
+        let c = Config::parse("[zenoh]\nconfig_file = \"zenoh-secure.json5\"", &path)
+            .unwrap()
+            .zenoh_config()
+            .unwrap();
+        let got = zenoh_string(&c, "transport/auth/usrpwd/dictionary_file").unwrap();
+        let want = path.with_file_name("credentials.txt");
+        assert_eq!(
+            Path::new(&got).canonicalize().unwrap(),
+            want.canonicalize().unwrap()
+        );
     }
 
     #[test]
