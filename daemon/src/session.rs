@@ -1,5 +1,6 @@
-//! One session: a checked spec, its TT controller, and each agent's last command. Applying
-//! a state is deterministic, so a log of applied states rebuilds the session bit for bit.
+//! One session: a checked spec, its TT controller, and each agent's last command and
+//! observation. Applying a state is deterministic, so a log of applied states rebuilds the
+//! session bit for bit.
 
 use std::collections::HashMap;
 
@@ -9,9 +10,11 @@ use ergodic_engine::preprocess::{preprocess, tt_controller};
 use ergodic_engine::spectral::Domain;
 use ergodic_engine::tt::TensorTrain;
 use ergodic_protocol::{
-    CheckedCreate, Command, CreateSession, ErrorCode, ErrorReply, Pose, SessionInfo, State,
-    check_state,
+    CheckedCreate, Command, CreateSession, ErrorCode, ErrorReply, Observation, Pose, SessionInfo,
+    State, check_state,
 };
+
+use crate::store::AgentLast;
 use nalgebra::UnitQuaternion;
 
 /// A live session.
@@ -25,8 +28,52 @@ pub struct Session {
     orientation: Option<(usize, UnitQuaternion<f64>)>,
     ctrl: TtController,
     preprocess_us: u64,
-    agents: HashMap<u32, Command>,
+    agents: HashMap<u32, Last>,
     next_index: u64,
+}
+
+/// An agent's last applied state, as far as a retry needs it.
+struct Last {
+    command: Command,
+    /// `None` only after a restore from a version-1 snapshot.
+    observation: Option<Observation>,
+}
+
+/// What a state is to the session, by the retry rule of protocol version 2.
+#[derive(Debug)]
+pub enum Seen<'a> {
+    /// A new state: check and apply it.
+    New,
+    /// The agent's last applied state again (same seq and observation, bit for bit): answer
+    /// with its command, apply nothing.
+    Retry(&'a Command),
+    /// The agent's last seq with another observation: a client bug, refused `seq_reused`.
+    SeqReused,
+}
+
+/// The same observation, bit for bit (so -0.0 differs from 0.0 and NaN equals itself).
+pub fn same_bits(a: &Observation, b: &Observation) -> bool {
+    let eq = |x: &[f64], y: &[f64]| {
+        x.len() == y.len() && x.iter().zip(y).all(|(p, q)| p.to_bits() == q.to_bits())
+    };
+    match (a, b) {
+        (Observation::Point(x), Observation::Point(y)) => eq(x, y),
+        (Observation::Pose(x), Observation::Pose(y)) => {
+            eq(&x.position, &y.position) && eq(&x.orientation, &y.orientation)
+        }
+        _ => false,
+    }
+}
+
+/// Copies `from` into `into`, reusing its buffer when both are points.
+fn copy_observation(into: &mut Observation, from: &Observation) {
+    match (into, from) {
+        (Observation::Point(v), Observation::Point(w)) => {
+            v.clear();
+            v.extend_from_slice(w);
+        }
+        (into, from) => *into = from.clone(),
+    }
 }
 
 fn internal(e: impl std::fmt::Display) -> ErrorReply {
@@ -93,9 +140,20 @@ impl Session {
         self.next_index
     }
 
-    /// Each agent's last command.
-    pub fn agents(&self) -> impl Iterator<Item = (&u32, &Command)> {
-        self.agents.iter()
+    /// Each agent's last command and observation, for a snapshot (sorted by agent, so the
+    /// same session always writes the same bytes).
+    pub fn agents(&self) -> Vec<AgentLast> {
+        let mut v: Vec<AgentLast> = self
+            .agents
+            .iter()
+            .map(|(&agent, l)| AgentLast {
+                agent,
+                command: l.command.clone(),
+                observation: l.observation.clone(),
+            })
+            .collect();
+        v.sort_by_key(|a| a.agent);
+        v
     }
 
     /// Continues from a snapshot.
@@ -103,11 +161,22 @@ impl Session {
         &mut self,
         state: ergodic_engine::control::TtState,
         next_index: u64,
-        agents: Vec<(u32, Command)>,
+        agents: Vec<AgentLast>,
     ) -> Result<(), ErrorReply> {
         self.ctrl.restore(state).map_err(internal)?;
         self.next_index = next_index;
-        self.agents = agents.into_iter().collect();
+        self.agents = agents
+            .into_iter()
+            .map(|a| {
+                (
+                    a.agent,
+                    Last {
+                        command: a.command,
+                        observation: a.observation,
+                    },
+                )
+            })
+            .collect();
         Ok(())
     }
 
@@ -116,18 +185,28 @@ impl Session {
         check_state(state, &self.domain, self.orientation.as_ref())
     }
 
-    /// The last command of `state`'s agent if `state` repeats its sequence number (a retry).
-    pub fn repeated(&self, state: &State) -> Option<&Command> {
-        self.agents.get(&state.agent).filter(|c| c.seq == state.seq)
+    /// Whether `state` is new, a retry of its agent's last applied state, or a reuse of that
+    /// state's seq with another observation.
+    pub fn seen(&self, state: &State) -> Seen<'_> {
+        match self.agents.get(&state.agent) {
+            Some(l) if l.command.seq == state.seq => match &l.observation {
+                Some(o) if !same_bits(o, &state.observation) => Seen::SeqReused,
+                _ => Seen::Retry(&l.command),
+            },
+            _ => Seen::New,
+        }
     }
 
-    /// Applies a checked point: W(t) takes it, and the agent's command is returned. The
-    /// agent's command buffers are reused, so after an agent's first step nothing allocates.
+    /// Applies a checked point (`observation` is the state's, kept for retries; `None` for a
+    /// version-1 log record, which did not keep it): W(t) takes it, and the agent's command
+    /// is returned. The agent's buffers are reused, so after an
+    /// agent's first step nothing allocates.
     pub fn apply(
         &mut self,
         agent: u32,
         seq: u64,
         stamp_ns: u64,
+        observation: Option<&Observation>,
         point: &[f64],
     ) -> Result<&Command, ErrorReply> {
         let step = self
@@ -135,17 +214,25 @@ impl Session {
             .step(point)
             .map_err(|e| ErrorReply::new(ErrorCode::InvalidState, e.to_string()).with_seq(seq))?;
         let id = &self.id;
-        let cmd = self.agents.entry(agent).or_insert_with(|| Command {
-            session: id.clone(),
-            agent,
-            seq,
-            stamp_ns,
-            velocity: Vec::with_capacity(step.velocity.len()),
-            next: Vec::with_capacity(step.next.len()),
-            pose: None,
-            metric: 0.0,
-            compute_us: 0,
+        let last = self.agents.entry(agent).or_insert_with(|| Last {
+            command: Command {
+                session: id.clone(),
+                agent,
+                seq,
+                stamp_ns,
+                velocity: Vec::with_capacity(step.velocity.len()),
+                next: Vec::with_capacity(step.next.len()),
+                pose: None,
+                metric: 0.0,
+                compute_us: 0,
+            },
+            observation: None,
         });
+        match (&mut last.observation, observation) {
+            (Some(o), Some(from)) => copy_observation(o, from),
+            (o, from) => *o = from.cloned(),
+        }
+        let cmd = &mut last.command;
         cmd.seq = seq;
         cmd.stamp_ns = stamp_ns;
         cmd.velocity.clear();
@@ -164,13 +251,13 @@ impl Session {
             })
         });
         self.next_index += 1;
-        Ok(cmd)
+        Ok(&*cmd)
     }
 
     /// Sets the compute time of an agent's last command.
     pub fn set_compute_us(&mut self, agent: u32, us: u32) {
-        if let Some(c) = self.agents.get_mut(&agent) {
-            c.compute_us = us;
+        if let Some(l) = self.agents.get_mut(&agent) {
+            l.command.compute_us = us;
         }
     }
 
@@ -211,4 +298,87 @@ impl Session {
 
 fn bonds(ranks: &[usize]) -> Vec<u32> {
     ranks.iter().map(|&r| r as u32).collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use ergodic_protocol::{Limits, check_create};
+
+    fn session() -> Session {
+        let req: CreateSession = serde_json::from_str(
+            r#"{"session": "s", "orientation": null, "spec": {
+                "domain": {"lower": [0.0, 0.0], "upper": [1.0, 1.0]},
+                "basis": {"k": 6},
+                "reference": {"kind": "uniform"},
+                "controller": {"u_max": 0.2, "dt": 0.1, "x0": [0.5, 0.5]}}}"#,
+        )
+        .unwrap();
+        let checked = check_create(&req, &Limits::default()).unwrap();
+        let (what, us) = compute_what(&checked).unwrap();
+        Session::new(checked, req, what, us).unwrap()
+    }
+
+    fn state(agent: u32, seq: u64, x: [f64; 2]) -> State {
+        State {
+            session: "s".into(),
+            agent,
+            seq,
+            stamp_ns: 0,
+            observation: Observation::Point(x.to_vec()),
+        }
+    }
+
+    fn apply(s: &mut Session, st: &State) -> Command {
+        let p = s.check(st).unwrap();
+        s.apply(st.agent, st.seq, st.stamp_ns, Some(&st.observation), &p)
+            .unwrap()
+            .clone()
+    }
+
+    #[test]
+    fn a_retry_is_the_same_agent_seq_and_observation_bit_for_bit() {
+        let mut s = session();
+        let first = state(0, 0, [0.5, 0.25]);
+        assert!(matches!(s.seen(&first), Seen::New));
+        let cmd = apply(&mut s, &first);
+        assert!(matches!(s.seen(&first), Seen::Retry(c) if *c == cmd));
+        // Another observation under the same seq, even one equal as a number (-0.0 and 0.0).
+        assert!(matches!(s.seen(&state(0, 0, [0.5, 0.26])), Seen::SeqReused));
+        let mut zero = state(0, 1, [0.0, 0.5]);
+        apply(&mut s, &zero);
+        zero.observation = Observation::Point(vec![-0.0, 0.5]);
+        assert!(matches!(s.seen(&zero), Seen::SeqReused));
+        // A pose is another observation than a point; another agent or seq is new.
+        let mut pose = state(0, 1, [0.0, 0.5]);
+        pose.observation = Observation::Pose(Pose {
+            position: [0.0; 3],
+            orientation: [1.0, 0.0, 0.0, 0.0],
+        });
+        assert!(matches!(s.seen(&pose), Seen::SeqReused));
+        assert!(matches!(s.seen(&state(1, 1, [0.0, 0.5])), Seen::New));
+        assert!(matches!(s.seen(&state(0, 2, [0.0, 0.5])), Seen::New));
+        // After a reset every seq is new.
+        s.reset();
+        assert!(matches!(s.seen(&state(0, 1, [0.0, 0.5])), Seen::New));
+    }
+
+    #[test]
+    fn the_last_observations_survive_a_snapshot_and_a_version_1_one_falls_back_to_seq() {
+        let mut s = session();
+        let st = state(4, 7, [0.75, 0.5]);
+        apply(&mut s, &st);
+        let agents = s.agents();
+        let mut t = session();
+        t.restore(s.controller().state(), s.next_index(), agents.clone())
+            .unwrap();
+        assert!(matches!(t.seen(&st), Seen::Retry(_)));
+        assert!(matches!(t.seen(&state(4, 7, [0.7, 0.5])), Seen::SeqReused));
+        // A version-1 snapshot kept no observation: the same seq is a retry, as it was.
+        let mut legacy = agents;
+        legacy[0].observation = None;
+        t.restore(s.controller().state(), s.next_index(), legacy)
+            .unwrap();
+        assert!(matches!(t.seen(&state(4, 7, [0.7, 0.5])), Seen::Retry(_)));
+    }
 }

@@ -138,6 +138,18 @@ impl Keys {
         format!("{}/admin/{}", self.prefix, op.name())
     }
 
+    /// `<prefix>/admin/**`, for the daemon's one admin queryable (an unknown op gets an error
+    /// reply rather than silence).
+    pub fn all_admin(&self) -> String {
+        format!("{}/admin/**", self.prefix)
+    }
+
+    /// The op of a `<prefix>/admin/<op>` key, if it names one.
+    pub fn admin_op_of(&self, key: &str) -> Option<AdminOp> {
+        let rest = key.strip_prefix(&self.prefix)?.strip_prefix("/admin/")?;
+        AdminOp::ALL.into_iter().find(|op| op.name() == rest)
+    }
+
     /// `<prefix>/daemon/alive`, the liveliness token.
     pub fn liveliness(&self) -> String {
         format!("{}/daemon/alive", self.prefix)
@@ -145,8 +157,38 @@ impl Keys {
 
     /// The session id of a `<prefix>/<session>/<leaf>` key, if it is one.
     pub fn session_of<'a>(&self, key: &'a str, leaf: &str) -> Option<&'a str> {
-        let rest = key.strip_prefix(&self.prefix)?.strip_prefix('/')?;
-        let session = rest.strip_suffix(leaf)?.strip_suffix('/')?;
+        let session = self.chunk_of(key, leaf)?;
         check_session(session).ok().map(|_| session)
+    }
+
+    /// The one chunk between the prefix and `leaf` in `<prefix>/<chunk>/<leaf>`, whether or
+    /// not it is a valid session id (a refusal is published beside the key it came on).
+    pub fn chunk_of<'a>(&self, key: &'a str, leaf: &str) -> Option<&'a str> {
+        let rest = key.strip_prefix(&self.prefix)?.strip_prefix('/')?;
+        let chunk = rest.strip_suffix(leaf)?.strip_suffix('/')?;
+        (!chunk.is_empty() && !chunk.contains('/')).then_some(chunk)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn admin_ops_and_chunks_are_read_off_keys() {
+        let k = Keys::new("robots/lab").unwrap();
+        assert_eq!(k.all_admin(), "robots/lab/admin/**");
+        for op in AdminOp::ALL {
+            assert_eq!(k.admin_op_of(&k.admin(op)), Some(op));
+        }
+        assert_eq!(k.admin_op_of("robots/lab/admin/frobnicate"), None);
+        assert_eq!(k.admin_op_of("robots/lab/admin/create/x"), None);
+        assert_eq!(k.admin_op_of("other/admin/create"), None);
+        // A chunk is read whether or not it is a session id; a session id must be one.
+        assert_eq!(k.chunk_of("robots/lab/not.an.id/state", "state"), Some("not.an.id"));
+        assert_eq!(k.session_of("robots/lab/not.an.id/state", "state"), None);
+        assert_eq!(k.session_of("robots/lab/arm1/state", "state"), Some("arm1"));
+        assert_eq!(k.chunk_of("robots/lab/a/b/state", "state"), None);
+        assert_eq!(k.chunk_of("robots/lab//state", "state"), None);
     }
 }

@@ -10,4 +10,6 @@ pub mod sink;
 pub mod views;
 
 pub use sink::{APP, Show, Sink, SinkHandle, StreamOptions, Target, VizError, valid_recording_id};
-pub use views::{Frame, Views, coverage_pairs};
+#[cfg(feature = "rerun")]
+pub use views::Views;
+pub use views::{Frame, coverage_pairs};

@@ -6,12 +6,14 @@ use std::path::PathBuf;
 use std::str::FromStr;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
-use std::sync::mpsc::{SyncSender, TrySendError, sync_channel};
+use std::sync::mpsc::{SyncSender, TrySendError};
 use std::thread::JoinHandle;
 
 use thiserror::Error;
 
-use crate::views::{Frame, Views};
+use crate::views::Frame;
+#[cfg(feature = "rerun")]
+use crate::views::Views;
 
 /// The application id every process logs under, so that the viewer merges the streams of one
 /// recording id (the daemon's and the simulation's) and applies one blueprint to them.
@@ -38,6 +40,11 @@ pub enum VizError {
         "rerun target {0:?}: use \"off\", a file ending in .rrd, a URL like rerun+http://127.0.0.1:9876/proxy, or FILE.rrd,URL for both"
     )]
     BadTarget(String),
+    /// This build has no Rerun (the `rerun` feature is off), so only "off" is a target.
+    #[error(
+        "rerun target {0:?}: this binary was built without Rerun (the `viz` feature); \"off\" is the only target"
+    )]
+    NotBuilt(String),
     /// Rerun refused to open the stream.
     #[error("rerun: {0}")]
     Rerun(String),
@@ -85,6 +92,7 @@ pub trait Show: Send + 'static {
     fn finish(self);
 }
 
+#[cfg(feature = "rerun")]
 impl Show for Views {
     type Frame = Frame;
     fn show(&mut self, frame: Frame) {
@@ -111,6 +119,7 @@ pub struct StreamOptions {
     /// viewer (random when `None`).
     pub recording_id: Option<String>,
     /// The layout the viewer opens with (the viewer's own when `None`).
+    #[cfg(feature = "rerun")]
     pub blueprint: Option<rerun::blueprint::Blueprint>,
 }
 
@@ -124,9 +133,19 @@ pub struct Sink<F: Send + 'static = Frame> {
 }
 
 impl Sink<Frame> {
-    /// Starts a sink of session frames shown by [`Views`].
+    /// Starts a sink of session frames shown by the session views.
+    #[cfg(feature = "rerun")]
     pub fn start(target: &Target, options: StreamOptions) -> Result<Self, VizError> {
         Self::start_with(target, options, Views::new)
+    }
+
+    /// Without Rerun only the off sink exists.
+    #[cfg(not(feature = "rerun"))]
+    pub fn start(target: &Target, _options: StreamOptions) -> Result<Self, VizError> {
+        match target {
+            Target::Off => Ok(Self::off()),
+            t => Err(VizError::NotBuilt(format!("{t:?}"))),
+        }
     }
 }
 
@@ -141,6 +160,7 @@ impl<F: Send + 'static> Sink<F> {
 
     /// Opens the target and starts the sink's thread, which shows frames with the [`Show`]
     /// that `views` makes from the stream.
+    #[cfg(feature = "rerun")]
     pub fn start_with<V, M>(
         target: &Target,
         options: StreamOptions,
@@ -171,7 +191,7 @@ impl<F: Send + 'static> Sink<F> {
             }
         }
         .map_err(|e| VizError::Rerun(e.to_string()))?;
-        let (tx, rx) = sync_channel::<Msg<F>>(QUEUE);
+        let (tx, rx) = std::sync::mpsc::sync_channel::<Msg<F>>(QUEUE);
         let thread = std::thread::Builder::new()
             .name("rerun".into())
             .spawn(move || {
