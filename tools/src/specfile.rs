@@ -27,7 +27,7 @@ pub fn load_inline(path: &Path) -> Result<Spec> {
 fn load_raw(path: &Path) -> Result<Spec> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("cannot read spec {}", path.display()))?;
-    let mut spec: Spec = toml::from_str(&text).map_err(|e| anyhow!("{}: {}", path.display(), e))?;
+    let mut spec = parse_spec(&text).map_err(|e| anyhow!("{}: {}", path.display(), e))?;
     if let ReferenceSpec::Samples {
         file: Some(f),
         samples,
@@ -41,10 +41,20 @@ fn load_raw(path: &Path) -> Result<Spec> {
     Ok(spec)
 }
 
+/// A spec's TOML text, parsed but not validated (no file is read).
+pub fn parse_spec(text: &str) -> Result<Spec, toml::de::Error> {
+    toml::from_str(text)
+}
+
 /// A CSV of points, one per row; a first row that does not parse is taken as a header.
 pub fn read_samples(path: &Path) -> Result<Vec<Vec<f64>>> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("cannot read samples file {}", path.display()))?;
+    parse_samples(&text, path)
+}
+
+/// [`read_samples`] on text already read; `path` names the file in errors.
+pub fn parse_samples(text: &str, path: &Path) -> Result<Vec<Vec<f64>>> {
     let mut rows = Vec::new();
     for (n, line) in text.lines().enumerate() {
         let line = line.trim();

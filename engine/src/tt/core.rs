@@ -12,9 +12,11 @@ pub struct Core {
 }
 
 impl Core {
-    /// A core from its entries in (a, i, b) row-major order.
+    /// A core from its entries in (a, i, b) row-major order. The shape may come from a file
+    /// (`daemon/src/store.rs`), so its size is computed without overflow.
     pub fn from_data(r0: usize, n: usize, r1: usize, data: Vec<f64>) -> Result<Self, TtError> {
-        if r0 == 0 || n == 0 || r1 == 0 || data.len() != r0 * n * r1 {
+        let len = r0.checked_mul(n).and_then(|m| m.checked_mul(r1));
+        if r0 == 0 || n == 0 || r1 == 0 || len != Some(data.len()) {
             return Err(TtError::BadShape(vec![r0, n, r1, data.len()]));
         }
         Ok(Self { r0, n, r1, data })
@@ -205,5 +207,22 @@ impl Core {
             }
         }
         out
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_shape_whose_size_overflows_is_refused() {
+        // Found by fuzz/fuzz_targets/store_files.rs (a what.bin core of shape 2^31 x 2^31 x 4):
+        // the size overflowed, a panic with overflow checks and, without them, 0 = data.len()
+        // and a core that indexes out of bounds.
+        let r = Core::from_data(1 << 31, 1 << 31, 4, Vec::new());
+        assert!(matches!(r, Err(TtError::BadShape(_))), "{r:?}");
+        let r = Core::from_data(usize::MAX, 2, 1, Vec::new());
+        assert!(matches!(r, Err(TtError::BadShape(_))), "{r:?}");
+        assert!(Core::from_data(2, 3, 1, vec![0.0; 6]).is_ok());
     }
 }
