@@ -83,6 +83,9 @@ struct RawLimits {
     max_rank: Option<usize>,
     max_components: Option<usize>,
     max_samples: Option<usize>,
+    max_work: Option<u64>,
+    max_memory_bytes: Option<u64>,
+    max_preprocess_s: Option<f64>,
     max_sessions: Option<usize>,
     queue_depth: Option<usize>,
 }
@@ -114,8 +117,12 @@ pub struct ZenohSettings {
 /// Sizes and queues the daemon enforces; reloaded on SIGHUP.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct DaemonLimits {
-    /// What a create request may ask for.
+    /// What a create request may ask for (sizes, and the preprocessing's estimated work
+    /// and memory).
     pub request: Limits,
+    /// Longest a create's preprocessing may run before it is stopped and refused
+    /// (`limits.max_preprocess_s`, default 120 s).
+    pub max_preprocess: Duration,
     /// Most sessions alive at once.
     pub max_sessions: usize,
     /// States queued per session before new ones are dropped.
@@ -259,6 +266,10 @@ impl Config {
                 ))
             }
         };
+        let positive = |key: &str, v: Option<u64>, default: u64| match v.unwrap_or(default) {
+            0 => Err(bad(format!("limits.{key}"), 0, "must be at least 1")),
+            v => Ok(v),
+        };
         let request = Limits {
             max_dim: limit("max_dim", l.max_dim, d.max_dim, 32)?,
             max_k: limit("max_k", l.max_k, d.max_k, 256)?,
@@ -266,9 +277,18 @@ impl Config {
             max_rank: limit("max_rank", l.max_rank, d.max_rank, 512)?,
             max_components: limit("max_components", l.max_components, d.max_components, 256)?,
             max_samples: limit("max_samples", l.max_samples, d.max_samples, 1_000_000)?,
+            max_work: positive("max_work", l.max_work, d.max_work)?,
+            max_memory_bytes: positive("max_memory_bytes", l.max_memory_bytes, d.max_memory_bytes)?,
         };
+        let max_preprocess = seconds(
+            "limits.max_preprocess_s",
+            l.max_preprocess_s,
+            120.0,
+            86_400.0,
+        )?;
         let limits = DaemonLimits {
             request,
+            max_preprocess,
             max_sessions: limit("max_sessions", l.max_sessions, 64, 10_000)?,
             queue_depth: limit("queue_depth", l.queue_depth, 64, 65_536)?,
         };
@@ -502,6 +522,33 @@ mod tests {
             ("[limits]\nqueue_depth = 1000000", "limits.queue_depth"),
         ] {
             match parse(text) {
+                Err(ConfigError::Value { key: k, .. }) => assert_eq!(k, key, "{text}"),
+                other => panic!("{text}: expected an error on {key}, got {other:?}"),
+            }
+        }
+    }
+
+    #[test]
+    fn work_memory_and_time_limits_default_and_are_read() {
+        let c = Config::defaults();
+        let d = Limits::default();
+        assert_eq!(c.limits.request.max_work, d.max_work);
+        assert_eq!(c.limits.request.max_memory_bytes, d.max_memory_bytes);
+        assert_eq!(c.limits.max_preprocess, Duration::from_secs(120));
+        let c = parse(
+            "[limits]\nmax_work = 1_000_000\nmax_memory_bytes = 4096\nmax_preprocess_s = 2.5",
+        )
+        .unwrap();
+        assert_eq!(c.limits.request.max_work, 1_000_000);
+        assert_eq!(c.limits.request.max_memory_bytes, 4096);
+        assert_eq!(c.limits.max_preprocess, Duration::from_millis(2500));
+        for (text, key) in [
+            ("max_work = 0", "limits.max_work"),
+            ("max_memory_bytes = 0", "limits.max_memory_bytes"),
+            ("max_preprocess_s = 0", "limits.max_preprocess_s"),
+            ("max_preprocess_s = 1e9", "limits.max_preprocess_s"),
+        ] {
+            match parse(&format!("[limits]\n{text}")) {
                 Err(ConfigError::Value { key: k, .. }) => assert_eq!(k, key, "{text}"),
                 other => panic!("{text}: expected an error on {key}, got {other:?}"),
             }

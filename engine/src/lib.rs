@@ -9,11 +9,13 @@
 //! - [`control`]: the TT controller (Algorithm 2) and its dense reference (Algorithm 1).
 //! - [`manifold`]: unit-quaternion log/exp maps, Riemannian mean, 6D pose <-> R^6.
 //! - [`spec`], [`preprocess`]: the exploration spec, its validation, and what it builds.
+//! - [`cancel`]: a token that stops a long preprocessing (another thread, or a deadline).
 //! - [`rng`]: a portable seeded generator, so seeded results are reproducible everywhere.
 //!
 //! Determinism: every computation is sequential and seeded, so the same inputs give the same
 //! bits on the same platform (replays and crash recovery rely on this).
 
+pub mod cancel;
 pub mod control;
 pub mod density;
 pub mod manifold;

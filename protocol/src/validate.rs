@@ -2,6 +2,7 @@
 //! refusal is an [`ErrorReply`] naming the field.
 
 use ergodic_engine::manifold::{Pose as EnginePose, pose_to_r6};
+use ergodic_engine::preprocess::{WorkEstimate, estimate};
 use ergodic_engine::spec::{PerAxis, ReferenceSpec, ValidSpec};
 use ergodic_engine::spectral::Domain;
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
@@ -9,8 +10,9 @@ use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use crate::keys::check_session;
 use crate::message::{CreateSession, ErrorCode, ErrorReply, Observation, Orientation, State};
 
-/// Sizes a request may ask for: together they bound what a create request can make the
-/// daemon allocate (the cross's largest supercore holds max_rank^2 x max_nodes^2 values).
+/// Sizes a request may ask for, and what its preprocessing may cost: each size alone is
+/// capped, and so is the product, as [`estimate`] bounds it before anything runs (a spec
+/// within every size can still ask for hours of work: d = 20, K = 32, N = 64, rank 64).
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Limits {
     /// Largest dimension.
@@ -25,7 +27,20 @@ pub struct Limits {
     pub max_components: usize,
     /// Largest number of demonstration samples.
     pub max_samples: usize,
+    /// Most flops the preprocessing may need, by its upper-bound [`estimate`] (density or
+    /// coefficient evaluations times their cost, plus the cross's SVDs).
+    pub max_work: u64,
+    /// Most bytes the preprocessing may hold at once, by its [`estimate`].
+    pub max_memory_bytes: u64,
 }
+
+/// Default [`Limits::max_work`]: 2e12 flops. The largest case that must pass is the
+/// paper's Table II at d = 7 with 6 components (under 1e12); the create that ran for ever
+/// (issue 18) is 3.6e13.
+pub const DEFAULT_MAX_WORK: u64 = 2_000_000_000_000;
+
+/// Default [`Limits::max_memory_bytes`]: 1 GiB.
+pub const DEFAULT_MAX_MEMORY_BYTES: u64 = 1 << 30;
 
 impl Default for Limits {
     fn default() -> Self {
@@ -36,8 +51,62 @@ impl Default for Limits {
             max_rank: 64,
             max_components: 32,
             max_samples: 100_000,
+            max_work: DEFAULT_MAX_WORK,
+            max_memory_bytes: DEFAULT_MAX_MEMORY_BYTES,
         }
     }
+}
+
+impl Limits {
+    /// No limit at all (for re-running a request a daemon already accepted).
+    pub fn unlimited() -> Self {
+        Self {
+            max_dim: usize::MAX,
+            max_k: usize::MAX,
+            max_nodes: usize::MAX,
+            max_rank: usize::MAX,
+            max_components: usize::MAX,
+            max_samples: usize::MAX,
+            max_work: u64::MAX,
+            max_memory_bytes: u64::MAX,
+        }
+    }
+}
+
+/// Refuses a spec whose preprocessing estimate is over the work or memory limit: `field` is
+/// `work` or `memory`, the message gives the estimate, the limit and what to lower.
+fn check_work(est: &WorkEstimate, limits: &Limits) -> Result<(), ErrorReply> {
+    let lower = "lower basis.max_rank, basis.quadrature (method 2), basis.k (method 1), \
+                 the number of components or the dimension";
+    if est.peak_bytes > limits.max_memory_bytes {
+        return Err(ErrorReply::new(
+            ErrorCode::TooLarge,
+            format!(
+                "the preprocessing may need {} bytes ({:.1} MiB) at once, over this daemon's \
+                 limit of {} bytes (limits.max_memory_bytes): {lower}",
+                est.peak_bytes,
+                est.peak_bytes as f64 / (1u64 << 20) as f64,
+                limits.max_memory_bytes
+            ),
+        )
+        .with_field("memory"));
+    }
+    if est.flops > limits.max_work {
+        return Err(ErrorReply::new(
+            ErrorCode::TooLarge,
+            format!(
+                "the preprocessing may need {:.2e} flops ({:.2e} evaluations of {} flops, \
+                 {:.2e} in SVDs), over this daemon's limit of {:.2e} (limits.max_work): {lower}",
+                est.flops as f64,
+                est.evaluations as f64,
+                est.flops_per_evaluation,
+                est.linear_algebra_flops as f64,
+                limits.max_work as f64
+            ),
+        )
+        .with_field("work"));
+    }
+    Ok(())
 }
 
 fn too_large(field: &str, value: usize, max: usize) -> ErrorReply {
@@ -128,6 +197,7 @@ pub fn check_create(req: &CreateSession, limits: &Limits) -> Result<CheckedCreat
     if valid.max_rank > limits.max_rank {
         return Err(too_large("basis.max_rank", valid.max_rank, limits.max_rank));
     }
+    check_work(&estimate(&valid), limits)?;
     let orientation = req
         .orientation
         .as_ref()
@@ -242,4 +312,144 @@ pub fn check_state(
         }
     }
     Ok(point)
+}
+
+#[cfg(test)]
+mod work_tests {
+    use super::*;
+    use ergodic_engine::spec::{BasisSpec, ControllerSpec, DomainSpec, Method, Spec};
+
+    /// A spec of the given shape: `comps` isotropic components (0: uniform).
+    fn shaped(d: usize, k: usize, n: Option<usize>, comps: usize, method: Method) -> CreateSession {
+        let eye = |v: f64| -> Vec<Vec<f64>> {
+            (0..d)
+                .map(|i| (0..d).map(|j| if i == j { v } else { 0.0 }).collect())
+                .collect()
+        };
+        let reference = if comps == 0 {
+            ReferenceSpec::Uniform
+        } else {
+            ReferenceSpec::Gmm {
+                weights: vec![1.0 / comps as f64; comps],
+                means: (0..comps)
+                    .map(|c| {
+                        (0..d)
+                            .map(|i| 0.3 + 0.4 * ((c + i) % 3) as f64 / 2.0)
+                            .collect()
+                    })
+                    .collect(),
+                covariances: vec![eye(0.005); comps],
+            }
+        };
+        CreateSession {
+            session: "s".into(),
+            spec: Spec {
+                domain: DomainSpec {
+                    lower: vec![0.0; d],
+                    upper: vec![1.0; d],
+                },
+                basis: BasisSpec {
+                    k: PerAxis::One(k),
+                    quadrature: n,
+                    tolerance: Some(1e-2),
+                    max_rank: None,
+                    method,
+                },
+                reference,
+                controller: ControllerSpec {
+                    u_max: 0.1,
+                    dt: 0.01,
+                    x0: vec![0.5; d],
+                    max_rank: None,
+                    speed_units: None,
+                },
+            },
+            orientation: None,
+        }
+    }
+
+    #[test]
+    fn the_shipped_examples_and_the_papers_cases_fit_the_default_limits() {
+        let limits = Limits::default();
+        let (q, c) = (Method::Quadrature, Method::ClosedForm);
+        let mut cases = vec![
+            // examples/gmm-2d.toml (and with method = "closed_form"), uniform-3d.toml,
+            // insertion-6d.toml (8 components fitted to the demonstrations)
+            ("gmm-2d", shaped(2, 10, Some(20), 2, q)),
+            ("gmm-2d closed form", shaped(2, 10, Some(20), 2, c)),
+            ("uniform-3d", shaped(3, 10, None, 0, q)),
+            ("insertion-6d", shaped(6, 10, Some(10), 8, q)),
+            ("insertion-6d closed form", shaped(6, 10, Some(10), 8, c)),
+            // `ergodic bench targets`: 15D, K = 5, 8 components
+            ("targets 15D", shaped(15, 5, Some(10), 8, q)),
+        ];
+        // Table II: d = 5..7, K = 10, N = 16, 2/4/6 components and uniform
+        for d in 5..=7 {
+            for comps in [2, 4, 6, 0] {
+                cases.push(("Table II", shaped(d, 10, Some(16), comps, q)));
+            }
+        }
+        // Fig. 4: K = 5, N = 10, one component, d = 2..20
+        for d in 2..=20 {
+            cases.push(("Fig. 4", shaped(d, 5, Some(10), 1, q)));
+        }
+        let mut most = (0u64, 0u64);
+        for (what, req) in &cases {
+            let d = req.spec.domain.lower.len();
+            let checked = check_create(req, &limits);
+            let est = estimate(&req.spec.validate().unwrap());
+            most = (most.0.max(est.flops), most.1.max(est.peak_bytes));
+            assert!(
+                checked.is_ok(),
+                "{what} (d = {d}): {:?}, {est:?}",
+                checked.err()
+            );
+        }
+        // Margin: the largest admitted case is well inside both limits.
+        assert!(most.0 <= limits.max_work / 2, "{most:?}");
+        assert!(most.1 <= limits.max_memory_bytes / 4, "{most:?}");
+    }
+
+    #[test]
+    fn a_create_within_every_size_but_hours_of_work_is_refused_at_once() {
+        // Issue 18, defect 3: all within the default size limits, still preprocessing after
+        // 600 s.
+        let req = shaped(20, 32, Some(64), 32, Method::Quadrature);
+        let mut req = req;
+        req.spec.basis.max_rank = Some(64);
+        req.spec.controller.max_rank = Some(64);
+        let limits = Limits::default();
+        let t0 = std::time::Instant::now();
+        let e = check_create(&req, &limits).unwrap_err();
+        assert!(t0.elapsed() < std::time::Duration::from_secs(2));
+        assert_eq!(e.code, ErrorCode::TooLarge);
+        assert_eq!(e.field.as_deref(), Some("memory"), "{}", e.message);
+        assert!(
+            e.message.contains("limits.max_memory_bytes"),
+            "{}",
+            e.message
+        );
+        assert!(
+            e.message.contains(&limits.max_memory_bytes.to_string()),
+            "{}",
+            e.message
+        );
+        // With memory to spare, the work is what is too much.
+        let roomy = Limits {
+            max_memory_bytes: u64::MAX,
+            ..Limits::default()
+        };
+        let e = check_create(&req, &roomy).unwrap_err();
+        assert_eq!(
+            (e.code, e.field.as_deref()),
+            (ErrorCode::TooLarge, Some("work"))
+        );
+        assert!(e.message.contains("limits.max_work"), "{}", e.message);
+        assert!(e.message.contains("2.00e12"), "{}", e.message);
+        // Lowering the rank cap, as the message suggests, brings it within both.
+        req.spec.basis.max_rank = Some(4);
+        req.spec.controller.max_rank = Some(4);
+        assert!(check_create(&req, &limits).is_ok());
+        assert!(check_create(&req, &Limits::unlimited()).is_ok());
+    }
 }

@@ -113,14 +113,7 @@ pub fn replay_file(path: &Path, verify: bool, sink: &Sink, speed: f64) -> Result
         bail!("{}: line 1 is not the create record", path.display());
     };
     // The daemon checked the request against its limits; here only the spec matters.
-    let generous = Limits {
-        max_dim: usize::MAX,
-        max_k: usize::MAX,
-        max_nodes: usize::MAX,
-        max_rank: usize::MAX,
-        max_components: usize::MAX,
-        max_samples: usize::MAX,
-    };
+    let generous = Limits::unlimited();
     let checked = check_create(&create.request, &generous)
         .map_err(|e| anyhow!("{}: line 1: {}", path.display(), e.message))?;
     let pre = preprocess(&checked.spec)?;

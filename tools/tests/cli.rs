@@ -306,3 +306,44 @@ fn bad_specs_fail_with_the_field_and_the_value() {
         .unwrap();
     assert!(!o.status.success() && stderr(&o).contains("/nonexistent/spec.toml"));
 }
+
+/// Issue 18, defect 2: `method = "closed_form"` with more quadrature nodes than K (GOOD has
+/// K = 8, N = 16; the default max(2K, 16) always has more) failed with "seed pivot 1 = ...
+/// does not fit shape [8, 8]". It now explores, and its W-hat agrees with method 2's: the
+/// first step's metric (dominated by |W-hat|^2) is the same to 1 %.
+#[test]
+fn explore_works_with_the_closed_form_method() {
+    let dir = tmpdir("closed-form");
+    let closed = GOOD.replace(
+        "quadrature = 16",
+        "quadrature = 16\nmethod = \"closed_form\"",
+    );
+    assert_ne!(closed, GOOD);
+    let mut first = Vec::new();
+    for (name, text) in [("closed.toml", closed.as_str()), ("quad.toml", GOOD)] {
+        let spec = write(&dir, name, text);
+        let out = dir.join(format!("{name}.csv"));
+        let o = bin()
+            .arg("explore")
+            .arg(&spec)
+            .args(["--steps", "200", "--out"])
+            .arg(&out)
+            .output()
+            .unwrap();
+        assert!(
+            o.status.success(),
+            "{name}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        let (_, rows) = read_csv(&out);
+        assert_eq!(rows.len(), 200);
+        assert!(rows.iter().all(|r| r[4].is_finite() && r[4] >= 0.0));
+        first.push(rows[0][4]);
+    }
+    assert!(
+        (first[0] - first[1]).abs() <= 1e-2 * first[1],
+        "first metric: closed form {} vs quadrature {}",
+        first[0],
+        first[1]
+    );
+}

@@ -6,6 +6,7 @@
 //! negligible). Dense versions of both serve as references for small d.
 
 use super::{CosineBasis, SpectralError, gauss_legendre_unit};
+use crate::cancel::{Cancel, Stopped};
 use crate::density::Gmm;
 use crate::tt::{CrossOptions, CrossReport, TensorTrain, Truncation, cross};
 
@@ -85,11 +86,23 @@ fn check_nodes(nodes: usize) -> Result<(), SpectralError> {
 /// prod cos(a_i) = 2^-m sum_s cos(s . a) and E cos(w . y) = cos(w . mu) exp(-w'Sw/2); the
 /// 2^(m-1) sign patterns over the m nonzero frequencies are summed.
 pub fn closed_form_coefficient(gmm: &Gmm, k: &[usize]) -> f64 {
+    // Without a token nothing stops it, so the error branch is never taken.
+    closed_form_checked(gmm, k, None).unwrap_or(f64::NAN)
+}
+
+/// Flops between two checks of the token inside one closed-form coefficient (about a
+/// millisecond): a coefficient with many nonzero frequencies sums 2^(m-1) sign patterns per
+/// component, seconds of work at m = 20.
+const CLOSED_FORM_CHECK_FLOPS: u64 = 1 << 20;
+
+/// [`closed_form_coefficient`], checking `cancel` every [`CLOSED_FORM_CHECK_FLOPS`].
+fn closed_form_checked(gmm: &Gmm, k: &[usize], cancel: Option<&Cancel>) -> Result<f64, Stopped> {
     let nz: Vec<usize> = (0..k.len()).filter(|&i| k[i] > 0).collect();
     let h: f64 = k.iter().map(|&v| CosineBasis::h(v)).product();
     if nz.is_empty() {
-        return h * gmm.weights().iter().sum::<f64>();
+        return Ok(h * gmm.weights().iter().sum::<f64>());
     }
+    let mut until_check = CLOSED_FORM_CHECK_FLOPS;
     let m = nz.len();
     let pi = std::f64::consts::PI;
     let mut omega = [0.0f64; 64];
@@ -116,13 +129,23 @@ pub fn closed_form_coefficient(gmm: &Gmm, k: &[usize]) -> f64 {
                 }
             }
             acc += phase.cos() * (-0.5 * quad).exp();
+            if let Some(c) = cancel {
+                let spent = (2 * m * (m + 1)) as u64;
+                if until_check <= spent {
+                    c.check()?;
+                    until_check = CLOSED_FORM_CHECK_FLOPS;
+                } else {
+                    until_check -= spent;
+                }
+            }
         }
         total += wc * acc / (1u64 << (m - 1)) as f64;
     }
-    h * total
+    Ok(h * total)
 }
 
-/// Method 1: W-hat in TT form by cross over the frequency index of the closed form.
+/// Method 1: W-hat in TT form by cross over the frequency index of the closed form. The seed
+/// pivots of `opts` are frequency multi-indices (each < K_i); k = 0 is always one.
 pub fn method1_closed_form(
     gmm: &Gmm,
     basis: &CosineBasis,
@@ -137,12 +160,19 @@ pub fn method1_closed_form(
         });
     }
     let mut opts = opts.clone();
-    opts.seeds.push(vec![0; d]);
+    if !opts.seeds.contains(&vec![0; d]) {
+        opts.seeds.push(vec![0; d]);
+    }
+    let cancel = opts.cancel.clone();
     let (tt, rep) = cross(
         basis.sizes(),
         |pts, out| {
             for (o, k) in out.iter_mut().zip(pts.chunks_exact(d)) {
-                *o = closed_form_coefficient(gmm, k);
+                match closed_form_checked(gmm, k, Some(&cancel)) {
+                    Ok(v) => *o = v,
+                    // The cross checks the same token after this batch and stops.
+                    Err(_) => return,
+                }
             }
         },
         &opts,

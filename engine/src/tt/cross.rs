@@ -10,7 +10,12 @@
 
 use super::round::{Truncation, thin_svd};
 use super::{Core, TensorTrain, TtError};
+use crate::cancel::Cancel;
 use crate::rng::Rng;
+
+/// Most points passed to the function in one call: between calls the cancellation token is
+/// checked, and the batch of multi-indices stays small.
+pub const EVAL_CHUNK: usize = 1024;
 
 /// Settings of [`cross`].
 #[derive(Debug, Clone)]
@@ -32,6 +37,9 @@ pub struct CrossOptions {
     pub holdout: usize,
     /// Random pivots added to the seeds at the start.
     pub init_rank: usize,
+    /// Checked between batches of at most [`EVAL_CHUNK`] evaluations and between supercores:
+    /// a cancel or a passed deadline ends the cross with [`TtError::Stopped`].
+    pub cancel: Cancel,
 }
 
 impl Default for CrossOptions {
@@ -45,6 +53,7 @@ impl Default for CrossOptions {
             seeds: Vec::new(),
             holdout: 1000,
             init_rank: 2,
+            cancel: Cancel::never(),
         }
     }
 }
@@ -68,7 +77,8 @@ pub struct CrossReport {
 }
 
 /// Approximates the tensor `f` of the given shape. `f(points, out)` receives `out.len()`
-/// multi-indices flattened in `points` (d entries each) and writes their values.
+/// multi-indices flattened in `points` (d entries each, at most [`EVAL_CHUNK`] at a time)
+/// and writes their values; each value must depend on its own point only.
 pub fn cross<F>(
     shape: &[usize],
     mut f: F,
@@ -89,15 +99,24 @@ where
             });
         }
     }
+    let cancel = &opts.cancel;
+    cancel.check()?;
     let mut evals = 0usize;
-    let mut call = |pts: &[usize], out: &mut [f64], evals: &mut usize| {
-        f(pts, out);
-        *evals += out.len();
+    // Every evaluation goes through here, in chunks, with the token checked before each and
+    // after the last (so a function that gave up early on a cancel never yields a result).
+    let mut call = |pts: &[usize], out: &mut [f64], evals: &mut usize| -> Result<(), TtError> {
+        for (p, o) in pts.chunks(EVAL_CHUNK * d).zip(out.chunks_mut(EVAL_CHUNK)) {
+            cancel.check()?;
+            f(p, o);
+            *evals += o.len();
+        }
+        cancel.check()?;
+        Ok(())
     };
     if d == 1 {
         let pts: Vec<usize> = (0..shape[0]).collect();
         let mut v = vec![0.0; shape[0]];
-        call(&pts, &mut v, &mut evals);
+        call(&pts, &mut v, &mut evals)?;
         let tt = TensorTrain::from_cores(vec![Core::from_data(1, shape[0], 1, v)?])?;
         let report = CrossReport {
             ranks: vec![],
@@ -133,8 +152,8 @@ where
             }
         }
     }
-    let f_hold = eval_points(&holdout, &mut |p, o| call(p, o, &mut evals));
-    let f_probe = eval_points(&probes, &mut |p, o| call(p, o, &mut evals));
+    let f_hold = eval_points(&holdout, &mut |p, o| call(p, o, &mut evals))?;
+    let f_probe = eval_points(&probes, &mut |p, o| call(p, o, &mut evals))?;
     let fmax = f_hold
         .iter()
         .chain(&f_probe)
@@ -192,7 +211,7 @@ where
             for k in 0..d - 1 {
                 let (a, m, n) = supercore(shape, k, &left[k], &right[k + 2], &mut |p, o| {
                     call(p, o, &mut evals)
-                });
+                })?;
                 let svd = thin_svd(&a, m, n)?;
                 let nrm = svd.s.iter().map(|x| x * x).sum::<f64>().sqrt();
                 let rank = Truncation::new(0.0, max_rank).rank_for(&svd.s, bond_tol * nrm);
@@ -220,7 +239,7 @@ where
             for k in (0..d - 1).rev() {
                 let (a, m, n) = supercore(shape, k, &left[k], &right[k + 2], &mut |p, o| {
                     call(p, o, &mut evals)
-                });
+                })?;
                 let svd = thin_svd(&a, m, n)?;
                 let nrm = svd.s.iter().map(|x| x * x).sum::<f64>().sqrt();
                 let rank = Truncation::new(0.0, max_rank).rank_for(&svd.s, bond_tol * nrm);
@@ -330,13 +349,15 @@ fn add_unique(set: &mut Vec<Vec<usize>>, idx: Vec<usize>, cap: usize) {
     }
 }
 
-fn eval_points(points: &[Vec<usize>], f: &mut dyn FnMut(&[usize], &mut [f64])) -> Vec<f64> {
+type Eval<'a> = dyn FnMut(&[usize], &mut [f64]) -> Result<(), TtError> + 'a;
+
+fn eval_points(points: &[Vec<usize>], f: &mut Eval<'_>) -> Result<Vec<f64>, TtError> {
     let flat: Vec<usize> = points.iter().flatten().copied().collect();
     let mut out = vec![0.0; points.len()];
     if !points.is_empty() {
-        f(&flat, &mut out);
+        f(&flat, &mut out)?;
     }
-    out
+    Ok(out)
 }
 
 fn eval_tt(tt: &TensorTrain, points: &[Vec<usize>]) -> Result<Vec<f64>, TtError> {
@@ -345,17 +366,21 @@ fn eval_tt(tt: &TensorTrain, points: &[Vec<usize>]) -> Result<Vec<f64>, TtError>
 }
 
 /// Evaluates f(I[alpha], i, j, J[beta]) as a (|I| n_k) x (n_{k+1} |J|) row-major matrix.
+/// The multi-indices are made and evaluated [`EVAL_CHUNK`] at a time, so they never take
+/// more memory than one chunk (a whole supercore's would be d times the matrix).
 fn supercore(
     shape: &[usize],
     k: usize,
     left: &[Vec<usize>],
     right: &[Vec<usize>],
-    f: &mut dyn FnMut(&[usize], &mut [f64]),
-) -> (Vec<f64>, usize, usize) {
+    f: &mut Eval<'_>,
+) -> Result<(Vec<f64>, usize, usize), TtError> {
     let d = shape.len();
     let (nk, nk1) = (shape[k], shape[k + 1]);
     let (m, n) = (left.len() * nk, nk1 * right.len());
-    let mut pts = Vec::with_capacity(m * n * d);
+    let mut a = vec![0.0; m * n];
+    let mut pts = Vec::with_capacity(EVAL_CHUNK.min(m * n) * d);
+    let mut done = 0;
     for l in left {
         for i in 0..nk {
             for j in 0..nk1 {
@@ -364,13 +389,19 @@ fn supercore(
                     pts.push(i);
                     pts.push(j);
                     pts.extend_from_slice(r);
+                    if pts.len() == EVAL_CHUNK * d {
+                        f(&pts, &mut a[done..done + EVAL_CHUNK])?;
+                        done += EVAL_CHUNK;
+                        pts.clear();
+                    }
                 }
             }
         }
     }
-    let mut a = vec![0.0; m * n];
-    f(&pts, &mut a);
-    (a, m, n)
+    if !pts.is_empty() {
+        f(&pts, &mut a[done..])?;
+    }
+    Ok((a, m, n))
 }
 
 fn take_cols(u: &[f64], m: usize, k: usize, r: usize) -> Vec<f64> {

@@ -11,7 +11,7 @@ mod round;
 mod update;
 
 pub use self::core::Core;
-pub use cross::{CrossOptions, CrossReport, cross};
+pub use cross::{CrossOptions, CrossReport, EVAL_CHUNK, cross};
 pub use full::{ravel, unravel};
 pub use round::{RoundWorkspace, Truncation};
 pub use update::OrthoScratch;
@@ -55,6 +55,9 @@ pub enum TtError {
     /// A linear-algebra kernel failed (an SVD that did not converge).
     #[error("linear algebra failure: {0}")]
     Numerical(String),
+    /// A cross was stopped by its cancellation token (cancelled, or past its deadline).
+    #[error("stopped: {0}")]
+    Stopped(#[from] crate::cancel::Stopped),
 }
 
 /// A tensor train: cores `G_0 .. G_{d-1}`, core i of shape r_i x n_i x r_{i+1}, r_0 = r_d = 1.
