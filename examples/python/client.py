@@ -1,5 +1,6 @@
 """Drives an ergodicd session with a simulated point-mass robot, from Python.
 
+    pip install -r examples/python/requirements.txt    # eclipse-zenoh, once
     python3 examples/python/client.py --connect tcp/127.0.0.1:7447 --session demo --steps 300
 
 Creates the session from a small 2D spec if it does not exist, then closes the loop: the robot
@@ -12,7 +13,14 @@ import json
 import sys
 import time
 
-from ergodic_client import DaemonError, ErgodicClient
+try:
+    from ergodic_client import DaemonError, ErgodicClient
+except ModuleNotFoundError as missing:
+    if missing.name != "zenoh":
+        raise
+    sys.exit("client.py needs Zenoh's Python binding, eclipse-zenoh, which is not installed.\n"
+             "Install it (from the repository root):\n"
+             "    pip install -r examples/python/requirements.txt")
 
 SPEC = {
     "domain": {"lower": [0.0, 0.0], "upper": [1.0, 1.0]},

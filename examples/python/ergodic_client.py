@@ -1,6 +1,6 @@
 """A Python client of ergodicd over Zenoh, speaking the JSON encoding of protocol/README.md.
 
-    pip install eclipse-zenoh==1.10.2
+    pip install -r examples/python/requirements.txt    # eclipse-zenoh==1.10.2
 
     from ergodic_client import ErgodicClient
     with ErgodicClient("tcp/127.0.0.1:7447") as c:

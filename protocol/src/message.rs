@@ -91,6 +91,7 @@ pub struct CreateSession {
     #[serde(with = "spec_field")]
     pub spec: Spec,
     /// Set when three dimensions are an orientation; states and commands may then carry poses.
+    #[serde(deserialize_with = "present")]
     pub orientation: Option<Orientation>,
 }
 
@@ -195,6 +196,7 @@ pub struct Command {
     /// Next desired point, in the domain.
     pub next: Vec<f64>,
     /// Next desired pose, for sessions with an orientation.
+    #[serde(deserialize_with = "present")]
     pub pose: Option<Pose>,
     /// Ergodic metric after this state.
     pub metric: f64,
@@ -264,8 +266,10 @@ pub struct ErrorReply {
     /// What was wrong and where, for a person.
     pub message: String,
     /// The offending field, dotted (`controller.x0[1]`, `observation[2]`), when there is one.
+    #[serde(deserialize_with = "present")]
     pub field: Option<String>,
     /// Sequence number of the offending state, when there is one.
+    #[serde(deserialize_with = "present")]
     pub seq: Option<u64>,
 }
 
@@ -293,6 +297,15 @@ impl ErrorReply {
     }
 }
 
+/// An optional field that must be present: serde would read a missing `Option` as `None`, but
+/// decoding is strict, so an absent value is written `null` (JSON) or `00` (bincode), never
+/// left out (a `deserialize_with` field has no implicit default).
+fn present<'de, D: serde::Deserializer<'de>, T: Deserialize<'de>>(
+    d: D,
+) -> Result<Option<T>, D::Error> {
+    Option::<T>::deserialize(d)
+}
+
 /// The spec as an object in human-readable formats (JSON) and as its JSON text in binary ones
 /// (bincode cannot carry the spec's tagged and untagged enums directly).
 mod spec_field {
@@ -315,7 +328,9 @@ mod spec_field {
             Spec::deserialize(d)
         } else {
             let text = String::deserialize(d)?;
-            serde_json::from_str(&text).map_err(D::Error::custom)
+            // The same strict JSON as a JSON envelope's (no repeated keys).
+            let value = crate::codec::strict_json(text.as_bytes()).map_err(D::Error::custom)?;
+            serde_json::from_value(value).map_err(D::Error::custom)
         }
     }
 }

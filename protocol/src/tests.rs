@@ -415,37 +415,4 @@ fn states_are_checked_against_the_session() {
     assert_eq!(e.field.as_deref(), Some("observation.orientation"));
 }
 
-/// The worked example in README.md is what the encoder writes, byte for byte.
-#[test]
-fn readme_example_bytes_are_current() {
-    let env = Envelope::new(Message::State(State {
-        session: "arm1".into(),
-        agent: 0,
-        seq: 7,
-        stamp_ns: 1_000_000,
-        observation: Observation::Point(vec![0.25, 0.5]),
-    }));
-    let hex: String = encode(&env, Encoding::Bincode)
-        .unwrap()
-        .iter()
-        .map(|b| format!("{b:02x}"))
-        .collect();
-    let readme = include_str!("../README.md");
-    let in_doc: String = readme
-        .split("<!-- bincode-example -->")
-        .nth(1)
-        .unwrap_or("")
-        .lines()
-        .filter(|l| l.starts_with("    "))
-        .flat_map(|l| {
-            l.split_whitespace()
-                .filter(|w| w.len() == 2 && w.chars().all(|c| c.is_ascii_hexdigit()))
-        })
-        .collect();
-    assert_eq!(in_doc, hex, "README.md's bincode example is out of date");
-    let json = String::from_utf8(encode(&env, Encoding::Json).unwrap()).unwrap();
-    assert!(
-        readme.contains(&json),
-        "README.md's JSON example is out of date: {json}"
-    );
-}
+// README.md's examples and edge cases are checked by tests/conformance.rs.
