@@ -38,6 +38,18 @@ pub struct RoundTrip {
     /// The daemon's Rerun sink: `off`, or `on` (an .rrd file in a temporary directory).
     #[arg(long, default_value = "off", value_parser = ["off", "on"])]
     pub daemon_rerun: String,
+    /// The daemon's `durability`: `process` (the log written to the kernel before a command
+    /// is sent) or `power` (fdatasync'd first).
+    #[arg(long, default_value = "process", value_parser = ["process", "power"])]
+    pub durability: String,
+    /// Where the daemon's state directory goes (default: a new one under the temporary
+    /// directory); the disk under it is what `--durability power` waits for.
+    #[arg(long)]
+    pub state_dir: Option<PathBuf>,
+    /// Agents stepping one session at once, each a closed loop as fast as it is answered
+    /// (with `power`, the states that arrive during an fsync share the next one); 0 skips it.
+    #[arg(long, default_value_t = 8)]
+    pub agents: usize,
 }
 
 /// Options of the echo process (started by the benchmark).
@@ -246,15 +258,21 @@ pub fn roundtrip(args: &RoundTrip) -> Result<()> {
     let (dport, eport) = (free_port()?, free_port()?);
     let prefix = format!("bench{dport}");
     let config = dir.join("ergodicd.toml");
+    let state_dir = match &args.state_dir {
+        Some(p) => std::path::absolute(p)?.join(format!("ergodic-bench-{}", std::process::id())),
+        None => dir.join("state"),
+    };
     std::fs::write(
         &config,
         format!(
-            "prefix = \"{prefix}\"\nstate_dir = \"state\"\nlog_level = \"warn\"\nrerun = \"{}\"\n[zenoh]\nlisten = [\"tcp/127.0.0.1:{dport}\"]\n[limits]\nmax_sessions = {}\n",
+            "prefix = \"{prefix}\"\nstate_dir = {:?}\nlog_level = \"warn\"\nrerun = \"{}\"\ndurability = \"{}\"\n[zenoh]\nlisten = [\"tcp/127.0.0.1:{dport}\"]\n[limits]\nmax_sessions = {}\n",
+            state_dir,
             if args.daemon_rerun == "on" {
                 "bench.rrd"
             } else {
                 "off"
             },
+            args.durability,
             args.sessions + 2
         ),
     )?;
@@ -370,15 +388,27 @@ pub fn roundtrip(args: &RoundTrip) -> Result<()> {
             all.extend(r);
         }
         let per_session_kib = (rss1.saturating_sub(rss0)) as f64 / (args.sessions + 1) as f64;
-        anyhow::Ok((names, samples, late, all, rss0, per_session_kib, steps))
+        let agents = agents(&dc, &spec, &valid.x0, args.agents, args.seconds).await?;
+        anyhow::Ok((
+            names,
+            samples,
+            late,
+            all,
+            rss0,
+            per_session_kib,
+            steps,
+            agents,
+        ))
     })?;
-    let (names, mut samples, late, mut all, rss0, per_session_kib, steps) = summary;
+    let (names, mut samples, late, mut all, rss0, per_session_kib, steps, agents) = summary;
     let _ = std::fs::remove_dir_all(&dir);
+    let _ = std::fs::remove_dir_all(&state_dir);
 
     let mut csv = String::from("what,rounds,p50_us,p99_us\n");
     println!(
-        "6D session ({}), {} round trips per column, 1 kHz pacing:\n",
+        "6D session ({}), durability = \"{}\", {} round trips per column, 1 kHz pacing:\n",
         args.spec.display(),
+        args.durability,
         samples[0].len()
     );
     println!(
@@ -426,7 +456,91 @@ pub fn roundtrip(args: &RoundTrip) -> Result<()> {
         "memory: daemon RSS {rss0} KiB with no session, {per_session_kib:.0} KiB more per 6D session"
     );
     csv += &format!("late steps,{late},,\nrss_per_session_kib,{per_session_kib:.0},,\n");
+    if let Some((n, secs, mut rtts)) = agents {
+        let (g50, g99) = (pct(&mut rtts, 0.5), pct(&mut rtts, 0.99));
+        println!(
+            "{} agents on one session, closed loops for {secs:.1} s: {n} states, {:.0} per second, round trip p50 {g50:.0} us, p99 {g99:.0} us",
+            args.agents,
+            n as f64 / secs
+        );
+        csv += &format!("{} agents one session,{n},{g50:.1},{g99:.1}\n", args.agents);
+        csv += &format!(
+            "{} agents states per second,{:.0},,\n",
+            args.agents,
+            n as f64 / secs
+        );
+    }
     write_csv(&args.out, &csv)
+}
+
+/// `n` agents step one new session at once, each as fast as it is answered, for `seconds`:
+/// the states answered, the seconds, and every round trip (us); None for no agents.
+async fn agents(
+    client: &Client,
+    spec: &ergodic_engine::spec::Spec,
+    x0: &[f64],
+    n: usize,
+    seconds: f64,
+) -> Result<Option<(usize, f64, Vec<f64>)>> {
+    if n == 0 {
+        return Ok(None);
+    }
+    client
+        .create(CreateSession {
+            session: "agents".into(),
+            spec: spec.clone(),
+            orientation: None,
+        })
+        .await?;
+    let start = Instant::now();
+    let until = start + Duration::from_secs_f64(seconds);
+    let mut tasks = Vec::new();
+    for agent in 0..n as u32 {
+        let mut x = x0.to_vec();
+        tasks.push(async move {
+            let mut rtts = Vec::new();
+            let mut seq = 0;
+            while Instant::now() < until {
+                let mut st = state("agents", seq, &x);
+                st.agent = agent;
+                let t = Instant::now();
+                let cmd = client.step(st).await?;
+                rtts.push(t.elapsed().as_secs_f64() * 1e6);
+                x = cmd.next;
+                seq += 1;
+            }
+            anyhow::Ok(rtts)
+        });
+    }
+    let mut all = Vec::new();
+    for r in futures_join(tasks).await {
+        all.extend(r?);
+    }
+    Ok(Some((all.len(), start.elapsed().as_secs_f64(), all)))
+}
+
+/// Runs the futures concurrently on this task and returns their results in order.
+async fn futures_join<F: std::future::Future>(futs: Vec<F>) -> Vec<F::Output> {
+    let mut futs: Vec<_> = futs.into_iter().map(Box::pin).collect();
+    let mut out: Vec<Option<F::Output>> = futs.iter().map(|_| None).collect();
+    std::future::poll_fn(|cx| {
+        let mut pending = false;
+        for (f, o) in futs.iter_mut().zip(out.iter_mut()) {
+            if o.is_none() {
+                match f.as_mut().poll(cx) {
+                    std::task::Poll::Ready(v) => *o = Some(v),
+                    std::task::Poll::Pending => pending = true,
+                }
+            }
+        }
+        if pending {
+            std::task::Poll::Pending
+        } else {
+            std::task::Poll::Ready(())
+        }
+    })
+    .await;
+    out.into_iter().flatten().collect()
 }
 
 fn write_csv(path: &Path, text: &str) -> Result<()> {
