@@ -7,6 +7,8 @@ use ergodic_protocol::{Keys, Limits};
 use serde::Deserialize;
 use thiserror::Error;
 
+use crate::recording::RecordingSettings;
+
 /// A configuration that cannot be used.
 #[derive(Debug, Error)]
 pub enum ConfigError {
@@ -62,6 +64,8 @@ struct RawConfig {
     zenoh: RawZenoh,
     #[serde(default)]
     limits: RawLimits,
+    #[serde(default)]
+    recording: RawRecording,
 }
 
 #[derive(Debug, Clone, Default, Deserialize)]
@@ -142,6 +146,8 @@ pub struct Config {
     pub shutdown_timeout: Duration,
     /// Record every session (states in, commands out, timestamps) for replay.
     pub record: bool,
+    /// How recordings are rotated, compressed and pruned (`[recording]`).
+    pub recording: RecordingSettings,
     /// A tracing filter (`info`, `ergodic_daemon=debug`, ...).
     pub log_level: String,
     /// Where the Rerun views go: off, an `.rrd` file, or a viewer's URL.
@@ -298,6 +304,7 @@ impl Config {
             snapshot_interval,
             shutdown_timeout,
             record: raw.record.unwrap_or(false),
+            recording: check_recording(raw.recording)?,
             log_level,
             rerun,
             rerun_recording_id: raw.rerun_recording_id,
@@ -397,6 +404,56 @@ fn anchor_zenoh_paths(c: &mut zenoh::Config, file: &Path) -> Result<(), ConfigEr
             .map_err(|e| bad(name(), &path, e.to_string()))?;
     }
     Ok(())
+}
+
+/// `[recording]` as written.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawRecording {
+    max_file_bytes: Option<u64>,
+    max_file_age_s: Option<f64>,
+    retain_bytes: Option<u64>,
+    retain_files: Option<u64>,
+    compress: Option<bool>,
+}
+
+/// Checks `[recording]`, defaults from [`RecordingSettings::default`].
+fn check_recording(r: RawRecording) -> Result<RecordingSettings, ConfigError> {
+    let d = RecordingSettings::default();
+    let within = |key: &str, v: Option<u64>, default: u64, lo: u64, hi: u64| {
+        let v = v.unwrap_or(default);
+        if (lo..=hi).contains(&v) {
+            Ok(v)
+        } else {
+            Err(bad(
+                format!("recording.{key}"),
+                v,
+                format!("must be in {lo}..={hi}"),
+            ))
+        }
+    };
+    let age = r.max_file_age_s.unwrap_or(d.max_file_age.as_secs_f64());
+    if !(age.is_finite() && age > 0.0 && age <= 31_536_000.0) {
+        return Err(bad(
+            "recording.max_file_age_s",
+            age,
+            "must be a number of seconds in (0, 31536000] (a year)",
+        ));
+    }
+    Ok(RecordingSettings {
+        // A part must hold at least a create request or a 32-dimensional step.
+        max_file_bytes: within(
+            "max_file_bytes",
+            r.max_file_bytes,
+            d.max_file_bytes,
+            4096,
+            1 << 40,
+        )?,
+        max_file_age: Duration::from_secs_f64(age),
+        retain_bytes: within("retain_bytes", r.retain_bytes, d.retain_bytes, 0, 1 << 50)?,
+        retain_files: within("retain_files", r.retain_files, d.retain_files, 0, 1_000_000)?,
+        compress: r.compress.unwrap_or(d.compress),
+    })
 }
 
 /// `[recording]` as written.
@@ -685,5 +742,38 @@ mod tests {
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config/ergodicd.toml");
         let c = Config::load(&path).unwrap();
         assert!(c.zenoh.listen.iter().all(|e| e.contains("127.0.0.1")));
+    }
+
+    #[test]
+    fn recording_keys_default_to_a_bounded_recording_and_are_checked() {
+        let c = Config::defaults();
+        assert_eq!(c.recording, RecordingSettings::default());
+        let c = parse(
+            "[recording]\nmax_file_bytes = 1048576\nmax_file_age_s = 60\nretain_bytes = 0\n\
+             retain_files = 3\ncompress = false",
+        )
+        .unwrap();
+        assert_eq!(
+            c.recording,
+            RecordingSettings {
+                max_file_bytes: 1 << 20,
+                max_file_age: Duration::from_secs(60),
+                retain_bytes: 0,
+                retain_files: 3,
+                compress: false,
+            }
+        );
+        for (text, key) in [
+            ("max_file_bytes = 1", "max_file_bytes"),
+            ("max_file_age_s = 0", "max_file_age_s"),
+            ("retain_files = 2000000", "retain_files"),
+        ] {
+            match parse(&format!("[recording]\n{text}")) {
+                Err(ConfigError::Value { key: k, .. }) => assert_eq!(k, format!("recording.{key}")),
+                other => panic!("{text}: expected an error on {key}, got {other:?}"),
+            }
+        }
+        let e = parse("[recording]\nmax_bytes = 1").unwrap_err().to_string();
+        assert!(e.contains("max_bytes"), "{e}");
     }
 }

@@ -15,6 +15,7 @@
 //!   no session.
 
 pub mod config;
+pub mod recording;
 pub mod restore;
 pub mod service;
 pub mod session;

@@ -1,13 +1,10 @@
 //! Bringing a session back from its files: the create request and W-hat, the last snapshot,
 //! then every logged record after it, applied in order exactly as the first time.
 
-use std::fs::{File, OpenOptions};
-use std::io::{Read, Seek, SeekFrom, Write};
-use std::path::Path;
-
 use ergodic_protocol::recording::{RecordLine, RecordReset, RecordStep};
 use ergodic_protocol::{Limits, Observation, State, check_create};
 
+use crate::recording::Recordings;
 use crate::session::Session;
 use crate::store::{SessionDir, WalRecord};
 use crate::worker::Files;
@@ -23,7 +20,11 @@ pub struct Restored {
 }
 
 /// Restores the session in `dir`; the error says what is wrong with which file.
-pub fn restore(dir: SessionDir, limits: &Limits) -> Result<Restored, String> {
+pub fn restore(
+    dir: SessionDir,
+    limits: &Limits,
+    recordings: &Recordings,
+) -> Result<Restored, String> {
     let (request, what) = dir.load().map_err(|e| e.to_string())?;
     let checked = check_create(&request, limits).map_err(|e| {
         format!(
@@ -43,7 +44,7 @@ pub fn restore(dir: SessionDir, limits: &Limits) -> Result<Restored, String> {
     }
     let records = dir.read_wal().map_err(|e| e.to_string())?;
     let mut recording = match &what.recording {
-        Some(p) => Some(open_recording(p).map_err(|e| format!("{}: {e}", p.display()))?),
+        Some(p) => Some(recordings.reopen(p).map_err(|e| e.to_string())?),
         None => None,
     };
     let mut replayed = 0;
@@ -93,12 +94,12 @@ pub fn restore(dir: SessionDir, limits: &Limits) -> Result<Restored, String> {
         };
         replayed += 1;
         // A record logged but not yet recorded when the daemon died is recorded now.
-        if let Some((file, last)) = recording.as_mut()
+        if let Some((rec, last)) = recording.as_mut()
             && last.is_none_or(|l| index > l)
         {
             let mut v = serde_json::to_vec(&line).map_err(|e| e.to_string())?;
             v.push(b'\n');
-            file.write_all(&v).map_err(|e| e.to_string())?;
+            rec.append(index, &v).map_err(|e| e.to_string())?;
             *last = Some(index);
         }
     }
@@ -114,24 +115,4 @@ pub fn restore(dir: SessionDir, limits: &Limits) -> Result<Restored, String> {
         },
         replayed,
     })
-}
-
-/// Opens a recording for appending: a torn last line is cut off, and the index of the last
-/// complete record is returned.
-fn open_recording(path: &Path) -> std::io::Result<(File, Option<u64>)> {
-    let mut f = OpenOptions::new().read(true).write(true).open(path)?;
-    let mut text = Vec::new();
-    f.read_to_end(&mut text)?;
-    let end = text.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
-    if end < text.len() {
-        f.set_len(end as u64)?;
-    }
-    f.seek(SeekFrom::End(0))?;
-    let last = text[..end]
-        .split(|&b| b == b'\n')
-        .rev()
-        .filter(|l| !l.is_empty())
-        .find_map(|l| serde_json::from_slice::<RecordLine>(l).ok())
-        .and_then(|l| l.index());
-    Ok((f, last))
 }

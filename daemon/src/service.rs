@@ -70,6 +70,7 @@ struct Inner {
     state_dir: PathBuf,
     snapshot_interval: Duration,
     record: bool,
+    recordings: crate::recording::Recordings,
     epoch: Instant,
     viz: ergodic_viz::SinkHandle,
 }
@@ -107,16 +108,25 @@ impl Daemon {
         )
         .map_err(|e| DaemonError::State(format!("rerun: {e}")))?;
         let zenoh = zenoh::open(config.zenoh_config()?).await.map_err(zerr)?;
+        let counters = Arc::new(Counters::default());
+        let clock: Arc<dyn Clock> = Arc::new(SystemClock);
+        let recordings = crate::recording::Recordings::new(
+            config.state_dir.join("recordings"),
+            config.recording.clone(),
+            clock.clone(),
+            counters.clone(),
+        );
         let inner = Arc::new(Inner {
             keys: config.keys.clone(),
             zenoh: zenoh.clone(),
             limits: RwLock::new(config.limits.clone()),
             registry: RwLock::new(Registry::default()),
-            counters: Arc::new(Counters::default()),
-            clock: Arc::new(SystemClock),
+            counters,
+            clock,
             state_dir: config.state_dir.clone(),
             snapshot_interval: config.snapshot_interval,
             record: config.record,
+            recordings,
             epoch: Instant::now(),
             viz: viz.handle(),
         });
@@ -523,25 +533,23 @@ impl Inner {
         let this = self.clone();
         let built = tokio::task::spawn_blocking(move || -> Result<_, ErrorReply> {
             let (what, preprocess_us) = compute_what(&checked)?;
-            let recording = this.record.then(|| {
-                this.state_dir.join("recordings").join(format!(
-                    "{}-{}.jsonl",
-                    checked.session,
-                    this.clock.now_ns() / 1_000_000
-                ))
-            });
-            let file = WhatFile {
+            let mut file = WhatFile {
                 what: TrainData::of(&what),
                 preprocess_us,
-                recording: recording.clone(),
+                recording: None,
             };
             let session = Session::new(checked, req.clone(), what, preprocess_us)?;
             let dir = SessionDir::new(&this.state_dir, session.id());
             let internal = |e: String| ErrorReply::new(ErrorCode::Internal, e);
-            let rec_file = match &recording {
-                Some(p) => Some(start_recording(p, &req, this.clock.now_ns()).map_err(internal)?),
-                None => None,
+            let rec_file = match this.record {
+                true => Some(
+                    this.recordings
+                        .create(&req)
+                        .map_err(|e| internal(e.to_string()))?,
+                ),
+                false => None,
             };
+            file.recording = rec_file.as_ref().map(|r| r.first_part());
             dir.create(&req, &file)
                 .map_err(|e| internal(e.to_string()))?;
             let wal = dir.open_wal(0).map_err(|e| internal(e.to_string()))?;
@@ -609,10 +617,12 @@ impl Inner {
             }
             let path = entry.path();
             let req_limits = limits.request.clone();
-            let restored =
-                tokio::task::spawn_blocking(move || restore(SessionDir::at(path), &req_limits))
-                    .await
-                    .map_err(|e| DaemonError::State(e.to_string()))?;
+            let recordings = self.recordings.clone();
+            let restored = tokio::task::spawn_blocking(move || {
+                restore(SessionDir::at(path), &req_limits, &recordings)
+            })
+            .await
+            .map_err(|e| DaemonError::State(e.to_string()))?;
             match restored {
                 Ok(r) => {
                     let id = r.session.id().to_string();
@@ -632,30 +642,6 @@ impl Inner {
         }
         Ok(())
     }
-}
-
-fn start_recording(
-    path: &std::path::Path,
-    req: &CreateSession,
-    now_ns: u64,
-) -> Result<std::fs::File, String> {
-    use std::io::Write;
-    if let Some(dir) = path.parent() {
-        std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
-    }
-    let line = ergodic_protocol::recording::RecordLine::Create(
-        ergodic_protocol::recording::RecordCreate {
-            daemon_ns: now_ns,
-            request: req.clone(),
-        },
-    );
-    let mut v = serde_json::to_vec(&line).map_err(|e| e.to_string())?;
-    v.push(b'\n');
-    let mut f = std::fs::File::create(path).map_err(|e| format!("{}: {e}", path.display()))?;
-    f.write_all(&v)
-        .and_then(|_| f.sync_all())
-        .map_err(|e| format!("{}: {e}", path.display()))?;
-    Ok(f)
 }
 
 fn reply(query: &Query, message: Message, encoding: Encoding) {

@@ -75,8 +75,8 @@ enum ToWriter {
         frame: Vec<u8>,
         ack: Option<Ack>,
     },
-    /// A recording line.
-    Record(Vec<u8>),
+    /// Record `index`'s recording line.
+    Record(u64, Vec<u8>),
     Snapshot {
         snap: Box<SnapshotFile>,
         ack: Option<Ack>,
@@ -137,7 +137,7 @@ pub struct Files {
     /// The open log file.
     pub wal: File,
     /// The recording, if the session is recorded.
-    pub recording: Option<File>,
+    pub recording: Option<crate::recording::Recorder>,
 }
 
 /// Starts a session's worker and writer.
@@ -309,7 +309,7 @@ impl Worker {
                 });
                 if let Some(line) = self.line(&RecordLine::Reset(RecordReset { index, daemon_ns }))
                 {
-                    self.send(ToWriter::Record(line));
+                    self.send(ToWriter::Record(index, line));
                 }
             }
             Job::Snapshot(ack) => self.snapshot(Some(ack)),
@@ -416,7 +416,7 @@ impl Worker {
                 command: cmd,
             }))
         {
-            self.send(ToWriter::Record(line));
+            self.send(ToWriter::Record(index, line));
         }
     }
 
@@ -512,11 +512,9 @@ fn writer_loop(
                     let _ = ack.send(Ok(()));
                 }
             }
-            ToWriter::Record(line) => {
-                if let Some(rec) = files.recording.as_mut()
-                    && let Err(e) = rec.write_all(&line)
-                {
-                    tracing::warn!(dir = %files.dir.path().display(), "cannot write the recording: {e}");
+            ToWriter::Record(index, line) => {
+                if let Some(rec) = files.recording.as_mut() {
+                    rec.record(index, &line);
                 }
             }
             ToWriter::Snapshot { snap, ack } => {
@@ -531,6 +529,9 @@ fn writer_loop(
                 // The pending snapshots first: a deletion must not race their writes, and a
                 // final snapshot must be on disk before the stop is acknowledged.
                 finish_snapshots(snapshots, snapshotter);
+                if let Some(rec) = files.recording.take() {
+                    rec.finish();
+                }
                 let r = if delete {
                     files
                         .dir
@@ -571,7 +572,7 @@ fn hand_over(
     let job = SnapshotJob {
         snap,
         closed_wal: std::mem::replace(&mut files.wal, wal),
-        recording: files.recording.as_ref().and_then(|r| r.try_clone().ok()),
+        recording: files.recording.as_ref().and_then(|r| r.sync_handle()),
         ack,
     };
     snapshots.try_send(job).map_err(|e| {

@@ -84,9 +84,11 @@ enum Command {
     },
     /// Re-run a session recorded by ergodicd: check every command, show it in Rerun.
     Replay {
-        /// The recording (`<state_dir>/recordings/<session>-<ms>.jsonl`).
+        /// The recording (`<state_dir>/recordings/<session>-<ms>.jsonl`, or any of its parts:
+        /// every part of the series, plain or gzipped, is read in order).
         recording: PathBuf,
-        /// Check that every command is reproduced bit for bit.
+        /// Check every state and every command: each point against its observation, each
+        /// command against its state and, bit for bit, the engine's; indices and retries.
         #[arg(long)]
         verify: bool,
         /// Write the Rerun views to this .rrd file.

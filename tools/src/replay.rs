@@ -1,17 +1,22 @@
 //! `ergodic replay RECORDING [--verify] [--rrd FILE | --connect URL]`: re-runs a session
-//! recorded by `ergodicd` through the engine, checks that every command is reproduced exactly
-//! (bit for bit; `compute_us` is a measurement and is not compared), and shows it in Rerun
-//! with the same views as a live daemon.
+//! recorded by `ergodicd` through the engine, and shows it in Rerun with the same views as a
+//! live daemon. A recording is read as the whole series its file belongs to (every part,
+//! plain or gzipped, in order). With `--verify` every field the daemon's decisions depended
+//! on is checked: each point against the observation it came from, each command against the
+//! state it answers, the record indices for continuity, the retry rule against agent, seq
+//! and observation, and every command against the engine's, bit for bit (`compute_us`, a
+//! measurement, and the timestamps the daemon only echoes or writes are not decisions).
 
+use std::collections::HashMap;
 use std::io::{BufRead, BufReader};
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, anyhow, bail};
 use ergodic_engine::control::Controller;
 use ergodic_engine::manifold::r6_to_pose;
 use ergodic_engine::preprocess::{preprocess, tt_controller};
-use ergodic_protocol::recording::RecordLine;
-use ergodic_protocol::{Command, Limits, check_create};
+use ergodic_protocol::recording::{RecordLine, parse_part_name, part_name, series_parts};
+use ergodic_protocol::{Command, Limits, Observation, State, check_create, check_state};
 use ergodic_viz::{Frame, Sink, Target};
 
 /// What a replay found.
@@ -21,6 +26,8 @@ pub struct Verified {
     pub steps: u64,
     /// Resets applied.
     pub resets: u64,
+    /// Files read.
+    pub parts: u64,
 }
 
 /// Where a replay goes and how fast.
@@ -65,16 +72,22 @@ pub fn run(path: &Path, out: &Output) -> Result<()> {
     let v = replay_file(path, out.verify, &sink, out.speed)?;
     let dropped = sink.dropped();
     sink.close();
+    let parts = if v.parts == 1 {
+        String::new()
+    } else {
+        format!(" from {} parts", v.parts)
+    };
     if out.verify {
         println!(
-            "{}: {} steps and {} resets replayed, every command reproduced exactly",
+            "{}: {} steps and {} resets replayed{parts}, every state checked and every command \
+             reproduced exactly",
             path.display(),
             v.steps,
             v.resets
         );
     } else {
         println!(
-            "{}: {} steps and {} resets replayed",
+            "{}: {} steps and {} resets replayed{parts}",
             path.display(),
             v.steps,
             v.resets
@@ -99,23 +112,214 @@ fn same(a: &[f64], b: &[f64]) -> bool {
     a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
 }
 
-/// Re-runs the recording, sending its frames to `sink`; with `verify`, the first command
-/// that differs is the error.
-pub fn replay_file(path: &Path, verify: bool, sink: &Sink, speed: f64) -> Result<Verified> {
-    let f = std::fs::File::open(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let mut lines = BufReader::new(f).lines().enumerate();
-    let (_, first) = lines
-        .next()
-        .ok_or_else(|| anyhow!("{}: empty recording", path.display()))?;
-    let RecordLine::Create(create) =
-        serde_json::from_str(&first?).map_err(|e| anyhow!("{}: line 1: {e}", path.display()))?
+/// The same observation, bit for bit, as the daemon's retry rule compares them.
+fn same_observation(a: &Observation, b: &Observation) -> bool {
+    match (a, b) {
+        (Observation::Point(x), Observation::Point(y)) => same(x, y),
+        (Observation::Pose(x), Observation::Pose(y)) => {
+            same(&x.position, &y.position) && same(&x.orientation, &y.orientation)
+        }
+        _ => false,
+    }
+}
+
+/// One file of a recording.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Part {
+    /// Its number in the series (0 holds the create request).
+    pub number: u64,
+    /// The file.
+    pub path: PathBuf,
+    /// Gzipped.
+    pub compressed: bool,
+}
+
+/// The parts of the series `path` belongs to, in order, from part 0 on; an error if a part
+/// is missing, saying which, and if the retention deleted the start, saying exactly that.
+pub fn series(path: &Path) -> Result<Vec<Part>> {
+    let dir = path
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let Some(name) = path
+        .file_name()
+        .and_then(|n| n.to_str())
+        .and_then(parse_part_name)
     else {
-        bail!("{}: line 1 is not the create record", path.display());
+        // A file named by hand: a series of one.
+        if !path.is_file() {
+            bail!("cannot read {}: no such file", path.display());
+        }
+        return Ok(vec![Part {
+            number: 0,
+            path: path.to_path_buf(),
+            compressed: path.extension().is_some_and(|e| e == "gz"),
+        }]);
+    };
+    let found =
+        series_parts(dir, &name.base).with_context(|| format!("cannot list {}", dir.display()))?;
+    let mut parts = Vec::new();
+    for (&number, files) in &found {
+        if let Some((p, compressed)) = files.read_from() {
+            parts.push(Part {
+                number,
+                path: p.to_path_buf(),
+                compressed,
+            });
+        }
+    }
+    let here = |n: u64| {
+        dir.join(part_name(&name.base, n, false))
+            .display()
+            .to_string()
+    };
+    for w in parts.windows(2) {
+        if w[1].number != w[0].number + 1 {
+            bail!(
+                "{}: part {} of this recording is missing (the series goes from {} to {})",
+                here(w[0].number + 1),
+                w[0].number + 1,
+                w[0].path.display(),
+                w[1].path.display()
+            );
+        }
+    }
+    match parts.first() {
+        Some(p) if p.number > 0 => {
+            let first = match read_lines(p)?.next() {
+                Some(Ok(l)) => match serde_json::from_str::<RecordLine>(&l) {
+                    Ok(RecordLine::Part(h)) => format!("record {}", h.first_index),
+                    _ => "an unreadable first line".to_string(),
+                },
+                _ => "an unreadable first line".to_string(),
+            };
+            let gone = if p.number == 1 {
+                "part 0 was".to_string()
+            } else {
+                format!("parts 0 to {} were", p.number - 1)
+            };
+            bail!(
+                "{}: the start of this recording was deleted by the retention ([recording] \
+                 retain_bytes / retain_files): {gone} deleted, with the create request; the \
+                 oldest part kept, {}, starts at {first}. A replay rebuilds the session from \
+                 its create request and every record since, so this recording can no longer \
+                 be replayed or verified.",
+                here(0),
+                p.path.display()
+            );
+        }
+        Some(_) => Ok(parts),
+        // Part 0 named as the daemon names it, `.jsonl`, is found gzipped once closed.
+        None => bail!(
+            "cannot read {}: no such file, nor any other part of its recording",
+            path.display()
+        ),
+    }
+}
+
+/// The lines of one part.
+fn read_lines(part: &Part) -> Result<std::io::Lines<Box<dyn BufRead>>> {
+    let f = std::fs::File::open(&part.path)
+        .with_context(|| format!("cannot read {}", part.path.display()))?;
+    let r: Box<dyn BufRead> = if part.compressed {
+        Box::new(BufReader::new(flate2::read::MultiGzDecoder::new(f)))
+    } else {
+        Box::new(BufReader::new(f))
+    };
+    Ok(r.lines())
+}
+
+/// What the replay knows of an agent: its last applied state's seq and observation.
+type LastApplied = HashMap<u32, (u64, Observation)>;
+
+/// Checks a recorded step against the state it answers and the daemon's rules: the point is
+/// what the daemon derives from the observation, the command echoes the state, and the state
+/// was neither a retry nor a reused seq.
+fn check_step(
+    s: &ergodic_protocol::recording::RecordStep,
+    session: &str,
+    checked: &ergodic_protocol::CheckedCreate,
+    last: &LastApplied,
+) -> std::result::Result<(), String> {
+    let i = s.index;
+    let st: &State = &s.state;
+    let c: &Command = &s.command;
+    if st.session != session {
+        return Err(format!(
+            "record {i}: state.session = {:?}, but this is a recording of {session:?}",
+            st.session
+        ));
+    }
+    let point =
+        check_state(st, &checked.spec.domain, checked.orientation.as_ref()).map_err(|e| {
+            format!(
+                "record {i}: state.observation: the daemon refuses this observation ({}), so a \
+             recording cannot hold it",
+                e.message
+            )
+        })?;
+    if !same(&point, &s.point) {
+        return Err(format!(
+            "record {i}: point {:?} is not what state.observation gives ({point:?}): the \
+             observation or the point was changed",
+            s.point
+        ));
+    }
+    let echo: [(&str, String, String); 4] = [
+        (
+            "session",
+            format!("{:?}", c.session),
+            format!("{:?}", st.session),
+        ),
+        ("agent", c.agent.to_string(), st.agent.to_string()),
+        ("seq", c.seq.to_string(), st.seq.to_string()),
+        ("stamp_ns", c.stamp_ns.to_string(), st.stamp_ns.to_string()),
+    ];
+    for (field, got, want) in echo {
+        if got != want {
+            return Err(format!(
+                "record {i}: command.{field} = {got} but state.{field} = {want}: a command \
+                 answers its own state"
+            ));
+        }
+    }
+    if let Some((seq, obs)) = last.get(&st.agent).filter(|(seq, _)| *seq == st.seq) {
+        let what = if same_observation(obs, &st.observation) {
+            "and observation, so the daemon would have answered it as a retry and applied \
+             nothing"
+        } else {
+            "with another observation, so the daemon would have refused it (seq_reused)"
+        };
+        return Err(format!(
+            "record {i}: state.seq = {seq}: agent {}'s last applied state had this seq {what}: \
+             a recording cannot hold it",
+            st.agent
+        ));
+    }
+    Ok(())
+}
+
+/// Re-runs the recording (every part of the series `path` belongs to), sending its frames to
+/// `sink`; with `verify`, the first record that fails a check is the error, naming its file,
+/// line, record and field.
+pub fn replay_file(path: &Path, verify: bool, sink: &Sink, speed: f64) -> Result<Verified> {
+    let parts = series(path)?;
+    let first = &parts[0];
+    let mut lines = read_lines(first)?;
+    let at0 = || format!("{}: line 1", first.path.display());
+    let line = lines
+        .next()
+        .ok_or_else(|| anyhow!("{}: empty recording", first.path.display()))?
+        .with_context(at0)?;
+    let RecordLine::Create(create) =
+        serde_json::from_str(&line).map_err(|e| anyhow!("{}: {e}", at0()))?
+    else {
+        bail!("{} is not the create record", at0());
     };
     // The daemon checked the request against its limits; here only the spec matters.
     let generous = Limits::unlimited();
     let checked = check_create(&create.request, &generous)
-        .map_err(|e| anyhow!("{}: line 1: {}", path.display(), e.message))?;
+        .map_err(|e| anyhow!("{}: {}", at0(), e.message))?;
     let pre = preprocess(&checked.spec)?;
     let dt = checked.spec.dt;
     if sink.enabled() {
@@ -132,20 +336,59 @@ pub fn replay_file(path: &Path, verify: bool, sink: &Sink, speed: f64) -> Result
     let mut out = Verified {
         steps: 0,
         resets: 0,
+        parts: parts.len() as u64,
     };
+    let mut last: LastApplied = HashMap::new();
     let mut expect = 0u64;
-    for (n, line) in lines {
-        let line = line?;
+    let mut lines = Some((first, lines, 1usize));
+    let mut rest = parts[1..].iter();
+    loop {
+        let Some((part, ls, n0)) = lines.as_mut() else {
+            break;
+        };
+        let Some(line) = ls.next() else {
+            lines = match rest.next() {
+                Some(p) => Some((p, read_lines(p)?, 0)),
+                None => None,
+            };
+            continue;
+        };
+        *n0 += 1;
+        let n = *n0;
+        let file = part.path.display().to_string();
+        let at = || format!("{file}: line {n}");
+        let line = line.with_context(at)?;
         if line.trim().is_empty() {
             continue;
         }
-        let at = || format!("{}: line {}", path.display(), n + 1);
         let rec: RecordLine = serde_json::from_str(&line).map_err(|e| anyhow!("{}: {e}", at()))?;
+        if n == 1 {
+            // A later part opens with its header, continuing the series where it stands.
+            let RecordLine::Part(h) = &rec else {
+                bail!(
+                    "{}: a part after the first must start with its part record",
+                    at()
+                );
+            };
+            if h.part != part.number || h.session != session || h.first_index != expect {
+                bail!(
+                    "{}: part record says part {} of {:?} from record {}, expected part {} of \
+                     {session:?} from record {expect}",
+                    at(),
+                    h.part,
+                    h.session,
+                    h.first_index,
+                    part.number
+                );
+            }
+            continue;
+        }
         if rec.index() != Some(expect) {
             bail!(
-                "{}: record index {:?}, expected {expect}",
+                "{}: record {expect}: index = {}, expected {expect}: a record is missing, \
+                 repeated or out of order",
                 at(),
-                rec.index()
+                rec.index().map_or("none".to_string(), |i| i.to_string())
             );
         }
         expect += 1;
@@ -159,6 +402,11 @@ pub fn replay_file(path: &Path, verify: bool, sink: &Sink, speed: f64) -> Result
                     if wait > 0.0 {
                         std::thread::sleep(std::time::Duration::from_secs_f64(wait));
                     }
+                }
+                if verify {
+                    check_step(&s, &session, &checked, &last)
+                        .map_err(|e| anyhow!("{}: {e}", at()))?;
+                    last.insert(s.state.agent, (s.state.seq, s.state.observation.clone()));
                 }
                 let step = ctrl.step(&s.point).map_err(|e| anyhow!("{}: {e}", at()))?;
                 let c: &Command = &s.command;
@@ -183,7 +431,8 @@ pub fn replay_file(path: &Path, verify: bool, sink: &Sink, speed: f64) -> Result
                         && pose_ok)
                 {
                     bail!(
-                        "{}: step {} (seq {}) differs: recorded next {:?} metric {:e}, replayed next {:?} metric {:e}",
+                        "{}: record {} (seq {}): the command differs: recorded next {:?} metric \
+                         {:e}, replayed next {:?} metric {:e}",
                         at(),
                         s.index,
                         c.seq,
@@ -218,6 +467,7 @@ pub fn replay_file(path: &Path, verify: bool, sink: &Sink, speed: f64) -> Result
             }
             RecordLine::Reset(r) => {
                 ctrl.reset();
+                last.clear();
                 out.resets += 1;
                 sink.send_wait(Frame::Reset {
                     session: session.clone(),
@@ -225,6 +475,7 @@ pub fn replay_file(path: &Path, verify: bool, sink: &Sink, speed: f64) -> Result
                 });
             }
             RecordLine::Create(_) => bail!("{}: a second create record", at()),
+            RecordLine::Part(_) => bail!("{}: a part record inside a part", at()),
         }
     }
     Ok(out)
