@@ -74,7 +74,8 @@ impl Limits {
 }
 
 /// Refuses a spec whose preprocessing estimate is over the work or memory limit: `field` is
-/// `work` or `memory`, the message gives the estimate, the limit and what to lower.
+/// the limit's key (`limits.max_work`, `limits.max_memory_bytes`), the message gives the
+/// estimate, the limit and what to lower.
 fn check_work(est: &WorkEstimate, limits: &Limits) -> Result<(), ErrorReply> {
     let lower = "lower basis.max_rank, basis.quadrature (method 2), basis.k (method 1), \
                  the number of components or the dimension";
@@ -89,7 +90,7 @@ fn check_work(est: &WorkEstimate, limits: &Limits) -> Result<(), ErrorReply> {
                 limits.max_memory_bytes
             ),
         )
-        .with_field("memory"));
+        .with_field("limits.max_memory_bytes"));
     }
     if est.flops > limits.max_work {
         return Err(ErrorReply::new(
@@ -104,7 +105,7 @@ fn check_work(est: &WorkEstimate, limits: &Limits) -> Result<(), ErrorReply> {
                 limits.max_work as f64
             ),
         )
-        .with_field("work"));
+        .with_field("limits.max_work"));
     }
     Ok(())
 }
@@ -423,12 +424,13 @@ mod work_tests {
         let e = check_create(&req, &limits).unwrap_err();
         assert!(t0.elapsed() < std::time::Duration::from_secs(2));
         assert_eq!(e.code, ErrorCode::TooLarge);
-        assert_eq!(e.field.as_deref(), Some("memory"), "{}", e.message);
-        assert!(
-            e.message.contains("limits.max_memory_bytes"),
+        assert_eq!(
+            e.field.as_deref(),
+            Some("limits.max_memory_bytes"),
             "{}",
             e.message
         );
+        assert!(e.message.contains("basis.max_rank"), "{}", e.message);
         assert!(
             e.message.contains(&limits.max_memory_bytes.to_string()),
             "{}",
@@ -442,9 +444,9 @@ mod work_tests {
         let e = check_create(&req, &roomy).unwrap_err();
         assert_eq!(
             (e.code, e.field.as_deref()),
-            (ErrorCode::TooLarge, Some("work"))
+            (ErrorCode::TooLarge, Some("limits.max_work"))
         );
-        assert!(e.message.contains("limits.max_work"), "{}", e.message);
+        assert!(e.message.contains("3.8"), "the estimate: {}", e.message);
         assert!(e.message.contains("2.00e12"), "{}", e.message);
         // Lowering the rank cap, as the message suggests, brings it within both.
         req.spec.basis.max_rank = Some(4);
