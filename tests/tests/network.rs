@@ -4,16 +4,20 @@
 
 mod common;
 
-use std::path::Path;
-use std::time::Duration;
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
 
-use common::{Daemon, runtime, scratch, spec_2d};
-use ergodic_client::{Client, ClientError, peer_config, peer_config_over};
+use common::{Daemon, bin, runtime, scratch, spec_2d};
+use ergodic_client::{
+    Client, ClientError, CommandSubscriber, decode_sample, peer_config, peer_config_over,
+};
 use ergodic_engine::control::Controller;
 use ergodic_engine::manifold::r6_to_pose;
 use ergodic_engine::preprocess::{preprocess, tt_controller};
 use ergodic_protocol::{
-    CreateSession, Encoding, Limits, Observation, Orientation, Pose, State, check_create,
+    CreateSession, Encoding, Limits, Message, Observation, Orientation, Pose, State, check_create,
     check_state,
 };
 use nalgebra::UnitQuaternion;
@@ -168,21 +172,47 @@ fn two_daemons_with_different_prefixes_do_not_interfere() {
     });
 }
 
-/// The shipped `config/zenoh-secure.json5`, with this test's prefix and an absolute path to
-/// the shipped credentials.
-fn secure_config(dir: &Path, prefix: &str) -> std::path::PathBuf {
+/// The shipped `config/zenoh-secure.json5` with this test's prefix, copied with the shipped
+/// credentials into `dir/zenoh/`: it names them by a relative path, as shipped.
+fn secure_config(dir: &Path, prefix: &str) -> PathBuf {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config");
     let text = std::fs::read_to_string(root.join("zenoh-secure.json5")).unwrap();
-    let creds = root.join("credentials.txt").canonicalize().unwrap();
-    let text = text
-        .replace(
-            "\"credentials.txt\"",
-            &format!("{:?}", creds.to_str().unwrap()),
-        )
-        .replace("\"ergodic/", &format!("\"{prefix}/"));
-    let p = dir.join("zenoh-secure.json5");
+    assert!(text.contains("dictionary_file: \"credentials.txt\""));
+    let text = text.replace("\"ergodic/", &format!("\"{prefix}/"));
+    let z = dir.join("zenoh");
+    std::fs::create_dir_all(&z).unwrap();
+    std::fs::copy(root.join("credentials.txt"), z.join("credentials.txt")).unwrap();
+    let p = z.join("zenoh-secure.json5");
     std::fs::write(&p, text).unwrap();
     p
+}
+
+/// A daemon on the shipped secure Zenoh config (named by a relative path, `zenoh/...`), started
+/// from `/` as systemd starts it (no WorkingDirectory): neither file is in the working directory.
+fn secure_daemon(name: &str) -> Daemon {
+    let dir = scratch(name);
+    let mut d = Daemon::start(&dir, "");
+    d.kill9();
+    secure_config(&dir, &d.prefix);
+    let cfg = std::fs::read_to_string(&d.config).unwrap().replace(
+        "[zenoh]\n",
+        "[zenoh]\nconfig_file = \"zenoh/zenoh-secure.json5\"\n",
+    );
+    std::fs::write(&d.config, cfg).unwrap();
+    let log = std::fs::OpenOptions::new()
+        .append(true)
+        .open(&d.log)
+        .unwrap();
+    d.child = Command::new(bin("ergodicd"))
+        .arg("--config")
+        .arg(&d.config)
+        .current_dir("/")
+        .stdin(Stdio::null())
+        .stdout(log.try_clone().unwrap())
+        .stderr(log)
+        .spawn()
+        .unwrap();
+    d
 }
 
 async fn client_as(d: &Daemon, user: Option<(&str, &str)>) -> Client {
@@ -200,40 +230,52 @@ async fn client_as(d: &Daemon, user: Option<(&str, &str)>) -> Client {
         .with_timeout(Duration::from_secs(2))
 }
 
+/// A credentialed client, once it sees the daemon; the daemon's log if it never does.
+async fn user(d: &mut Daemon, name: &str, password: &str) -> Client {
+    let c = client_as(d, Some((name, password))).await;
+    if let Err(e) = c.wait_for_daemon(Duration::from_secs(20)).await {
+        let exit = d.child.try_wait().unwrap();
+        panic!(
+            "{name}: {e}; daemon exit: {exit:?}\n--- daemon log ---\n{}",
+            d.log_text()
+        );
+    }
+    c
+}
+
+fn create(id: &str) -> CreateSession {
+    CreateSession {
+        session: id.into(),
+        spec: spec_2d(),
+        orientation: None,
+    }
+}
+
+/// The next command on a subscription, if one comes within `wait`.
+async fn next_command(
+    sub: &CommandSubscriber,
+    wait: Duration,
+) -> Option<ergodic_protocol::Command> {
+    match tokio::time::timeout(wait, sub.recv_async()).await {
+        Ok(Ok(sample)) => match decode_sample(&sample).unwrap() {
+            Message::Command(c) => Some(c),
+            m => panic!("not a command: {m:?}"),
+        },
+        _ => None,
+    }
+}
+
 #[test]
 fn with_the_shipped_access_control_only_credentialed_peers_create_and_steer() {
     let rt = runtime();
-    let dir = scratch("acl");
-    // Start once to learn the prefix, then again with the secure Zenoh config.
-    let mut d = Daemon::start(&dir, "");
-    d.kill9();
-    let secure = secure_config(&dir, &d.prefix);
-    let cfg = std::fs::read_to_string(&d.config).unwrap().replace(
-        "[zenoh]\n",
-        &format!("[zenoh]\nconfig_file = {:?}\n", secure.to_str().unwrap()),
-    );
-    std::fs::write(&d.config, cfg).unwrap();
-    d.restart_with(&[]);
+    let mut d = secure_daemon("acl");
     rt.block_on(async {
-        let operator = client_as(&d, Some(("operator", "change-me-three"))).await;
-        operator
-            .wait_for_daemon(Duration::from_secs(20))
-            .await
-            .unwrap();
-        let create = |id: &str| CreateSession {
-            session: id.into(),
-            spec: spec_2d(),
-            orientation: None,
-        };
-        operator.create(create("s")).await.unwrap();
+        let operator = user(&mut d, "operator", "change-me-three").await;
+        operator.create(create("arm1")).await.unwrap();
 
-        let robot = client_as(&d, Some(("robot1", "change-me-too"))).await;
+        let robot = user(&mut d, "robot-arm1", "change-me-too").await;
         robot
-            .wait_for_daemon(Duration::from_secs(20))
-            .await
-            .unwrap();
-        robot
-            .step(state("s", 0, Observation::Point(vec![0.5, 1.0])))
+            .step(state("arm1", 0, Observation::Point(vec![0.5, 1.0])))
             .await
             .unwrap();
         // A robot may steer but not administer.
@@ -244,11 +286,11 @@ fn with_the_shipped_access_control_only_credentialed_peers_create_and_steer() {
 
         for (name, who) in [
             ("no credentials", None),
-            ("a wrong password", Some(("robot1", "guess"))),
+            ("a wrong password", Some(("robot-arm1", "guess"))),
         ] {
             let intruder = client_as(&d, who).await;
             let step = intruder
-                .step(state("s", 1, Observation::Point(vec![0.5, 1.0])))
+                .step(state("arm1", 1, Observation::Point(vec![0.5, 1.0])))
                 .await;
             assert!(
                 matches!(step, Err(ClientError::NoReply { .. })),
@@ -259,10 +301,271 @@ fn with_the_shipped_access_control_only_credentialed_peers_create_and_steer() {
                 matches!(made, Err(ClientError::NoReply { .. })),
                 "{name}: {made:?}"
             );
-            let _ = intruder.publish_state(state("s", 2, Observation::Point(vec![0.5, 1.0])));
+            let _ = intruder.publish_state(state("arm1", 2, Observation::Point(vec![0.5, 1.0])));
         }
         tokio::time::sleep(Duration::from_millis(300)).await;
-        assert_eq!(operator.info("s").await.unwrap().steps, 1);
+        assert_eq!(operator.info("arm1").await.unwrap().steps, 1);
         assert_eq!(operator.list().await.unwrap().len(), 1);
     });
+}
+
+#[test]
+fn a_robot_credential_steers_its_own_session_and_no_other() {
+    let rt = runtime();
+    let mut d = secure_daemon("acl-own");
+    rt.block_on(async {
+        let operator = user(&mut d, "operator", "change-me-three").await;
+        operator.create(create("arm1")).await.unwrap();
+        operator.create(create("arm2")).await.unwrap();
+        let arm1 = user(&mut d, "robot-arm1", "change-me-too").await;
+        let arm2 = user(&mut d, "robot-arm2", "change-me-too").await;
+        let p = || Observation::Point(vec![0.5, 1.0]);
+        let wait = Duration::from_secs(2);
+
+        // Its own session: query `step`, and publish `state` / subscribe to `command`.
+        assert_eq!(arm1.step(state("arm1", 0, p())).await.unwrap().seq, 0);
+        let own = arm1.subscribe_commands("arm1").await.unwrap();
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        arm1.publish_state(state("arm1", 1, p())).unwrap();
+        let cmd = next_command(&own, wait).await;
+        assert_eq!(cmd.map(|c| (c.session, c.seq)), Some(("arm1".into(), 1)));
+
+        // Another session's keys: its query gets no reply, its states no command, and it
+        // does not see the other robot's commands.
+        let step = arm1.step(state("arm2", 0, p())).await;
+        assert!(matches!(step, Err(ClientError::NoReply { .. })), "{step:?}");
+        let theirs = arm1.subscribe_commands("arm2").await.unwrap();
+        let mine = arm2.subscribe_commands("arm2").await.unwrap();
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        for seq in 0..5 {
+            arm1.publish_state(state("arm2", 100 + seq, p())).unwrap();
+        }
+        arm2.publish_state(state("arm2", 0, p())).unwrap();
+        let cmd = next_command(&mine, wait).await;
+        assert_eq!(cmd.map(|c| (c.session, c.seq)), Some(("arm2".into(), 0)));
+        assert!(
+            next_command(&mine, Duration::from_millis(500))
+                .await
+                .is_none()
+        );
+        assert!(
+            next_command(&theirs, Duration::from_millis(500))
+                .await
+                .is_none()
+        );
+        // And robot arm2 cannot steer arm1 either; neither robot may administer.
+        let step = arm2.step(state("arm1", 2, p())).await;
+        assert!(matches!(step, Err(ClientError::NoReply { .. })), "{step:?}");
+        for robot in [&arm1, &arm2] {
+            let info = robot.info("arm1").await;
+            assert!(matches!(info, Err(ClientError::NoReply { .. })), "{info:?}");
+        }
+
+        // Only the steps each robot was allowed reached the sessions.
+        assert_eq!(operator.info("arm1").await.unwrap().steps, 2);
+        assert_eq!(operator.info("arm2").await.unwrap().steps, 1);
+        assert_eq!(operator.stats().await.unwrap().states, 3);
+    });
+}
+
+/// The `/dev/shm` files a process has mapped or open.
+fn shm_files(pid: u32) -> BTreeSet<PathBuf> {
+    let mut files = BTreeSet::new();
+    let maps = std::fs::read_to_string(format!("/proc/{pid}/maps")).unwrap_or_default();
+    for line in maps.lines() {
+        if let Some(i) = line.find("/dev/shm/") {
+            files.insert(PathBuf::from(line[i..].trim_end_matches(" (deleted)")));
+        }
+    }
+    if let Ok(fds) = std::fs::read_dir(format!("/proc/{pid}/fd")) {
+        for fd in fds.flatten() {
+            if let Ok(target) = std::fs::read_link(fd.path())
+                && target.starts_with("/dev/shm/")
+            {
+                files.insert(target);
+            }
+        }
+    }
+    files
+}
+
+#[test]
+fn after_kill_9_the_daemon_leaves_no_shared_memory_segment_behind() {
+    let dir = scratch("shm");
+    let mut d = Daemon::start(&dir, "");
+    // A create of about 100 kB (Zenoh copies payloads of 3 KiB and more into shared memory
+    // when both sides have it), then steps, from a client in its own process: it has exited
+    // before the kill, so what the daemon holds then is the daemon's.
+    let demos: String = (0..4000)
+        .map(|i| {
+            let t = f64::from(i) / 4000.0;
+            format!("{},{}\n", 0.2 + 0.6 * t, 0.5 + 0.4 * (6.0 * t).sin())
+        })
+        .collect();
+    std::fs::write(dir.join("demos.csv"), demos).unwrap();
+    let spec = dir.join("big.toml");
+    std::fs::write(
+        &spec,
+        "[domain]\nlower = [0.0, 0.0]\nupper = [1.0, 1.0]\n[basis]\nk = 10\n\
+         [reference]\nkind = \"samples\"\nfile = \"demos.csv\"\ncomponents = 4\n\
+         [controller]\nu_max = 0.2\ndt = 0.01\nx0 = [0.5, 0.5]\n",
+    )
+    .unwrap();
+    let ergodic = |args: &[&str]| {
+        let out = Command::new(bin("ergodic"))
+            .args(args)
+            .args(["--connect", &d.endpoint, "--prefix", &d.prefix])
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "ergodic {args:?}: {}\n--- daemon log ---\n{}",
+            String::from_utf8_lossy(&out.stderr),
+            d.log_text()
+        );
+    };
+    ergodic(&["session", "create", "big", spec.to_str().unwrap()]);
+    ergodic(&["drive", "--session", "big", "--steps", "50"]);
+    let held = shm_files(d.child.id());
+    d.kill9();
+    let left: Vec<&PathBuf> = held.iter().filter(|p| p.exists()).collect();
+    assert!(
+        left.is_empty(),
+        "left in /dev/shm after kill -9 of the daemon: {left:?}"
+    );
+}
+
+/// Round trips of `size`-byte payloads through the `ergodic bench echo` process, over a
+/// session with shared memory on or off; returns microseconds per pattern, and the losses.
+async fn echo_round_trips(
+    endpoint: &str,
+    prefix: &str,
+    shm: bool,
+    sizes: &[(usize, usize)],
+    out: &mut BTreeMap<(usize, &'static str, bool), Vec<f64>>,
+) -> (usize, u64) {
+    let mut base = zenoh::Config::default();
+    base.insert_json5("transport/shared_memory/enabled", &shm.to_string())
+        .unwrap();
+    let config = peer_config_over(base, &[endpoint.to_string()]).unwrap();
+    let z = zenoh::open(config).await.unwrap();
+    let alive = format!("{prefix}/daemon/alive");
+    loop {
+        let r = z.liveliness().get(&alive).await.unwrap();
+        if r.recv_async().await.is_ok() {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    let sub = z
+        .declare_subscriber(format!("{prefix}/echo/command"))
+        .await
+        .unwrap();
+    let publisher = z
+        .declare_publisher(format!("{prefix}/echo/state"))
+        .express(true)
+        .await
+        .unwrap();
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    let step = format!("{prefix}/echo/step");
+    let mut lost = 0;
+    for &(size, rounds) in sizes {
+        let payload = zenoh::bytes::ZBytes::from(vec![0x5a_u8; size]);
+        for round in 0..rounds + 3 {
+            let t = Instant::now();
+            publisher.put(payload.clone()).await.unwrap();
+            let got = tokio::time::timeout(Duration::from_secs(2), sub.recv_async()).await;
+            let pubsub = t.elapsed().as_secs_f64() * 1e6;
+            let t = Instant::now();
+            let replies = z.get(&step).payload(payload.clone()).await.unwrap();
+            let reply = tokio::time::timeout(Duration::from_secs(2), replies.recv_async()).await;
+            let query = t.elapsed().as_secs_f64() * 1e6;
+            // The first three of each size warm up.
+            if round >= 3 {
+                match got {
+                    Ok(Ok(s)) if s.payload().len() == size => {
+                        out.entry((size, "pub/sub", shm)).or_default().push(pubsub)
+                    }
+                    _ => lost += 1,
+                }
+                match reply {
+                    Ok(Ok(r)) if r.result().is_ok_and(|s| s.payload().len() == size) => {
+                        out.entry((size, "query", shm)).or_default().push(query)
+                    }
+                    _ => lost += 1,
+                }
+            }
+        }
+    }
+    let mapped: u64 = shm_files(std::process::id())
+        .iter()
+        .filter_map(|p| std::fs::metadata(p).ok())
+        .map(|m| m.len())
+        .sum();
+    z.close().await.unwrap();
+    (lost, mapped)
+}
+
+/// A measurement, not a test (docs/BENCHMARKS.md, "Shared memory against TCP on loopback"):
+/// the same build, the same run, blocks alternating between shared memory on and off.
+#[test]
+#[ignore = "a measurement: run with --ignored --nocapture"]
+fn measure_shared_memory_against_tcp_on_loopback() {
+    let rt = runtime();
+    let port = common::free_port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let prefix = format!("shm{port}");
+    let mut echo = Command::new(bin("ergodic"))
+        .args(["bench", "echo", "--listen", &endpoint, "--prefix", &prefix])
+        .stdin(Stdio::null())
+        .spawn()
+        .unwrap();
+    let sizes = [
+        (150, 200),
+        (300, 200),
+        (4096, 200),
+        (1 << 20, 20),
+        (4 << 20, 10),
+    ];
+    let blocks = 6;
+    let mut out = BTreeMap::new();
+    rt.block_on(async {
+        for block in 0..blocks {
+            for shm in [block % 2 == 0, block % 2 == 1] {
+                let (lost, mapped) = echo_round_trips(&endpoint, &prefix, shm, &sizes, &mut out).await;
+                println!(
+                    "block {block} shm {shm}: lost {lost}, this process maps {mapped} bytes of /dev/shm"
+                );
+            }
+        }
+    });
+    let _ = echo.kill();
+    let _ = echo.wait();
+    let pct = |v: &mut Vec<f64>, p: f64| {
+        v.sort_by(f64::total_cmp);
+        v[((v.len() - 1) as f64 * p).round() as usize]
+    };
+    println!("| payload | pattern | shared memory p50 / p99 | TCP p50 / p99 | SHM / TCP (p50) |");
+    println!("|---|---|---|---|---|");
+    for &(size, _) in &sizes {
+        for pattern in ["pub/sub", "query"] {
+            let mut on = out.remove(&(size, pattern, true)).unwrap_or_default();
+            let mut off = out.remove(&(size, pattern, false)).unwrap_or_default();
+            if on.is_empty() || off.is_empty() {
+                println!(
+                    "| {size} B | {pattern} | {} samples | {} samples | |",
+                    on.len(),
+                    off.len()
+                );
+                continue;
+            }
+            let (a, b) = (pct(&mut on, 0.5), pct(&mut off, 0.5));
+            println!(
+                "| {size} B | {pattern} | {a:.0} / {:.0} us | {b:.0} / {:.0} us | {:.2} |",
+                pct(&mut on, 0.99),
+                pct(&mut off, 0.99),
+                a / b
+            );
+        }
+    }
 }
