@@ -82,8 +82,9 @@ pub struct RecordingSettings {
 
 impl Default for RecordingSettings {
     /// 64 MiB or one hour a part, 1 GiB of closed parts per recording: a 6D session at 100 Hz
-    /// (786 bytes a step) closes a part every 14 minutes and keeps, gzipped, the last day or
-    /// so, in at most 1 GiB plus the open part, for as long as it runs.
+    /// (786 bytes a step) closes a part every 14 minutes and, gzipped (5.8x on a 2D session,
+    /// `measure_recording_sizes` in `tools/tests/cli.rs`), keeps most of its last day in at
+    /// most 1 GiB plus the open part, for as long as it runs.
     fn default() -> Self {
         Self {
             max_file_bytes: 64 << 20,

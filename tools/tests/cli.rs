@@ -339,7 +339,7 @@ mod replay {
         let _ = std::fs::remove_dir_all(dir);
         let req = request();
         let checked = check_create(&req, &Limits::default()).unwrap();
-        let (what, us) = compute_what(&checked).unwrap();
+        let (what, us) = compute_what(&checked, &ergodic_engine::cancel::Cancel::new()).unwrap();
         let mut session = Session::new(checked, req.clone(), what, us).unwrap();
         let settings = RecordingSettings {
             max_file_bytes,
