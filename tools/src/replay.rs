@@ -342,10 +342,7 @@ pub fn replay_file(path: &Path, verify: bool, sink: &Sink, speed: f64) -> Result
     let mut expect = 0u64;
     let mut lines = Some((first, lines, 1usize));
     let mut rest = parts[1..].iter();
-    loop {
-        let Some((part, ls, n0)) = lines.as_mut() else {
-            break;
-        };
+    while let Some((part, ls, n0)) = lines.as_mut() {
         let Some(line) = ls.next() else {
             lines = match rest.next() {
                 Some(p) => Some((p, read_lines(p)?, 0)),

@@ -527,7 +527,8 @@ mod replay {
         record(&good, 120, 8192);
         // Record 81 is agent 0's step 40 (after the reset at record 60); record 79 is agent
         // 0's step just before it.
-        let cases: Vec<(&str, Box<dyn Fn(&mut serde_json::Value)>, &[&str])> = vec![
+        type Change = Box<dyn Fn(&mut serde_json::Value)>;
+        let cases: Vec<(&str, Change, &[&str])> = vec![
             (
                 "observation",
                 Box::new(|v| nudge(&mut v["step"]["state"]["observation"]["point"][1])),
