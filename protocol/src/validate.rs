@@ -34,10 +34,12 @@ pub struct Limits {
     pub max_memory_bytes: u64,
 }
 
-/// Default [`Limits::max_work`]: 2e12 flops. The largest case that must pass is the
-/// paper's Table II at d = 7 with 6 components (under 1e12); the create that ran for ever
-/// (issue 18) is 3.6e13.
-pub const DEFAULT_MAX_WORK: u64 = 2_000_000_000_000;
+/// Default [`Limits::max_work`]: 2e13 flops. The estimate assumes every rank reaches its cap,
+/// so it overstates real runs by orders of magnitude (`insertion-6d`: 2.4e11 estimated, 0.1 s
+/// measured; a correlated 6D mixture of K = 16 that preprocesses in seconds estimates 2.2e12):
+/// the limit refuses what cannot end, the time budget stops the rest. The create that ran for
+/// ever (issue 18) estimates 3.8e13 flops and 1.3 GiB.
+pub const DEFAULT_MAX_WORK: u64 = 20_000_000_000_000;
 
 /// Default [`Limits::max_memory_bytes`]: 1 GiB.
 pub const DEFAULT_MAX_MEMORY_BYTES: u64 = 1 << 30;
