@@ -57,6 +57,8 @@ struct RawConfig {
     snapshot_interval_s: Option<f64>,
     shutdown_timeout_s: Option<f64>,
     record: Option<bool>,
+    durability: Option<String>,
+    log_failure: Option<String>,
     log_level: Option<String>,
     rerun: Option<String>,
     rerun_recording_id: Option<String>,
@@ -133,6 +135,28 @@ pub struct DaemonLimits {
     pub queue_depth: usize,
 }
 
+/// What a command's log record survives before the command is sent (`durability`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum Durability {
+    /// Written to the kernel: survives a crash or `kill -9` of the daemon, not of the machine.
+    #[default]
+    Process,
+    /// On the disk (fdatasync, one per group of records): survives a power cut or a kernel
+    /// crash too.
+    Power,
+}
+
+/// What a session does while its log cannot be written, a full disk say (`log_failure`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum LogFailure {
+    /// States are refused with `unavailable` and no command is sent.
+    #[default]
+    Refuse,
+    /// Degraded: commands are sent all the same, counted in `stats.unlogged` and the
+    /// session's `info`; a crash loses them.
+    Continue,
+}
+
 /// A checked configuration.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Config {
@@ -148,6 +172,10 @@ pub struct Config {
     pub record: bool,
     /// How recordings are rotated, compressed and pruned (`[recording]`).
     pub recording: RecordingSettings,
+    /// What a command's log record must survive before the command is sent.
+    pub durability: Durability,
+    /// What a session does while its log cannot be written.
+    pub log_failure: LogFailure,
     /// A tracing filter (`info`, `ergodic_daemon=debug`, ...).
     pub log_level: String,
     /// Where the Rerun views go: off, an `.rrd` file, or a viewer's URL.
@@ -219,6 +247,13 @@ impl Config {
             Ok(t) => t,
             Err(e) => return Err(bad("rerun", raw.rerun.unwrap_or_default(), e.to_string())),
         };
+        if cfg!(not(feature = "viz")) && rerun != ergodic_viz::Target::Off {
+            return Err(bad(
+                "rerun",
+                raw.rerun.unwrap_or_default(),
+                "this ergodicd was built without Rerun (cargo's --no-default-features): only \"off\"",
+            ));
+        }
         if let Some(id) = &raw.rerun_recording_id
             && !ergodic_viz::valid_recording_id(id)
         {
@@ -292,6 +327,30 @@ impl Config {
             120.0,
             86_400.0,
         )?;
+        let durability = match raw.durability.as_deref().unwrap_or("process") {
+            "process" => Durability::Process,
+            "power" => Durability::Power,
+            other => {
+                return Err(bad(
+                    "durability",
+                    other,
+                    "must be \"process\" (survives a crash of the daemon) or \"power\" (fsync \
+                     before each command: survives a power cut)",
+                ));
+            }
+        };
+        let log_failure = match raw.log_failure.as_deref().unwrap_or("refuse") {
+            "refuse" => LogFailure::Refuse,
+            "continue" => LogFailure::Continue,
+            other => {
+                return Err(bad(
+                    "log_failure",
+                    other,
+                    "must be \"refuse\" (no command while the log cannot be written) or \
+                     \"continue\" (commands go on, counted as unlogged)",
+                ));
+            }
+        };
         let limits = DaemonLimits {
             request,
             max_preprocess,
@@ -305,6 +364,8 @@ impl Config {
             shutdown_timeout,
             record: raw.record.unwrap_or(false),
             recording: check_recording(raw.recording)?,
+            durability,
+            log_failure,
             log_level,
             rerun,
             rerun_recording_id: raw.rerun_recording_id,
@@ -456,56 +517,6 @@ fn check_recording(r: RawRecording) -> Result<RecordingSettings, ConfigError> {
     })
 }
 
-/// `[recording]` as written.
-#[derive(Debug, Clone, Default, Deserialize)]
-#[serde(deny_unknown_fields)]
-struct RawRecording {
-    max_file_bytes: Option<u64>,
-    max_file_age_s: Option<f64>,
-    retain_bytes: Option<u64>,
-    retain_files: Option<u64>,
-    compress: Option<bool>,
-}
-
-/// Checks `[recording]`, defaults from [`RecordingSettings::default`].
-fn check_recording(r: RawRecording) -> Result<RecordingSettings, ConfigError> {
-    let d = RecordingSettings::default();
-    let within = |key: &str, v: Option<u64>, default: u64, lo: u64, hi: u64| {
-        let v = v.unwrap_or(default);
-        if (lo..=hi).contains(&v) {
-            Ok(v)
-        } else {
-            Err(bad(
-                format!("recording.{key}"),
-                v,
-                format!("must be in {lo}..={hi}"),
-            ))
-        }
-    };
-    let age = r.max_file_age_s.unwrap_or(d.max_file_age.as_secs_f64());
-    if !(age.is_finite() && age > 0.0 && age <= 31_536_000.0) {
-        return Err(bad(
-            "recording.max_file_age_s",
-            age,
-            "must be a number of seconds in (0, 31536000] (a year)",
-        ));
-    }
-    Ok(RecordingSettings {
-        // A part must hold at least a create request or a 32-dimensional step.
-        max_file_bytes: within(
-            "max_file_bytes",
-            r.max_file_bytes,
-            d.max_file_bytes,
-            4096,
-            1 << 40,
-        )?,
-        max_file_age: Duration::from_secs_f64(age),
-        retain_bytes: within("retain_bytes", r.retain_bytes, d.retain_bytes, 0, 1 << 50)?,
-        retain_files: within("retain_files", r.retain_files, d.retain_files, 0, 1_000_000)?,
-        compress: r.compress.unwrap_or(d.compress),
-    })
-}
-
 /// Checks a tracing filter without installing it.
 pub fn check_log_level(level: &str) -> Result<(), ConfigError> {
     tracing_subscriber::EnvFilter::try_new(level)
@@ -563,6 +574,23 @@ mod tests {
     }
 
     #[test]
+    fn a_rerun_target_needs_the_viz_feature() {
+        let r = parse("rerun = \"live.rrd\"");
+        if cfg!(feature = "viz") {
+            assert!(r.is_ok(), "{r:?}");
+        } else {
+            match r {
+                Err(ConfigError::Value { key, why, .. }) => {
+                    assert_eq!(key, "rerun");
+                    assert!(why.contains("without Rerun"), "{why}");
+                }
+                other => panic!("expected a refusal of rerun, got {other:?}"),
+            }
+        }
+        assert!(parse("rerun = \"off\"").is_ok());
+    }
+
+    #[test]
     fn errors_name_the_key() {
         for (text, key) in [
             ("prefix = \"a//b\"", "prefix"),
@@ -577,6 +605,8 @@ mod tests {
             ("rerun = \"viewer\"", "rerun"),
             ("rerun_recording_id = \"a b\"", "rerun_recording_id"),
             ("[limits]\nqueue_depth = 1000000", "limits.queue_depth"),
+            ("durability = \"disk\"", "durability"),
+            ("log_failure = \"ignore\"", "log_failure"),
         ] {
             match parse(text) {
                 Err(ConfigError::Value { key: k, .. }) => assert_eq!(k, key, "{text}"),
@@ -610,6 +640,16 @@ mod tests {
                 other => panic!("{text}: expected an error on {key}, got {other:?}"),
             }
         }
+    }
+
+    #[test]
+    fn durability_defaults_to_process_and_refuse() {
+        let c = Config::defaults();
+        assert_eq!(c.durability, Durability::Process);
+        assert_eq!(c.log_failure, LogFailure::Refuse);
+        let c = parse("durability = \"power\"\nlog_failure = \"continue\"").unwrap();
+        assert_eq!(c.durability, Durability::Power);
+        assert_eq!(c.log_failure, LogFailure::Continue);
     }
 
     #[test]

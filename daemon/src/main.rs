@@ -58,7 +58,7 @@ fn run() -> Result<()> {
         .enable_all()
         .build()
         .context("cannot start the async runtime")?;
-    rt.block_on(async move {
+    let result = rt.block_on(async move {
         let mut term = signal(SignalKind::terminate())?;
         let mut int = signal(SignalKind::interrupt())?;
         let mut hup = signal(SignalKind::hangup())?;
@@ -99,5 +99,9 @@ fn run() -> Result<()> {
         daemon.shutdown(config.shutdown_timeout).await?;
         tracing::info!("stopped");
         Ok(())
-    })
+    });
+    // The shutdown has cancelled every computation it waited for; a blocking task that still
+    // runs must not keep the process alive (dropping the runtime would wait for it).
+    rt.shutdown_timeout(Duration::from_secs(1));
+    result
 }

@@ -26,7 +26,13 @@ pub fn restore(
     recordings: &Recordings,
 ) -> Result<Restored, String> {
     let (request, what) = dir.load().map_err(|e| e.to_string())?;
-    let checked = check_create(&request, limits).map_err(|e| {
+    // Its W-hat is stored, so the preprocessing's work limits do not apply to a restore.
+    let limits = Limits {
+        max_work: u64::MAX,
+        max_memory_bytes: u64::MAX,
+        ..limits.clone()
+    };
+    let checked = check_create(&request, &limits).map_err(|e| {
         format!(
             "{}: the stored request no longer passes this daemon's checks: {}",
             dir.path().display(),
@@ -61,6 +67,26 @@ pub fn restore(
             ));
         }
         let line = match rec {
+            WalRecord::Observed {
+                daemon_ns,
+                agent,
+                seq,
+                stamp_ns,
+                observation,
+                point,
+                ..
+            } => {
+                let state = State {
+                    session: session.id().to_string(),
+                    agent,
+                    seq,
+                    stamp_ns,
+                    observation,
+                };
+                apply_logged(&mut session, index, daemon_ns, state, true, point)?
+            }
+            // A version-1 log kept only the point: it stands for the observation in the
+            // recording, and a same-seq state stays a retry as in version 1.
             WalRecord::State {
                 daemon_ns,
                 agent,
@@ -69,23 +95,14 @@ pub fn restore(
                 point,
                 ..
             } => {
-                let cmd = session
-                    .apply(agent, seq, stamp_ns, &point)
-                    .map_err(|e| format!("record {index}: {}", e.message))?
-                    .clone();
-                RecordLine::Step(RecordStep {
-                    index,
-                    daemon_ns,
-                    state: State {
-                        session: session.id().to_string(),
-                        agent,
-                        seq,
-                        stamp_ns,
-                        observation: Observation::Point(point.clone()),
-                    },
-                    point,
-                    command: cmd,
-                })
+                let state = State {
+                    session: session.id().to_string(),
+                    agent,
+                    seq,
+                    stamp_ns,
+                    observation: Observation::Point(point.clone()),
+                };
+                apply_logged(&mut session, index, daemon_ns, state, false, point)?
             }
             WalRecord::Reset { daemon_ns, .. } => {
                 session.reset();
@@ -115,4 +132,33 @@ pub fn restore(
         },
         replayed,
     })
+}
+
+/// Applies a logged state as the first time (`observed`: the log kept its observation);
+/// its recording line.
+fn apply_logged(
+    session: &mut Session,
+    index: u64,
+    daemon_ns: u64,
+    state: State,
+    observed: bool,
+    point: Vec<f64>,
+) -> Result<RecordLine, String> {
+    let command = session
+        .apply(
+            state.agent,
+            state.seq,
+            state.stamp_ns,
+            observed.then_some(&state.observation),
+            &point,
+        )
+        .map_err(|e| format!("record {index}: {}", e.message))?
+        .clone();
+    Ok(RecordLine::Step(RecordStep {
+        index,
+        daemon_ns,
+        state,
+        point,
+        command,
+    }))
 }

@@ -1,12 +1,14 @@
 //! The Zenoh service: one subscriber for every session's states, one queryable for every
-//! session's request/response steps, the admin queryables and the liveliness token. The
-//! state and step callbacks only decode and hand over to the session's worker (a bounded
-//! queue: when it is full the state is dropped and counted); admin requests run as tasks,
-//! and preprocessing runs on the blocking pool so it never stalls a session.
+//! session's request/response steps, one for every admin request and the liveliness token.
+//! The state and step callbacks only decode and hand over to the session's worker (a bounded
+//! queue: when it is full the state is dropped and counted); admin requests run as tracked
+//! tasks, and preprocessing runs on the blocking pool so it never stalls a session. The
+//! subscriber and queryables exist before the stored sessions are restored and answer
+//! `unavailable` until they are; the liveliness token is declared once everything is served.
 
 use std::collections::{HashMap, HashSet};
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 use std::sync::mpsc::TrySendError;
 use std::sync::{Arc, RwLock};
 use std::time::{Duration, Instant};
@@ -40,6 +42,9 @@ pub enum DaemonError {
     /// The state directory is unusable.
     #[error("state directory: {0}")]
     State(String),
+    /// The Rerun target cannot be opened (or this build has no Rerun).
+    #[error(transparent)]
+    Viz(#[from] ergodic_viz::VizError),
 }
 
 fn zerr(e: impl std::fmt::Display) -> DaemonError {
@@ -71,8 +76,19 @@ struct Inner {
     snapshot_interval: Duration,
     record: bool,
     recordings: crate::recording::Recordings,
+    durability: crate::config::Durability,
+    log_failure: crate::config::LogFailure,
     epoch: Instant,
     viz: ergodic_viz::SinkHandle,
+    /// False while the stored sessions are being restored: everything is `unavailable`.
+    ready: AtomicBool,
+    /// Admin requests being answered (shutdown waits for them).
+    in_flight: AtomicUsize,
+    /// Woken when `in_flight` drops to zero.
+    idle: tokio::sync::Notify,
+    /// Raised at the shutdown timeout: every create's preprocessing stops (each create holds
+    /// a clone with its own time budget).
+    cancel: ergodic_engine::cancel::Cancel,
 }
 
 /// A running daemon.
@@ -82,7 +98,25 @@ pub struct Daemon {
     _states: zenoh::pubsub::Subscriber<()>,
     _steps: zenoh::query::Queryable<()>,
     _token: zenoh::liveliness::LivelinessToken,
-    admin: Vec<tokio::task::JoinHandle<()>>,
+    admin: tokio::task::JoinHandle<()>,
+}
+
+/// Counts an admin request in flight for as long as it lives.
+struct InFlight(Arc<Inner>);
+
+impl InFlight {
+    fn new(inner: Arc<Inner>) -> Self {
+        inner.in_flight.fetch_add(1, Ordering::AcqRel);
+        Self(inner)
+    }
+}
+
+impl Drop for InFlight {
+    fn drop(&mut self) {
+        if self.0.in_flight.fetch_sub(1, Ordering::AcqRel) == 1 {
+            self.0.idle.notify_waiters();
+        }
+    }
 }
 
 // Lock poisoning only follows a panic elsewhere; the registry stays usable.
@@ -103,10 +137,9 @@ impl Daemon {
             &config.rerun,
             ergodic_viz::StreamOptions {
                 recording_id: config.rerun_recording_id.clone(),
-                blueprint: None,
+                ..Default::default()
             },
-        )
-        .map_err(|e| DaemonError::State(format!("rerun: {e}")))?;
+        )?;
         let zenoh = zenoh::open(config.zenoh_config()?).await.map_err(zerr)?;
         let counters = Arc::new(Counters::default());
         let clock: Arc<dyn Clock> = Arc::new(SystemClock);
@@ -127,10 +160,15 @@ impl Daemon {
             snapshot_interval: config.snapshot_interval,
             record: config.record,
             recordings,
+            durability: config.durability,
+            log_failure: config.log_failure,
             epoch: Instant::now(),
             viz: viz.handle(),
+            ready: AtomicBool::new(false),
+            in_flight: AtomicUsize::new(0),
+            idle: tokio::sync::Notify::new(),
+            cancel: ergodic_engine::cancel::Cancel::new(),
         });
-        inner.restore_all().await?;
 
         let i = inner.clone();
         let states = zenoh
@@ -144,20 +182,22 @@ impl Daemon {
             .callback(move |q| i.on_step(q))
             .await
             .map_err(zerr)?;
-        let mut admin = Vec::new();
-        for op in AdminOp::ALL {
-            let q = zenoh
-                .declare_queryable(inner.keys.admin(op))
-                .await
-                .map_err(zerr)?;
-            let i = inner.clone();
-            admin.push(tokio::spawn(async move {
-                while let Ok(query) = q.recv_async().await {
-                    let i = i.clone();
-                    tokio::spawn(async move { i.on_admin(op, query).await });
-                }
-            }));
-        }
+        let q = zenoh
+            .declare_queryable(inner.keys.all_admin())
+            .await
+            .map_err(zerr)?;
+        let i = inner.clone();
+        let admin = tokio::spawn(async move {
+            while let Ok(query) = q.recv_async().await {
+                let guard = InFlight::new(i.clone());
+                tokio::spawn(async move {
+                    guard.0.clone().on_admin(query).await;
+                    drop(guard);
+                });
+            }
+        });
+        inner.restore_all().await?;
+        inner.ready.store(true, Ordering::Release);
         let token = zenoh
             .liveliness()
             .declare_token(inner.keys.liveliness())
@@ -193,13 +233,14 @@ impl Daemon {
         self.inner.stats()
     }
 
-    /// Stops serving, snapshots every session and closes Zenoh, within `timeout`.
+    /// Stops serving, waits for the admin requests in flight (a create's preprocessing is
+    /// cancelled once `timeout` has passed), snapshots every session and closes Zenoh.
     pub async fn shutdown(self, timeout: Duration) -> Result<(), DaemonError> {
-        for a in &self.admin {
-            a.abort();
-        }
+        let deadline = tokio::time::Instant::now() + timeout;
+        self.admin.abort();
         drop(self._states);
         drop(self._steps);
+        self.inner.finish_admin(deadline).await;
         let handles: Vec<(String, Handle)> = write(&self.inner.registry).sessions.drain().collect();
         let mut waits = Vec::new();
         for (id, h) in handles {
@@ -214,7 +255,6 @@ impl Daemon {
                 waits.push((id, rx, h));
             }
         }
-        let deadline = tokio::time::Instant::now() + timeout;
         for (id, rx, h) in waits {
             match tokio::time::timeout_at(deadline, rx).await {
                 Ok(Ok(Ok(()))) => {
@@ -264,6 +304,47 @@ fn decode_payload(
 }
 
 impl Inner {
+    /// Waits until no admin request is in flight; at `deadline` cancels the preprocessing of
+    /// any create still running (it then fails at once) and waits for it to return.
+    async fn finish_admin(&self, deadline: tokio::time::Instant) {
+        let idle = async {
+            loop {
+                let notified = self.idle.notified();
+                if self.in_flight.load(Ordering::Acquire) == 0 {
+                    return;
+                }
+                notified.await;
+            }
+        };
+        tokio::pin!(idle);
+        if tokio::time::timeout_at(deadline, &mut idle).await.is_err() {
+            let n = self.in_flight.load(Ordering::Acquire);
+            tracing::warn!(
+                requests = n,
+                "admin requests still running at the shutdown timeout: cancelled"
+            );
+            self.cancel.cancel();
+            // A cancelled preprocessing returns within its next check, a fraction of a second.
+            if tokio::time::timeout(Duration::from_secs(5), &mut idle)
+                .await
+                .is_err()
+            {
+                tracing::error!("admin requests did not end after their cancellation");
+            }
+        }
+    }
+
+    /// Refuses everything while the stored sessions are being restored.
+    fn unready(&self) -> Option<ErrorReply> {
+        (!self.ready.load(Ordering::Acquire)).then(|| {
+            ErrorReply::new(
+                ErrorCode::Unavailable,
+                "the daemon is restoring its sessions: try again (its liveliness token appears \
+                 once it is ready)",
+            )
+        })
+    }
+
     fn stats(&self) -> ergodic_protocol::Stats {
         self.counters.snapshot(read(&self.registry).sessions.len())
     }
@@ -336,40 +417,53 @@ impl Inner {
     fn on_state(&self, sample: Sample) {
         let (encoding, msg) = decode_payload(Some(sample.payload()), Some(sample.encoding()));
         let key = sample.key_expr().as_str();
-        let (session, state) = self.state_of(key, "state", msg);
-        let result = state.and_then(|state| {
-            let id = state.session.clone();
-            let seq = state.seq;
-            self.enqueue(
-                &id,
-                Job::State {
-                    state,
-                    encoding,
-                    reply: None,
-                },
-            )
-            .map_err(|(e, _)| e.with_seq(seq))
-        });
-        if let Err(e) = result {
-            // A flood of full-queue drops is counted (in `dropped`), not answered one by one.
-            if e.code == ErrorCode::Unavailable {
-                return;
+        let refusal = match self.unready() {
+            Some(e) => e,
+            None => {
+                let (_, state) = self.state_of(key, "state", msg);
+                let result = state.and_then(|state| {
+                    let id = state.session.clone();
+                    let seq = state.seq;
+                    self.enqueue(
+                        &id,
+                        Job::State {
+                            state,
+                            encoding,
+                            reply: None,
+                        },
+                    )
+                    .map_err(|(e, _)| e.with_seq(seq))
+                });
+                match result {
+                    Ok(()) => return,
+                    // A flood of full-queue drops is counted (in `dropped`), not answered one
+                    // by one.
+                    Err(e) if e.code == ErrorCode::Unavailable => return,
+                    Err(e) => e,
+                }
             }
-            self.count_refusal(&e);
-            if let Some(id) = session {
-                let bytes = encode_or_internal(Message::Error(e), encoding);
-                let _ = self
-                    .zenoh
-                    .put(self.keys.command(&id), bytes)
-                    .encoding(mime(encoding))
-                    .congestion_control(zenoh::qos::CongestionControl::Drop)
-                    .wait();
-            }
+        };
+        self.count_refusal(&refusal);
+        // On the command key beside the state key, whether or not its chunk is a valid session
+        // id: whoever published the state listens there.
+        if let Some(chunk) = self.keys.chunk_of(key, "state") {
+            let bytes = encode_or_internal(Message::Error(refusal), encoding);
+            let _ = self
+                .zenoh
+                .put(self.keys.command(chunk), bytes)
+                .encoding(mime(encoding))
+                .congestion_control(zenoh::qos::CongestionControl::Drop)
+                .wait();
         }
     }
 
     fn on_step(&self, query: Query) {
         let (encoding, msg) = decode_payload(query.payload(), query.encoding());
+        if let Some(e) = self.unready() {
+            self.count_refusal(&e);
+            reply(&query, Message::Error(e), encoding);
+            return;
+        }
         let key = query.key_expr().as_str().to_string();
         let (_, state) = self.state_of(&key, "step", msg);
         let refused = match state {
@@ -398,17 +492,30 @@ impl Inner {
         reply(&query, Message::Error(e), encoding);
     }
 
-    async fn on_admin(self: Arc<Self>, op: AdminOp, query: Query) {
+    async fn on_admin(self: Arc<Self>, query: Query) {
         let (encoding, msg) = decode_payload(query.payload(), query.encoding());
-        let answer = match msg {
-            Ok(m) => self.clone().admin(op, m).await,
-            Err(e) => Err(e),
+        let key = query.key_expr().as_str();
+        let op = self.keys.admin_op_of(key);
+        let answer = match (self.unready(), op) {
+            (Some(e), _) => Err(e),
+            (None, None) => Err(ErrorReply::new(
+                ErrorCode::WrongKey,
+                format!(
+                    "{key} is not an admin request: the admin keys are {}/admin/<op>, op one of {}",
+                    self.keys.prefix(),
+                    AdminOp::ALL.map(AdminOp::name).join(", ")
+                ),
+            )),
+            (None, Some(op)) => match msg {
+                Ok(m) => self.clone().admin(op, m).await,
+                Err(e) => Err(e),
+            },
         };
         let message = match answer {
             Ok(m) => m,
             Err(e) => {
                 self.count_refusal(&e);
-                tracing::info!(op = op.name(), code = ?e.code, "refused: {}", e.message);
+                tracing::info!(op = op.map_or("?", AdminOp::name), code = ?e.code, "refused: {}", e.message);
                 Message::Error(e)
             }
         };
@@ -509,7 +616,10 @@ impl Inner {
             }
             reg.pending.insert(id.clone());
         }
-        let result = self.clone().build(checked, req, limits.queue_depth).await;
+        let result = self
+            .clone()
+            .build(checked, req, limits.queue_depth, limits.max_preprocess)
+            .await;
         let mut reg = write(&self.registry);
         reg.pending.remove(&id);
         let (handle, info) = result?;
@@ -529,10 +639,13 @@ impl Inner {
         checked: ergodic_protocol::CheckedCreate,
         req: CreateSession,
         queue_depth: usize,
+        budget: Duration,
     ) -> Result<(Handle, ergodic_protocol::SessionInfo), ErrorReply> {
         let this = self.clone();
+        // The shutdown's flag, with this create's own time budget.
+        let cancel = self.cancel.with_timeout(budget);
         let built = tokio::task::spawn_blocking(move || -> Result<_, ErrorReply> {
-            let (what, preprocess_us) = compute_what(&checked)?;
+            let (what, preprocess_us) = compute_what(&checked, &cancel)?;
             let mut file = WhatFile {
                 what: TrainData::of(&what),
                 preprocess_us,
@@ -594,6 +707,8 @@ impl Inner {
             steps: Arc::new(AtomicU64::new(0)),
             epoch: self.epoch,
             viz: self.viz.clone(),
+            durability: self.durability,
+            log_failure: self.log_failure,
         };
         spawn(session, files, publisher, shared, queue_depth)
             .map_err(|e| DaemonError::State(format!("cannot start a session thread: {e}")))

@@ -4,9 +4,10 @@
 
 use std::collections::HashMap;
 
+use ergodic_engine::cancel::Cancel;
 use ergodic_engine::control::{Controller, TtController};
 use ergodic_engine::manifold::r6_to_pose;
-use ergodic_engine::preprocess::{preprocess, tt_controller};
+use ergodic_engine::preprocess::{PreprocessError, preprocess_with, tt_controller};
 use ergodic_engine::spectral::Domain;
 use ergodic_engine::tt::TensorTrain;
 use ergodic_protocol::{
@@ -81,9 +82,26 @@ fn internal(e: impl std::fmt::Display) -> ErrorReply {
 }
 
 /// Runs the preprocessing of a checked request: W-hat and its wall time in microseconds.
-pub fn compute_what(checked: &CheckedCreate) -> Result<(TensorTrain, u64), ErrorReply> {
-    let pre = preprocess(&checked.spec).map_err(|e| {
-        ErrorReply::new(ErrorCode::InvalidSpec, format!("preprocessing failed: {e}"))
+/// `cancel` stops it: raised at shutdown (`unavailable`, retry on the next daemon), or past its
+/// deadline, the time budget `limits.max_preprocess_s` (`too_large`).
+pub fn compute_what(
+    checked: &CheckedCreate,
+    cancel: &Cancel,
+) -> Result<(TensorTrain, u64), ErrorReply> {
+    let pre = preprocess_with(&checked.spec, cancel).map_err(|e| match e {
+        PreprocessError::Cancelled => ErrorReply::new(
+            ErrorCode::Unavailable,
+            "the daemon is shutting down: preprocessing was cancelled, nothing was created",
+        ),
+        PreprocessError::DeadlineExceeded => ErrorReply::new(
+            ErrorCode::TooLarge,
+            "preprocessing ran past its time budget (limits.max_preprocess_s): nothing was \
+             created; ask for less (smaller K, N, ranks or fewer components)",
+        )
+        .with_field("limits.max_preprocess_s"),
+        PreprocessError::Spectral(e) => {
+            ErrorReply::new(ErrorCode::InvalidSpec, format!("preprocessing failed: {e}"))
+        }
     })?;
     Ok((pre.what, pre.elapsed.as_micros() as u64))
 }
@@ -315,7 +333,7 @@ mod tests {
         )
         .unwrap();
         let checked = check_create(&req, &Limits::default()).unwrap();
-        let (what, us) = compute_what(&checked).unwrap();
+        let (what, us) = compute_what(&checked, &Cancel::never()).unwrap();
         Session::new(checked, req, what, us).unwrap()
     }
 

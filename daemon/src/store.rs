@@ -3,10 +3,14 @@
 //! - `create.json`: the create request, as received;
 //! - `what.bin`: W-hat's TT cores and the preprocessing time (restores skip the cross);
 //! - `snapshot.bin`: the controller state after `next_index` records (atomic: temp, fsync,
-//!   rename, fsync of the directory);
+//!   rename, fsync of the directory). Since protocol version 2 it starts with
+//!   [`SNAPSHOT_MAGIC`] and keeps each agent's last observation; a file without the magic is
+//!   the version-1 layout and still restores;
 //! - `wal-<first index>.log`: the write-ahead log, one framed record per accepted state or
 //!   reset: `u32 length | u32 crc32 | bincode payload`, little-endian. A torn last record
 //!   (a crash mid-write) is cut off on restore; a bad record anywhere else is an error.
+//!   Version-1 logs hold [`WalRecord::State`] records (the point only); this daemon writes
+//!   [`WalRecord::Observed`] (the observation as received as well) and reads both.
 
 use std::fs::{self, File, OpenOptions};
 use std::io::{self, Read, Write};
@@ -14,7 +18,7 @@ use std::path::{Path, PathBuf};
 
 use ergodic_engine::control::TtState;
 use ergodic_engine::tt::{Core, TensorTrain};
-use ergodic_protocol::{Command, CreateSession};
+use ergodic_protocol::{Command, CreateSession, Observation};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
@@ -57,6 +61,35 @@ fn bincode_config() -> impl bincode::config::Config {
     bincode::config::standard()
         .with_little_endian()
         .with_fixed_int_encoding()
+}
+
+/// Decodes a `T` from the start of `bytes` as [`bincode_config`] wrote it, with what bincode
+/// may allocate bounded by the input: it allocates a string's bytes before reading them, so a
+/// corrupt length would otherwise abort the daemon (a 2^62-byte allocation) or take gigabytes.
+/// A valid input claims exactly its own size; the limit is the first of 1, 16, 256 MiB, 4 and
+/// 64 GiB that holds it (so at most max(1 MiB, 16 x the input)), and an input over 64 GiB is
+/// refused.
+fn decode_bounded<T: serde::de::DeserializeOwned>(
+    bytes: &[u8],
+) -> Result<(T, usize), bincode::error::DecodeError> {
+    fn limited<T: serde::de::DeserializeOwned, const LIMIT: usize>(
+        bytes: &[u8],
+    ) -> Result<(T, usize), bincode::error::DecodeError> {
+        let config = bincode::config::standard()
+            .with_little_endian()
+            .with_fixed_int_encoding()
+            .with_limit::<LIMIT>();
+        bincode::serde::decode_from_slice(bytes, config)
+    }
+    const MIB: usize = 1 << 20;
+    match bytes.len() {
+        n if n <= MIB => limited::<T, MIB>(bytes),
+        n if n <= 16 * MIB => limited::<T, { 16 * MIB }>(bytes),
+        n if n <= 256 * MIB => limited::<T, { 256 * MIB }>(bytes),
+        n if n <= 4096 * MIB => limited::<T, { 4096 * MIB }>(bytes),
+        n if n <= 65536 * MIB => limited::<T, { 65536 * MIB }>(bytes),
+        _ => Err(bincode::error::DecodeError::LimitExceeded),
+    }
 }
 
 /// A tensor train as stored.
@@ -107,9 +140,43 @@ pub struct WhatFile {
     pub recording: Option<PathBuf>,
 }
 
-/// `snapshot.bin`.
+/// The first bytes of a version-2 `snapshot.bin`. A version-1 file starts with its
+/// `next_index` as a little-endian u64, which would have to be about 1.2e17 to match.
+pub const SNAPSHOT_MAGIC: [u8; 8] = *b"ergsnap2";
+
+/// What a session remembers of an agent: its last command and the observation it answered
+/// (a retry must repeat that observation bit for bit).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct AgentLast {
+    /// The agent.
+    pub agent: u32,
+    /// The last command sent to it.
+    pub command: Command,
+    /// The observation of the state it answered; `None` when restored from a version-1
+    /// snapshot, which did not keep it (a same-seq state is then a retry, as in version 1).
+    pub observation: Option<Observation>,
+}
+
+/// `snapshot.bin`, version 2 (after [`SNAPSHOT_MAGIC`]).
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct SnapshotFile {
+    /// Records applied before this snapshot.
+    pub next_index: u64,
+    /// Y(t) as stored.
+    pub y: TrainData,
+    /// Controller steps.
+    pub steps: u64,
+    /// Storage order of `y`.
+    pub reversed: bool,
+    /// Whether `y` is left-orthogonal.
+    pub canonical: bool,
+    /// What each agent was last answered.
+    pub agents: Vec<AgentLast>,
+}
+
+/// `snapshot.bin` as version 1 wrote it (no magic; agents without observations).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct SnapshotFileV1 {
     /// Records applied before this snapshot.
     pub next_index: u64,
     /// Y(t) as stored.
@@ -124,7 +191,52 @@ pub struct SnapshotFile {
     pub agents: Vec<(u32, Command)>,
 }
 
+impl From<SnapshotFileV1> for SnapshotFile {
+    fn from(v1: SnapshotFileV1) -> Self {
+        Self {
+            next_index: v1.next_index,
+            y: v1.y,
+            steps: v1.steps,
+            reversed: v1.reversed,
+            canonical: v1.canonical,
+            agents: v1
+                .agents
+                .into_iter()
+                .map(|(agent, command)| AgentLast {
+                    agent,
+                    command,
+                    observation: None,
+                })
+                .collect(),
+        }
+    }
+}
+
 impl SnapshotFile {
+    /// The file's bytes: the magic, then the bincode payload.
+    pub fn to_bytes(&self) -> Result<Vec<u8>, bincode::error::EncodeError> {
+        let mut out = SNAPSHOT_MAGIC.to_vec();
+        bincode::serde::encode_into_std_write(self, &mut out, bincode_config())?;
+        Ok(out)
+    }
+
+    /// Reads either layout; the error says what is wrong.
+    pub fn from_bytes(bytes: &[u8]) -> Result<Self, String> {
+        fn whole<T: serde::de::DeserializeOwned>(bytes: &[u8]) -> Result<T, String> {
+            let (v, used): (T, usize) = decode_bounded(bytes).map_err(|e| e.to_string())?;
+            if used != bytes.len() {
+                return Err(format!("{} trailing bytes", bytes.len() - used));
+            }
+            Ok(v)
+        }
+        match bytes.strip_prefix(&SNAPSHOT_MAGIC) {
+            Some(rest) => whole::<SnapshotFile>(rest),
+            None => whole::<SnapshotFileV1>(bytes)
+                .map(Self::from)
+                .map_err(|e| format!("{e} (read as a version-1 snapshot: no magic)")),
+        }
+    }
+
     /// The controller state.
     pub fn tt_state(&self) -> Result<TtState, String> {
         Ok(TtState {
@@ -161,13 +273,33 @@ pub enum WalRecord {
         /// Daemon wall clock, Unix ns.
         daemon_ns: u64,
     },
+    /// An accepted state with its observation as received (version 2; appended after the
+    /// version-1 variants so that old logs keep their variant indices).
+    Observed {
+        /// Record index.
+        index: u64,
+        /// Daemon wall clock, Unix ns.
+        daemon_ns: u64,
+        /// The state's agent.
+        agent: u32,
+        /// Its sequence number.
+        seq: u64,
+        /// Its timestamp.
+        stamp_ns: u64,
+        /// The observation, as decoded.
+        observation: Observation,
+        /// The point the controller took, domain coordinates.
+        point: Vec<f64>,
+    },
 }
 
 impl WalRecord {
     /// The record's index.
     pub fn index(&self) -> u64 {
         match self {
-            Self::State { index, .. } | Self::Reset { index, .. } => *index,
+            Self::State { index, .. }
+            | Self::Reset { index, .. }
+            | Self::Observed { index, .. } => *index,
         }
     }
 }
@@ -262,17 +394,14 @@ impl SessionDir {
         let req: CreateSession = serde_json::from_slice(&text).map_err(|e| corrupt(&p, e))?;
         let p = self.path.join("what.bin");
         let bytes = fs::read(&p).map_err(io_err(&p))?;
-        let (what, _): (WhatFile, usize) =
-            bincode::serde::decode_from_slice(&bytes, bincode_config())
-                .map_err(|e| corrupt(&p, e))?;
+        let (what, _): (WhatFile, usize) = decode_bounded(&bytes).map_err(|e| corrupt(&p, e))?;
         Ok((req, what))
     }
 
     /// Writes a snapshot atomically.
     pub fn write_snapshot(&self, snap: &SnapshotFile) -> Result<(), StoreError> {
         let p = self.path.join("snapshot.bin");
-        let bytes =
-            bincode::serde::encode_to_vec(snap, bincode_config()).map_err(|e| corrupt(&p, e))?;
+        let bytes = snap.to_bytes().map_err(|e| corrupt(&p, e))?;
         write_atomic(&p, &bytes)
     }
 
@@ -280,15 +409,9 @@ impl SessionDir {
     pub fn read_snapshot(&self) -> Result<Option<SnapshotFile>, StoreError> {
         let p = self.path.join("snapshot.bin");
         match fs::read(&p) {
-            Ok(bytes) => {
-                let (s, used): (SnapshotFile, usize) =
-                    bincode::serde::decode_from_slice(&bytes, bincode_config())
-                        .map_err(|e| corrupt(&p, e))?;
-                if used != bytes.len() {
-                    return Err(corrupt(&p, "trailing bytes"));
-                }
-                Ok(Some(s))
-            }
+            Ok(bytes) => SnapshotFile::from_bytes(&bytes)
+                .map(Some)
+                .map_err(|e| corrupt(&p, e)),
             Err(e) if e.kind() == io::ErrorKind::NotFound => Ok(None),
             Err(e) => Err(io_err(&p)(e)),
         }
@@ -356,7 +479,8 @@ impl SessionDir {
 
     /// [`SessionDir::open_wal`] without the directory's fsync, for a caller that must not
     /// wait on the disk: the file's entry is durable after the next fsync of the directory
-    /// (a snapshot's), and survives a kill of the daemon before it.
+    /// (a snapshot's), and survives a kill of the daemon before it, not a power cut (with
+    /// `durability = "power"` the writer uses [`SessionDir::open_wal`]).
     pub fn open_wal_unsynced(&self, start: u64) -> Result<File, StoreError> {
         let p = self.path.join(format!("wal-{start:020}.log"));
         OpenOptions::new()
@@ -364,6 +488,16 @@ impl SessionDir {
             .append(true)
             .open(&p)
             .map_err(io_err(&p))
+    }
+
+    /// Removes the log file that starts at record `start` (an empty one a failed snapshot
+    /// left: a later file would make the torn tail of the one before it an error on restore).
+    pub fn remove_wal(&self, start: u64) -> Result<(), StoreError> {
+        let p = self.path.join(format!("wal-{start:020}.log"));
+        match fs::remove_file(&p) {
+            Err(e) if e.kind() != io::ErrorKind::NotFound => Err(io_err(&p)(e)),
+            _ => Ok(()),
+        }
     }
 
     /// Removes log files that hold only records before `next_index` (a snapshot covers
@@ -391,8 +525,7 @@ fn parse_record(bytes: &[u8]) -> Option<(WalRecord, usize)> {
     if crc32fast::hash(payload) != crc {
         return None;
     }
-    let (rec, used): (WalRecord, usize) =
-        bincode::serde::decode_from_slice(payload, bincode_config()).ok()?;
+    let (rec, used): (WalRecord, usize) = decode_bounded(payload).ok()?;
     (used == len).then_some((rec, 8 + len))
 }
 
@@ -455,6 +588,92 @@ mod tests {
         fs::remove_dir_all(dir.path()).unwrap();
     }
 
+    fn command(seq: u64) -> Command {
+        Command {
+            session: "s".into(),
+            agent: 3,
+            seq,
+            stamp_ns: 9,
+            velocity: vec![0.5, -0.25],
+            next: vec![0.125, 1.0],
+            pose: None,
+            metric: 0.75,
+            compute_us: 11,
+        }
+    }
+
+    #[test]
+    fn a_version_1_snapshot_still_reads_and_version_2_keeps_observations() {
+        let dir = SessionDir::at(tmpdir("snapv1"));
+        let y = TrainData::of(&TensorTrain::zeros(&[2, 3]).unwrap());
+        // The bytes version 1 wrote: its struct, no magic.
+        let v1 = SnapshotFileV1 {
+            next_index: 42,
+            y: y.clone(),
+            steps: 40,
+            reversed: true,
+            canonical: false,
+            agents: vec![(3, command(41))],
+        };
+        let bytes = bincode::serde::encode_to_vec(&v1, bincode_config()).unwrap();
+        assert_ne!(bytes[..8], SNAPSHOT_MAGIC);
+        fs::write(dir.path().join("snapshot.bin"), &bytes).unwrap();
+        let got = dir.read_snapshot().unwrap().unwrap();
+        assert_eq!((got.next_index, got.steps, got.reversed), (42, 40, true));
+        assert_eq!(
+            got.agents,
+            vec![AgentLast {
+                agent: 3,
+                command: command(41),
+                observation: None
+            }]
+        );
+        // Version 2 round-trips its observations and starts with the magic.
+        let mut v2 = got.clone();
+        v2.agents[0].observation = Some(Observation::Point(vec![-0.0, 0.5]));
+        dir.write_snapshot(&v2).unwrap();
+        let written = fs::read(dir.path().join("snapshot.bin")).unwrap();
+        assert_eq!(written[..8], SNAPSHOT_MAGIC);
+        let back = dir.read_snapshot().unwrap().unwrap();
+        assert_eq!(back.agents, v2.agents);
+        // A damaged version-2 payload is an error naming the file, not a version-1 read.
+        fs::write(
+            dir.path().join("snapshot.bin"),
+            &written[..written.len() - 1],
+        )
+        .unwrap();
+        assert!(matches!(
+            dir.read_snapshot(),
+            Err(StoreError::Corrupt { .. })
+        ));
+        fs::remove_dir_all(dir.path()).unwrap();
+    }
+
+    #[test]
+    fn a_log_mixing_version_1_and_version_2_records_reads_in_order() {
+        let dir = SessionDir::at(tmpdir("walv1"));
+        let mut f = dir.open_wal(0).unwrap();
+        let observed = WalRecord::Observed {
+            index: 1,
+            daemon_ns: 6,
+            agent: 2,
+            seq: 4,
+            stamp_ns: 8,
+            observation: Observation::Point(vec![0.25, 9.0]),
+            point: vec![0.25, 1.0],
+        };
+        let mut buf = Vec::new();
+        for r in [state(0), observed.clone()] {
+            frame(&r, &mut buf);
+            f.write_all(&buf).unwrap();
+        }
+        // The version-1 variant keeps its index 0 on disk.
+        frame(&state(0), &mut buf);
+        assert_eq!(buf[8..12], [0, 0, 0, 0]);
+        assert_eq!(dir.read_wal().unwrap(), vec![state(0), observed]);
+        fs::remove_dir_all(dir.path()).unwrap();
+    }
+
     #[test]
     fn prune_keeps_the_files_a_snapshot_does_not_cover() {
         let dir = SessionDir::at(tmpdir("prune"));
@@ -467,3 +686,9 @@ mod tests {
         fs::remove_dir_all(dir.path()).unwrap();
     }
 }
+
+/// Property tests and regression tests of the readers above on arbitrary bytes (issue 18,
+/// item 11; `fuzz/` fuzzes the same readers with cargo-fuzz).
+#[cfg(test)]
+#[path = "store_fuzz.rs"]
+mod fuzz_tests;

@@ -495,3 +495,345 @@ fn a_slow_create_does_not_stall_other_sessions() {
         );
     });
 }
+
+#[test]
+fn a_retry_repeats_the_observation_and_a_reused_seq_is_refused_across_a_restart() {
+    let rt = runtime();
+    let dir = scratch("retry");
+    let mut d = Daemon::start(&dir, "");
+    rt.block_on(async {
+        let c = d.client(Encoding::Json).await;
+        c.create(create("r")).await.unwrap();
+        let first = c.step(state("r", 0, &[0.5, 1.0])).await.unwrap();
+        let x = first.next.clone();
+        let second = c.step(state("r", 1, &x)).await.unwrap();
+        let before = c.stats().await.unwrap();
+        // The same agent, seq and observation: the same command, nothing applied.
+        let again = c.step(state("r", 1, &x)).await.unwrap();
+        assert_eq!(key(&again), key(&second));
+        // The same seq with another observation (even -0.0 for 0.0 is another one) is refused.
+        let moved = [x[0] + 1e-3, x[1]];
+        match c.step(state("r", 1, &moved)).await {
+            Err(ClientError::Refused { code, .. }) => assert_eq!(code, ErrorCode::SeqReused),
+            other => panic!("expected seq_reused, got {other:?}"),
+        }
+        let after = c.stats().await.unwrap();
+        assert_eq!(after.retries, before.retries + 1, "{before:?} -> {after:?}");
+        assert_eq!(
+            after.rejected,
+            before.rejected + 1,
+            "{before:?} -> {after:?}"
+        );
+        assert_eq!(
+            after.states, before.states,
+            "a retry or a reuse was applied"
+        );
+        assert_eq!(c.info("r").await.unwrap().steps, 2);
+        // Another agent may use the same seq: seqs are per agent.
+        let mut other = state("r", 1, &moved);
+        other.agent = 1;
+        c.step(other).await.unwrap();
+    });
+    // The last observations survive a kill -9 (from the log) and a snapshot (SIGTERM).
+    for stop in ["kill", "term"] {
+        if stop == "kill" {
+            d.kill9();
+        } else {
+            d.signal("TERM");
+            assert!(
+                d.wait_exit(Duration::from_secs(20)).is_some(),
+                "no exit on TERM"
+            );
+        }
+        d.restart_with(&[]);
+        rt.block_on(async {
+            let c = d.client(Encoding::Bincode).await;
+            let x = c.step(state("r", 0, &[0.5, 1.0])).await.map(|c| c.next);
+            // Seq 0 is not agent 0's last seq, so it is a new state (applied): fine either way.
+            assert!(x.is_ok(), "{stop}: {x:?}");
+            let last = c.step(state("r", 0, &[0.5, 1.0])).await.unwrap();
+            let reused = c.step(state("r", 0, &[0.25, 1.0])).await;
+            assert!(
+                matches!(
+                    reused,
+                    Err(ClientError::Refused {
+                        code: ErrorCode::SeqReused,
+                        ..
+                    })
+                ),
+                "{stop}: {reused:?}"
+            );
+            let again = c.step(state("r", 0, &[0.5, 1.0])).await.unwrap();
+            assert_eq!(key(&again), key(&last), "{stop}");
+        });
+    }
+}
+
+#[test]
+fn an_unknown_admin_op_and_a_state_on_a_malformed_session_key_get_errors() {
+    let rt = runtime();
+    let dir = scratch("silence");
+    let d = Daemon::start(&dir, "");
+    rt.block_on(async {
+        let c = d.client(Encoding::Json).await;
+        let before = c.stats().await.unwrap();
+        // An admin op that does not exist: an error naming the ops, not silence.
+        let key = format!("{}/admin/frobnicate", d.prefix);
+        match c.query(&key, Message::List).await {
+            Err(ClientError::Refused { code, message, .. }) => {
+                assert_eq!(code, ErrorCode::WrongKey);
+                assert!(message.contains("create"), "{message}");
+            }
+            other => panic!("expected wrong_key, got {other:?}"),
+        }
+        // A state published under a chunk that is no session id: the refusal is published
+        // on the command key beside it.
+        let z = c.zenoh().clone();
+        let bad = "not.an.id";
+        let sub = z
+            .declare_subscriber(format!("{}/{bad}/command", d.prefix))
+            .await
+            .unwrap();
+        tokio::time::sleep(Duration::from_millis(300)).await;
+        let bytes = encode(
+            &Envelope::new(Message::State(state(bad, 3, &[0.5, 0.5]))),
+            Encoding::Json,
+        )
+        .unwrap();
+        let mut got = None;
+        for _ in 0..20 {
+            z.put(format!("{}/{bad}/state", d.prefix), bytes.clone())
+                .encoding(Encoding::JSON_MIME)
+                .await
+                .unwrap();
+            if let Ok(Ok(s)) =
+                tokio::time::timeout(Duration::from_millis(250), sub.recv_async()).await
+            {
+                got = Some(s);
+                break;
+            }
+        }
+        let s = got.expect("no error published for a state on a malformed session key");
+        match ergodic_protocol::decode(&s.payload().to_bytes(), Encoding::Json)
+            .unwrap()
+            .message
+        {
+            Message::Error(e) => assert_eq!(e.code, ErrorCode::WrongKey, "{e:?}"),
+            m => panic!("expected an error, got {m:?}"),
+        }
+        // Over the protocol's 16 MiB but within Zenoh's 17 MiB receive limit: `too_large`.
+        // Over Zenoh's limit the transport drops it unseen: no reply (the README says so).
+        let big = |len: usize| {
+            let z = z.clone();
+            let key = c.keys().step("r");
+            async move {
+                let replies = z
+                    .get(&key)
+                    .payload(vec![b' '; len])
+                    .encoding(Encoding::JSON_MIME)
+                    .timeout(Duration::from_secs(5))
+                    .await
+                    .unwrap();
+                // No reply ends in Zenoh's own timeout error.
+                let r = replies.recv_async().await.ok()?;
+                let s = r.result().ok()?;
+                match ergodic_protocol::decode(&s.payload().to_bytes(), Encoding::Json)
+                    .unwrap()
+                    .message
+                {
+                    Message::Error(e) => Some(e.code),
+                    m => panic!("expected an error, got {m:?}"),
+                }
+            }
+        };
+        assert_eq!(
+            big((16 << 20) + (256 << 10)).await,
+            Some(ErrorCode::TooLarge)
+        );
+        assert_eq!(big(18 << 20).await, None);
+        let after = c.stats().await.unwrap();
+        assert!(
+            after.rejected >= before.rejected + 3,
+            "{before:?} -> {after:?}"
+        );
+    });
+}
+
+#[test]
+fn while_it_restores_the_daemon_answers_unavailable_rather_than_nothing() {
+    let rt = runtime();
+    let dir = scratch("restoring");
+    // Many stored sessions make the restore last long enough to be queried during it.
+    let mut d = Daemon::start(&dir, "[limits]\nmax_sessions = 300\n");
+    let sessions = 250;
+    rt.block_on(async {
+        let c = d.client(Encoding::Bincode).await;
+        for i in 0..sessions {
+            c.create(create(&format!("s{i}"))).await.unwrap();
+        }
+    });
+    d.kill9();
+    d.restart_with(&[]);
+    // Connect as soon as the daemon listens (a Zenoh peer that finds no listener retries only
+    // a second later), without waiting for its liveliness token.
+    let port: u16 = d.endpoint.rsplit(':').next().unwrap().parse().unwrap();
+    let t = Instant::now();
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(
+            t.elapsed() < Duration::from_secs(30),
+            "not listening\n{}",
+            d.log_text()
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    rt.block_on(async {
+        // Ask at once and keep asking until the answer is the list.
+        let c = ergodic_client::Client::open(
+            ergodic_client::peer_config(std::slice::from_ref(&d.endpoint)).unwrap(),
+            &d.prefix,
+        )
+        .await
+        .unwrap()
+        .with_timeout(Duration::from_millis(300));
+        let (mut unavailable, mut silent_after_first) = (0, 0);
+        let mut answered = false;
+        let start = Instant::now();
+        loop {
+            assert!(
+                start.elapsed() < Duration::from_secs(60),
+                "never listed\n{}",
+                d.log_text()
+            );
+            match c.list().await {
+                Ok(list) => {
+                    assert_eq!(
+                        list.len(),
+                        sessions,
+                        "a list before every session was restored"
+                    );
+                    break;
+                }
+                Err(ClientError::Refused { code, message, .. }) => {
+                    assert_eq!(code, ErrorCode::Unavailable, "{message}");
+                    assert!(message.contains("restoring"), "{message}");
+                    unavailable += 1;
+                    answered = true;
+                }
+                Err(ClientError::NoReply { .. }) if answered => silent_after_first += 1,
+                Err(_) => {}
+            }
+        }
+        assert!(
+            unavailable > 0,
+            "the restore was over before the first answer: make it longer"
+        );
+        assert_eq!(
+            silent_after_first, 0,
+            "queries went unanswered once the daemon had answered"
+        );
+    });
+}
+
+/// The issue's case: every size within the default limits, the product beyond any budget.
+fn huge_create(id: &str) -> CreateSession {
+    let d = 20;
+    let means: Vec<Vec<f64>> = (0..32)
+        .map(|c| {
+            (0..d)
+                .map(|i| ((c * 7 + i * 3) % 10) as f64 / 10.0 + 0.05)
+                .collect()
+        })
+        .collect();
+    let cov: Vec<Vec<f64>> = (0..d)
+        .map(|i| (0..d).map(|j| if i == j { 0.01 } else { 0.002 }).collect())
+        .collect();
+    let spec = serde_json::json!({
+        "domain": {"lower": vec![0.0; d], "upper": vec![1.0; d]},
+        "basis": {"k": 32, "quadrature": 64, "max_rank": 64, "tolerance": 1e-6},
+        "reference": {"kind": "gmm", "weights": vec![1.0 / 32.0; 32], "means": means,
+                      "covariances": vec![cov; 32]},
+        "controller": {"u_max": 0.2, "dt": 0.1, "x0": vec![0.5; d]}
+    });
+    CreateSession {
+        session: id.into(),
+        spec: serde_json::from_value(spec).unwrap(),
+        orientation: None,
+    }
+}
+
+#[test]
+fn a_create_is_bounded_in_work_and_time_and_a_shutdown_cancels_it() {
+    let rt = runtime();
+    // Default limits: refused at once, naming what was too much.
+    let dir = scratch("bounded");
+    let d = Daemon::start(&dir, "");
+    rt.block_on(async {
+        let c = d.client(Encoding::Json).await;
+        let t = Instant::now();
+        match c.create(huge_create("huge")).await {
+            Err(ClientError::Refused { code, message, .. }) => {
+                assert_eq!(code, ErrorCode::TooLarge, "{message}");
+                assert!(message.contains("limits.max_"), "{message}");
+            }
+            other => panic!("expected too_large, got {other:?}"),
+        }
+        assert!(
+            t.elapsed() < Duration::from_secs(5),
+            "refused only after {:?}",
+            t.elapsed()
+        );
+    });
+    drop(d);
+    // With the work limits lifted, the time budget stops it; nothing is created.
+    let dir = scratch("budget");
+    let big =
+        "[limits]\nmax_work = 18446744073709551615\nmax_memory_bytes = 18446744073709551615\n";
+    let d = Daemon::start(&dir, &format!("{big}max_preprocess_s = 1.0\n"));
+    rt.block_on(async {
+        let c = d.client(Encoding::Json).await;
+        let t = Instant::now();
+        match c.create(huge_create("slow")).await {
+            Err(ClientError::Refused { code, field, .. }) => {
+                assert_eq!(code, ErrorCode::TooLarge);
+                assert_eq!(field.as_deref(), Some("limits.max_preprocess_s"));
+            }
+            other => panic!("expected too_large, got {other:?}"),
+        }
+        assert!(
+            t.elapsed() < Duration::from_secs(15),
+            "stopped only after {:?}",
+            t.elapsed()
+        );
+        assert!(c.list().await.unwrap().is_empty());
+    });
+    drop(d);
+    // SIGTERM during a create that would run for ever: the daemon exits within its
+    // shutdown timeout (plus the cancellation), answering the create `unavailable`.
+    let dir = scratch("termcreate");
+    let mut d = Daemon::start(&dir, &format!("shutdown_timeout_s = 1.0\n{big}"));
+    rt.block_on(async {
+        let c = d.client(Encoding::Json).await;
+        let creating = c.create(huge_create("forever"));
+        let stopping = async {
+            tokio::time::sleep(Duration::from_secs(2)).await;
+            d.signal("TERM");
+            let t = Instant::now();
+            let status = tokio::task::block_in_place(|| d.wait_exit(Duration::from_secs(20)));
+            (status, t.elapsed())
+        };
+        let (created, (status, took)) = tokio::join!(creating, stopping);
+        assert!(
+            status.is_some(),
+            "still running 20 s after SIGTERM\n{}",
+            d.log_text()
+        );
+        assert!(took < Duration::from_secs(8), "exited only after {took:?}");
+        assert!(created.is_err(), "{created:?}");
+    });
+    // Nothing half-made is left: the next start has no session.
+    d.restart_with(&[]);
+    rt.block_on(async {
+        let c = d.client(Encoding::Json).await;
+        assert!(c.list().await.unwrap().is_empty());
+    });
+}

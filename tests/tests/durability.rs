@@ -18,7 +18,7 @@ use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
 use common::{Daemon, runtime, scratch, spec_2d};
-use ergodic_client::{Client, ClientError};
+use ergodic_client::ClientError;
 use ergodic_protocol::{Command, CreateSession, Encoding, ErrorCode, Observation, State};
 
 /// Mounts and loop devices, one test at a time (`losetup -f` can race with itself).
