@@ -185,7 +185,10 @@ mod tests {
         assert_eq!(k.admin_op_of("robots/lab/admin/create/x"), None);
         assert_eq!(k.admin_op_of("other/admin/create"), None);
         // A chunk is read whether or not it is a session id; a session id must be one.
-        assert_eq!(k.chunk_of("robots/lab/not.an.id/state", "state"), Some("not.an.id"));
+        assert_eq!(
+            k.chunk_of("robots/lab/not.an.id/state", "state"),
+            Some("not.an.id")
+        );
         assert_eq!(k.session_of("robots/lab/not.an.id/state", "state"), None);
         assert_eq!(k.session_of("robots/lab/arm1/state", "state"), Some("arm1"));
         assert_eq!(k.chunk_of("robots/lab/a/b/state", "state"), None);
