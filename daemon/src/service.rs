@@ -309,7 +309,10 @@ impl Inner {
     async fn finish_admin(&self, deadline: tokio::time::Instant) {
         let idle = async {
             loop {
+                // Registered before the count is read, so a request ending in between wakes it.
                 let notified = self.idle.notified();
+                tokio::pin!(notified);
+                notified.as_mut().enable();
                 if self.in_flight.load(Ordering::Acquire) == 0 {
                     return;
                 }

@@ -449,7 +449,7 @@ mod work_tests {
             (ErrorCode::TooLarge, Some("limits.max_work"))
         );
         assert!(e.message.contains("3.8"), "the estimate: {}", e.message);
-        assert!(e.message.contains("2.00e12"), "{}", e.message);
+        assert!(e.message.contains("2.00e13"), "{}", e.message);
         // Lowering the rank cap, as the message suggests, brings it within both.
         req.spec.basis.max_rank = Some(4);
         req.spec.controller.max_rank = Some(4);

@@ -126,6 +126,80 @@ fn a_6d_pose_session_maps_poses_like_the_engine() {
 }
 
 #[test]
+fn a_recording_spanning_a_kill_9_keeps_the_true_pose_observations_and_verifies() {
+    let rt = runtime();
+    let dir = scratch("poserec");
+    // No snapshot while stepping: the restore replays every state from the log.
+    let mut d = Daemon::start(&dir, "record = true\nsnapshot_interval_s = 3600\n");
+    let spec: ergodic_engine::spec::Spec = serde_json::from_str(
+        r#"{
+        "domain": {"lower": [0.3, -0.2, 0.0, -0.5, -0.5, -0.5], "upper": [0.7, 0.2, 0.4, 0.5, 0.5, 0.5]},
+        "basis": {"k": 6},
+        "reference": {"kind": "uniform"},
+        "controller": {"u_max": 0.05, "dt": 0.01, "x0": [0.5, 0.0, 0.2, 0.0, 0.0, 0.0]}
+    }"#,
+    )
+    .unwrap();
+    let q = UnitQuaternion::from_euler_angles(0.1, 0.05, -0.2).into_inner();
+    let req = CreateSession {
+        session: "arm".into(),
+        spec,
+        orientation: Some(Orientation {
+            first_dim: 3,
+            base: [q.w, q.i, q.j, q.k],
+        }),
+    };
+    let mut sent = Vec::new();
+    rt.block_on(async {
+        let c = d.client(Encoding::Bincode).await;
+        c.create(req).await.unwrap();
+        let mut pose = Pose {
+            position: [0.5, 0.0, 0.2],
+            orientation: [q.w, q.i, q.j, q.k],
+        };
+        for seq in 0..40 {
+            let cmd = c.step(state("arm", seq, Observation::Pose(pose))).await.unwrap();
+            sent.push(pose);
+            pose = cmd.pose.unwrap();
+        }
+    });
+    d.kill9();
+    // As if the daemon died before its writer recorded the last ten states (they are in the
+    // log): the restore records them from the log.
+    let recordings = d.state_dir().join("recordings");
+    let rec = std::fs::read_dir(&recordings).unwrap().next().unwrap().unwrap().path();
+    let text = std::fs::read_to_string(&rec).unwrap();
+    let lines: Vec<&str> = text.lines().collect();
+    assert_eq!(lines.len(), 41, "the create line and 40 steps");
+    std::fs::write(&rec, lines[..31].join("\n") + "\n").unwrap();
+    d.restart_with(&[]);
+    rt.block_on(async {
+        d.client(Encoding::Bincode).await;
+    });
+    let text = std::fs::read_to_string(&rec).unwrap();
+    let steps: Vec<serde_json::Value> = text
+        .lines()
+        .skip(1)
+        .map(|l| serde_json::from_str::<serde_json::Value>(l).unwrap()["step"].clone())
+        .collect();
+    assert_eq!(steps.len(), 40, "{text}");
+    for (i, (step, pose)) in steps.iter().zip(&sent).enumerate() {
+        let want = serde_json::to_value(Observation::Pose(*pose)).unwrap();
+        assert_eq!(step["state"]["observation"], want, "record {i}");
+    }
+    let out = Command::new(bin("ergodic"))
+        .args(["replay", rec.to_str().unwrap(), "--verify"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+#[test]
 fn two_daemons_with_different_prefixes_do_not_interfere() {
     let rt = runtime();
     let (da, db) = (scratch("two-a"), scratch("two-b"));
