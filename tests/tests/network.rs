@@ -158,7 +158,10 @@ fn a_recording_spanning_a_kill_9_keeps_the_true_pose_observations_and_verifies()
             orientation: [q.w, q.i, q.j, q.k],
         };
         for seq in 0..40 {
-            let cmd = c.step(state("arm", seq, Observation::Pose(pose))).await.unwrap();
+            let cmd = c
+                .step(state("arm", seq, Observation::Pose(pose)))
+                .await
+                .unwrap();
             sent.push(pose);
             pose = cmd.pose.unwrap();
         }
@@ -167,7 +170,12 @@ fn a_recording_spanning_a_kill_9_keeps_the_true_pose_observations_and_verifies()
     // As if the daemon died before its writer recorded the last ten states (they are in the
     // log): the restore records them from the log.
     let recordings = d.state_dir().join("recordings");
-    let rec = std::fs::read_dir(&recordings).unwrap().next().unwrap().unwrap().path();
+    let rec = std::fs::read_dir(&recordings)
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .path();
     let text = std::fs::read_to_string(&rec).unwrap();
     let lines: Vec<&str> = text.lines().collect();
     assert_eq!(lines.len(), 41, "the create line and 40 steps");
