@@ -815,7 +815,8 @@ fn a_create_is_bounded_in_work_and_time_and_a_shutdown_cancels_it() {
         let c = d.client(Encoding::Json).await;
         let creating = c.create(huge_create("forever"));
         let stopping = async {
-            tokio::time::sleep(Duration::from_secs(2)).await;
+            // Early in the cross, before its supercores (and their uninterruptible SVDs) grow.
+            tokio::time::sleep(Duration::from_secs(1)).await;
             d.signal("TERM");
             let t = Instant::now();
             let status = tokio::task::block_in_place(|| d.wait_exit(Duration::from_secs(20)));
