@@ -75,18 +75,18 @@ pub fn restore(
                 observation,
                 point,
                 ..
-            } => {
-                let state = State {
-                    session: session.id().to_string(),
+            } => apply_logged(
+                &mut session,
+                Logged {
+                    index,
+                    daemon_ns,
                     agent,
                     seq,
                     stamp_ns,
-                    observation,
-                };
-                apply_logged(&mut session, index, daemon_ns, state, true, point)?
-            }
-            // A version-1 log kept only the point: it stands for the observation in the
-            // recording, and a same-seq state stays a retry as in version 1.
+                    observation: Some(observation),
+                    point,
+                },
+            )?,
             WalRecord::State {
                 daemon_ns,
                 agent,
@@ -94,16 +94,18 @@ pub fn restore(
                 stamp_ns,
                 point,
                 ..
-            } => {
-                let state = State {
-                    session: session.id().to_string(),
+            } => apply_logged(
+                &mut session,
+                Logged {
+                    index,
+                    daemon_ns,
                     agent,
                     seq,
                     stamp_ns,
-                    observation: Observation::Point(point.clone()),
-                };
-                apply_logged(&mut session, index, daemon_ns, state, false, point)?
-            }
+                    observation: None,
+                    point,
+                },
+            )?,
             WalRecord::Reset { daemon_ns, .. } => {
                 session.reset();
                 RecordLine::Reset(RecordReset { index, daemon_ns })
@@ -134,31 +136,40 @@ pub fn restore(
     })
 }
 
-/// Applies a logged state as the first time (`observed`: the log kept its observation);
-/// its recording line.
-fn apply_logged(
-    session: &mut Session,
+/// A logged state, as either log version holds it.
+struct Logged {
     index: u64,
     daemon_ns: u64,
-    state: State,
-    observed: bool,
+    agent: u32,
+    seq: u64,
+    stamp_ns: u64,
+    /// `None` in a version-1 log, which kept only the point.
+    observation: Option<Observation>,
     point: Vec<f64>,
-) -> Result<RecordLine, String> {
+}
+
+/// Applies a logged state as the first time; its recording line. Without a logged
+/// observation the point stands for it in the recording, and a same-seq state stays a retry
+/// as in version 1.
+fn apply_logged(session: &mut Session, l: Logged) -> Result<RecordLine, String> {
     let command = session
-        .apply(
-            state.agent,
-            state.seq,
-            state.stamp_ns,
-            observed.then_some(&state.observation),
-            &point,
-        )
-        .map_err(|e| format!("record {index}: {}", e.message))?
+        .apply(l.agent, l.seq, l.stamp_ns, l.observation.as_ref(), &l.point)
+        .map_err(|e| format!("record {}: {}", l.index, e.message))?
         .clone();
+    let observation = l
+        .observation
+        .unwrap_or_else(|| Observation::Point(l.point.clone()));
     Ok(RecordLine::Step(RecordStep {
-        index,
-        daemon_ns,
-        state,
-        point,
+        index: l.index,
+        daemon_ns: l.daemon_ns,
+        state: State {
+            session: session.id().to_string(),
+            agent: l.agent,
+            seq: l.seq,
+            stamp_ns: l.stamp_ns,
+            observation,
+        },
+        point: l.point,
         command,
     }))
 }

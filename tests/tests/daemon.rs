@@ -6,39 +6,11 @@ mod common;
 use std::os::unix::net::UnixDatagram;
 use std::time::{Duration, Instant};
 
-use common::{Daemon, runtime, scratch, spec_2d};
+use common::{Daemon, create, key, runtime, scratch, state};
 use ergodic_client::{Client, ClientError};
 use ergodic_protocol::{
-    Command, CreateSession, Encoding, Envelope, ErrorCode, Message, Observation, State, encode,
+    Command, CreateSession, Encoding, Envelope, ErrorCode, Message, State, encode,
 };
-
-fn create(id: &str) -> CreateSession {
-    CreateSession {
-        session: id.into(),
-        spec: spec_2d(),
-        orientation: None,
-    }
-}
-
-fn state(session: &str, seq: u64, x: &[f64]) -> State {
-    State {
-        session: session.into(),
-        agent: 0,
-        seq,
-        stamp_ns: seq * 100_000_000,
-        observation: Observation::Point(x.to_vec()),
-    }
-}
-
-/// What must match bit for bit (compute_us is a measurement).
-fn key(c: &Command) -> (u64, Vec<u64>, Vec<u64>, u64) {
-    (
-        c.seq,
-        c.velocity.iter().map(|v| v.to_bits()).collect(),
-        c.next.iter().map(|v| v.to_bits()).collect(),
-        c.metric.to_bits(),
-    )
-}
 
 /// The closed loop of a perfect point-mass tracker: the next state is the commanded point.
 async fn closed_loop(client: &Client, id: &str, steps: u64) -> Vec<Command> {

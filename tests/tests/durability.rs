@@ -17,40 +17,12 @@ use std::process::Command as Cmd;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-use common::{Daemon, runtime, scratch, spec_2d};
+use common::{Daemon, create, key, runtime, scratch, state};
 use ergodic_client::ClientError;
-use ergodic_protocol::{Command, CreateSession, Encoding, ErrorCode, Observation, State};
+use ergodic_protocol::{Command, Encoding, ErrorCode};
 
 /// Mounts and loop devices, one test at a time (`losetup -f` can race with itself).
 static DEVICES: Mutex<()> = Mutex::new(());
-
-fn create(id: &str) -> CreateSession {
-    CreateSession {
-        session: id.into(),
-        spec: spec_2d(),
-        orientation: None,
-    }
-}
-
-fn state(seq: u64, x: &[f64]) -> State {
-    State {
-        session: "s".into(),
-        agent: 0,
-        seq,
-        stamp_ns: seq * 100_000_000,
-        observation: Observation::Point(x.to_vec()),
-    }
-}
-
-/// What must match bit for bit (compute_us is a measurement).
-fn key(c: &Command) -> (u64, Vec<u64>, Vec<u64>, u64) {
-    (
-        c.seq,
-        c.velocity.iter().map(|v| v.to_bits()).collect(),
-        c.next.iter().map(|v| v.to_bits()).collect(),
-        c.metric.to_bits(),
-    )
-}
 
 const X0: [f64; 2] = [0.5, 1.0];
 
@@ -66,7 +38,7 @@ fn reference(steps: u64) -> Vec<Command> {
         let mut x = X0.to_vec();
         let mut out = Vec::new();
         for seq in 0..steps {
-            let cmd = c.step(state(seq, &x)).await.unwrap();
+            let cmd = c.step(state("s", seq, &x)).await.unwrap();
             x.clone_from(&cmd.next);
             out.push(cmd);
         }
@@ -210,7 +182,7 @@ fn a_full_disk_refuses_states_and_every_command_sent_is_in_the_log() {
         fill(&mount.path, 8 << 10);
         let mut x = X0.to_vec();
         for seq in 0..TOTAL {
-            match refused(c.step(state(seq, &x)).await) {
+            match refused(c.step(state("s", seq, &x)).await) {
                 Ok(cmd) => {
                     assert_eq!(key(&cmd), key(&reference[seq as usize]), "seq {seq}");
                     x.clone_from(&cmd.next);
@@ -219,7 +191,7 @@ fn a_full_disk_refuses_states_and_every_command_sent_is_in_the_log() {
                     assert_eq!(code, ErrorCode::Unavailable, "{message}");
                     assert!(message.contains("the log cannot be written"), "{message}");
                     // The same state again, and a new one: refused alike, nothing applied.
-                    for s in [state(seq, &x), state(seq + 1, &x)] {
+                    for s in [state("s", seq, &x), state("s", seq + 1, &x)] {
                         let (code, _) = refused(c.step(s).await).unwrap_err();
                         assert_eq!(code, ErrorCode::Unavailable);
                     }
@@ -251,7 +223,7 @@ fn a_full_disk_refuses_states_and_every_command_sent_is_in_the_log() {
         let mut freed = false;
         let mut t = Instant::now();
         while seq < TOTAL {
-            match refused(c.step(state(seq, &x)).await) {
+            match refused(c.step(state("s", seq, &x)).await) {
                 Ok(cmd) => {
                     assert_eq!(key(&cmd), key(&reference[seq as usize]), "seq {seq}");
                     x.clone_from(&cmd.next);
@@ -283,7 +255,7 @@ fn a_full_disk_refuses_states_and_every_command_sent_is_in_the_log() {
         let c = d.client(Encoding::Bincode).await;
         assert_eq!(c.info("s").await.unwrap().steps, TOTAL);
         let x = reference[TOTAL as usize - 1].next.clone();
-        let cmd = c.step(state(TOTAL, &x)).await.unwrap();
+        let cmd = c.step(state("s", TOTAL, &x)).await.unwrap();
         assert_eq!(key(&cmd), key(&reference[TOTAL as usize]));
     });
     d.kill9();
@@ -309,7 +281,7 @@ fn a_full_disk_in_degraded_mode_sends_every_command_and_counts_the_unlogged() {
         fill(&mount.path, 8 << 10);
         let mut x = X0.to_vec();
         for seq in 0..TOTAL {
-            let cmd = c.step(state(seq, &x)).await.unwrap();
+            let cmd = c.step(state("s", seq, &x)).await.unwrap();
             x.clone_from(&cmd.next);
         }
         let stats = c.stats().await.unwrap();
@@ -355,7 +327,7 @@ fn power_cut(durability: &str, steps: u64, reference: &[Command]) -> Result<u64,
         c.create(create("s")).await.unwrap();
         let mut x = X0.to_vec();
         for seq in 0..steps {
-            let cmd = c.step(state(seq, &x)).await.unwrap();
+            let cmd = c.step(state("s", seq, &x)).await.unwrap();
             assert_eq!(key(&cmd), key(&reference[seq as usize]), "seq {seq}");
             x.clone_from(&cmd.next);
         }
@@ -381,7 +353,7 @@ fn power_cut(durability: &str, steps: u64, reference: &[Command]) -> Result<u64,
         rt.block_on(async {
             let c = d.client(Encoding::Bincode).await;
             let x = reference[steps as usize - 1].next.clone();
-            let cmd = c.step(state(steps, &x)).await.unwrap();
+            let cmd = c.step(state("s", steps, &x)).await.unwrap();
             assert_eq!(key(&cmd), key(&reference[steps as usize]));
         });
     }

@@ -1,5 +1,6 @@
-//! The crate graph points one way (DESIGN.md): engine <- protocol <- daemon / sim-bridge /
-//! tools, and the engine pulls in no I/O, async or network crate.
+//! The crate graph points one way: engine <- protocol <- daemon / sim-bridge / tools, and the
+//! engine pulls in no I/O, async or network crate (it stays pure computation, testable and
+//! embeddable anywhere; everything that touches the world sits above it).
 #![allow(clippy::unwrap_used)]
 
 use std::process::Command;

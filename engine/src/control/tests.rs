@@ -154,8 +154,10 @@ fn default_tt_metric_curve_follows_the_dense_one() {
         // With default tolerances the paths part after a few hundred steps (the loop is
         // chaotic), so compare the curves window by window: each 10 s window's mean true metric
         // of the TT path within a factor 2 of the dense one's (shorter windows fluctuate by up
-        // to 2x in 2D, for either controller). A starved TT controller sits 2-13x above
-        // (DESIGN.md), so this bound separates the two cases.
+        // to 2x in 2D, for either controller). A starved TT controller (the paper's cap d x
+        // rank(W-hat) on a rank-1 reference such as the uniform one) sits 2-13x above, as a
+        // Python reimplementation measured before this crate existed, so this bound separates
+        // the two cases.
         for w in (0..steps).step_by(1000).skip(1) {
             let (a, b) = (mean(&md[w..w + 1000]), mean(&mt[w..w + 1000]));
             assert!(

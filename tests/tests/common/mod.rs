@@ -183,6 +183,36 @@ pub fn spec_2d() -> ergodic_engine::spec::Spec {
     .unwrap()
 }
 
+/// A create request for session `id` on [`spec_2d`].
+pub fn create(id: &str) -> ergodic_protocol::CreateSession {
+    ergodic_protocol::CreateSession {
+        session: id.into(),
+        spec: spec_2d(),
+        orientation: None,
+    }
+}
+
+/// Agent 0's state `seq` at point `x`.
+pub fn state(session: &str, seq: u64, x: &[f64]) -> ergodic_protocol::State {
+    ergodic_protocol::State {
+        session: session.into(),
+        agent: 0,
+        seq,
+        stamp_ns: seq * 100_000_000,
+        observation: ergodic_protocol::Observation::Point(x.to_vec()),
+    }
+}
+
+/// What of a command must match bit for bit (compute_us is a measurement).
+pub fn key(c: &ergodic_protocol::Command) -> (u64, Vec<u64>, Vec<u64>, u64) {
+    (
+        c.seq,
+        c.velocity.iter().map(|v| v.to_bits()).collect(),
+        c.next.iter().map(|v| v.to_bits()).collect(),
+        c.metric.to_bits(),
+    )
+}
+
 /// A multi-thread runtime for the async client.
 pub fn runtime() -> tokio::runtime::Runtime {
     tokio::runtime::Builder::new_multi_thread()
