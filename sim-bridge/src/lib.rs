@@ -1,4 +1,4 @@
-//! # ergodic-sim
+//! # ergodic-sim-bridge
 //!
 //! A simulated Franka Emika Panda doing sensorless peg-in-hole insertion (paper section VI):
 //! a torque-controlled arm holding a peg with an unknown grasp error explores the 6D pose of

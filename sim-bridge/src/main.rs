@@ -9,10 +9,10 @@ use ergodic_client::{Client, peer_config};
 use ergodic_engine::control::SpeedUnits;
 use ergodic_engine::rng::Rng;
 use ergodic_protocol::{Observation, Pose, State};
-use ergodic_sim::grasp::{self, Reference};
-use ergodic_sim::scene::{Geometry, GraspModel, SceneConfig};
-use ergodic_sim::trial::{self, Offer, Pacing, Policy, TrialConfig, TrialError, TrialOutcome};
-use ergodic_sim::views::{self, SimFrame};
+use ergodic_sim_bridge::grasp::{self, Reference};
+use ergodic_sim_bridge::scene::{Geometry, GraspModel, SceneConfig};
+use ergodic_sim_bridge::trial::{self, Offer, Pacing, Policy, TrialConfig, TrialError, TrialOutcome};
+use ergodic_sim_bridge::views::{self, SimFrame};
 use nalgebra::Isometry3;
 
 #[derive(Parser)]
