@@ -325,12 +325,10 @@ pub fn decode_sample(sample: &zenoh::sample::Sample) -> Result<Message, ClientEr
     Ok(decode(&sample.payload().to_bytes(), encoding)?.message)
 }
 
-/// The Zenoh encoding of one of the protocol's encodings.
+/// The Zenoh encoding of one of the protocol's encodings, from its name in the protocol crate
+/// (`"application/json"` parses to Zenoh's predefined `APPLICATION_JSON`).
 pub fn mime(e: Encoding) -> zenoh::bytes::Encoding {
-    match e {
-        Encoding::Bincode => zenoh::bytes::Encoding::from(Encoding::BINCODE_MIME),
-        Encoding::Json => zenoh::bytes::Encoding::APPLICATION_JSON,
-    }
+    zenoh::bytes::Encoding::from(e.mime())
 }
 
 fn sref(session: &str) -> SessionRef {
@@ -342,4 +340,21 @@ fn sref(session: &str) -> SessionRef {
 fn unexpected(m: &Message) -> ClientError {
     let text = format!("{m:?}");
     ClientError::Unexpected(text.chars().take(200).collect())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn mime_is_the_protocols_name_and_zenohs_predefined_json() {
+        assert_eq!(
+            mime(Encoding::Json),
+            zenoh::bytes::Encoding::APPLICATION_JSON
+        );
+        for enc in [Encoding::Bincode, Encoding::Json] {
+            assert_eq!(mime(enc).to_string(), enc.mime());
+            assert_eq!(Encoding::from_mime(&mime(enc).to_string()), Some(enc));
+        }
+    }
 }

@@ -287,4 +287,18 @@ mod tests {
             Err(CodecError::Malformed(m)) if m.contains("recursion limit")
         ));
     }
+
+    #[test]
+    fn the_encoding_names_are_fixed_and_round_trip() {
+        // The wire names other languages send; changing one is a protocol change.
+        assert_eq!(Encoding::Bincode.mime(), "application/x-ergodic-bincode");
+        assert_eq!(Encoding::Json.mime(), "application/json");
+        for enc in [Encoding::Bincode, Encoding::Json] {
+            assert_eq!(Encoding::from_mime(enc.mime()), Some(enc));
+            let with_schema = format!("{};charset=utf-8", enc.mime());
+            assert_eq!(Encoding::from_mime(&with_schema), Some(enc));
+        }
+        assert_eq!(Encoding::from_mime("text/plain"), None);
+        assert_eq!(Encoding::from_mime(""), None);
+    }
 }
