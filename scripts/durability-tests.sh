@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The durability tests (tests/tests/durability.rs): a full disk (tmpfs) and a power cut (an
+# The durability tests (e2e/tests/durability.rs): a full disk (tmpfs) and a power cut (an
 # ext4 image on a loop device). They need root, tmpfs and loop devices; mkfs.ext4 and losetup
 # are installed here with apt-get when missing. Without root or loop devices the tests print
 # "SKIP ..." and pass.
@@ -15,4 +15,4 @@ if ! command -v mkfs.ext4 > /dev/null || ! command -v losetup > /dev/null; then
 fi
 # The tests start the real binaries from the target directory.
 cargo build --profile test -p ergodic-daemon --bin ergodicd
-cargo test -p ergodic-e2e --test durability -- --nocapture --test-threads 1
+cargo test -p ergodic-e2e --test e2e durability:: -- --nocapture --test-threads 1

@@ -1,5 +1,5 @@
 //! The `ergodicd` binary's command line. Having an integration test here also makes
-//! `cargo test --workspace` build `ergodicd`, which the end-to-end tests in `tests/` start.
+//! `cargo test --workspace` build `ergodicd`, which the end-to-end tests in `e2e/` start.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::process::Command;

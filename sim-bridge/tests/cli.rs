@@ -1,5 +1,5 @@
 //! The `sim-bridge` binary's flags are checked before anything starts. Having an integration
-//! test here also makes `cargo test --workspace` build `sim-bridge` for the tests in `tests/`.
+//! test here also makes `cargo test --workspace` build `sim-bridge` for the tests in `e2e/`.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::process::Command;

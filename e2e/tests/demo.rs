@@ -2,12 +2,10 @@
 //! exit status says when an insertion failed or a process died.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-mod common;
-
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{bin, entities, rerun_cli, scratch};
+use crate::common::{bin, entities, rerun_cli, scratch};
 
 /// The pids of `parent`'s children named `name` (from /proc).
 fn children(parent: u32, name: &str) -> Vec<u32> {

@@ -2,8 +2,7 @@
 //! publish/subscribe, then real time over queries.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-mod common;
-
+use crate::common;
 use std::process::Command;
 
 #[test]

@@ -2,13 +2,11 @@
 //! command line of the matching `rerun-sdk` (installed under target/ with pip if missing).
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-mod common;
-
 use std::collections::BTreeMap;
 use std::process::Command;
 use std::time::Duration;
 
-use common::{Daemon, bin, entities, rerun_cli, runtime, scratch, spec_2d};
+use crate::common::{Daemon, bin, entities, rerun_cli, runtime, scratch, spec_2d};
 use ergodic_protocol::{CreateSession, Encoding, Observation, State};
 
 #[test]

@@ -2,14 +2,12 @@
 //! configuration.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-mod common;
-
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use common::{Daemon, bin, runtime, scratch, spec_2d};
+use crate::common::{Daemon, bin, free_port, runtime, scratch, spec_2d};
 use ergodic_client::{
     Client, ClientError, CommandSubscriber, decode_sample, peer_config, peer_config_over,
 };
@@ -594,7 +592,7 @@ async fn echo_round_trips(
 #[ignore = "a measurement: run with --ignored --nocapture"]
 fn measure_shared_memory_against_tcp_on_loopback() {
     let rt = runtime();
-    let port = common::free_port();
+    let port = free_port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let prefix = format!("shm{port}");
     let mut echo = Command::new(bin("ergodic"))

@@ -1,12 +1,10 @@
 //! ergodicd end to end: the real binary, real Zenoh, real files and signals.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-mod common;
-
 use std::os::unix::net::UnixDatagram;
 use std::time::{Duration, Instant};
 
-use common::{Daemon, create, key, runtime, scratch, state};
+use crate::common::{Daemon, bin, create, key, runtime, scratch, state};
 use ergodic_client::{Client, ClientError};
 use ergodic_protocol::{
     Command, CreateSession, Encoding, Envelope, ErrorCode, Message, State, encode,
@@ -335,7 +333,7 @@ fn a_bad_config_stops_the_start_with_the_key_named() {
     ] {
         let cfg = dir.join("bad.toml");
         std::fs::write(&cfg, text).unwrap();
-        let out = std::process::Command::new(common::bin("ergodicd"))
+        let out = std::process::Command::new(bin("ergodicd"))
             .arg("--config")
             .arg(&cfg)
             .output()

@@ -2,12 +2,10 @@
 //! real ergodicd.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-mod common;
-
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
-use common::{Daemon, bin, scratch};
+use crate::common::{Daemon, bin, scratch};
 
 fn ergodic(d: &Daemon, args: &[&str]) -> Output {
     Command::new(bin("ergodic"))

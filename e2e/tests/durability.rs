@@ -5,11 +5,9 @@
 //! These need root, `mount`, tmpfs, and for the power cut loop devices (`losetup`) and
 //! `mkfs.ext4` (Debian/Ubuntu: `apt-get install e2fsprogs util-linux`). Where one is missing
 //! the test prints `SKIP <test>: <why>` and passes, so a developer without them sees a skip,
-//! not a failure; `cargo test -p ergodic-e2e --test durability -- --nocapture` shows it.
+//! not a failure; `cargo test -p ergodic-e2e --test e2e durability:: -- --nocapture` shows it.
 //! Device-mapper (`dm-flakey`) is not used: the kernels this runs on need not have it.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
-
-mod common;
 
 use std::io::Write;
 use std::path::{Path, PathBuf};
@@ -17,7 +15,7 @@ use std::process::Command as Cmd;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-use common::{Daemon, create, key, runtime, scratch, state};
+use crate::common::{Daemon, create, key, runtime, scratch, state};
 use ergodic_client::ClientError;
 use ergodic_protocol::{Command, Encoding, ErrorCode};
 

@@ -1,0 +1,14 @@
+//! The end-to-end tests: the real `ergodicd`, `ergodic` and `sim-bridge` binaries (built by
+//! `cargo build --profile test --workspace --bins`), real Zenoh, real files and signals. One
+//! test binary for the crate, one module per subject: each extra binary would cost a link.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+mod common;
+
+mod clients;
+mod daemon;
+mod demo;
+mod durability;
+mod network;
+mod rerun;
+mod sim_bridge;

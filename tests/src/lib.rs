@@ -1,1 +1,0 @@
-//! End-to-end tests of the real binaries live in `tests/tests/`; this crate has no code.
