@@ -17,7 +17,7 @@ use ergodic_engine::spec::{
 use ergodic_protocol::{CreateSession, Orientation};
 use nalgebra::{Isometry3, Quaternion, Translation3, UnitQuaternion, Vector3};
 
-use crate::scene::Geometry;
+use crate::geometry::Geometry;
 
 /// What went wrong building the reference.
 #[derive(Debug, thiserror::Error)]

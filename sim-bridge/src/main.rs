@@ -9,9 +9,12 @@ use ergodic_client::{Client, peer_config};
 use ergodic_engine::control::SpeedUnits;
 use ergodic_engine::rng::Rng;
 use ergodic_protocol::{Observation, Pose, State};
+use ergodic_sim_bridge::geometry::{self, Geometry};
 use ergodic_sim_bridge::grasp::{self, Reference};
-use ergodic_sim_bridge::scene::{Geometry, GraspModel, SceneConfig};
-use ergodic_sim_bridge::trial::{self, Offer, Pacing, Policy, TrialConfig, TrialError, TrialOutcome};
+use ergodic_sim_bridge::scene::{GraspModel, SceneConfig};
+use ergodic_sim_bridge::trial::{
+    self, Offer, Pacing, Policy, TrialConfig, TrialError, TrialOutcome,
+};
 use ergodic_sim_bridge::views::{self, SimFrame};
 use nalgebra::Isometry3;
 
@@ -437,11 +440,12 @@ const MAX_TILT_DEG: f64 = 2.5;
 fn diagnose(g: &Geometry, r: &Reference, e: &Isometry3<f64>, o: &TrialOutcome, seed: u64) {
     let mut rng = Rng::new(seed);
     let ins = r.mass_where(&mut rng, 20_000, |p| {
-        trial::insertable(g, &(p * e), MAX_TILT_DEG)
+        geometry::insertable(g, &(p * e), MAX_TILT_DEG)
     });
     let inside = r.mass_where(&mut rng, 20_000, |p| {
         let tip = p * e;
-        trial::insertable(g, &tip, MAX_TILT_DEG) && trial::tip_relative_to_hole(g, &tip).1 > 0.0
+        geometry::insertable(g, &tip, MAX_TILT_DEG)
+            && geometry::tip_relative_to_hole(g, &tip).1 > 0.0
     });
     if o.trace.is_empty() {
         eprintln!(

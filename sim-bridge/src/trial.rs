@@ -8,11 +8,12 @@ use ergodic_engine::control::SpeedUnits;
 use ergodic_engine::rng::Rng;
 use nalgebra::{Isometry3, Translation3, Vector3};
 
+use crate::geometry::{Geometry, tip_relative_to_hole};
 use crate::grasp::{self, GraspLimits, Reference};
 use crate::impedance::{Gains, Impedance};
 use crate::panda::{DOF, JointVector, Q_MAX, Q_MIN, Q_READY};
 use crate::safety::{SafetyCounters, Watchdog};
-use crate::scene::{Geometry, Scene, SceneConfig, SceneError};
+use crate::scene::{Scene, SceneConfig, SceneError};
 use crate::views::{SimFrame, Tick};
 use ergodic_viz::SinkHandle;
 
@@ -195,25 +196,6 @@ pub struct TraceRow {
     pub desired_tilt_deg: f64,
     /// The deepest overlap of the peg with the hole, m ([`Scene::peg_penetration`]).
     pub penetration: f64,
-}
-
-/// Distance to the axis, depth below the mouth and tilt (degrees) of a peg tip frame.
-pub fn tip_relative_to_hole(g: &Geometry, tip: &Isometry3<f64>) -> (f64, f64, f64) {
-    let d = tip.translation.vector - g.hole_top;
-    let axis = tip.rotation * Vector3::z();
-    let tilt = axis
-        .dot(&-Vector3::z())
-        .clamp(-1.0, 1.0)
-        .acos()
-        .to_degrees();
-    ((d.x * d.x + d.y * d.y).sqrt(), -d.z, tilt)
-}
-
-/// Whether a tip frame is one from which pressing along the bore's axis inserts: the tip
-/// over the chamfer's capture (radial clearance plus chamfer) and tilted at most `max_tilt_deg`.
-pub fn insertable(g: &Geometry, tip: &Isometry3<f64>, max_tilt_deg: f64) -> bool {
-    let (lateral, _, tilt) = tip_relative_to_hole(g, tip);
-    lateral <= g.bore_radius - g.peg_radius + g.chamfer && tilt <= max_tilt_deg
 }
 
 /// The nominal tip at the start: `height` above the mouth, pointing down.
@@ -781,23 +763,6 @@ mod tests {
         )
         .unwrap();
         assert!(miss.time_s.is_none());
-    }
-
-    #[test]
-    fn the_hole_relative_measures_see_depth_offset_and_tilt() {
-        let g = Geometry::default();
-        let (lat, depth, tilt) = tip_relative_to_hole(&g, &g.tip_in_hole(0.01));
-        assert!(lat < 1e-12 && (depth - 0.01).abs() < 1e-12 && tilt < 1e-6);
-        assert!(insertable(&g, &g.tip_in_hole(0.0), 2.5));
-        // 1 mm off the axis is within the capture (0.445 mm clearance + 1 mm chamfer), 2 mm
-        // is not; a 3 degree tilt about a horizontal axis is not insertable at 2.5 degrees.
-        let off = |d: f64| Translation3::new(d, 0.0, 0.0) * g.tip_in_hole(0.0);
-        assert!(insertable(&g, &off(0.001), 2.5) && !insertable(&g, &off(0.002), 2.5));
-        let tilted = g.tip_in_hole(0.0)
-            * nalgebra::UnitQuaternion::from_axis_angle(&Vector3::x_axis(), 3f64.to_radians());
-        let (_, _, t) = tip_relative_to_hole(&g, &tilted);
-        assert!((t - 3.0).abs() < 1e-9, "{t}");
-        assert!(!insertable(&g, &tilted, 2.5));
     }
 
     #[test]

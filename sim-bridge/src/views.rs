@@ -18,9 +18,9 @@
 
 use nalgebra::{Isometry3, Matrix3, Point3, Rotation3, UnitQuaternion, Vector3};
 
+use crate::geometry::Geometry;
 use crate::grasp::Reference;
 use crate::panda::DOF;
-use crate::scene::Geometry;
 
 /// Points kept per path (older ones scroll off).
 pub const PATH_POINTS: usize = 4000;
@@ -317,7 +317,7 @@ impl SimViews {
             }
             self.frames.push(k.observed);
         }
-        let (lateral, depth, _) = crate::trial::tip_relative_to_hole(g, &k.peg_tip);
+        let (lateral, depth, _) = crate::geometry::tip_relative_to_hole(g, &k.peg_tip);
         rec.log("sim/depth_mm", &rerun::Scalars::single(depth * 1e3))?;
         rec.log("sim/lateral_mm", &rerun::Scalars::single(lateral * 1e3))?;
         if let Some(rt) = k.round_trip_s {

@@ -296,7 +296,7 @@ fn a_rigidly_held_tilted_peg_jams_where_the_geometry_says() {
             scene.step(&cmd.tau);
             worst = worst.max(scene.peg_penetration());
         }
-        let (_, depth, tilt) = crate::trial::tip_relative_to_hole(&g, &scene.peg_tip());
+        let (_, depth, tilt) = crate::geometry::tip_relative_to_hole(&g, &scene.peg_tip());
         let t = tilt.to_radians();
         let (r, rb) = (g.peg_radius, g.bore_radius);
         let jam = (2.0 * rb - 2.0 * r * t.cos()) / t.tan() - r * t.sin() + g.chamfer;
