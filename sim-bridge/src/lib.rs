@@ -18,6 +18,7 @@
 //! Determinism: rapier is deterministic on one platform and every computation here is
 //! sequential, so a scripted run gives the same bits twice.
 
+pub mod dynamics;
 pub mod geometry;
 pub mod grasp;
 pub mod impedance;
