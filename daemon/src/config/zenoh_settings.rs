@@ -1,0 +1,355 @@
+//! `[zenoh]`: how the daemon joins Zenoh, its endpoints checked, and the Zenoh configuration
+//! built from them over an optional JSON5 file whose relative paths are resolved beside it.
+
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+use thiserror::Error;
+
+use super::error::{ConfigError, bad};
+
+/// `[zenoh]` as written (every key optional).
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub(super) struct RawZenoh {
+    mode: Option<String>,
+    listen: Option<Vec<String>>,
+    connect: Option<Vec<String>>,
+    multicast_scouting: Option<bool>,
+    config_file: Option<PathBuf>,
+}
+
+/// Zenoh mode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum ZenohMode {
+    /// A peer: works alone on one machine, no router needed.
+    Peer,
+    /// A client of a router (`connect` names it).
+    Client,
+}
+
+/// How the daemon joins Zenoh.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ZenohSettings {
+    /// Peer or client.
+    pub mode: ZenohMode,
+    /// Endpoints to listen on (default `tcp/127.0.0.1:7447`).
+    pub listen: Vec<String>,
+    /// Endpoints to connect to (a router, other peers).
+    pub connect: Vec<String>,
+    /// Multicast scouting (off by default: nothing is announced on the LAN).
+    pub multicast_scouting: bool,
+    /// A Zenoh JSON5 configuration applied first: TLS, user/password, access control.
+    pub config_file: Option<PathBuf>,
+}
+
+impl RawZenoh {
+    /// Checks `[zenoh]`; `base` (the config file's directory) anchors `config_file`.
+    pub(super) fn check(self, base: &Path) -> Result<ZenohSettings, ConfigError> {
+        let z = self;
+        let mode = match z.mode.as_deref().unwrap_or("peer") {
+            "peer" => ZenohMode::Peer,
+            "client" => ZenohMode::Client,
+            other => return Err(bad("zenoh.mode", other, "must be \"peer\" or \"client\"")),
+        };
+        let listen = z
+            .listen
+            .unwrap_or_else(|| vec!["tcp/127.0.0.1:7447".into()]);
+        let connect = z.connect.unwrap_or_default();
+        for (name, list) in [("zenoh.listen", &listen), ("zenoh.connect", &connect)] {
+            for (i, e) in list.iter().enumerate() {
+                check_endpoint(e).map_err(|why| bad(format!("{name}[{i}]"), e, why.to_string()))?;
+            }
+        }
+        if mode == ZenohMode::Client && connect.is_empty() {
+            return Err(bad(
+                "zenoh.connect",
+                &connect,
+                "client mode needs the router's endpoint to connect to",
+            ));
+        }
+        let config_file = z.config_file.map(|p| base.join(p));
+        if let Some(p) = &config_file
+            && !p.is_file()
+        {
+            return Err(bad("zenoh.config_file", p, "no such file"));
+        }
+        Ok(ZenohSettings {
+            mode,
+            listen,
+            connect,
+            multicast_scouting: z.multicast_scouting.unwrap_or(false),
+            config_file,
+        })
+    }
+}
+
+impl ZenohSettings {
+    /// The Zenoh configuration: `config_file` first, then these settings over it.
+    pub fn zenoh_config(&self) -> Result<zenoh::Config, ConfigError> {
+        let z = self;
+        let mut c = match &z.config_file {
+            Some(p) => {
+                let mut c = zenoh::Config::from_file(p)
+                    .map_err(|e| bad("zenoh.config_file", p, e.to_string()))?;
+                anchor_zenoh_paths(&mut c, p)?;
+                c
+            }
+            None => zenoh::Config::default(),
+        };
+        let list = |v: &[String]| {
+            let q: Vec<String> = v.iter().map(|e| format!("{e:?}")).collect();
+            format!("[{}]", q.join(","))
+        };
+        let mode = match z.mode {
+            ZenohMode::Peer => "\"peer\"",
+            ZenohMode::Client => "\"client\"",
+        };
+        for (key, value, name) in [
+            ("mode", mode.to_string(), "zenoh.mode"),
+            ("listen/endpoints", list(&z.listen), "zenoh.listen"),
+            ("connect/endpoints", list(&z.connect), "zenoh.connect"),
+            (
+                "scouting/multicast/enabled",
+                z.multicast_scouting.to_string(),
+                "zenoh.multicast_scouting",
+            ),
+        ] {
+            c.insert_json5(key, &value)
+                .map_err(|e| bad(name, &value, e.to_string()))?;
+        }
+        // Zenoh would reassemble messages of up to 1 GiB before the protocol's own 16 MiB cap
+        // could refuse them; a peer must not make the daemon allocate that much.
+        let max = (ergodic_protocol::codec::MAX_MESSAGE_BYTES + (1 << 20)).to_string();
+        c.insert_json5("transport/link/rx/max_message_size", &max)
+            .map_err(|e| bad("zenoh", &max, e.to_string()))?;
+        Ok(c)
+    }
+}
+
+/// The keys of a Zenoh 1.10 configuration whose values name files (zenoh-config's `UsrPwdConf`,
+/// `PubKeyConf` and `TLSConf`).
+const ZENOH_PATH_KEYS: [&str; 9] = [
+    "transport/auth/usrpwd/dictionary_file",
+    "transport/auth/pubkey/public_key_file",
+    "transport/auth/pubkey/private_key_file",
+    "transport/auth/pubkey/known_keys_file",
+    "transport/link/tls/root_ca_certificate",
+    "transport/link/tls/listen_private_key",
+    "transport/link/tls/listen_certificate",
+    "transport/link/tls/connect_private_key",
+    "transport/link/tls/connect_certificate",
+];
+
+/// Resolves the relative file paths in a Zenoh configuration read from `file` against `file`'s
+/// directory, and checks that each names a file. Zenoh itself would resolve them against the
+/// working directory, which under systemd is `/`.
+fn anchor_zenoh_paths(c: &mut zenoh::Config, file: &Path) -> Result<(), ConfigError> {
+    let dir = std::path::absolute(file)
+        .map_err(|e| bad("zenoh.config_file", file, e.to_string()))?
+        .parent()
+        .map(Path::to_path_buf)
+        .unwrap_or_default();
+    for key in ZENOH_PATH_KEYS {
+        let name = || format!("{} in {}", key.replace('/', "."), file.display());
+        let json = c
+            .get_json(key)
+            .map_err(|e| bad(name(), key, e.to_string()))?;
+        let Ok(serde_json::Value::String(value)) = serde_json::from_str(&json) else {
+            continue; // null: not set
+        };
+        let path = dir.join(&value);
+        if !path.is_file() {
+            return Err(bad(name(), &path, "no such file"));
+        }
+        let text = path
+            .to_str()
+            .ok_or_else(|| bad(name(), &path, "the path is not UTF-8"))?;
+        let quoted = serde_json::Value::String(text.to_string()).to_string();
+        c.insert_json5(key, &quoted)
+            .map_err(|e| bad(name(), &path, e.to_string()))?;
+    }
+    Ok(())
+}
+
+/// Why an endpoint in `zenoh.listen` or `zenoh.connect` is refused.
+#[derive(Debug, Clone, PartialEq, Eq, Error)]
+enum EndpointError {
+    /// No `/` between protocol and address.
+    #[error("an endpoint is <protocol>/<address>, like tcp/127.0.0.1:7447")]
+    NoProtocol,
+    /// A TCP or TLS address without `:port`.
+    #[error("the address needs a :port")]
+    NoPort,
+    /// A port that is not a u16.
+    #[error("port {0:?} is not a number in 0..=65535")]
+    BadPort(String),
+    /// A Unix socket endpoint without a path.
+    #[error("a unixsock-stream endpoint needs a socket path")]
+    NoSocketPath,
+    /// A protocol this build of Zenoh does not have.
+    #[error("protocol {0:?} is not built in: use tcp, tls or unixsock-stream")]
+    UnknownProtocol(String),
+}
+
+fn check_endpoint(e: &str) -> Result<(), EndpointError> {
+    let (proto, addr) = e.split_once('/').ok_or(EndpointError::NoProtocol)?;
+    match proto {
+        "tcp" | "tls" => {
+            let addr = addr.split('#').next().unwrap_or(addr);
+            let (_, port) = addr.rsplit_once(':').ok_or(EndpointError::NoPort)?;
+            port.parse::<u16>()
+                .map(|_| ())
+                .map_err(|_| EndpointError::BadPort(port.to_string()))
+        }
+        "unixsock-stream" => {
+            if addr.is_empty() {
+                Err(EndpointError::NoSocketPath)
+            } else {
+                Ok(())
+            }
+        }
+        other => Err(EndpointError::UnknownProtocol(other.to_string())),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `[zenoh]` as if read from a config file in `base`.
+    fn settings(text: &str, base: &Path) -> Result<ZenohSettings, ConfigError> {
+        toml::from_str::<RawZenoh>(text).unwrap().check(base)
+    }
+
+    #[test]
+    fn endpoints_are_refused_with_the_reason() {
+        for (e, want) in [
+            ("tcp/127.0.0.1:7447", Ok(())),
+            ("tls/host:1#iface=lo", Ok(())),
+            ("unixsock-stream/tmp/z.sock", Ok(())),
+            ("127.0.0.1:7447", Err(EndpointError::NoProtocol)),
+            ("tcp/127.0.0.1", Err(EndpointError::NoPort)),
+            ("tcp/h:99999", Err(EndpointError::BadPort("99999".into()))),
+            ("unixsock-stream/", Err(EndpointError::NoSocketPath)),
+            (
+                "udp/1.2.3.4:5",
+                Err(EndpointError::UnknownProtocol("udp".into())),
+            ),
+        ] {
+            assert_eq!(check_endpoint(e), want, "{e}");
+        }
+        assert_eq!(
+            EndpointError::BadPort("x".into()).to_string(),
+            "port \"x\" is not a number in 0..=65535"
+        );
+    }
+
+    /// A fresh directory for one test.
+    fn scratch(name: &str) -> PathBuf {
+        let p = std::env::temp_dir().join(format!("ergodic-config-{}-{name}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&p);
+        std::fs::create_dir_all(&p).unwrap();
+        p
+    }
+
+    fn zenoh_string(c: &zenoh::Config, key: &str) -> Option<String> {
+        serde_json::from_str(&c.get_json(key).unwrap()).unwrap()
+    }
+
+    #[test]
+    fn zenoh_file_paths_are_resolved_against_the_json5_file_not_the_working_directory() {
+        let dir = scratch("anchor");
+        std::fs::create_dir_all(dir.join("zenoh/certs")).unwrap();
+        let absolute = dir.join("elsewhere.pem");
+        for f in [
+            "zenoh/users.txt",
+            "zenoh/certs/ca.pem",
+            "zenoh/certs/key.pem",
+        ] {
+            std::fs::write(dir.join(f), "x").unwrap();
+        }
+        std::fs::write(&absolute, "x").unwrap();
+        std::fs::write(
+            dir.join("zenoh/z.json5"),
+            format!(
+                "{{ transport: {{ auth: {{ usrpwd: {{ dictionary_file: \"users.txt\" }} }},
+                   link: {{ tls: {{ root_ca_certificate: \"certs/ca.pem\",
+                                    listen_private_key: \"./certs/key.pem\",
+                                    listen_certificate: {:?} }} }} }} }}",
+                absolute.to_str().unwrap()
+            ),
+        )
+        .unwrap();
+        let c = settings("config_file = \"zenoh/z.json5\"", &dir)
+            .unwrap()
+            .zenoh_config()
+            .unwrap();
+        let z = dir.join("zenoh");
+        for (key, want) in [
+            ("transport/auth/usrpwd/dictionary_file", z.join("users.txt")),
+            (
+                "transport/link/tls/root_ca_certificate",
+                z.join("certs/ca.pem"),
+            ),
+            (
+                "transport/link/tls/listen_private_key",
+                z.join("./certs/key.pem"),
+            ),
+            ("transport/link/tls/listen_certificate", absolute.clone()),
+        ] {
+            let got = zenoh_string(&c, key).unwrap();
+            assert_eq!(Path::new(&got), want, "{key}");
+        }
+        // Unset keys stay unset.
+        assert_eq!(
+            zenoh_string(&c, "transport/link/tls/connect_certificate"),
+            None
+        );
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn a_missing_file_in_the_zenoh_config_is_named_with_its_key_and_resolved_path() {
+        let dir = scratch("missing");
+        std::fs::write(
+            dir.join("z.json5"),
+            "{ transport: { auth: { usrpwd: { dictionary_file: \"nope.txt\" } } } }",
+        )
+        .unwrap();
+        let e = settings("config_file = \"z.json5\"", &dir)
+            .unwrap()
+            .zenoh_config()
+            .unwrap_err();
+        match e {
+            ConfigError::Value { key, value, why } => {
+                assert!(
+                    key.starts_with("transport.auth.usrpwd.dictionary_file in "),
+                    "{key}"
+                );
+                assert!(
+                    value.contains(dir.join("nope.txt").to_str().unwrap()),
+                    "{value}"
+                );
+                assert_eq!(why, "no such file");
+            }
+            other => panic!("{other:?}"),
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    #[test]
+    fn the_shipped_secure_config_finds_its_credentials_beside_itself() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../config");
+        let c = settings("config_file = \"zenoh-secure.json5\"", &dir)
+            .unwrap()
+            .zenoh_config()
+            .unwrap();
+        let got = zenoh_string(&c, "transport/auth/usrpwd/dictionary_file").unwrap();
+        let want = dir.join("credentials.txt");
+        assert_eq!(
+            Path::new(&got).canonicalize().unwrap(),
+            want.canonicalize().unwrap()
+        );
+    }
+}
