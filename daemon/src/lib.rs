@@ -18,7 +18,6 @@ pub mod config;
 pub mod recording;
 pub mod restore;
 pub mod service;
-pub mod session;
 pub mod stats;
 pub mod store;
 pub mod worker;

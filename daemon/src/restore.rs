@@ -1,56 +1,113 @@
 //! Bringing a session back from its files: the create request and W-hat, the last snapshot,
-//! then every logged record after it, applied in order exactly as the first time.
+//! then every logged record after it, applied in order exactly as the first time by the same
+//! session model that `ergodic replay` verifies recordings with (`ergodic-session`). The
+//! persistence format is described in docs/ARCHITECTURE.md.
 
-use ergodic_protocol::recording::{RecordLine, RecordReset, RecordStep};
-use ergodic_protocol::{Limits, Observation, State, check_create};
+use std::path::PathBuf;
 
-use crate::recording::Recordings;
-use crate::session::Session;
-use crate::store::{SessionDir, WalRecord};
+use ergodic_protocol::{Limits, check_create};
+use ergodic_session::Session;
+use ergodic_session::record::{self, Logged};
+use thiserror::Error;
+
+use crate::recording::{RecordingError, Recordings};
+use crate::store::{SessionDir, StoreError, WalRecord};
 use crate::worker::Files;
 
 /// A restored session and the files it continues writing.
-pub struct Restored {
+pub(crate) struct Restored {
     /// The session, exactly as it was after its last logged record.
-    pub session: Session,
+    pub(crate) session: Session,
     /// Its open files.
-    pub files: Files,
+    pub(crate) files: Files,
     /// Records replayed from the log.
-    pub replayed: usize,
+    pub(crate) replayed: usize,
 }
 
-/// Restores the session in `dir`; the error says what is wrong with which file.
-pub fn restore(
+/// Why a session could not be restored; each says which file or record is wrong. The files
+/// are left as they are for a person to look at.
+#[derive(Debug, Error)]
+pub enum RestoreError {
+    /// A file of the session cannot be read or opened.
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    /// The stored request is refused by this daemon's checks (its limits changed).
+    #[error("{}: the stored request no longer passes this daemon's checks: {message}", dir.display())]
+    Request {
+        /// The session's directory.
+        dir: PathBuf,
+        /// Why it is refused.
+        message: String,
+    },
+    /// The stored W-hat is not a tensor train.
+    #[error("what.bin: {0}")]
+    What(String),
+    /// The session cannot be built from its request and W-hat.
+    #[error("{0}")]
+    Session(String),
+    /// The snapshot does not fit the session.
+    #[error("snapshot.bin: {0}")]
+    Snapshot(String),
+    /// A record is missing from the log.
+    #[error("{}: the log jumps from record {expected} to {found}", dir.display())]
+    Gap {
+        /// The session's directory.
+        dir: PathBuf,
+        /// The record the session needs next.
+        expected: u64,
+        /// The record the log holds instead.
+        found: u64,
+    },
+    /// A logged record does not apply.
+    #[error("record {index}: {message}")]
+    Record {
+        /// Its index.
+        index: u64,
+        /// Why.
+        message: String,
+    },
+    /// The recording cannot be reopened or continued.
+    #[error(transparent)]
+    Recording(#[from] RecordingError),
+    /// A recording line cannot be encoded.
+    #[error(transparent)]
+    Line(#[from] serde_json::Error),
+}
+
+/// Restores the session in `dir`.
+pub(crate) fn restore(
     dir: SessionDir,
     limits: &Limits,
     recordings: &Recordings,
-) -> Result<Restored, String> {
-    let (request, what) = dir.load().map_err(|e| e.to_string())?;
+) -> Result<Restored, RestoreError> {
+    let (request, what) = dir.load()?;
     // Its W-hat is stored, so the preprocessing's work limits do not apply to a restore.
     let limits = Limits {
         max_work: u64::MAX,
         max_memory_bytes: u64::MAX,
         ..limits.clone()
     };
-    let checked = check_create(&request, &limits).map_err(|e| {
-        format!(
-            "{}: the stored request no longer passes this daemon's checks: {}",
-            dir.path().display(),
-            e.message
-        )
+    let checked = check_create(&request, &limits).map_err(|e| RestoreError::Request {
+        dir: dir.path().to_path_buf(),
+        message: e.message,
     })?;
-    let train = what.what.train().map_err(|e| format!("what.bin: {e}"))?;
-    let mut session =
-        Session::new(checked, request, train, what.preprocess_us).map_err(|e| e.message)?;
-    if let Some(snap) = dir.read_snapshot().map_err(|e| e.to_string())? {
-        let st = snap.tt_state().map_err(|e| format!("snapshot.bin: {e}"))?;
+    let train = what
+        .what
+        .train()
+        .map_err(|e| RestoreError::What(e.to_string()))?;
+    let mut session = Session::new(checked, request, train, what.preprocess_us)
+        .map_err(|e| RestoreError::Session(e.message))?;
+    if let Some(snap) = dir.read_snapshot()? {
+        let st = snap
+            .tt_state()
+            .map_err(|e| RestoreError::Snapshot(e.to_string()))?;
         session
             .restore(st, snap.next_index, snap.agents)
-            .map_err(|e| format!("snapshot.bin: {}", e.message))?;
+            .map_err(|e| RestoreError::Snapshot(e.message))?;
     }
-    let records = dir.read_wal().map_err(|e| e.to_string())?;
+    let records = dir.read_wal()?;
     let mut recording = match &what.recording {
-        Some(p) => Some(recordings.reopen(p).map_err(|e| e.to_string())?),
+        Some(p) => Some(recordings.reopen(p)?),
         None => None,
     };
     let mut replayed = 0;
@@ -60,13 +117,22 @@ pub fn restore(
             continue;
         }
         if index != session.next_index() {
-            return Err(format!(
-                "{}: the log jumps from record {} to {index}",
-                dir.path().display(),
-                session.next_index()
-            ));
+            return Err(RestoreError::Gap {
+                dir: dir.path().to_path_buf(),
+                expected: session.next_index(),
+                found: index,
+            });
         }
-        let line = match rec {
+        let logged = |daemon_ns, agent, seq, stamp_ns, observation, point| Logged {
+            index,
+            daemon_ns,
+            agent,
+            seq,
+            stamp_ns,
+            observation,
+            point,
+        };
+        let applied = match rec {
             WalRecord::Observed {
                 daemon_ns,
                 agent,
@@ -75,18 +141,16 @@ pub fn restore(
                 observation,
                 point,
                 ..
-            } => apply_logged(
-                &mut session,
-                Logged {
-                    index,
-                    daemon_ns,
-                    agent,
-                    seq,
-                    stamp_ns,
-                    observation: Some(observation),
-                    point,
-                },
-            )?,
+            } => session.apply_logged(logged(
+                daemon_ns,
+                agent,
+                seq,
+                stamp_ns,
+                Some(observation),
+                point,
+            )),
+            // Version 1 kept no observation: the point stands for it, and a same-seq state
+            // stays a retry as in version 1.
             WalRecord::State {
                 daemon_ns,
                 agent,
@@ -94,37 +158,26 @@ pub fn restore(
                 stamp_ns,
                 point,
                 ..
-            } => apply_logged(
-                &mut session,
-                Logged {
-                    index,
-                    daemon_ns,
-                    agent,
-                    seq,
-                    stamp_ns,
-                    observation: None,
-                    point,
-                },
-            )?,
+            } => session.apply_logged(logged(daemon_ns, agent, seq, stamp_ns, None, point)),
             WalRecord::Reset { daemon_ns, .. } => {
                 session.reset();
-                RecordLine::Reset(RecordReset { index, daemon_ns })
+                Ok(record::reset(index, daemon_ns))
             }
         };
+        let line = applied.map_err(|e| RestoreError::Record {
+            index,
+            message: e.message,
+        })?;
         replayed += 1;
         // A record logged but not yet recorded when the daemon died is recorded now.
         if let Some((rec, last)) = recording.as_mut()
             && last.is_none_or(|l| index > l)
         {
-            let mut v = serde_json::to_vec(&line).map_err(|e| e.to_string())?;
-            v.push(b'\n');
-            rec.append(index, &v).map_err(|e| e.to_string())?;
+            rec.append(index, &record::to_bytes(&line)?)?;
             *last = Some(index);
         }
     }
-    let wal = dir
-        .open_wal(session.next_index())
-        .map_err(|e| e.to_string())?;
+    let wal = dir.open_wal(session.next_index())?;
     Ok(Restored {
         session,
         files: Files {
@@ -134,42 +187,4 @@ pub fn restore(
         },
         replayed,
     })
-}
-
-/// A logged state, as either log version holds it.
-struct Logged {
-    index: u64,
-    daemon_ns: u64,
-    agent: u32,
-    seq: u64,
-    stamp_ns: u64,
-    /// `None` in a version-1 log, which kept only the point.
-    observation: Option<Observation>,
-    point: Vec<f64>,
-}
-
-/// Applies a logged state as the first time; its recording line. Without a logged
-/// observation the point stands for it in the recording, and a same-seq state stays a retry
-/// as in version 1.
-fn apply_logged(session: &mut Session, l: Logged) -> Result<RecordLine, String> {
-    let command = session
-        .apply(l.agent, l.seq, l.stamp_ns, l.observation.as_ref(), &l.point)
-        .map_err(|e| format!("record {}: {}", l.index, e.message))?
-        .clone();
-    let observation = l
-        .observation
-        .unwrap_or_else(|| Observation::Point(l.point.clone()));
-    Ok(RecordLine::Step(RecordStep {
-        index: l.index,
-        daemon_ns: l.daemon_ns,
-        state: State {
-            session: session.id().to_string(),
-            agent: l.agent,
-            seq: l.seq,
-            stamp_ns: l.stamp_ns,
-            observation,
-        },
-        point: l.point,
-        command,
-    }))
 }

@@ -17,6 +17,7 @@ use ergodic_protocol::{
     AdminOp, CreateSession, Encoding, Envelope, ErrorCode, ErrorReply, Keys, Message, SessionRef,
     SessionSummary, State, check_create, decode,
 };
+use ergodic_session::{Session, compute_what};
 use thiserror::Error;
 use tokio::sync::oneshot;
 use zenoh::Wait;
@@ -25,7 +26,6 @@ use zenoh::sample::Sample;
 
 use crate::config::{Config, ConfigError, DaemonLimits};
 use crate::restore::restore;
-use crate::session::{Session, compute_what};
 use crate::stats::{Clock, Counters, SystemClock};
 use crate::store::{SessionDir, TrainData, WhatFile, sessions_dir};
 use crate::worker::{Files, Handle, Job, Shared, encode_or_internal, spawn};

@@ -144,18 +144,8 @@ pub struct WhatFile {
 /// `next_index` as a little-endian u64, which would have to be about 1.2e17 to match.
 pub const SNAPSHOT_MAGIC: [u8; 8] = *b"ergsnap2";
 
-/// What a session remembers of an agent: its last command and the observation it answered
-/// (a retry must repeat that observation bit for bit).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct AgentLast {
-    /// The agent.
-    pub agent: u32,
-    /// The last command sent to it.
-    pub command: Command,
-    /// The observation of the state it answered; `None` when restored from a version-1
-    /// snapshot, which did not keep it (a same-seq state is then a retry, as in version 1).
-    pub observation: Option<Observation>,
-}
+/// What a session remembers of an agent (a snapshot keeps it): the session model's own type.
+pub use ergodic_session::AgentLast;
 
 /// `snapshot.bin`, version 2 (after [`SNAPSHOT_MAGIC`]).
 #[derive(Debug, Clone, Serialize, Deserialize)]

@@ -39,17 +39,18 @@ use std::sync::{Arc, Mutex, OnceLock};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use ergodic_protocol::recording::{RecordLine, RecordReset, RecordStep};
+use ergodic_protocol::recording::RecordLine;
 use ergodic_protocol::{Encoding, Envelope, ErrorCode, ErrorReply, Message, SessionInfo, State};
 use tokio::sync::oneshot;
 use zenoh::Wait;
 use zenoh::query::Query;
 
 use ergodic_engine::control::Controller;
+use ergodic_session::record;
+use ergodic_session::{Seen, Session};
 use ergodic_viz::{Frame, SinkHandle};
 
 use crate::config::{Durability, LogFailure};
-use crate::session::{Seen, Session};
 use crate::stats::{Clock, Counters};
 use crate::store::{SessionDir, SnapshotFile, TrainData, WalRecord, frame};
 
@@ -566,8 +567,7 @@ impl Worker {
                     frame: buf,
                     ack: Some(ack),
                 });
-                if let Some(line) = self.line(&RecordLine::Reset(RecordReset { index, daemon_ns }))
-                {
+                if let Some(line) = self.line(&record::reset(index, daemon_ns)) {
                     self.send(ToWriter::Record(index, line));
                 }
             }
@@ -588,9 +588,7 @@ impl Worker {
         if !self.recording {
             return None;
         }
-        let mut v = serde_json::to_vec(line).ok()?;
-        v.push(b'\n');
-        Some(v)
+        record::to_bytes(line).ok()
     }
 
     /// Sends a message, behind any that wait for the log (replies keep their order, and a
@@ -701,13 +699,7 @@ impl Worker {
         self.command(index, cmd.clone(), encoding, reply);
         self.show_step(index, &point, &cmd);
         if self.recording
-            && let Some(line) = self.line(&RecordLine::Step(RecordStep {
-                index,
-                daemon_ns,
-                state,
-                point,
-                command: cmd,
-            }))
+            && let Some(line) = self.line(&record::step(index, daemon_ns, state, point, cmd))
         {
             self.send(ToWriter::Record(index, line));
         }

@@ -6,17 +6,20 @@
 //! state it answers, the record indices for continuity, the retry rule against agent, seq
 //! and observation, and every command against the engine's, bit for bit (`compute_us`, a
 //! measurement, and the timestamps the daemon only echoes or writes are not decisions).
+//!
+//! The session is rebuilt with the daemon's own session model (`ergodic-session`): the retry
+//! rule, the command and its pose are computed by the same code that computed them live, and
+//! compared with what was recorded.
 
-use std::collections::HashMap;
 use std::io::{BufRead, BufReader};
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, anyhow, bail};
 use ergodic_engine::control::Controller;
-use ergodic_engine::manifold::r6_to_pose;
-use ergodic_engine::preprocess::{preprocess, tt_controller};
+use ergodic_engine::preprocess::preprocess;
 use ergodic_protocol::recording::{RecordLine, parse_part_name, part_name, series_parts};
-use ergodic_protocol::{Command, Limits, Observation, State, check_create, check_state};
+use ergodic_protocol::{Command, Limits, State, check_create};
+use ergodic_session::{Seen, Session, same_decisions};
 use ergodic_viz::{Frame, Sink, Target};
 
 /// What a replay found.
@@ -110,17 +113,6 @@ pub fn run(path: &Path, out: &Output) -> Result<()> {
 
 fn same(a: &[f64], b: &[f64]) -> bool {
     a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
-}
-
-/// The same observation, bit for bit, as the daemon's retry rule compares them.
-fn same_observation(a: &Observation, b: &Observation) -> bool {
-    match (a, b) {
-        (Observation::Point(x), Observation::Point(y)) => same(x, y),
-        (Observation::Pose(x), Observation::Pose(y)) => {
-            same(&x.position, &y.position) && same(&x.orientation, &y.orientation)
-        }
-        _ => false,
-    }
 }
 
 /// One file of a recording.
@@ -229,17 +221,13 @@ fn read_lines(part: &Part) -> Result<std::io::Lines<Box<dyn BufRead>>> {
     Ok(r.lines())
 }
 
-/// What the replay knows of an agent: its last applied state's seq and observation.
-type LastApplied = HashMap<u32, (u64, Observation)>;
-
 /// Checks a recorded step against the state it answers and the daemon's rules: the point is
 /// what the daemon derives from the observation, the command echoes the state, and the state
-/// was neither a retry nor a reused seq.
+/// was neither a retry nor a reused seq (by the rule of `model`, the session as rebuilt so far).
 fn check_step(
     s: &ergodic_protocol::recording::RecordStep,
     session: &str,
-    checked: &ergodic_protocol::CheckedCreate,
-    last: &LastApplied,
+    model: &Session,
 ) -> std::result::Result<(), String> {
     let i = s.index;
     let st: &State = &s.state;
@@ -250,14 +238,13 @@ fn check_step(
             st.session
         ));
     }
-    let point =
-        check_state(st, &checked.spec.domain, checked.orientation.as_ref()).map_err(|e| {
-            format!(
-                "record {i}: state.observation: the daemon refuses this observation ({}), so a \
+    let point = model.check(st).map_err(|e| {
+        format!(
+            "record {i}: state.observation: the daemon refuses this observation ({}), so a \
              recording cannot hold it",
-                e.message
-            )
-        })?;
+            e.message
+        )
+    })?;
     if !same(&point, &s.point) {
         return Err(format!(
             "record {i}: point {:?} is not what state.observation gives ({point:?}): the \
@@ -283,20 +270,21 @@ fn check_step(
             ));
         }
     }
-    if let Some((seq, obs)) = last.get(&st.agent).filter(|(seq, _)| *seq == st.seq) {
-        let what = if same_observation(obs, &st.observation) {
+    let what = match model.seen(st) {
+        Seen::New => return Ok(()),
+        Seen::Retry(_) => {
             "and observation, so the daemon would have answered it as a retry and applied \
              nothing"
-        } else {
+        }
+        Seen::SeqReused => {
             "with another observation, so the daemon would have refused it (seq_reused)"
-        };
-        return Err(format!(
-            "record {i}: state.seq = {seq}: agent {}'s last applied state had this seq {what}: \
-             a recording cannot hold it",
-            st.agent
-        ));
-    }
-    Ok(())
+        }
+    };
+    Err(format!(
+        "record {i}: state.seq = {}: agent {}'s last applied state had this seq {what}: a \
+         recording cannot hold it",
+        st.seq, st.agent
+    ))
 }
 
 /// Re-runs the recording (every part of the series `path` belongs to), sending its frames to
@@ -329,17 +317,16 @@ pub fn replay_file(path: &Path, verify: bool, sink: &Sink, speed: f64) -> Result
             what: pre.what.clone(),
         });
     }
-    let mut ctrl = tt_controller(&checked.spec, pre.what)?;
     let session = create.request.session.clone();
+    let preprocess_us = pre.elapsed.as_micros() as u64;
+    let mut model = Session::new(checked, create.request, pre.what, preprocess_us)
+        .map_err(|e| anyhow!("{}", e.message))?;
     let mut paced: Option<(std::time::Instant, u64)> = None;
-    let base = checked.orientation.map(|(_, q)| q);
     let mut out = Verified {
         steps: 0,
         resets: 0,
         parts: parts.len() as u64,
     };
-    let mut last: LastApplied = HashMap::new();
-    let mut expect = 0u64;
     let mut lines = Some((first, lines, 1usize));
     let mut rest = parts[1..].iter();
     while let Some((part, ls, n0)) = lines.as_mut() {
@@ -359,6 +346,8 @@ pub fn replay_file(path: &Path, verify: bool, sink: &Sink, speed: f64) -> Result
             continue;
         }
         let rec: RecordLine = serde_json::from_str(&line).map_err(|e| anyhow!("{}: {e}", at()))?;
+        // The session model counts records as the daemon did.
+        let expect = model.next_index();
         if n == 1 {
             // A later part opens with its header, continuing the series where it stands.
             let RecordLine::Part(h) = &rec else {
@@ -388,7 +377,6 @@ pub fn replay_file(path: &Path, verify: bool, sink: &Sink, speed: f64) -> Result
                 rec.index().map_or("none".to_string(), |i| i.to_string())
             );
         }
-        expect += 1;
         match rec {
             RecordLine::Step(s) => {
                 if speed > 0.0 {
@@ -401,32 +389,20 @@ pub fn replay_file(path: &Path, verify: bool, sink: &Sink, speed: f64) -> Result
                     }
                 }
                 if verify {
-                    check_step(&s, &session, &checked, &last)
-                        .map_err(|e| anyhow!("{}: {e}", at()))?;
-                    last.insert(s.state.agent, (s.state.seq, s.state.observation.clone()));
+                    check_step(&s, &session, &model).map_err(|e| anyhow!("{}: {e}", at()))?;
                 }
-                let step = ctrl.step(&s.point).map_err(|e| anyhow!("{}: {e}", at()))?;
+                let st = &s.state;
+                let step = model
+                    .apply(
+                        st.agent,
+                        st.seq,
+                        st.stamp_ns,
+                        Some(&st.observation),
+                        &s.point,
+                    )
+                    .map_err(|e| anyhow!("{}: {}", at(), e.message))?;
                 let c: &Command = &s.command;
-                let pose_ok = match (base, &c.pose) {
-                    (Some(b), Some(p)) => {
-                        let v: [f64; 6] = step
-                            .next
-                            .try_into()
-                            .map_err(|_| anyhow!("{}: a pose session must be 6D", at()))?;
-                        let r = r6_to_pose(&v, &b);
-                        let q = r.orientation.into_inner();
-                        same(&p.position, &[r.position.x, r.position.y, r.position.z])
-                            && same(&p.orientation, &[q.w, q.i, q.j, q.k])
-                    }
-                    (None, None) => true,
-                    _ => false,
-                };
-                if verify
-                    && !(same(step.velocity, &c.velocity)
-                        && same(step.next, &c.next)
-                        && step.metric.to_bits() == c.metric.to_bits()
-                        && pose_ok)
-                {
+                if verify && !same_decisions(step, c) {
                     bail!(
                         "{}: record {} (seq {}): the command differs: recorded next {:?} metric \
                          {:e}, replayed next {:?} metric {:e}",
@@ -441,6 +417,7 @@ pub fn replay_file(path: &Path, verify: bool, sink: &Sink, speed: f64) -> Result
                 }
                 out.steps += 1;
                 if sink.enabled() {
+                    let ctrl = model.controller();
                     let steps = ctrl.steps();
                     sink.send_wait(Frame::Step {
                         session: session.clone(),
@@ -463,8 +440,7 @@ pub fn replay_file(path: &Path, verify: bool, sink: &Sink, speed: f64) -> Result
                 }
             }
             RecordLine::Reset(r) => {
-                ctrl.reset();
-                last.clear();
+                model.reset();
                 out.resets += 1;
                 sink.send_wait(Frame::Reset {
                     session: session.clone(),

@@ -315,7 +315,7 @@ mod replay {
     use std::sync::Arc;
 
     use ergodic_daemon::recording::{RecordingSettings, Recordings};
-    use ergodic_daemon::session::{Seen, Session, compute_what};
+    use ergodic_session::{Seen, Session, compute_what};
     use ergodic_daemon::stats::{Counters, SystemClock};
     use ergodic_protocol::recording::{RecordLine, RecordReset, RecordStep, parse_part_name};
     use ergodic_protocol::{CreateSession, Limits, Observation, State, check_create};

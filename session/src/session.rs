@@ -1,6 +1,6 @@
 //! One session: a checked spec, its TT controller, and each agent's last command and
 //! observation. Applying a state is deterministic, so a log of applied states rebuilds the
-//! session bit for bit.
+//! session bit for bit; the daemon's restore and `ergodic replay` both rely on it.
 
 use std::collections::HashMap;
 
@@ -10,13 +10,16 @@ use ergodic_engine::manifold::r6_to_pose;
 use ergodic_engine::preprocess::{PreprocessError, preprocess_with, tt_controller};
 use ergodic_engine::spectral::Domain;
 use ergodic_engine::tt::TensorTrain;
+use ergodic_protocol::recording::RecordLine;
 use ergodic_protocol::{
     CheckedCreate, Command, CreateSession, ErrorCode, ErrorReply, Observation, Pose, SessionInfo,
     State, check_state,
 };
 
-use crate::store::AgentLast;
 use nalgebra::UnitQuaternion;
+
+use crate::agent::{AgentLast, Last, copy_observation, same_bits, same_floats};
+use crate::record::{self, Logged};
 
 /// A live session.
 pub struct Session {
@@ -33,13 +36,6 @@ pub struct Session {
     next_index: u64,
 }
 
-/// An agent's last applied state, as far as a retry needs it.
-struct Last {
-    command: Command,
-    /// `None` only after a restore from a version-1 snapshot.
-    observation: Option<Observation>,
-}
-
 /// What a state is to the session, by the retry rule of protocol version 2.
 #[derive(Debug)]
 pub enum Seen<'a> {
@@ -52,29 +48,20 @@ pub enum Seen<'a> {
     SeqReused,
 }
 
-/// The same observation, bit for bit (so -0.0 differs from 0.0 and NaN equals itself).
-pub fn same_bits(a: &Observation, b: &Observation) -> bool {
-    let eq = |x: &[f64], y: &[f64]| {
-        x.len() == y.len() && x.iter().zip(y).all(|(p, q)| p.to_bits() == q.to_bits())
-    };
-    match (a, b) {
-        (Observation::Point(x), Observation::Point(y)) => eq(x, y),
-        (Observation::Pose(x), Observation::Pose(y)) => {
-            eq(&x.position, &y.position) && eq(&x.orientation, &y.orientation)
+/// The same decisions, bit for bit: velocity, next point, metric and pose. The fields a
+/// command echoes from its state, and `compute_us` (a measurement), are not decisions.
+pub fn same_decisions(a: &Command, b: &Command) -> bool {
+    let pose = match (&a.pose, &b.pose) {
+        (Some(p), Some(q)) => {
+            same_floats(&p.position, &q.position) && same_floats(&p.orientation, &q.orientation)
         }
+        (None, None) => true,
         _ => false,
-    }
-}
-
-/// Copies `from` into `into`, reusing its buffer when both are points.
-fn copy_observation(into: &mut Observation, from: &Observation) {
-    match (into, from) {
-        (Observation::Point(v), Observation::Point(w)) => {
-            v.clear();
-            v.extend_from_slice(w);
-        }
-        (into, from) => *into = from.clone(),
-    }
+    };
+    same_floats(&a.velocity, &b.velocity)
+        && same_floats(&a.next, &b.next)
+        && a.metric.to_bits() == b.metric.to_bits()
+        && pose
 }
 
 fn internal(e: impl std::fmt::Display) -> ErrorReply {
@@ -279,6 +266,28 @@ impl Session {
         }
     }
 
+    /// Applies a logged state exactly as the first time (a version-1 record, without its
+    /// observation, keeps a same-seq state a retry as in version 1); its recording line.
+    pub fn apply_logged(&mut self, logged: Logged) -> Result<RecordLine, ErrorReply> {
+        let command = self
+            .apply(
+                logged.agent,
+                logged.seq,
+                logged.stamp_ns,
+                logged.observation.as_ref(),
+                &logged.point,
+            )?
+            .clone();
+        let state = record::logged_state(&self.id, &logged);
+        Ok(record::step(
+            logged.index,
+            logged.daemon_ns,
+            state,
+            logged.point,
+            command,
+        ))
+    }
+
     /// Forgets the trajectory (and the agents' last commands).
     pub fn reset(&mut self) {
         self.ctrl.reset();
@@ -320,6 +329,8 @@ fn bonds(ranks: &[usize]) -> Vec<u32> {
 
 #[cfg(test)]
 mod tests {
+    #![allow(clippy::unwrap_used)]
+
     use super::*;
     use ergodic_protocol::{Limits, check_create};
 
@@ -398,5 +409,45 @@ mod tests {
         t.restore(s.controller().state(), s.next_index(), legacy)
             .unwrap();
         assert!(matches!(t.seen(&state(4, 7, [0.7, 0.5])), Seen::Retry(_)));
+    }
+
+    #[test]
+    fn a_logged_state_applied_again_gives_the_same_command_and_its_line() {
+        let mut live = session();
+        let mut again = session();
+        for (i, x) in [[0.5, 0.25], [0.75, 0.5], [0.25, 0.75]]
+            .into_iter()
+            .enumerate()
+        {
+            let st = state(2, i as u64, x);
+            let point = live.check(&st).unwrap();
+            let cmd = apply(&mut live, &st);
+            let line = again
+                .apply_logged(Logged {
+                    index: i as u64,
+                    daemon_ns: 42,
+                    agent: 2,
+                    seq: i as u64,
+                    stamp_ns: 0,
+                    observation: Some(st.observation.clone()),
+                    point: point.clone(),
+                })
+                .unwrap();
+            let RecordLine::Step(step) = line else {
+                panic!("not a step line")
+            };
+            assert!(same_decisions(&step.command, &cmd));
+            assert_eq!((step.index, step.daemon_ns), (i as u64, 42));
+            assert_eq!(step.state, st);
+            assert_eq!(step.point, point);
+        }
+        assert_eq!(again.next_index(), 3);
+        // Another metric is another decision; compute_us is not one.
+        let mut cmd = apply(&mut live, &state(2, 9, [0.5, 0.5]));
+        let same = cmd.clone();
+        cmd.compute_us += 1;
+        assert!(same_decisions(&cmd, &same));
+        cmd.metric = f64::from_bits(cmd.metric.to_bits() ^ 1);
+        assert!(!same_decisions(&cmd, &same));
     }
 }

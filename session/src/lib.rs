@@ -1,0 +1,16 @@
+//! # ergodic-session
+//!
+//! The model of one ergodic-control session, written once for everyone who runs it: the
+//! daemon (`ergodicd`) steps live sessions and restores them from their logs with it, and
+//! `ergodic replay --verify` rebuilds a recorded session with it and compares what it
+//! computes with what was recorded. Applying a state is deterministic, so the same records
+//! give the same commands bit for bit, on either side (docs/ARCHITECTURE.md).
+//!
+//! No I/O, no threads, no Zenoh: the daemon adds those around it.
+
+mod agent;
+pub mod record;
+mod session;
+
+pub use agent::{AgentLast, same_bits};
+pub use session::{Seen, Session, compute_what, same_decisions};
