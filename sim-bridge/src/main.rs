@@ -16,6 +16,7 @@ use ergodic_sim_bridge::trial::{
     self, Offer, Pacing, Policy, TrialConfig, TrialError, TrialOutcome,
 };
 use ergodic_sim_bridge::views::{self, SimFrame};
+use ergodic_sim_bridge::{leash, plunge, policies};
 use nalgebra::Isometry3;
 
 #[derive(Parser)]
@@ -147,10 +148,10 @@ enum Cmd {
         #[arg(long, value_enum, default_value = "desired")]
         lead: Lead,
         /// With `--lead desired`: how far the desired position may lead the observed one, m.
-        #[arg(long, default_value_t = trial::Leash::default().position)]
+        #[arg(long, default_value_t = leash::Leash::default().position)]
         leash_position: f64,
         /// ... and the desired orientation, rad (in the tangent space).
-        #[arg(long, default_value_t = trial::Leash::default().orientation)]
+        #[arg(long, default_value_t = leash::Leash::default().orientation)]
         leash_orientation: f64,
         /// Write each trial's trace (10 Hz) to DIR/trial-N.csv.
         #[arg(long)]
@@ -197,7 +198,7 @@ enum Cmd {
         #[arg(long, default_value_t = grasp::Approach::default().lift)]
         approach_lift: f64,
         /// The closed loop does not shrink its leash and press down once the observed pose
-        /// says the peg is in the bore (`trial::Plunge`).
+        /// says the peg is in the bore (`plunge::Plunge`).
         #[arg(long)]
         no_plunge: bool,
         /// How far below the plate's surface the plunge needs the actual tip to be for every
@@ -207,7 +208,7 @@ enum Cmd {
         #[arg(long, allow_hyphen_values = true)]
         plunge_margin: Option<f64>,
         /// How long a plunge presses without descending 2 mm before it lets go, s.
-        #[arg(long, default_value_t = trial::Plunge::PATIENCE)]
+        #[arg(long, default_value_t = plunge::Plunge::PATIENCE)]
         plunge_patience: f64,
         /// While plunging, hold the hand's orientation instead of turning it toward the one
         /// the demonstrations held at the observed position (Gaussian mixture regression of
@@ -227,14 +228,14 @@ struct Daemon<'a> {
     pacing: Pacing,
     wall: Instant,
     lead: Lead,
-    leash: trial::Leash,
+    leash: leash::Leash,
     reference: Reference,
     desired: Option<[f64; 6]>,
     dt: f64,
     round_trip_s: Option<f64>,
     /// With [`Transport::Pubsub`], the session's command subscription.
     commands: Option<ergodic_client::CommandSubscriber>,
-    plunge: Option<trial::Plunge>,
+    plunge: Option<plunge::Plunge>,
     /// Turn the hand toward the demonstrations' orientation while plunging.
     plunge_align: bool,
 }
@@ -368,7 +369,7 @@ impl Policy for Daemon<'_> {
             }));
         }
         let x_obs = self.reference.to_r6(observed);
-        let mut x = trial::lead(self.desired, &x_obs, &cmd.velocity, self.dt, &self.leash);
+        let mut x = leash::lead(self.desired, &x_obs, &cmd.velocity, self.dt, &self.leash);
         if let Some(p) = &mut self.plunge {
             // The regression is needed only where the plunge may press.
             let align = (self.plunge_align && p.inside(observed))
@@ -693,7 +694,7 @@ fn main() -> Result<()> {
             pacing: config.pacing,
             wall: Instant::now(),
             lead,
-            leash: trial::Leash {
+            leash: leash::Leash {
                 position: leash_position,
                 orientation: leash_orientation,
             },
@@ -706,7 +707,7 @@ fn main() -> Result<()> {
                 Transport::Query => None,
             },
             plunge: (!no_plunge).then(|| {
-                let mut p = trial::Plunge::new(&g, &config.grasp);
+                let mut p = plunge::Plunge::new(&g, &config.grasp);
                 p.margin = plunge_margin.unwrap_or(p.margin);
                 p.patience = plunge_patience;
                 p
@@ -715,9 +716,9 @@ fn main() -> Result<()> {
         }),
         Strategy::OpenLoop => {
             let traj = offline_trajectory(&rt, &client, &session, x0, steps)?;
-            Box::new(trial::Trajectory::new(traj, reference.clone()))
+            Box::new(policies::Trajectory::new(traj, reference.clone()))
         }
-        Strategy::Sampling => Box::new(trial::Sampling::new(
+        Strategy::Sampling => Box::new(policies::Sampling::new(
             reference.clone(),
             seed,
             u_max,
