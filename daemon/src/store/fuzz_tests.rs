@@ -9,7 +9,10 @@ use std::path::PathBuf;
 use ergodic_protocol::{Command, Observation, Pose};
 use proptest::prelude::*;
 
-use super::*;
+use super::codec::{bincode_config, decode_bounded};
+use super::snapshot::{AgentLast, SNAPSHOT_MAGIC, SnapshotError, SnapshotLayout};
+use super::wal::parse_record;
+use super::{SessionDir, SnapshotFile, StoreError, TrainData, WalRecord, frame};
 
 /// An empty directory for one test (cleared at every call).
 fn tmpdir(name: &str) -> PathBuf {
@@ -51,16 +54,34 @@ const CREATE_JSON: &str = r#"{"session":"arm1","spec":{"domain":{"lower":[0.0,0.
 fn a_snapshot_claiming_a_huge_string_is_corrupt_not_an_abort() {
     // Found by fuzz/fuzz_targets/store_files.rs: bincode allocated the claimed 2^62 bytes
     // before reading them, and the allocation failure aborted the process.
+    let limit_exceeded = |r: Result<SnapshotFile, SnapshotError>, layout: SnapshotLayout| {
+        matches!(
+            r,
+            Err(SnapshotError::Decode {
+                layout: l,
+                error: bincode::error::DecodeError::LimitExceeded,
+            }) if l == layout
+        )
+    };
     for len in [1u64 << 62, 1 << 33, 2 << 20] {
-        let e = SnapshotFile::from_bytes(&snapshot_claiming(len)).unwrap_err();
-        assert!(e.contains("LimitExceeded"), "{len}: {e}");
+        let r = SnapshotFile::from_bytes(&snapshot_claiming(len));
+        assert!(limit_exceeded(r, SnapshotLayout::V2), "{len}");
         // The version-1 layout (no magic) goes through the same decoder.
-        let e = SnapshotFile::from_bytes(&snapshot_claiming(len)[8..]).unwrap_err();
-        assert!(e.contains("LimitExceeded"), "{len}: {e}");
+        let r = SnapshotFile::from_bytes(&snapshot_claiming(len)[8..]);
+        assert!(limit_exceeded(r, SnapshotLayout::V1), "{len}");
     }
-    // A length that the file does hold still reads.
+    // A length that the file does hold gets past the limit (to the end of the input).
     let snap = SnapshotFile::from_bytes(&snapshot_claiming(4));
-    assert!(snap.is_err_and(|e| !e.contains("LimitExceeded")));
+    assert!(
+        matches!(
+            snap,
+            Err(SnapshotError::Decode {
+                error: bincode::error::DecodeError::UnexpectedEnd { .. },
+                ..
+            })
+        ),
+        "{snap:?}"
+    );
 }
 
 #[test]
@@ -71,11 +92,12 @@ fn a_what_file_claiming_a_huge_path_is_corrupt_not_an_abort() {
     for len in [1u64 << 62, 1 << 33] {
         fs::write(dir.path().join("what.bin"), what_claiming(len)).unwrap();
         match dir.load() {
-            Err(StoreError::Corrupt { path, why }) => {
+            Err(StoreError::Decode { path, error }) => {
+                assert!(path.ends_with("what.bin"), "{path:?}");
                 assert!(
-                    path.ends_with("what.bin") && why.contains("LimitExceeded"),
-                    "{why}"
-                )
+                    matches!(error, bincode::error::DecodeError::LimitExceeded),
+                    "{error}"
+                );
             }
             other => panic!("{len}: {other:?}"),
         }

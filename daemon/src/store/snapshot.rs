@@ -1,0 +1,154 @@
+//! `snapshot.bin`: the controller state after `next_index` records, in either layout (version
+//! 2 starts with [`SNAPSHOT_MAGIC`] and keeps each agent's last observation; version 1 has no
+//! magic and still restores).
+
+use ergodic_engine::control::TtState;
+use ergodic_protocol::Command;
+use serde::{Deserialize, Serialize};
+use thiserror::Error;
+
+use super::codec::{bincode_config, decode_bounded};
+use super::train::{TrainData, TrainError};
+
+/// The first bytes of a version-2 `snapshot.bin`. A version-1 file starts with its
+/// `next_index` as a little-endian u64, which would have to be about 1.2e17 to match.
+pub const SNAPSHOT_MAGIC: [u8; 8] = *b"ergsnap2";
+
+/// What a session remembers of an agent (a snapshot keeps it): the session model's own type.
+pub use ergodic_session::AgentLast;
+
+/// Which layout a `snapshot.bin` was read as: its first bytes decide.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum SnapshotLayout {
+    /// No [`SNAPSHOT_MAGIC`]: version 1.
+    V1,
+    /// After [`SNAPSHOT_MAGIC`]: version 2.
+    V2,
+}
+
+impl SnapshotLayout {
+    /// What an error message adds to say how the file was read.
+    fn note(&self) -> &'static str {
+        match self {
+            Self::V1 => " (read as a version-1 snapshot: no magic)",
+            Self::V2 => "",
+        }
+    }
+}
+
+/// Why bytes are not a snapshot.
+#[derive(Debug, Error)]
+pub enum SnapshotError {
+    /// The payload does not decode (`LimitExceeded` for a length the file cannot hold).
+    #[error("{error}{}", .layout.note())]
+    Decode {
+        /// The layout it was read as.
+        layout: SnapshotLayout,
+        /// The bincode error.
+        error: bincode::error::DecodeError,
+    },
+    /// Bytes are left after the snapshot.
+    #[error("{count} trailing bytes{}", .layout.note())]
+    TrailingBytes {
+        /// The layout it was read as.
+        layout: SnapshotLayout,
+        /// How many.
+        count: usize,
+    },
+}
+
+/// `snapshot.bin`, version 2 (after [`SNAPSHOT_MAGIC`]).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct SnapshotFile {
+    /// Records applied before this snapshot.
+    pub next_index: u64,
+    /// Y(t) as stored.
+    pub y: TrainData,
+    /// Controller steps.
+    pub steps: u64,
+    /// Storage order of `y`.
+    pub reversed: bool,
+    /// Whether `y` is left-orthogonal.
+    pub canonical: bool,
+    /// What each agent was last answered.
+    pub agents: Vec<AgentLast>,
+}
+
+/// `snapshot.bin` as version 1 wrote it (no magic; agents without observations).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct SnapshotFileV1 {
+    /// Records applied before this snapshot.
+    pub next_index: u64,
+    /// Y(t) as stored.
+    pub y: TrainData,
+    /// Controller steps.
+    pub steps: u64,
+    /// Storage order of `y`.
+    pub reversed: bool,
+    /// Whether `y` is left-orthogonal.
+    pub canonical: bool,
+    /// Each agent's last command (for answering a repeated state).
+    pub agents: Vec<(u32, Command)>,
+}
+
+impl From<SnapshotFileV1> for SnapshotFile {
+    fn from(v1: SnapshotFileV1) -> Self {
+        Self {
+            next_index: v1.next_index,
+            y: v1.y,
+            steps: v1.steps,
+            reversed: v1.reversed,
+            canonical: v1.canonical,
+            agents: v1
+                .agents
+                .into_iter()
+                .map(|(agent, command)| AgentLast {
+                    agent,
+                    command,
+                    observation: None,
+                })
+                .collect(),
+        }
+    }
+}
+
+impl SnapshotFile {
+    /// The file's bytes: the magic, then the bincode payload.
+    pub fn to_bytes(&self) -> Result<Vec<u8>, bincode::error::EncodeError> {
+        let mut out = SNAPSHOT_MAGIC.to_vec();
+        bincode::serde::encode_into_std_write(self, &mut out, bincode_config())?;
+        Ok(out)
+    }
+
+    /// Reads either layout; the error says what is wrong and which layout was read.
+    pub fn from_bytes(bytes: &[u8]) -> Result<Self, SnapshotError> {
+        fn whole<T: serde::de::DeserializeOwned>(
+            bytes: &[u8],
+            layout: SnapshotLayout,
+        ) -> Result<T, SnapshotError> {
+            let (v, used): (T, usize) =
+                decode_bounded(bytes).map_err(|error| SnapshotError::Decode { layout, error })?;
+            if used != bytes.len() {
+                return Err(SnapshotError::TrailingBytes {
+                    layout,
+                    count: bytes.len() - used,
+                });
+            }
+            Ok(v)
+        }
+        match bytes.strip_prefix(&SNAPSHOT_MAGIC) {
+            Some(rest) => whole::<SnapshotFile>(rest, SnapshotLayout::V2),
+            None => whole::<SnapshotFileV1>(bytes, SnapshotLayout::V1).map(Self::from),
+        }
+    }
+
+    /// The controller state.
+    pub fn tt_state(&self) -> Result<TtState, TrainError> {
+        Ok(TtState {
+            y: self.y.clone().train()?,
+            steps: self.steps,
+            reversed: self.reversed,
+            canonical: self.canonical,
+        })
+    }
+}
