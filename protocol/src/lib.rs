@@ -10,6 +10,7 @@ pub mod codec;
 pub mod keys;
 pub mod message;
 pub mod recording;
+mod strict_json;
 pub mod validate;
 
 pub use codec::{CodecError, Encoding, decode, encode};

@@ -328,8 +328,10 @@ mod spec_field {
             Spec::deserialize(d)
         } else {
             let text = String::deserialize(d)?;
-            // The same strict JSON as a JSON envelope's (no repeated keys).
-            let value = crate::codec::strict_json(text.as_bytes()).map_err(D::Error::custom)?;
+            // The same strict JSON as a JSON envelope's (no repeated keys), refused in the
+            // codec's words for malformed input (`CodecError::Malformed`).
+            let value = crate::strict_json::parse(text.as_bytes())
+                .map_err(|e| D::Error::custom(format!("malformed message: {e}")))?;
             serde_json::from_value(value).map_err(D::Error::custom)
         }
     }
