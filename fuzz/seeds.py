@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Writes each fuzz target's seed inputs into fuzz/corpus/<target>/ (gitignored), from the
 sources of truth in the repository: the protocol README's JSON and bincode examples, the
-example specs and samples, and the store's file layouts (daemon/src/store.rs). Regenerated on
+example specs and samples, and the store's file layouts (daemon/src/store/). Regenerated on
 every run of scripts/fuzz.sh, so seeds follow the README; libFuzzer adds what it finds."""
 
 import json
@@ -139,7 +139,7 @@ def main():
     put("samples_csv", "header", "\n".join(rows[:20]) + "\n")
     put("samples_csv", "plain", "# comment\n\n" + "\n".join(rows[1:20]))
 
-    # Session files (daemon/src/store.rs): create.json, what.bin, snapshot.bin, cut from one
+    # Session files (daemon/src/store/): create.json, what.bin, snapshot.bin, cut from one
     # input by two u16 lengths (fuzz_targets/store_files.rs).
     create = json.dumps({"session": "arm1", "spec": specs[0][2], "orientation": None})
     core = lambda r0, n, r1: u32(r0) + u32(n) + u32(r1) + vec_f64([0.5] * (r0 * n * r1))

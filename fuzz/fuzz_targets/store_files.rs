@@ -1,4 +1,4 @@
-//! A session directory's files as a restore reads them (`daemon/src/store.rs`: `load`,
+//! A session directory's files as a restore reads them (`daemon/src/store/dir.rs`: `load`,
 //! `read_snapshot`): `create.json`, `what.bin` and `snapshot.bin`, cut from one input by two
 //! little-endian u16 lengths. Written to a temp directory and read back through the store.
 #![no_main]

@@ -1,4 +1,4 @@
-//! A session's write-ahead log as a restore reads it (`daemon/src/store.rs`: `read_wal`,
+//! A session's write-ahead log as a restore reads it (`daemon/src/store/wal.rs`: `read_wal`,
 //! `parse_record`). The input's first byte picks which of the first 8 frames keep the CRC
 //! they carry (the others get a correct one, so the fuzzer reaches the payload's decoder),
 //! the second how many log files (1-3) the rest is cut into. Written to a temp directory;

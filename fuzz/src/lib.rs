@@ -8,8 +8,8 @@ use ergodic_protocol::{
 };
 use nalgebra::UnitQuaternion;
 
-/// `daemon/src/store.rs`, the daemon's log, snapshot and session-file readers.
-#[path = "../../daemon/src/store.rs"]
+/// `daemon/src/store/`, the daemon's log, snapshot and session-file readers.
+#[path = "../../daemon/src/store/mod.rs"]
 #[allow(dead_code, missing_docs)]
 pub mod store;
 

@@ -13,7 +13,7 @@ pub struct Core {
 
 impl Core {
     /// A core from its entries in (a, i, b) row-major order. The shape may come from a file
-    /// (`daemon/src/store.rs`), so its size is computed without overflow.
+    /// (`daemon/src/store/train.rs`), so its size is computed without overflow.
     pub fn from_data(r0: usize, n: usize, r1: usize, data: Vec<f64>) -> Result<Self, TtError> {
         let len = r0.checked_mul(n).and_then(|m| m.checked_mul(r1));
         if r0 == 0 || n == 0 || r1 == 0 || len != Some(data.len()) {
