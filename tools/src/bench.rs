@@ -14,7 +14,8 @@ use ergodic_engine::density::{Density, Gmm};
 use ergodic_engine::rng::Rng;
 use ergodic_engine::spectral::{CosineBasis, Domain, lambda_tt, method2_quadrature};
 use ergodic_engine::tt::{CrossOptions, TensorTrain};
-use indicatif::{ProgressBar, ProgressStyle};
+
+use crate::progress;
 
 /// Which benchmark.
 #[derive(Subcommand)]
@@ -110,15 +111,6 @@ fn closed_loop(
     Ok((path, metric))
 }
 
-pub(crate) fn progress(len: u64, what: &str) -> ProgressBar {
-    let pb = ProgressBar::new(len);
-    if let Ok(style) = ProgressStyle::with_template("{msg:>28} [{bar:30}] {pos}/{len} {elapsed}") {
-        pb.set_style(style.progress_chars("=> "));
-    }
-    pb.set_message(what.to_string());
-    pb
-}
-
 /// W-hat by method 2 and the time it took.
 fn preprocess(
     pdf: &(dyn Fn(&[f64]) -> f64 + Sync),
@@ -196,7 +188,7 @@ fn table2(out: &Path, steps: usize) -> Result<()> {
         "| d | reference | W-hat params (TT) | Lambda params (TT) | grad Phi params | params without TT | step with TT (mean / median) | step without TT | speed-up | preprocessing | paper: step with TT | paper: preprocessing |"
     );
     println!("|---|---|---|---|---|---|---|---|---|---|---|---|");
-    let pb = progress(12, "Table II");
+    let pb = progress::bar(12, "Table II");
     for d in [5, 6, 7] {
         let basis = CosineBasis::new(vec![k; d])?;
         let (lambda, _) = lambda_tt(basis.sizes(), 1e-2, 32)?;
@@ -268,7 +260,7 @@ fn scaling(out: &Path, max_dim: usize, steps: usize) -> Result<()> {
         "| d | W-hat params | W-hat max rank | W(t) max rank (cap) | preprocessing | step with TT (mean / median) | step without TT |"
     );
     println!("|---|---|---|---|---|---|---|");
-    let pb = progress((max_dim.max(2) - 1) as u64, "Fig. 4 scaling");
+    let pb = progress::bar((max_dim.max(2) - 1) as u64, "Fig. 4 scaling");
     // (d, preprocessing, TT median step, dense mean step) for the plots
     let mut rows: Vec<[f64; 4]> = Vec::new();
     for d in 2..=max_dim.max(2) {

@@ -323,7 +323,7 @@ pub fn roundtrip(args: &RoundTrip) -> Result<()> {
         let mut samples: [Vec<f64>; 4] = Default::default();
         let per = 250.min(args.rounds.max(1));
         let blocks = args.rounds.div_ceil(per);
-        let bar = crate::bench::progress((blocks * 4) as u64, "round trips");
+        let bar = crate::progress::bar((blocks * 4) as u64, "round trips");
         let (mut xd, mut xe) = (valid.x0.clone(), valid.x0.clone());
         let (mut sd, mut se) = (0u64, 0u64);
         for _ in 0..blocks {

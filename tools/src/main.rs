@@ -12,6 +12,7 @@ mod explore;
 mod npz;
 mod plot;
 mod procs;
+mod progress;
 mod remote;
 mod replay;
 mod specfile;

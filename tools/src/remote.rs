@@ -222,7 +222,7 @@ pub fn drive(args: DriveArgs, connect: &Connect) -> Result<()> {
             Some(p) => Some(csv(p, d)?),
             None => None,
         };
-        let bar = crate::bench::progress(args.steps, "driving");
+        let bar = crate::progress::bar(args.steps, "driving");
         let mut rtts = Vec::with_capacity(args.steps as usize);
         let mut metric = f64::NAN;
         let started = Instant::now();

@@ -17,8 +17,8 @@ use std::time::Instant;
 
 use anyhow::{Context, Result};
 use clap::Subcommand;
-use indicatif::{ProgressBar, ProgressStyle};
 
+use crate::progress;
 use sim::{Config, Row, Strategy};
 
 /// Which study.
@@ -96,15 +96,6 @@ const PAPER: [(usize, Strategy, usize, f64); 8] = [
     (3, Strategy::Spiral, 98, 292.3),
     (3, Strategy::Ellipsoidal, 95, 247.5),
 ];
-
-fn progress(len: u64, what: &str) -> ProgressBar {
-    let pb = ProgressBar::new(len);
-    if let Ok(style) = ProgressStyle::with_template("{msg:>24} [{bar:30}] {pos}/{len} {elapsed}") {
-        pb.set_style(style.progress_chars("=> "));
-    }
-    pb.set_message(what.to_string());
-    pb
-}
 
 /// Table III as markdown, the paper's values beside ours where it has them. The mean over
 /// successes (the paper's column) favours a strategy that gives up on the hard targets, so
@@ -202,7 +193,7 @@ fn detection(a: DetectionArgs) -> Result<()> {
         .iter()
         .map(|&d| Strategy::ALL.iter().filter(|s| s.defined_in(d)).count() * cfg.gmms * cfg.targets)
         .sum();
-    let pb = progress(total as u64, "Table III trials");
+    let pb = progress::bar(total as u64, "Table III trials");
     let t0 = Instant::now();
     let mut prep: Vec<(usize, f64)> = Vec::new();
     let rows = sim::table(&a.dims, &cfg, &mut || pb.inc(1), &mut |d, s| {
@@ -240,7 +231,7 @@ fn detection(a: DetectionArgs) -> Result<()> {
         )?;
         println!("Fig. 5 written to {}", fig5.display());
         let strategies = [Strategy::Ergodic, Strategy::Sampling, Strategy::Spiral];
-        let pb = progress((cfg.gmms * strategies.len()) as u64, "Fig. 6 resets");
+        let pb = progress::bar((cfg.gmms * strategies.len()) as u64, "Fig. 6 resets");
         let t1 = Instant::now();
         let (curves, direct) = sim::resets(3, &strategies, &cfg, a.resets, &mut || pb.inc(1))?;
         pb.finish_and_clear();
