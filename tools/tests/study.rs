@@ -1,5 +1,4 @@
 //! `ergodic study detection` end to end: a tiny seeded study through the real binary.
-#![allow(clippy::unwrap_used)]
 
 use std::process::Command;
 

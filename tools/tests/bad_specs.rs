@@ -1,0 +1,127 @@
+//! `ergodic explore` on every kind of bad spec: it fails, naming the field and the value,
+//! and never panics.
+
+use std::path::Path;
+use std::process::Output;
+
+use crate::common::{GOOD, bin, tmpdir, write};
+
+fn run_bad(dir: &Path, name: &str, text: &str, extra: &[&str]) -> Output {
+    let spec = write(dir, name, text);
+    let o = bin()
+        .arg("explore")
+        .arg(&spec)
+        .args(["--steps", "10", "--out"])
+        .arg(dir.join("t.csv"))
+        .args(extra)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{name}: should fail");
+    assert!(!stderr.contains("panicked"), "{name}: {stderr}");
+    o
+}
+
+fn stderr(o: &Output) -> String {
+    String::from_utf8_lossy(&o.stderr).into_owned()
+}
+
+#[test]
+fn bad_specs_fail_with_the_field_and_the_value() {
+    let dir = tmpdir("bad");
+    let cases: Vec<(&str, String, &[&str], &[&str])> = vec![
+        (
+            "non-pd",
+            GOOD.replace("[[0.02, 0.0], [0.0, 0.01]]", "[[0.01, 0.02], [0.02, 0.01]]"),
+            &[],
+            &["reference.covariances[0]", "positive-definite", "0.02"],
+        ),
+        (
+            "nan",
+            GOOD.replace("means = [[0.5, 0.3]", "means = [[nan, 0.3]"),
+            &[],
+            &["reference.means[0]", "finite"],
+        ),
+        (
+            "dims",
+            GOOD.replace("x0 = [1.0, 0.5]", "x0 = [1.0, 0.5, 0.1]"),
+            &[],
+            &["controller.x0", "3 entries"],
+        ),
+        (
+            "mean-dims",
+            GOOD.replace("[1.4, 0.7]]", "[1.4]]"),
+            &[],
+            &["reference.means[1]", "1 entries"],
+        ),
+        (
+            "outside",
+            GOOD.replace("x0 = [1.0, 0.5]", "x0 = [2.5, 0.5]"),
+            &[],
+            &["controller.x0[0]", "2.5", "outside"],
+        ),
+        (
+            "k0",
+            GOOD.replace("k = 8", "k = 0"),
+            &[],
+            &["basis.k[0]", "= 0"],
+        ),
+        (
+            "weights",
+            GOOD.replace("[0.6, 0.4]", "[0.6, 0.6]"),
+            &[],
+            &["reference.weights", "sum"],
+        ),
+        (
+            "unknown-key",
+            GOOD.replace("dt = 0.01", "dt = 0.01\nspeed = 3"),
+            &[],
+            &["speed"],
+        ),
+        (
+            "speed-units",
+            GOOD.replace("dt = 0.01", "dt = 0.01\nspeed_units = \"furlongs\""),
+            &[],
+            &["speed_units", "furlongs", "unit_box"],
+        ),
+        (
+            "dense-limit",
+            GOOD.replace("k = 8", "k = 200"),
+            &["--dense", "--dense-limit-mib", "1"],
+            &["bytes", "limit"],
+        ),
+    ];
+    for (name, text, extra, needles) in &cases {
+        let o = run_bad(&dir, &format!("{name}.toml"), text, extra);
+        let e = stderr(&o);
+        for n in *needles {
+            assert!(e.contains(n), "{name}: stderr lacks {n:?}: {e}");
+        }
+    }
+    // An unreadable samples file.
+    let samples = GOOD.replace(
+        "kind = \"gmm\"\nweights = [0.6, 0.4]\nmeans = [[0.5, 0.3], [1.4, 0.7]]\ncovariances = [[[0.02, 0.0], [0.0, 0.01]], [[0.04, 0.0], [0.0, 0.008]]]",
+        "kind = \"samples\"\nfile = \"missing.csv\"",
+    );
+    let o = run_bad(&dir, "samples.toml", &samples, &[]);
+    let e = stderr(&o);
+    assert!(
+        e.contains("reference.file") && e.contains("missing.csv"),
+        "{e}"
+    );
+    // A samples file with a bad row names the line.
+    std::fs::write(dir.join("bad.csv"), "x,y\n0.1,0.2\n0.3,abc\n").unwrap();
+    let o = run_bad(
+        &dir,
+        "samples2.toml",
+        &samples.replace("missing.csv", "bad.csv"),
+        &[],
+    );
+    assert!(stderr(&o).contains("line 3"), "{}", stderr(&o));
+    // A spec file that does not exist.
+    let o = bin()
+        .args(["explore", "/nonexistent/spec.toml"])
+        .output()
+        .unwrap();
+    assert!(!o.status.success() && stderr(&o).contains("/nonexistent/spec.toml"));
+}

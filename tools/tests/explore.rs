@@ -1,0 +1,181 @@
+//! `ergodic explore` and `ergodic preprocess` on a good spec: the trajectory, the speed
+//! units, the NumPy cores, the closed-form method.
+
+use crate::common::{GOOD, bin, read_csv, tmpdir, write};
+
+#[test]
+fn explore_writes_the_trajectory_for_both_controllers() {
+    let dir = tmpdir("explore");
+    let spec = write(&dir, "spec.toml", GOOD);
+    for dense in [false, true] {
+        let out = dir.join(format!("traj-{dense}.csv"));
+        let mut cmd = bin();
+        cmd.arg("explore")
+            .arg(&spec)
+            .args(["--steps", "300", "--out"])
+            .arg(&out);
+        if dense {
+            cmd.arg("--dense");
+        }
+        let o = cmd.output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let stdout = String::from_utf8_lossy(&o.stdout);
+        assert!(stdout.contains("mean step"), "{stdout}");
+        if !dense {
+            assert!(
+                stdout.contains("W-hat: ranks") && stdout.contains("preprocessing"),
+                "{stdout}"
+            );
+        }
+        let (header, rows) = read_csv(&out);
+        assert_eq!(header, "step,t,x0,x1,metric");
+        assert_eq!(rows.len(), 300);
+        assert_eq!(rows[0][2..4], [1.0, 0.5]);
+        for (s, r) in rows.iter().enumerate() {
+            assert_eq!(r[0], s as f64);
+            assert!((r[1] - s as f64 * 0.01).abs() < 1e-9);
+            assert!((0.0..=2.0).contains(&r[2]) && (0.0..=1.0).contains(&r[3]));
+            assert!(r[4].is_finite() && r[4] >= 0.0);
+        }
+        // consecutive points are u_max * dt apart (or less, at a face); the CSV keeps 9
+        // decimals, hence the 1e-8 slack
+        for w in rows.windows(2) {
+            let step = (w[1][2] - w[0][2]).hypot(w[1][3] - w[0][3]);
+            assert!(step <= 0.2 * 0.01 + 1e-8, "step {step}");
+        }
+    }
+}
+
+#[test]
+fn unit_box_speed_measures_each_step_in_box_sides() {
+    // GOOD's box is 2 x 1: in box sides every step is u_max * dt, so the long side's steps
+    // are up to twice what domain units would allow.
+    let dir = tmpdir("unit-box");
+    let spec = write(
+        &dir,
+        "spec.toml",
+        &GOOD.replace("dt = 0.01", "dt = 0.01\nspeed_units = \"unit_box\""),
+    );
+    let out = dir.join("traj.csv");
+    let o = bin()
+        .arg("explore")
+        .arg(&spec)
+        .args(["--steps", "300", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (_, rows) = read_csv(&out);
+    let mut longest = 0.0f64;
+    for w in rows.windows(2) {
+        let in_sides = ((w[1][2] - w[0][2]) / 2.0).hypot(w[1][3] - w[0][3]);
+        assert!(in_sides <= 0.2 * 0.01 + 1e-8, "step {in_sides} box sides");
+        longest = longest.max((w[1][2] - w[0][2]).hypot(w[1][3] - w[0][3]));
+    }
+    assert!(
+        longest > 0.2 * 0.01 * 1.5,
+        "longest step {longest} in domain units"
+    );
+}
+
+#[test]
+fn preprocess_writes_numpy_cores_of_the_cosine_transform() {
+    let dir = tmpdir("preprocess");
+    let spec = write(&dir, "spec.toml", GOOD);
+    let out = dir.join("coeffs.npz");
+    let o = bin()
+        .arg("preprocess")
+        .arg(&spec)
+        .arg("--out")
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let mut zip = zip::ZipArchive::new(std::fs::File::open(&out).unwrap()).unwrap();
+    let mut cores = Vec::new();
+    for i in 0..2 {
+        let mut f = zip.by_name(&format!("core_{i}.npy")).unwrap();
+        let mut bytes = Vec::new();
+        std::io::Read::read_to_end(&mut f, &mut bytes).unwrap();
+        let hlen = u16::from_le_bytes([bytes[8], bytes[9]]) as usize;
+        let header = std::str::from_utf8(&bytes[10..10 + hlen])
+            .unwrap()
+            .to_string();
+        let data: Vec<f64> = bytes[10 + hlen..]
+            .chunks_exact(8)
+            .map(|c| f64::from_le_bytes(c.try_into().unwrap()))
+            .collect();
+        cores.push((header, data));
+    }
+    // shapes (1, 8, r) and (r, 8, 1)
+    let r = cores[0].1.len() / 8;
+    assert!(
+        cores[0].0.contains(&format!("'shape': (1, 8, {r})")),
+        "{}",
+        cores[0].0
+    );
+    assert!(
+        cores[1].0.contains(&format!("'shape': ({r}, 8, 1)")),
+        "{}",
+        cores[1].0
+    );
+    // W_(0,0) = integral of P over the box = 1; W_(1,0) = E[cos(pi x / 2)] for the mixture.
+    let w = |k0: usize, k1: usize| -> f64 {
+        (0..r)
+            .map(|a| cores[0].1[k0 * r + a] * cores[1].1[a * 8 + k1])
+            .sum()
+    };
+    assert!((w(0, 0) - 1.0).abs() < 1e-9, "W_00 = {}", w(0, 0));
+    let pi = std::f64::consts::PI;
+    // cos(pi x / L) with L = 2 along axis 0: E cos(a x) = cos(a mu) exp(-a^2 s^2 / 2).
+    let a = pi / 2.0;
+    let want = 0.6 * (a * 0.5).cos() * (-a * a * 0.02 / 2.0).exp()
+        + 0.4 * (a * 1.4).cos() * (-a * a * 0.04 / 2.0).exp();
+    // The mixture's tails outside the box are ~1e-3 of its mass, so 5e-3 absolute.
+    assert!(
+        (w(1, 0) - want).abs() < 5e-3,
+        "W_10 = {} vs {want}",
+        w(1, 0)
+    );
+}
+
+/// Issue 18, defect 2: `method = "closed_form"` with more quadrature nodes than K (GOOD has
+/// K = 8, N = 16; the default max(2K, 16) always has more) failed with "seed pivot 1 = ...
+/// does not fit shape [8, 8]". It now explores, and its W-hat agrees with method 2's: the
+/// first step's metric (dominated by |W-hat|^2) is the same to 1 %.
+#[test]
+fn explore_works_with_the_closed_form_method() {
+    let dir = tmpdir("closed-form");
+    let closed = GOOD.replace(
+        "quadrature = 16",
+        "quadrature = 16\nmethod = \"closed_form\"",
+    );
+    assert_ne!(closed, GOOD);
+    let mut first = Vec::new();
+    for (name, text) in [("closed.toml", closed.as_str()), ("quad.toml", GOOD)] {
+        let spec = write(&dir, name, text);
+        let out = dir.join(format!("{name}.csv"));
+        let o = bin()
+            .arg("explore")
+            .arg(&spec)
+            .args(["--steps", "200", "--out"])
+            .arg(&out)
+            .output()
+            .unwrap();
+        assert!(
+            o.status.success(),
+            "{name}: {}",
+            String::from_utf8_lossy(&o.stderr)
+        );
+        let (_, rows) = read_csv(&out);
+        assert_eq!(rows.len(), 200);
+        assert!(rows.iter().all(|r| r[4].is_finite() && r[4] >= 0.0));
+        first.push(rows[0][4]);
+    }
+    assert!(
+        (first[0] - first[1]).abs() <= 1e-2 * first[1],
+        "first metric: closed form {} vs quadrature {}",
+        first[0],
+        first[1]
+    );
+}
