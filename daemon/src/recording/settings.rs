@@ -22,7 +22,7 @@ pub struct RecordingSettings {
 impl Default for RecordingSettings {
     /// 64 MiB or one hour a part, 1 GiB of closed parts per recording: a 6D session at 100 Hz
     /// (786 bytes a step) closes a part every 14 minutes and, gzipped (5.8x on a 2D session,
-    /// `measure_recording_sizes` in `tools/tests/cli.rs`), keeps most of its last day in at
+    /// `measure_recording_sizes` in `tools/tests/replay.rs`), keeps most of its last day in at
     /// most 1 GiB plus the open part, for as long as it runs.
     fn default() -> Self {
         Self {
