@@ -13,14 +13,37 @@
 //!   stopped (`compute_us`, a measurement, excepted);
 //! - bad input of any kind gets an error reply where one is possible, is counted, and changes
 //!   no session.
+//!
+//! The session model itself (applying a state, the retry rule) is the `ergodic-session`
+//! crate; the threads of a session and the persistence format are described in
+//! docs/ARCHITECTURE.md. The public API is [`run`] with its [`Config`] and clock.
 
+// The daemon's API.
 pub mod config;
-pub mod recording;
-pub mod restore;
-pub mod service;
+mod error;
+mod service;
 pub mod stats;
-pub mod store;
-pub mod worker;
+
+// Its files: the recorder is public for the tools' replay tests, which record with it.
+pub mod recording;
+mod restore;
+mod store;
+
+// The wire and the daemon's side of Zenoh.
+mod admin;
+mod context;
+mod ingress;
+mod registry;
+mod wire;
+
+// A running session's threads and what they share.
+mod job;
+mod log_state;
+mod snapshotter;
+mod worker;
+mod writer;
 
 pub use config::{Config, ConfigError};
-pub use service::{Daemon, DaemonError};
+pub use error::DaemonError;
+pub use service::{Daemon, run};
+pub use stats::{Clock, SystemClock};

@@ -4,11 +4,12 @@
 
 use std::io::IsTerminal;
 use std::path::PathBuf;
+use std::sync::Arc;
 use std::time::Duration;
 
 use anyhow::{Context, Result};
 use clap::Parser;
-use ergodic_daemon::{Config, Daemon};
+use ergodic_daemon::{Config, SystemClock};
 use sd_notify::NotifyState;
 use tokio::signal::unix::{SignalKind, signal};
 use tracing_subscriber::layer::SubscriberExt;
@@ -58,45 +59,48 @@ fn run() -> Result<()> {
         .enable_all()
         .build()
         .context("cannot start the async runtime")?;
-    let result = rt.block_on(async move {
+    let result = rt.block_on(async {
         let mut term = signal(SignalKind::terminate())?;
         let mut int = signal(SignalKind::interrupt())?;
         let mut hup = signal(SignalKind::hangup())?;
-        let daemon = Daemon::start(&config).await?;
-        let _ = sd_notify::notify(&[NotifyState::Ready]);
-        let watchdog = sd_notify::watchdog_enabled();
-        let period = watchdog.map_or(Duration::from_secs(3600), |w| w / 2);
-        let mut tick = tokio::time::interval(period);
-        loop {
-            tokio::select! {
-                _ = term.recv() => break,
-                _ = int.recv() => break,
-                _ = hup.recv() => match load(args.config.as_ref()) {
-                    Ok(new) => {
-                        match EnvFilter::try_new(&new.log_level) {
-                            Ok(f) => { let _ = reload_handle.reload(f); }
-                            Err(e) => tracing::warn!("log_level not reloaded: {e}"),
+        let config = &config;
+        let args = &args;
+        ergodic_daemon::run(config, Arc::new(SystemClock), |daemon| async move {
+            let _ = sd_notify::notify(&[NotifyState::Ready]);
+            let watchdog = sd_notify::watchdog_enabled();
+            let period = watchdog.map_or(Duration::from_secs(3600), |w| w / 2);
+            let mut tick = tokio::time::interval(period);
+            loop {
+                tokio::select! {
+                    _ = term.recv() => break,
+                    _ = int.recv() => break,
+                    _ = hup.recv() => match load(args.config.as_ref()) {
+                        Ok(new) => {
+                            match EnvFilter::try_new(&new.log_level) {
+                                Ok(f) => { let _ = reload_handle.reload(f); }
+                                Err(e) => tracing::warn!("log_level not reloaded: {e}"),
+                            }
+                            daemon.set_limits(new.limits.clone());
+                            if new.zenoh != config.zenoh || new.keys != config.keys || new.state_dir != config.state_dir {
+                                tracing::warn!("zenoh, prefix and state_dir changes need a restart");
+                            }
+                            tracing::info!(log_level = new.log_level, "reloaded");
                         }
-                        daemon.set_limits(new.limits.clone());
-                        if new.zenoh != config.zenoh || new.keys != config.keys || new.state_dir != config.state_dir {
-                            tracing::warn!("zenoh, prefix and state_dir changes need a restart");
+                        Err(e) => tracing::error!("reload refused, nothing changed: {e:#}"),
+                    },
+                    _ = tick.tick() => {
+                        // Only while every session makes progress: a step stuck for half the
+                        // watchdog period means systemd should restart us.
+                        if watchdog.is_some() && daemon.healthy(period) {
+                            let _ = sd_notify::notify(&[NotifyState::Watchdog]);
                         }
-                        tracing::info!(log_level = new.log_level, "reloaded");
-                    }
-                    Err(e) => tracing::error!("reload refused, nothing changed: {e:#}"),
-                },
-                _ = tick.tick() => {
-                    // Only while every session makes progress: a step stuck for half the
-                    // watchdog period means systemd should restart us.
-                    if watchdog.is_some() && daemon.healthy(period) {
-                        let _ = sd_notify::notify(&[NotifyState::Watchdog]);
                     }
                 }
             }
-        }
-        let _ = sd_notify::notify(&[NotifyState::Stopping]);
-        tracing::info!("stopping");
-        daemon.shutdown(config.shutdown_timeout).await?;
+            let _ = sd_notify::notify(&[NotifyState::Stopping]);
+            tracing::info!("stopping");
+        })
+        .await?;
         tracing::info!("stopped");
         Ok(())
     });

@@ -12,7 +12,7 @@ use thiserror::Error;
 
 use crate::recording::{RecordingError, Recordings};
 use crate::store::{SessionDir, StoreError, WalRecord};
-use crate::worker::Files;
+use crate::writer::Files;
 
 /// A restored session and the files it continues writing.
 pub(crate) struct Restored {
@@ -27,7 +27,7 @@ pub(crate) struct Restored {
 /// Why a session could not be restored; each says which file or record is wrong. The files
 /// are left as they are for a person to look at.
 #[derive(Debug, Error)]
-pub enum RestoreError {
+pub(crate) enum RestoreError {
     /// A file of the session cannot be read or opened.
     #[error(transparent)]
     Store(#[from] StoreError),

@@ -1,0 +1,230 @@
+//! The admin requests (`<prefix>/admin/<op>`): create, info, list, reset, snapshot, delete and
+//! stats. Each runs as a tracked task ([`crate::context::InFlight`]), so the shutdown waits
+//! for it; a create's preprocessing runs on the blocking pool, so it never stalls a session,
+//! and is cancelled by the shutdown past its timeout.
+
+use std::sync::Arc;
+use std::time::Duration;
+
+use ergodic_protocol::{
+    AdminOp, CheckedCreate, CreateSession, ErrorCode, ErrorReply, Message, SessionInfo, SessionRef,
+    check_create,
+};
+use ergodic_session::{Session, compute_what};
+use tokio::sync::oneshot;
+use zenoh::query::Query;
+
+use crate::context::Context;
+use crate::job::{Handle, Job};
+use crate::registry::{read, unknown, write};
+use crate::store::{SessionDir, TrainData, WhatFile};
+use crate::wire::{decode_payload, reply};
+use crate::writer::Files;
+
+/// Answers one admin query; a refusal is counted and logged here, once.
+pub(crate) async fn on_admin(ctx: Arc<Context>, query: Query) {
+    let (encoding, msg) = decode_payload(query.payload(), query.encoding());
+    let key = query.key_expr().as_str();
+    let op = ctx.keys.admin_op_of(key);
+    let answer = match (ctx.unready(), op) {
+        (Some(e), _) => Err(e),
+        (None, None) => Err(ErrorReply::new(
+            ErrorCode::WrongKey,
+            format!(
+                "{key} is not an admin request: the admin keys are {}/admin/<op>, op one of {}",
+                ctx.keys.prefix(),
+                AdminOp::ALL.map(AdminOp::name).join(", ")
+            ),
+        )),
+        (None, Some(op)) => match msg {
+            Ok(m) => admin(ctx.clone(), op, m).await,
+            Err(e) => Err(e),
+        },
+    };
+    let message = match answer {
+        Ok(m) => m,
+        Err(e) => {
+            ctx.count_refusal(&e);
+            tracing::info!(op = op.map_or("?", AdminOp::name), code = ?e.code, "refused: {}", e.message);
+            Message::Error(e)
+        }
+    };
+    reply(&query, message, encoding);
+}
+
+/// The answer to admin request `msg` on `op`'s key.
+async fn admin(ctx: Arc<Context>, op: AdminOp, msg: Message) -> Result<Message, ErrorReply> {
+    let wrong = |m: &Message| {
+        ErrorReply::new(
+            ErrorCode::WrongKey,
+            format!("{} is not a request on {}", short(m), ctx.keys.admin(op)),
+        )
+    };
+    match (op, msg) {
+        (AdminOp::Create, Message::CreateSession(req)) => create(ctx, req).await,
+        (AdminOp::Info, Message::Info(r)) => {
+            let (tx, rx) = oneshot::channel();
+            ctx.enqueue_admin(&r.session, Job::Info(tx))?;
+            rx.await
+                .map(Message::SessionInfo)
+                .map_err(|_| gone(&r.session))
+        }
+        (AdminOp::List, Message::List) => Ok(Message::Sessions(read(&ctx.registry).list())),
+        (AdminOp::Reset, Message::Reset(r)) => {
+            let (tx, rx) = oneshot::channel();
+            ctx.enqueue_admin(&r.session, Job::Reset(tx))?;
+            done(rx, r).await
+        }
+        (AdminOp::Snapshot, Message::Snapshot(r)) => {
+            let (tx, rx) = oneshot::channel();
+            ctx.enqueue_admin(&r.session, Job::Snapshot(tx))?;
+            done(rx, r).await
+        }
+        (AdminOp::Delete, Message::Delete(r)) => delete(&ctx, r).await,
+        (AdminOp::Stats, Message::GetStats) => Ok(Message::Stats(ctx.stats())),
+        (_, m) => Err(wrong(&m)),
+    }
+}
+
+/// Stops a session behind the states already queued and deletes its files.
+async fn delete(ctx: &Context, r: SessionRef) -> Result<Message, ErrorReply> {
+    let h = write(&ctx.registry).sessions.remove(&r.session);
+    let Some(h) = h else {
+        return Err(unknown(&r.session));
+    };
+    let (tx, rx) = oneshot::channel();
+    // Blocking send: a delete waits behind the states already queued.
+    let tx2 = h.tx.clone();
+    let job = Job::Stop {
+        delete: true,
+        done: tx,
+    };
+    tokio::task::spawn_blocking(move || tx2.send(job).map_err(|_| ()))
+        .await
+        .map_err(|e| ErrorReply::new(ErrorCode::Internal, e.to_string()))?
+        .map_err(|_| gone(&r.session))?;
+    let res = done(rx, r.clone()).await;
+    tokio::task::spawn_blocking(move || h.join()).await.ok();
+    tracing::info!(session = r.session, "deleted");
+    res
+}
+
+/// Creates a session: checks the request, takes its id, preprocesses, writes its files and
+/// starts its threads.
+async fn create(ctx: Arc<Context>, req: CreateSession) -> Result<Message, ErrorReply> {
+    let limits = read(&ctx.limits).clone();
+    let checked = check_create(&req, &limits.request)?;
+    let id = checked.session.clone();
+    write(&ctx.registry).reserve(&id, limits.max_sessions)?;
+    let result = build(
+        ctx.clone(),
+        checked,
+        req,
+        limits.queue_depth,
+        limits.max_preprocess,
+    )
+    .await;
+    let mut reg = write(&ctx.registry);
+    reg.pending.remove(&id);
+    let (handle, info) = result?;
+    reg.sessions.insert(id.clone(), handle);
+    tracing::info!(
+        session = id,
+        dims = info.dims,
+        what_ranks = ?info.what_ranks,
+        preprocess_ms = info.preprocess_us / 1000,
+        "created"
+    );
+    Ok(Message::SessionInfo(info))
+}
+
+/// Preprocesses (on the blocking pool, within `budget` and the shutdown's cancellation),
+/// writes the session's files and starts it.
+async fn build(
+    ctx: Arc<Context>,
+    checked: CheckedCreate,
+    req: CreateSession,
+    queue_depth: usize,
+    budget: Duration,
+) -> Result<(Handle, SessionInfo), ErrorReply> {
+    let this = ctx.clone();
+    // The shutdown's flag, with this create's own time budget.
+    let cancel = ctx.cancel.with_timeout(budget);
+    let internal = |e: &dyn std::fmt::Display| ErrorReply::new(ErrorCode::Internal, e.to_string());
+    let built = tokio::task::spawn_blocking(move || -> Result<_, ErrorReply> {
+        let (what, preprocess_us) = compute_what(&checked, &cancel)?;
+        let mut file = WhatFile {
+            what: TrainData::of(&what),
+            preprocess_us,
+            recording: None,
+        };
+        let session = Session::new(checked, req.clone(), what, preprocess_us)?;
+        let dir = SessionDir::new(&this.state_dir, session.id());
+        let rec_file = match this.record {
+            true => Some(this.recordings.create(&req).map_err(|e| internal(&e))?),
+            false => None,
+        };
+        file.recording = rec_file.as_ref().map(|r| r.first_part());
+        dir.create(&req, &file).map_err(|e| internal(&e))?;
+        let wal = dir.open_wal(0).map_err(|e| internal(&e))?;
+        Ok((
+            session,
+            Files {
+                dir,
+                wal,
+                recording: rec_file,
+            },
+        ))
+    })
+    .await
+    .map_err(|e| internal(&e))??;
+    let (session, files) = built;
+    let info = session.info();
+    let handle = ctx
+        .launch(session, files, queue_depth)
+        .await
+        .map_err(|e| internal(&e))?;
+    Ok((handle, info))
+}
+
+/// A message's variant name, for a refusal.
+fn short(m: &Message) -> String {
+    let s = format!("{m:?}");
+    s.split(['(', ' ', '{']).next().unwrap_or("").to_string()
+}
+
+/// The refusal of a request whose session stopped before answering.
+fn gone(session: &str) -> ErrorReply {
+    ErrorReply::new(
+        ErrorCode::Unavailable,
+        format!("session {session:?} stopped while answering"),
+    )
+}
+
+/// The answer to a reset, snapshot or delete, once its session has done it.
+async fn done(
+    rx: oneshot::Receiver<Result<(), ErrorReply>>,
+    r: SessionRef,
+) -> Result<Message, ErrorReply> {
+    match rx.await {
+        Ok(Ok(())) => Ok(Message::Done(r)),
+        Ok(Err(e)) => Err(e),
+        Err(_) => Err(gone(&r.session)),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_refused_message_is_named_by_its_variant() {
+        assert_eq!(short(&Message::List), "List");
+        assert_eq!(
+            short(&Message::Info(SessionRef {
+                session: "s".into()
+            })),
+            "Info"
+        );
+    }
+}

@@ -1,0 +1,217 @@
+//! What the daemon's callbacks and admin tasks share: the Zenoh session and keys, the limits,
+//! the registry, the counters and the clock, and the bookkeeping of admin requests in flight
+//! (which the shutdown waits for, then cancels). Starting a session's threads is here too,
+//! since both a create and a restore do it.
+
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
+use std::sync::{Arc, RwLock};
+use std::time::{Duration, Instant};
+
+use ergodic_engine::cancel::Cancel;
+use ergodic_protocol::{ErrorCode, ErrorReply, Keys, Stats};
+use ergodic_session::Session;
+use ergodic_viz::SinkHandle;
+use zenoh::query::Query;
+
+use crate::config::{DaemonLimits, Durability, LogFailure};
+use crate::error::DaemonError;
+use crate::job::{Handle, Job, Shared};
+use crate::recording::Recordings;
+use crate::registry::{Registry, read};
+use crate::stats::{Clock, Counters};
+use crate::worker::spawn;
+use crate::writer::Files;
+
+/// The daemon's shared state.
+pub(crate) struct Context {
+    pub(crate) keys: Keys,
+    pub(crate) zenoh: zenoh::Session,
+    /// Replaced on SIGHUP; a session keeps the limits it was made with.
+    pub(crate) limits: RwLock<DaemonLimits>,
+    pub(crate) registry: RwLock<Registry>,
+    pub(crate) counters: Arc<Counters>,
+    /// Wall clock for the records' timestamps (injected: tests use their own).
+    pub(crate) clock: Arc<dyn Clock>,
+    pub(crate) state_dir: PathBuf,
+    pub(crate) snapshot_interval: Duration,
+    /// Record every new session.
+    pub(crate) record: bool,
+    pub(crate) recordings: Recordings,
+    pub(crate) durability: Durability,
+    pub(crate) log_failure: LogFailure,
+    /// The daemon's start, the origin of the sessions' `busy_since`.
+    pub(crate) epoch: Instant,
+    pub(crate) viz: SinkHandle,
+    /// False while the stored sessions are being restored: everything is `unavailable`.
+    pub(crate) ready: AtomicBool,
+    /// Admin requests being answered (shutdown waits for them).
+    in_flight: AtomicUsize,
+    /// Woken when `in_flight` drops to zero.
+    idle: tokio::sync::Notify,
+    /// Raised at the shutdown timeout: every create's preprocessing stops (each create holds
+    /// a clone with its own time budget).
+    pub(crate) cancel: Cancel,
+}
+
+/// Counts an admin request in flight for as long as it lives.
+pub(crate) struct InFlight(pub(crate) Arc<Context>);
+
+impl InFlight {
+    /// Counts one more request.
+    pub(crate) fn new(ctx: Arc<Context>) -> Self {
+        ctx.in_flight.fetch_add(1, Ordering::AcqRel);
+        Self(ctx)
+    }
+}
+
+impl Drop for InFlight {
+    fn drop(&mut self) {
+        if self.0.in_flight.fetch_sub(1, Ordering::AcqRel) == 1 {
+            self.0.idle.notify_waiters();
+        }
+    }
+}
+
+/// What a [`Context`] is made of besides its bookkeeping.
+pub(crate) struct Parts {
+    pub(crate) keys: Keys,
+    pub(crate) zenoh: zenoh::Session,
+    pub(crate) limits: DaemonLimits,
+    pub(crate) counters: Arc<Counters>,
+    pub(crate) clock: Arc<dyn Clock>,
+    pub(crate) state_dir: PathBuf,
+    pub(crate) snapshot_interval: Duration,
+    pub(crate) record: bool,
+    pub(crate) recordings: Recordings,
+    pub(crate) durability: Durability,
+    pub(crate) log_failure: LogFailure,
+    pub(crate) viz: SinkHandle,
+}
+
+impl Context {
+    /// A daemon's state, not ready yet, with no session.
+    pub(crate) fn new(p: Parts) -> Self {
+        Self {
+            keys: p.keys,
+            zenoh: p.zenoh,
+            limits: RwLock::new(p.limits),
+            registry: RwLock::new(Registry::default()),
+            counters: p.counters,
+            clock: p.clock,
+            state_dir: p.state_dir,
+            snapshot_interval: p.snapshot_interval,
+            record: p.record,
+            recordings: p.recordings,
+            durability: p.durability,
+            log_failure: p.log_failure,
+            epoch: Instant::now(),
+            viz: p.viz,
+            ready: AtomicBool::new(false),
+            in_flight: AtomicUsize::new(0),
+            idle: tokio::sync::Notify::new(),
+            cancel: Cancel::new(),
+        }
+    }
+
+    /// Waits until no admin request is in flight; at `deadline` cancels the preprocessing of
+    /// any create still running (it then fails at once) and waits for it to return.
+    pub(crate) async fn finish_admin(&self, deadline: tokio::time::Instant) {
+        let idle = async {
+            loop {
+                // Registered before the count is read, so a request ending in between wakes it.
+                let notified = self.idle.notified();
+                tokio::pin!(notified);
+                notified.as_mut().enable();
+                if self.in_flight.load(Ordering::Acquire) == 0 {
+                    return;
+                }
+                notified.await;
+            }
+        };
+        tokio::pin!(idle);
+        if tokio::time::timeout_at(deadline, &mut idle).await.is_err() {
+            let n = self.in_flight.load(Ordering::Acquire);
+            tracing::warn!(
+                requests = n,
+                "admin requests still running at the shutdown timeout: cancelled"
+            );
+            self.cancel.cancel();
+            // A cancelled preprocessing returns within its next check, a fraction of a second.
+            if tokio::time::timeout(Duration::from_secs(5), &mut idle)
+                .await
+                .is_err()
+            {
+                tracing::error!("admin requests did not end after their cancellation");
+            }
+        }
+    }
+
+    /// Refuses everything while the stored sessions are being restored.
+    pub(crate) fn unready(&self) -> Option<ErrorReply> {
+        (!self.ready.load(Ordering::Acquire)).then(|| {
+            ErrorReply::new(
+                ErrorCode::Unavailable,
+                "the daemon is restoring its sessions: try again (its liveliness token appears \
+                 once it is ready)",
+            )
+        })
+    }
+
+    /// The counters, and how many sessions run.
+    pub(crate) fn stats(&self) -> Stats {
+        self.counters.snapshot(read(&self.registry).sessions.len())
+    }
+
+    /// Counts a refused input (and a malformed one as such).
+    pub(crate) fn count_refusal(&self, e: &ErrorReply) {
+        Counters::bump(&self.counters.rejected);
+        if matches!(e.code, ErrorCode::Malformed | ErrorCode::UnsupportedVersion) {
+            Counters::bump(&self.counters.malformed);
+        }
+    }
+
+    /// Hands `job` to `session`'s worker (see [`Registry::enqueue`]).
+    // The error hands the query back for the refusal; boxing it would allocate per step.
+    #[allow(clippy::result_large_err)]
+    pub(crate) fn enqueue(
+        &self,
+        session: &str,
+        job: Job,
+    ) -> Result<(), (ErrorReply, Option<Query>)> {
+        read(&self.registry).enqueue(session, job, &self.counters)
+    }
+
+    /// Hands an admin request's job to `session`'s worker.
+    pub(crate) fn enqueue_admin(&self, session: &str, job: Job) -> Result<(), ErrorReply> {
+        self.enqueue(session, job).map_err(|(e, _)| e)
+    }
+
+    /// Declares the session's command publisher and starts its threads.
+    pub(crate) async fn launch(
+        &self,
+        session: Session,
+        files: Files,
+        queue_depth: usize,
+    ) -> Result<Handle, DaemonError> {
+        let publisher = self
+            .zenoh
+            .declare_publisher(self.keys.command(session.id()))
+            .congestion_control(zenoh::qos::CongestionControl::Drop)
+            .express(true)
+            .await
+            .map_err(DaemonError::Zenoh)?;
+        let shared = Shared {
+            counters: self.counters.clone(),
+            clock: self.clock.clone(),
+            snapshot_interval: self.snapshot_interval,
+            busy_since: Arc::new(AtomicU64::new(0)),
+            steps: Arc::new(AtomicU64::new(0)),
+            epoch: self.epoch,
+            viz: self.viz.clone(),
+            durability: self.durability,
+            log_failure: self.log_failure,
+        };
+        spawn(session, files, publisher, shared, queue_depth).map_err(DaemonError::Thread)
+    }
+}

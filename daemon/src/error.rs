@@ -1,0 +1,36 @@
+//! Why the daemon could not start or stop cleanly (a session that cannot be restored is not
+//! one of these: it is logged and left on disk, `restore.rs`).
+
+use std::path::PathBuf;
+
+use thiserror::Error;
+
+use crate::config::ConfigError;
+
+/// Why the daemon could not start or stop cleanly.
+#[derive(Debug, Error)]
+pub enum DaemonError {
+    /// The configuration is unusable.
+    #[error(transparent)]
+    Config(#[from] ConfigError),
+    /// Zenoh failed (opening the session, a declaration, closing).
+    #[error("zenoh: {0}")]
+    Zenoh(zenoh::Error),
+    /// The state directory cannot be created or read.
+    #[error("state directory: {}: {error}", path.display())]
+    StateDir {
+        /// The directory.
+        path: PathBuf,
+        /// Why.
+        error: std::io::Error,
+    },
+    /// A session's thread could not be started.
+    #[error("state directory: cannot start a session thread: {0}")]
+    Thread(std::io::Error),
+    /// The task restoring a session panicked or was cancelled.
+    #[error("state directory: {0}")]
+    RestoreTask(tokio::task::JoinError),
+    /// The Rerun target cannot be opened (or this build has no Rerun).
+    #[error(transparent)]
+    Viz(#[from] ergodic_viz::VizError),
+}

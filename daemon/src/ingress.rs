@@ -1,0 +1,117 @@
+//! The hot path in: the callbacks of the `state` subscriber and the `step` queryable. They
+//! only check the key and envelope, decode, and hand the state to its session's worker (a
+//! bounded queue: when it is full the state is dropped and counted); refusals are answered
+//! on the command key or as the query's reply.
+
+use ergodic_protocol::{ErrorCode, ErrorReply, Message, State};
+use zenoh::Wait;
+use zenoh::query::Query;
+use zenoh::sample::Sample;
+
+use crate::context::Context;
+use crate::job::Job;
+use crate::wire::{decode_payload, encode_or_internal, mime, reply};
+
+/// Checks a state's key and envelope; the session it names, if it is a valid id.
+fn state_of(
+    ctx: &Context,
+    key: &str,
+    leaf: &str,
+    msg: Result<Message, ErrorReply>,
+) -> (Option<String>, Result<State, ErrorReply>) {
+    let session = ctx.keys.session_of(key, leaf).map(str::to_string);
+    let r = msg.and_then(|m| match m {
+        Message::State(s) if Some(&s.session) == session.as_ref() => Ok(s),
+        Message::State(s) => Err(ErrorReply::new(
+            ErrorCode::WrongKey,
+            format!("state for session {:?} sent on key {key}", s.session),
+        )
+        .with_field("session")
+        .with_seq(s.seq)),
+        _ => Err(ErrorReply::new(
+            ErrorCode::WrongKey,
+            format!("only states are accepted on {key}"),
+        )),
+    });
+    (session, r)
+}
+
+/// A state published on a session's `state` key.
+pub(crate) fn on_state(ctx: &Context, sample: Sample) {
+    let (encoding, msg) = decode_payload(Some(sample.payload()), Some(sample.encoding()));
+    let key = sample.key_expr().as_str();
+    let refusal = match ctx.unready() {
+        Some(e) => e,
+        None => {
+            let (_, state) = state_of(ctx, key, "state", msg);
+            let result = state.and_then(|state| {
+                let id = state.session.clone();
+                let seq = state.seq;
+                ctx.enqueue(
+                    &id,
+                    Job::State {
+                        state,
+                        encoding,
+                        reply: None,
+                    },
+                )
+                .map_err(|(e, _)| e.with_seq(seq))
+            });
+            match result {
+                Ok(()) => return,
+                // A flood of full-queue drops is counted (in `dropped`), not answered one
+                // by one.
+                Err(e) if e.code == ErrorCode::Unavailable => return,
+                Err(e) => e,
+            }
+        }
+    };
+    ctx.count_refusal(&refusal);
+    // On the command key beside the state key, whether or not its chunk is a valid session
+    // id: whoever published the state listens there.
+    if let Some(chunk) = ctx.keys.chunk_of(key, "state") {
+        let bytes = encode_or_internal(Message::Error(refusal), encoding);
+        let _ = ctx
+            .zenoh
+            .put(ctx.keys.command(chunk), bytes)
+            .encoding(mime(encoding))
+            .congestion_control(zenoh::qos::CongestionControl::Drop)
+            .wait();
+    }
+}
+
+/// A state sent as a query on a session's `step` key (request/response).
+pub(crate) fn on_step(ctx: &Context, query: Query) {
+    let (encoding, msg) = decode_payload(query.payload(), query.encoding());
+    if let Some(e) = ctx.unready() {
+        ctx.count_refusal(&e);
+        reply(&query, Message::Error(e), encoding);
+        return;
+    }
+    let key = query.key_expr().as_str().to_string();
+    let (_, state) = state_of(ctx, &key, "step", msg);
+    let refused = match state {
+        Ok(state) => {
+            let id = state.session.clone();
+            let seq = state.seq;
+            match ctx.enqueue(
+                &id,
+                Job::State {
+                    state,
+                    encoding,
+                    reply: Some(query),
+                },
+            ) {
+                Ok(()) => return,
+                Err((e, Some(q))) => (e.with_seq(seq), q),
+                Err((_, None)) => return,
+            }
+        }
+        Err(e) => (e, query),
+    };
+    let (e, query) = refused;
+    if e.code != ErrorCode::Unavailable {
+        ctx.count_refusal(&e);
+    }
+    reply(&query, Message::Error(e), encoding);
+}

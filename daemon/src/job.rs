@@ -1,0 +1,93 @@
+//! What the rest of the daemon hands a running session: its jobs ([`Job`], through a bounded
+//! queue), what it shares with the session's threads ([`Shared`]), and the [`Handle`] the
+//! registry keeps of it.
+
+use std::sync::Arc;
+use std::sync::atomic::AtomicU64;
+use std::sync::mpsc::SyncSender;
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use ergodic_protocol::{Encoding, ErrorReply, SessionInfo, State};
+use ergodic_viz::SinkHandle;
+use tokio::sync::oneshot;
+use zenoh::query::Query;
+
+use crate::config::{Durability, LogFailure};
+use crate::stats::{Clock, Counters};
+
+/// A reply to an admin request.
+pub(crate) type Ack = oneshot::Sender<Result<(), ErrorReply>>;
+
+/// Work for a session's worker. (States dominate and are moved, not boxed: no allocation
+/// per step for the queue.)
+#[allow(clippy::large_enum_variant)]
+pub(crate) enum Job {
+    /// A state, from the `state` subscription (`reply` None) or the `step` queryable.
+    State {
+        /// The decoded state.
+        state: State,
+        /// The encoding it came in (the answer uses the same).
+        encoding: Encoding,
+        /// The query to answer, for request/response steps.
+        reply: Option<Query>,
+    },
+    /// Describe the session.
+    Info(oneshot::Sender<SessionInfo>),
+    /// Reset W(t).
+    Reset(Ack),
+    /// Write a snapshot now.
+    Snapshot(Ack),
+    /// Stop: a final snapshot, or the files deleted.
+    Stop {
+        /// Delete the session's files instead of snapshotting.
+        delete: bool,
+        /// Answered when the writer is done.
+        done: Ack,
+    },
+}
+
+/// What the worker shares with the rest of the daemon.
+pub(crate) struct Shared {
+    /// Counters.
+    pub(crate) counters: Arc<Counters>,
+    /// Wall clock, for records.
+    pub(crate) clock: Arc<dyn Clock>,
+    /// Time between snapshots while stepping.
+    pub(crate) snapshot_interval: Duration,
+    /// Zero when idle, else when the current job started (ns since `epoch`).
+    pub(crate) busy_since: Arc<AtomicU64>,
+    /// Steps since the last reset (for listings).
+    pub(crate) steps: Arc<AtomicU64>,
+    /// The daemon's start, the origin of `busy_since`.
+    pub(crate) epoch: Instant,
+    /// The Rerun sink (frames are built only when it is on).
+    pub(crate) viz: SinkHandle,
+    /// What a record survives before its command is sent.
+    pub(crate) durability: Durability,
+    /// What the session does while its log cannot be written.
+    pub(crate) log_failure: LogFailure,
+}
+
+/// A running session: its job queue and threads.
+pub(crate) struct Handle {
+    /// The job queue.
+    pub(crate) tx: SyncSender<Job>,
+    /// Dimension.
+    pub(crate) dims: u32,
+    /// Steps since the last reset.
+    pub(crate) steps: Arc<AtomicU64>,
+    /// Zero when idle, else when the current job started.
+    pub(crate) busy_since: Arc<AtomicU64>,
+    /// The worker and the writer (which owns the snapshotter).
+    pub(crate) threads: Vec<JoinHandle<()>>,
+}
+
+impl Handle {
+    /// Waits for the threads to end.
+    pub(crate) fn join(self) {
+        for t in self.threads {
+            let _ = t.join();
+        }
+    }
+}

@@ -1,0 +1,99 @@
+//! What a session's writer tells its worker about the log: which records are logged, which
+//! were refused, whether the log is broken and why (the shared state of the two threads, all
+//! atomics but the reason).
+
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Mutex, OnceLock};
+use std::time::Duration;
+
+use ergodic_protocol::{ErrorCode, ErrorReply};
+
+/// How often a session whose log cannot be written asks for the snapshot that heals it.
+pub(crate) const HEAL_RETRY: Duration = Duration::from_millis(250);
+
+/// Commands the worker may hold back waiting for one fsync while it steps the next states.
+pub(crate) const PIPELINE: usize = 64;
+
+/// What the writer tells the worker about the log.
+pub(crate) struct LogState {
+    /// Records below this index are in the log (with `power`, on the disk) or in a snapshot.
+    pub(crate) logged: AtomicU64,
+    /// One past the last record the writer could not log (0: none yet).
+    pub(crate) refused: AtomicU64,
+    /// The log has a hole: appends are refused until a snapshot of memory is written.
+    pub(crate) broken: AtomicBool,
+    /// Why the last append failed.
+    pub(crate) why: Mutex<String>,
+    /// fdatasyncs of the log (for tests of the group commit).
+    pub(crate) syncs: AtomicU64,
+    /// The worker, woken when `logged` or `refused` moves.
+    pub(crate) worker: OnceLock<std::thread::Thread>,
+}
+
+/// Where a record is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Status {
+    /// In the log (or in a snapshot).
+    Logged,
+    /// The writer could not log it.
+    Refused,
+    /// Not written yet.
+    Waiting,
+}
+
+impl LogState {
+    /// The state of a log whose records below `next_index` are all logged.
+    pub(crate) fn new(next_index: u64) -> Self {
+        Self {
+            logged: AtomicU64::new(next_index),
+            refused: AtomicU64::new(0),
+            broken: AtomicBool::new(false),
+            why: Mutex::new(String::new()),
+            syncs: AtomicU64::new(0),
+            worker: OnceLock::new(),
+        }
+    }
+
+    /// Where record `index` is.
+    pub(crate) fn status(&self, index: u64) -> Status {
+        if self.logged.load(Ordering::Acquire) > index {
+            Status::Logged
+        } else if self.refused.load(Ordering::Acquire) > index {
+            Status::Refused
+        } else {
+            Status::Waiting
+        }
+    }
+
+    /// Whether appends are refused until a snapshot heals the log.
+    pub(crate) fn broken(&self) -> bool {
+        self.broken.load(Ordering::Acquire)
+    }
+
+    fn why(&self) -> String {
+        self.why.lock().map(|w| w.clone()).unwrap_or_default()
+    }
+
+    /// The answer to a state (or reset) that cannot be logged.
+    pub(crate) fn unavailable(&self, seq: Option<u64>) -> ErrorReply {
+        let e = ErrorReply::new(
+            ErrorCode::Unavailable,
+            format!(
+                "the log cannot be written: {}; no command is sent until a snapshot of the \
+                 session has been written (send the state again later)",
+                self.why()
+            ),
+        );
+        match seq {
+            Some(s) => e.with_seq(s),
+            None => e,
+        }
+    }
+
+    /// Wakes the worker (after `logged` or `refused` moved).
+    pub(crate) fn wake(&self) {
+        if let Some(t) = self.worker.get() {
+            t.unpark();
+        }
+    }
+}

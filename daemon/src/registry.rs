@@ -1,0 +1,207 @@
+//! The daemon's sessions: the running ones by id (their [`Handle`]s) and the ids being
+//! created, and handing a job to a session's bounded queue (a full queue drops the job and
+//! counts it).
+
+use std::collections::{HashMap, HashSet};
+use std::sync::atomic::Ordering;
+use std::sync::mpsc::TrySendError;
+use std::sync::{RwLock, RwLockReadGuard, RwLockWriteGuard};
+use std::time::Duration;
+
+use ergodic_protocol::{ErrorCode, ErrorReply, SessionSummary};
+use zenoh::query::Query;
+
+use crate::job::{Handle, Job};
+use crate::stats::Counters;
+
+/// The sessions.
+#[derive(Default)]
+pub(crate) struct Registry {
+    /// Running sessions by id.
+    pub(crate) sessions: HashMap<String, Handle>,
+    /// Ids whose create is still running (taken, and counted against the limit).
+    pub(crate) pending: HashSet<String>,
+}
+
+/// Reads a lock; poisoning only follows a panic elsewhere, and the registry stays usable.
+pub(crate) fn read<T>(l: &RwLock<T>) -> RwLockReadGuard<'_, T> {
+    l.read().unwrap_or_else(|e| e.into_inner())
+}
+
+/// Writes a lock (poisoning as in [`read`]).
+pub(crate) fn write<T>(l: &RwLock<T>) -> RwLockWriteGuard<'_, T> {
+    l.write().unwrap_or_else(|e| e.into_inner())
+}
+
+/// The refusal of a request for a session this daemon does not hold.
+pub(crate) fn unknown(session: &str) -> ErrorReply {
+    ErrorReply::new(ErrorCode::UnknownSession, format!("no session {session:?}"))
+        .with_field("session")
+}
+
+/// The query a job carries, handed back for its refusal.
+fn query_of(job: Job) -> Option<Query> {
+    match job {
+        Job::State { reply, .. } => reply,
+        _ => None,
+    }
+}
+
+impl Registry {
+    /// Hands `job` to `session`'s worker without waiting. A full queue drops it (counted in
+    /// `dropped`, answered `unavailable`); the refusal hands back the job's query, if any.
+    // The error hands the query back for the refusal; boxing it would allocate per step.
+    #[allow(clippy::result_large_err)]
+    pub(crate) fn enqueue(
+        &self,
+        session: &str,
+        job: Job,
+        counters: &Counters,
+    ) -> Result<(), (ErrorReply, Option<Query>)> {
+        let Some(h) = self.sessions.get(session) else {
+            return Err((unknown(session), query_of(job)));
+        };
+        match h.tx.try_send(job) {
+            Ok(()) => Ok(()),
+            Err(TrySendError::Full(job) | TrySendError::Disconnected(job)) => {
+                Counters::bump(&counters.dropped);
+                Err((
+                    ErrorReply::new(
+                        ErrorCode::Unavailable,
+                        format!("session {session:?} has a full queue: state dropped"),
+                    ),
+                    query_of(job),
+                ))
+            }
+        }
+    }
+
+    /// Takes `id` for a create, unless it exists or the daemon holds `max_sessions`.
+    pub(crate) fn reserve(&mut self, id: &str, max_sessions: usize) -> Result<(), ErrorReply> {
+        if self.sessions.contains_key(id) || self.pending.contains(id) {
+            return Err(ErrorReply::new(
+                ErrorCode::SessionExists,
+                format!("session {id:?} exists: delete it first or pick another id"),
+            )
+            .with_field("session"));
+        }
+        if self.sessions.len() + self.pending.len() >= max_sessions {
+            return Err(ErrorReply::new(
+                ErrorCode::TooLarge,
+                format!("this daemon holds its limit of {max_sessions} sessions"),
+            ));
+        }
+        self.pending.insert(id.to_string());
+        Ok(())
+    }
+
+    /// The running sessions, by id.
+    pub(crate) fn list(&self) -> Vec<SessionSummary> {
+        let mut list: Vec<SessionSummary> = self
+            .sessions
+            .iter()
+            .map(|(id, h)| SessionSummary {
+                session: id.clone(),
+                dims: h.dims,
+                steps: h.steps.load(Ordering::Relaxed),
+            })
+            .collect();
+        list.sort_by(|a, b| a.session.cmp(&b.session));
+        list
+    }
+
+    /// True unless some session has been busy with one job for longer than `stall` (`now`
+    /// and the sessions' `busy_since` are nanoseconds since the daemon's start).
+    pub(crate) fn healthy(&self, now: u64, stall: Duration) -> bool {
+        self.sessions.values().all(|h| {
+            let since = h.busy_since.load(Ordering::Relaxed);
+            since == 0 || now.saturating_sub(since) < stall.as_nanos() as u64
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+
+    use std::sync::Arc;
+    use std::sync::atomic::AtomicU64;
+    use std::sync::mpsc::{Receiver, sync_channel};
+
+    use super::*;
+
+    /// A session of `dims` whose queue holds `depth` jobs and which nobody serves.
+    fn session(dims: u32, depth: usize) -> (Handle, Receiver<Job>) {
+        let (tx, rx) = sync_channel(depth);
+        let h = Handle {
+            tx,
+            dims,
+            steps: Arc::new(AtomicU64::new(u64::from(dims) * 10)),
+            busy_since: Arc::new(AtomicU64::new(0)),
+            threads: Vec::new(),
+        };
+        (h, rx)
+    }
+
+    fn info() -> Job {
+        Job::Info(tokio::sync::oneshot::channel().0)
+    }
+
+    #[test]
+    fn a_full_queue_drops_the_job_and_counts_it_and_an_unknown_session_is_named() {
+        let mut reg = Registry::default();
+        let (h, rx) = session(2, 1);
+        reg.sessions.insert("a".into(), h);
+        let counters = Counters::default();
+        assert!(reg.enqueue("a", info(), &counters).is_ok());
+        let (e, query) = reg.enqueue("a", info(), &counters).unwrap_err();
+        assert_eq!(e.code, ErrorCode::Unavailable);
+        assert!(e.message.contains("full queue"), "{}", e.message);
+        assert!(query.is_none());
+        assert_eq!(counters.dropped.load(Ordering::Relaxed), 1);
+        // The first job is still there for the worker.
+        assert!(matches!(rx.try_recv(), Ok(Job::Info(_))));
+        let (e, _) = reg.enqueue("b", info(), &counters).unwrap_err();
+        assert_eq!(e.code, ErrorCode::UnknownSession);
+        assert_eq!(e.field.as_deref(), Some("session"));
+        assert_eq!(counters.dropped.load(Ordering::Relaxed), 1);
+    }
+
+    #[test]
+    fn a_create_takes_its_id_until_the_limit_and_listings_are_sorted() {
+        let mut reg = Registry::default();
+        let (h, _rx) = session(3, 1);
+        reg.sessions.insert("z".into(), h);
+        reg.reserve("m", 3).unwrap();
+        // Taken, whether running or still being created.
+        for id in ["z", "m"] {
+            assert_eq!(
+                reg.reserve(id, 3).unwrap_err().code,
+                ErrorCode::SessionExists
+            );
+        }
+        reg.reserve("n", 3).unwrap();
+        assert_eq!(reg.reserve("o", 3).unwrap_err().code, ErrorCode::TooLarge);
+        let (h, _rx2) = session(2, 1);
+        reg.sessions.insert("a".into(), h);
+        let ids: Vec<(String, u32, u64)> = reg
+            .list()
+            .into_iter()
+            .map(|s| (s.session, s.dims, s.steps))
+            .collect();
+        assert_eq!(ids, vec![("a".into(), 2, 20), ("z".into(), 3, 30)]);
+    }
+
+    #[test]
+    fn a_session_busy_with_one_job_past_the_stall_is_unhealthy() {
+        let mut reg = Registry::default();
+        let (h, _rx) = session(2, 1);
+        let busy = h.busy_since.clone();
+        reg.sessions.insert("a".into(), h);
+        let stall = Duration::from_secs(1);
+        assert!(reg.healthy(5_000_000_000, stall));
+        busy.store(1_000_000_000, Ordering::Relaxed);
+        assert!(reg.healthy(1_900_000_000, stall));
+        assert!(!reg.healthy(2_000_000_000, stall));
+    }
+}

@@ -1,0 +1,133 @@
+//! The daemon's side of the wire: the Zenoh encoding of each protocol encoding, decoding a
+//! sample or query's payload, encoding a reply (one that cannot be encoded becomes an
+//! `internal` error), and sending it, published or as a query's reply. Nothing here knows
+//! about sessions.
+
+use ergodic_protocol::{Encoding, Envelope, ErrorCode, ErrorReply, Message, decode};
+use zenoh::Wait;
+use zenoh::query::Query;
+
+/// The Zenoh encoding of one of the protocol's encodings (its mime string, from the protocol
+/// crate, so the clients and the daemon name them alike).
+pub(crate) fn mime(e: Encoding) -> zenoh::bytes::Encoding {
+    zenoh::bytes::Encoding::from(e.mime())
+}
+
+/// How a request's payload decodes: its encoding (for the reply) and the message.
+pub(crate) fn decode_payload(
+    payload: Option<&zenoh::bytes::ZBytes>,
+    encoding: Option<&zenoh::bytes::Encoding>,
+) -> (Encoding, Result<Message, ErrorReply>) {
+    let Some(enc) = encoding.and_then(|e| Encoding::from_mime(&e.to_string())) else {
+        return (
+            Encoding::Json,
+            Err(ErrorReply::new(
+                ErrorCode::Malformed,
+                format!(
+                    "encoding {:?} is not {} or {}",
+                    encoding.map(|e| e.to_string()),
+                    Encoding::JSON_MIME,
+                    Encoding::BINCODE_MIME
+                ),
+            )),
+        );
+    };
+    let bytes = payload.map(|p| p.to_bytes()).unwrap_or_default();
+    let msg = decode(&bytes, enc)
+        .map(|Envelope { message, .. }| message)
+        .map_err(|e| ErrorReply::from(&e));
+    (enc, msg)
+}
+
+/// Encodes a reply; a message that cannot be encoded becomes an `internal` error.
+pub(crate) fn encode_or_internal(message: Message, encoding: Encoding) -> Vec<u8> {
+    ergodic_protocol::encode(&Envelope::new(message), encoding).unwrap_or_else(|e| {
+        let err = ErrorReply::new(ErrorCode::Internal, format!("cannot encode the reply: {e}"));
+        ergodic_protocol::encode(&Envelope::new(Message::Error(err)), encoding).unwrap_or_default()
+    })
+}
+
+/// Answers a query with a message in the query's encoding.
+pub(crate) fn reply(query: &Query, message: Message, encoding: Encoding) {
+    let bytes = encode_or_internal(message, encoding);
+    if let Err(e) = query
+        .reply(query.key_expr().clone(), bytes)
+        .encoding(mime(encoding))
+        .wait()
+    {
+        tracing::debug!("cannot reply: {e}");
+    }
+}
+
+/// Where an encoded message goes.
+pub(crate) enum Out {
+    /// Published on the session's `command` key.
+    Publish(Vec<u8>, Encoding),
+    /// The reply to a `step` query.
+    Reply(Query, Vec<u8>, Encoding),
+}
+
+impl Out {
+    /// The reply to `reply` if there is a query, else a publication.
+    pub(crate) fn to(bytes: Vec<u8>, encoding: Encoding, reply: Option<Query>) -> Self {
+        match reply {
+            Some(q) => Out::Reply(q, bytes, encoding),
+            None => Out::Publish(bytes, encoding),
+        }
+    }
+}
+
+/// Sends a message; false when it could not be sent.
+pub(crate) fn send(publisher: &zenoh::pubsub::Publisher<'static>, out: Out) -> bool {
+    let r = match out {
+        Out::Publish(bytes, enc) => publisher.put(bytes).encoding(mime(enc)).wait(),
+        Out::Reply(q, bytes, enc) => q
+            .reply(q.key_expr().clone(), bytes)
+            .encoding(mime(enc))
+            .wait(),
+    };
+    match r {
+        Ok(()) => true,
+        Err(e) => {
+            tracing::debug!("cannot send a command: {e}");
+            false
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+
+    use super::*;
+
+    #[test]
+    fn the_zenoh_encodings_are_the_protocol_mime_strings_and_json_is_zenohs_own() {
+        // JSON goes out as Zenoh's predefined APPLICATION_JSON, as it always did.
+        assert_eq!(
+            mime(Encoding::Json),
+            zenoh::bytes::Encoding::APPLICATION_JSON
+        );
+        for e in [Encoding::Json, Encoding::Bincode] {
+            assert_eq!(Encoding::from_mime(&mime(e).to_string()), Some(e));
+        }
+    }
+
+    #[test]
+    fn a_payload_decodes_in_its_encoding_and_an_unknown_one_is_malformed_in_json() {
+        let bytes = encode_or_internal(Message::List, Encoding::Bincode);
+        let payload = zenoh::bytes::ZBytes::from(bytes);
+        let (enc, msg) = decode_payload(Some(&payload), Some(&mime(Encoding::Bincode)));
+        assert_eq!(enc, Encoding::Bincode);
+        assert!(matches!(msg, Ok(Message::List)));
+        let text = zenoh::bytes::Encoding::TEXT_PLAIN;
+        let (enc, msg) = decode_payload(Some(&payload), Some(&text));
+        assert_eq!(enc, Encoding::Json);
+        let e = msg.unwrap_err();
+        assert_eq!(e.code, ErrorCode::Malformed);
+        assert!(e.message.contains(Encoding::BINCODE_MIME), "{}", e.message);
+        // No payload at all is a decoding error, not a panic.
+        let (_, msg) = decode_payload(None, Some(&mime(Encoding::Json)));
+        assert!(msg.is_err());
+    }
+}
