@@ -75,10 +75,10 @@ pub fn facts(src: &str) -> FileFacts {
                 continue;
             }
             Tok::Ident(first) if is_sep(t.get(i + 1)) => {
-                let starts = !is_sep(t.get(i.wrapping_sub(1)))
-                    && !is(t.get(i.wrapping_sub(1)), '$')
-                    && !(ident(t.get(i.wrapping_sub(1))) == Some("in")
-                        && is(t.get(i.wrapping_sub(2)), '('));
+                // Not the middle of a path, not `$crate`, not `pub(in crate::a)`.
+                let prev = t.get(i.wrapping_sub(1));
+                let in_visibility = ident(prev) == Some("in") && is(t.get(i.wrapping_sub(2)), '(');
+                let starts = !is_sep(prev) && !is(prev, '$') && !in_visibility;
                 if starts {
                     let line = t[i].line;
                     let mut path = vec![first.clone()];
@@ -179,7 +179,7 @@ fn use_tree(t: &[Token], i: &mut usize, prefix: Vec<String>, out: &mut Vec<Vec<S
         match t.get(*i).map(|t| &t.tok) {
             Some(Tok::Sep) => *i += 1,
             Some(Tok::Ident(s)) => {
-                if !(s == "self" && !path.is_empty()) {
+                if s != "self" || path.is_empty() {
                     path.push(s.clone());
                 }
                 *i += 1;
