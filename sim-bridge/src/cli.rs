@@ -1,0 +1,548 @@
+//! The `sim-bridge trials` flags and the [`Config`] they are validated into: every number
+//! checked before anything starts, each refusal naming its flag.
+
+use std::path::PathBuf;
+
+use clap::{Parser, Subcommand, ValueEnum};
+use ergodic_engine::control::SpeedUnits;
+
+use crate::closed_loop::{self, Lead, Transport};
+use crate::grasp::{self, Approach};
+use crate::leash::Leash;
+use crate::plunge::Plunge;
+use crate::scene::{GraspModel, SceneConfig};
+use crate::trial::{Pacing, TrialConfig};
+
+/// The command line of `sim-bridge`.
+#[derive(Parser)]
+#[command(
+    about = "A simulated Franka Panda doing sensorless peg-in-hole through ergodicd",
+    long_about = None
+)]
+pub struct Cli {
+    #[command(subcommand)]
+    command: Cmd,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum, Debug)]
+/// How a trial sets the desired pose.
+pub enum Strategy {
+    /// The online ergodic controller fed the observed pose.
+    ClosedLoop,
+    /// A trajectory generated offline by the same controller, then tracked.
+    OpenLoop,
+    /// Samples of the reference tracked one after another.
+    Sampling,
+}
+
+impl Strategy {
+    /// The strategy's name in Table IV and the CSV (its flag value).
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::ClosedLoop => "closed-loop",
+            Self::OpenLoop => "open-loop",
+            Self::Sampling => "sampling",
+        }
+    }
+}
+
+/// What `--u-max` measures ([`SpeedUnits`]).
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum, Debug)]
+enum SpeedArg {
+    /// Domain units (m, tangent rad) per second.
+    Domain,
+    /// Box sides per second.
+    UnitBox,
+}
+
+impl SpeedArg {
+    /// `--u-max` when it is not given. 3 box sides per second: on seeds 0-19 the closed
+    /// loop's mean time fell from 7.4 s at 1 to 4.0 s at 3, and not further at 5 or 10
+    /// (docs/PEG_IN_HOLE.md); the leash still bounds the lead to 1 cm / 0.05 rad. 0.05 m
+    /// (or rad) per second in domain units, the default before.
+    fn default_u_max(self) -> f64 {
+        match self {
+            Self::Domain => 0.05,
+            Self::UnitBox => 3.0,
+        }
+    }
+}
+
+impl From<SpeedArg> for SpeedUnits {
+    fn from(a: SpeedArg) -> Self {
+        match a {
+            SpeedArg::Domain => SpeedUnits::Domain,
+            SpeedArg::UnitBox => SpeedUnits::UnitBox,
+        }
+    }
+}
+
+/// How the simulated fingers hold the peg.
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum, Debug)]
+enum GraspArg {
+    /// `GraspModel::default()`: the peg turns in the fingers against angular springs.
+    Compliant,
+    /// The peg welded to the hand.
+    Rigid,
+}
+
+#[derive(Subcommand)]
+enum Cmd {
+    /// Runs insertion trials and prints the paper's Table IV.
+    Trials {
+        #[arg(long, value_enum, default_value = "closed-loop")]
+        strategy: Strategy,
+        #[arg(long, default_value_t = 10)]
+        trials: usize,
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// One CSV row per trial.
+        #[arg(long)]
+        out: Option<std::path::PathBuf>,
+        /// The daemon's Zenoh endpoint.
+        #[arg(long, default_value = "tcp/127.0.0.1:7447")]
+        connect: String,
+        #[arg(long, default_value = "ergodic")]
+        prefix: String,
+        #[arg(long, default_value = "sim-bridge")]
+        session: String,
+        /// Longest trial, simulated seconds.
+        #[arg(long, default_value_t = 40.0)]
+        max_time: f64,
+        /// Tip depth in the bore that counts as inserted, m.
+        #[arg(long, default_value_t = 0.02)]
+        success_depth: f64,
+        /// Exploration speed, per second, in `--speed-units` (default 3 box sides, or 0.05 in
+        /// domain units).
+        #[arg(long)]
+        u_max: Option<f64>,
+        /// What `--u-max` measures: `unit-box` sides (the steepest descent in the unit box,
+        /// the paper's Omega with L = 1: every axis moves in proportion to its side) or
+        /// `domain` units (m and tangent rad: the short position sides get most of the speed).
+        #[arg(long, value_enum, default_value = "unit-box")]
+        speed_units: SpeedArg,
+        /// Pace by the wall clock instead of waiting for each command.
+        #[arg(long)]
+        realtime: bool,
+        /// What the closed loop commands: its own integrated state (`desired`) or the
+        /// daemon's one-step lookahead of the observed pose (`observed`).
+        #[arg(long, value_enum, default_value = "desired")]
+        lead: Lead,
+        /// With `--lead desired`: how far the desired position may lead the observed one, m.
+        #[arg(long, default_value_t = Leash::default().position)]
+        leash_position: f64,
+        /// ... and the desired orientation, rad (in the tangent space).
+        #[arg(long, default_value_t = Leash::default().orientation)]
+        leash_orientation: f64,
+        /// Write each trial's trace (10 Hz) to DIR/trial-N.csv.
+        #[arg(long)]
+        trace: Option<std::path::PathBuf>,
+        /// Trials cycle through the grasps the demonstrations were made with (the paper's
+        /// trials used two grasps it had demonstrated) instead of drawing new ones.
+        #[arg(long)]
+        demonstrated_grasps: bool,
+        /// How many grasps the 204 demonstrations are made with.
+        #[arg(long, default_value_t = 12)]
+        grasps: usize,
+        /// The GMM's isotropic covariance prior in the unit box (the paper's 5e-3).
+        #[arg(long, default_value_t = 5e-3)]
+        prior: f64,
+        /// How the closed loop reaches the daemon: publish states and subscribe to commands,
+        /// or query the step.
+        #[arg(long, value_enum, default_value = "pubsub")]
+        transport: Transport,
+        /// Rerun views: `off`, a file ending in `.rrd`, or a viewer's URL
+        /// (`rerun+http://127.0.0.1:9876/proxy`).
+        #[arg(long, default_value = "off")]
+        rerun: ergodic_viz::Target,
+        /// The Rerun recording id; `ergodicd` logging under the same id (its
+        /// `rerun_recording_id`) is merged with this run into one recording.
+        #[arg(long)]
+        rerun_recording_id: Option<String>,
+        /// The reference's box: the demonstrations' bounding box padded by this share of
+        /// its extent on each side.
+        #[arg(long, default_value_t = 0.25)]
+        box_pad: f64,
+        /// How the simulated fingers hold the peg: `compliant` (it turns in them, the
+        /// default) or `rigid` (welded to the hand, as before).
+        #[arg(long, value_enum, default_value = "compliant")]
+        grasp: GraspArg,
+        /// With `--grasp compliant`: the rotational stiffness about the TCP's x (across the
+        /// pads), y (the fingers' closing axis) and z (the peg's axis), N m/rad, instead of
+        /// `GraspModel::default()`'s; the damping is scaled to stay as near critical.
+        #[arg(long, value_delimiter = ',')]
+        grasp_stiffness: Option<Vec<f64>>,
+        /// Largest distance from the bore's axis of the approach demonstrations' tip, m.
+        #[arg(long, default_value_t = grasp::Approach::default().radius)]
+        approach_radius: f64,
+        /// Largest height above the surface of the approach demonstrations' tip, m.
+        #[arg(long, default_value_t = grasp::Approach::default().lift)]
+        approach_lift: f64,
+        /// The closed loop does not shrink its leash and press down once the observed pose
+        /// says the peg is in the bore (`plunge::Plunge`).
+        #[arg(long)]
+        no_plunge: bool,
+        /// How far below the plate's surface the plunge needs the actual tip to be for every
+        /// grasp within the limits before it presses, m (`0.001`: a proof). The default is
+        /// minus the grasp bound: a peg pointing down presses once its nominal tip is below
+        /// the surface, and lets go if the arm does not descend (it is on the plate, or jammed).
+        #[arg(long, allow_hyphen_values = true)]
+        plunge_margin: Option<f64>,
+        /// How long a plunge presses without descending 2 mm before it lets go, s.
+        #[arg(long, default_value_t = Plunge::PATIENCE)]
+        plunge_patience: f64,
+        /// While plunging, hold the hand's orientation instead of turning it toward the one
+        /// the demonstrations held at the observed position (Gaussian mixture regression of
+        /// the reference).
+        #[arg(long)]
+        no_plunge_align: bool,
+    },
+}
+
+/// How many demonstrations the reference is fitted to.
+pub const DEMONSTRATIONS: usize = 204;
+
+/// A `sim-bridge trials` run, validated.
+#[derive(Debug, Clone)]
+pub struct Config {
+    /// How the trials set the desired pose.
+    pub strategy: Strategy,
+    /// How many trials.
+    pub trials: usize,
+    /// Seeds the demonstrations, the reference's fit, the grasps and the sampling.
+    pub seed: u64,
+    /// One CSV row per trial (`--out`).
+    pub out: Option<PathBuf>,
+    /// The daemon's Zenoh endpoint.
+    pub connect: String,
+    /// The daemon's key prefix.
+    pub prefix: String,
+    /// The session the closed and open loops create.
+    pub session: String,
+    /// One trial's settings (time limit, success depth, pacing, trace, the grasp's physics).
+    pub trial: TrialConfig,
+    /// Exploration speed, per second in `speed_units`.
+    pub u_max: f64,
+    /// What `u_max` measures.
+    pub speed_units: SpeedUnits,
+    /// The closed loop's lead, leash, transport and plunge.
+    pub closed_loop: closed_loop::Settings,
+    /// Where each trial's trace goes (`DIR/trial-N.csv`).
+    pub trace: Option<PathBuf>,
+    /// Trials cycle through the demonstrated grasps instead of drawing new ones.
+    pub demonstrated_grasps: bool,
+    /// How many grasps the demonstrations are made with.
+    pub grasps: usize,
+    /// The GMM's isotropic covariance prior in the unit box.
+    pub prior: f64,
+    /// The reference box's padding, a share of the demonstrations' extent on each side.
+    pub box_pad: f64,
+    /// Where the approach demonstrations put the tip.
+    pub approach: Approach,
+    /// Where the Rerun views go.
+    pub rerun: ergodic_viz::Target,
+    /// The Rerun recording id.
+    pub rerun_recording_id: Option<String>,
+}
+
+/// A flag's value that cannot run; the message names the flag.
+#[derive(Debug, thiserror::Error)]
+pub enum ConfigError {
+    /// `--trials 0`.
+    #[error("--trials must be at least 1")]
+    NoTrials,
+    /// More grasps than demonstrations, or none.
+    #[error("--grasps must be 1..=204 (there are 204 demonstrations), got {0}")]
+    Grasps(usize),
+    /// A number that must be positive and finite is not.
+    #[error("--{flag} must be a positive number, got {value}")]
+    NotPositive {
+        /// The flag, without its dashes.
+        flag: &'static str,
+        /// Its value.
+        value: f64,
+    },
+    /// `--plunge-margin` is not finite.
+    #[error("--plunge-margin must be a number, got {0}")]
+    PlungeMargin(f64),
+    /// A recording id Rerun would not take.
+    #[error("--rerun-recording-id {0:?}: use 1-64 letters, digits, '-', '_' or '.'")]
+    RecordingId(String),
+    /// `--grasp-stiffness` without exactly three numbers.
+    #[error("--grasp-stiffness takes three numbers (x,y,z), got {0}")]
+    GraspStiffness(usize),
+    /// `--success-depth` below the bore's bottom.
+    #[error("--success-depth {depth} m is deeper than the bore ({bore} m)")]
+    DeeperThanBore {
+        /// The depth asked for, m.
+        depth: f64,
+        /// The bore's depth, m.
+        bore: f64,
+    },
+}
+
+fn positive(flag: &'static str, value: f64) -> Result<(), ConfigError> {
+    if value.is_finite() && value > 0.0 {
+        Ok(())
+    } else {
+        Err(ConfigError::NotPositive { flag, value })
+    }
+}
+
+impl Config {
+    /// Validates the parsed command line (in the order of the checks, the first bad flag is
+    /// the one named).
+    pub fn from_cli(cli: Cli) -> Result<Self, ConfigError> {
+        let Cmd::Trials {
+            strategy,
+            trials,
+            seed,
+            out,
+            connect,
+            prefix,
+            session,
+            max_time,
+            success_depth,
+            u_max,
+            speed_units,
+            realtime,
+            lead,
+            leash_position,
+            leash_orientation,
+            trace,
+            demonstrated_grasps,
+            grasps,
+            prior,
+            transport,
+            rerun,
+            rerun_recording_id,
+            box_pad,
+            grasp: grasp_arg,
+            grasp_stiffness,
+            approach_radius,
+            approach_lift,
+            no_plunge,
+            plunge_margin,
+            plunge_patience,
+            no_plunge_align,
+        } = cli.command;
+        if trials < 1 {
+            return Err(ConfigError::NoTrials);
+        }
+        if !(1..=DEMONSTRATIONS).contains(&grasps) {
+            return Err(ConfigError::Grasps(grasps));
+        }
+        positive("max-time", max_time)?;
+        let u_max = u_max.unwrap_or(speed_units.default_u_max());
+        positive("u-max", u_max)?;
+        positive("leash-position", leash_position)?;
+        positive("leash-orientation", leash_orientation)?;
+        positive("prior", prior)?;
+        positive("plunge-patience", plunge_patience)?;
+        if let Some(m) = plunge_margin
+            && !m.is_finite()
+        {
+            return Err(ConfigError::PlungeMargin(m));
+        }
+        positive("box-pad", box_pad)?;
+        positive("success-depth", success_depth)?;
+        if let Some(id) = &rerun_recording_id
+            && !ergodic_viz::valid_recording_id(id)
+        {
+            return Err(ConfigError::RecordingId(id.clone()));
+        }
+        positive("approach-radius", approach_radius)?;
+        if let Some(k) = &grasp_stiffness
+            && k.len() != 3
+        {
+            return Err(ConfigError::GraspStiffness(k.len()));
+        }
+        for k in grasp_stiffness.iter().flatten() {
+            positive("grasp-stiffness", *k)?;
+        }
+        positive("approach-lift", approach_lift)?;
+        let bore = TrialConfig::default().geometry.bore_depth;
+        if success_depth > bore {
+            return Err(ConfigError::DeeperThanBore {
+                depth: success_depth,
+                bore,
+            });
+        }
+        let trial = TrialConfig {
+            max_time,
+            success_depth,
+            pacing: if realtime {
+                Pacing::RealTime
+            } else {
+                Pacing::Lockstep
+            },
+            trace_every: if trace.is_some() { 10 } else { 0 },
+            scene: SceneConfig {
+                grasp: match (grasp_arg, &grasp_stiffness) {
+                    (GraspArg::Rigid, _) => GraspModel::Rigid,
+                    (GraspArg::Compliant, None) => GraspModel::default(),
+                    (GraspArg::Compliant, Some(k)) => {
+                        GraspModel::with_stiffness([k[0], k[1], k[2]])
+                    }
+                },
+                ..SceneConfig::default()
+            },
+            ..TrialConfig::default()
+        };
+        let plunge = (!no_plunge).then(|| {
+            let mut p = Plunge::new(&trial.geometry, &trial.grasp);
+            p.margin = plunge_margin.unwrap_or(p.margin);
+            p.patience = plunge_patience;
+            p
+        });
+        Ok(Self {
+            strategy,
+            trials,
+            seed,
+            out,
+            connect,
+            prefix,
+            session,
+            u_max,
+            speed_units: speed_units.into(),
+            closed_loop: closed_loop::Settings {
+                lead,
+                leash: Leash {
+                    position: leash_position,
+                    orientation: leash_orientation,
+                },
+                transport,
+                plunge,
+                plunge_align: !no_plunge_align,
+            },
+            trial,
+            trace,
+            demonstrated_grasps,
+            grasps,
+            prior,
+            box_pad,
+            approach: Approach {
+                radius: approach_radius,
+                lift: approach_lift,
+            },
+            rerun,
+            rerun_recording_id,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+
+    fn config(args: &[&str]) -> Result<Config, ConfigError> {
+        let argv = ["sim-bridge", "trials"].iter().chain(args);
+        Config::from_cli(Cli::try_parse_from(argv).unwrap())
+    }
+
+    #[test]
+    fn the_defaults_are_the_papers_closed_loop() {
+        let c = config(&[]).unwrap();
+        assert_eq!(c.strategy, Strategy::ClosedLoop);
+        assert_eq!((c.trials, c.seed, c.grasps), (10, 0, 12));
+        assert_eq!(c.connect, "tcp/127.0.0.1:7447");
+        assert_eq!(
+            (c.prefix.as_str(), c.session.as_str()),
+            ("ergodic", "sim-bridge")
+        );
+        // 3 box sides per second unless --speed-units domain, whose default is 0.05.
+        assert_eq!((c.u_max, c.speed_units), (3.0, SpeedUnits::UnitBox));
+        let d = config(&["--speed-units", "domain"]).unwrap();
+        assert_eq!((d.u_max, d.speed_units), (0.05, SpeedUnits::Domain));
+        assert_eq!(c.trial.pacing, Pacing::Lockstep);
+        assert_eq!(c.trial.trace_every, 0);
+        assert_eq!(c.trial.scene.grasp, GraspModel::default());
+        let cl = &c.closed_loop;
+        assert_eq!((cl.lead, cl.transport), (Lead::Desired, Transport::Pubsub));
+        assert_eq!(cl.leash, Leash::default());
+        assert!(cl.plunge_align);
+        let p = cl.plunge.unwrap();
+        assert_eq!(p, Plunge::new(&c.trial.geometry, &c.trial.grasp));
+        assert_eq!(c.approach, grasp::Approach::default());
+        assert_eq!(c.rerun, ergodic_viz::Target::Off);
+    }
+
+    #[test]
+    fn the_flags_reach_the_trial_and_the_closed_loop() {
+        let c = config(&[
+            "--realtime",
+            "--trace",
+            "/tmp/t",
+            "--lead",
+            "observed",
+            "--transport",
+            "query",
+            "--leash-position",
+            "0.02",
+            "--plunge-margin=-0.004",
+            "--plunge-patience",
+            "2",
+            "--no-plunge-align",
+            "--grasp-stiffness",
+            "1,2,3",
+            "--max-time",
+            "7",
+            "--approach-lift",
+            "0.03",
+        ])
+        .unwrap();
+        assert_eq!(c.trial.pacing, Pacing::RealTime);
+        assert_eq!(c.trial.trace_every, 10);
+        assert_eq!(c.trial.max_time, 7.0);
+        assert_eq!(
+            c.trial.scene.grasp,
+            GraspModel::with_stiffness([1.0, 2.0, 3.0])
+        );
+        let cl = &c.closed_loop;
+        assert_eq!((cl.lead, cl.transport), (Lead::Observed, Transport::Query));
+        assert_eq!(cl.leash.position, 0.02);
+        assert!(!cl.plunge_align);
+        let p = cl.plunge.unwrap();
+        assert_eq!((p.margin, p.patience), (-0.004, 2.0));
+        assert_eq!(c.approach.lift, 0.03);
+        assert!(
+            config(&["--no-plunge"])
+                .unwrap()
+                .closed_loop
+                .plunge
+                .is_none()
+        );
+        assert_eq!(
+            config(&["--grasp", "rigid", "--grasp-stiffness", "1,2,3"])
+                .unwrap()
+                .trial
+                .scene
+                .grasp,
+            GraspModel::Rigid
+        );
+    }
+
+    #[test]
+    fn a_bad_value_is_refused_naming_its_flag() {
+        for (args, flag) in [
+            (&["--trials", "0"][..], "--trials"),
+            (&["--grasps", "205"], "--grasps"),
+            (&["--max-time", "NaN"], "--max-time"),
+            (&["--u-max", "0"], "--u-max"),
+            (&["--leash-orientation=-1"], "--leash-orientation"),
+            (&["--prior", "inf"], "--prior"),
+            (&["--plunge-margin", "NaN"], "--plunge-margin"),
+            (&["--rerun-recording-id", "a b"], "--rerun-recording-id"),
+            (&["--grasp-stiffness", "1,2"], "--grasp-stiffness"),
+            (&["--grasp-stiffness", "1,0,2"], "--grasp-stiffness"),
+            (&["--success-depth", "0.05"], "--success-depth"),
+        ] {
+            let e = config(args).unwrap_err().to_string();
+            assert!(e.starts_with(flag), "{args:?}: {e}");
+        }
+        // The first bad flag in the order of the checks is the one named.
+        let e = config(&["--prior", "0", "--trials", "0"]).unwrap_err();
+        assert!(matches!(e, ConfigError::NoTrials), "{e}");
+    }
+}
