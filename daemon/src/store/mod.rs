@@ -4,19 +4,18 @@
 //! - `what.bin`: W-hat's TT cores and the preprocessing time (restores skip the cross);
 //! - `snapshot.bin`: the controller state after `next_index` records (atomic: temp, fsync,
 //!   rename, fsync of the directory). Since protocol version 2 it starts with
-//!   [`SNAPSHOT_MAGIC`] and keeps each agent's last observation; a file without the magic is
+//!   [`snapshot::SNAPSHOT_MAGIC`] and keeps each agent's last observation; a file without the magic is
 //!   the version-1 layout and still restores;
 //! - `wal-<first index>.log`: the write-ahead log, one framed record per accepted state or
 //!   reset: `u32 length | u32 crc32 | bincode payload`, little-endian. A torn last record
 //!   (a crash mid-write) is cut off on restore; a bad record anywhere else is an error.
 //!   Version-1 logs hold [`WalRecord::State`] records (the point only); this daemon writes
 //!   [`WalRecord::Observed`] (the observation as received as well) and reads both.
-
 //!
 //! Files: `dir.rs` (the directory, `create.json`, `what.bin`, writing and reading the
 //! snapshot), `snapshot.rs` (its two layouts), `wal.rs` (the log's records, framing and
 //! files), `train.rs` (a tensor train as stored), `codec.rs` (the bounded bincode decoder),
-//! `error.rs`.
+//! `error.rs`. docs/ARCHITECTURE.md describes the format with the rest of the persistence.
 
 mod codec;
 mod dir;
@@ -31,7 +30,7 @@ pub use snapshot::SnapshotFile;
 pub use train::TrainData;
 pub use wal::{WalRecord, frame};
 
-/// Property tests and regression tests of the readers above on arbitrary bytes (issue 18,
+/// Property tests and regression tests of the store's readers on arbitrary bytes (issue 18,
 /// item 11; `fuzz/` fuzzes the same readers with cargo-fuzz).
 #[cfg(test)]
 mod fuzz_tests;
