@@ -260,3 +260,6 @@ async fn restore_all(ctx: &Context) -> Result<(), DaemonError> {
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests;

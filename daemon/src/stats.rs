@@ -1,4 +1,5 @@
-//! The daemon's counters (atomics, shared by every thread) and its clock.
+//! The daemon's counters (atomics, shared by every thread) and its clock, a trait so that
+//! [`crate::run`] takes it as an argument and a test can set the time its records carry.
 
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{SystemTime, UNIX_EPOCH};

@@ -32,6 +32,7 @@ use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
 use std::thread::JoinHandle;
 
 use ergodic_protocol::{ErrorCode, ErrorReply};
+use thiserror::Error;
 
 use crate::config::{Durability, LogFailure};
 use crate::job::Ack;
@@ -67,6 +68,17 @@ pub(crate) enum ToWriter {
         /// Told when done.
         ack: Ack,
     },
+}
+
+/// Why the log could not be written (kept as text in [`LogState`] for the refusals).
+#[derive(Debug, Error)]
+pub(crate) enum LogError {
+    /// A record could not be appended.
+    #[error("cannot append to the log: {0}")]
+    Append(std::io::Error),
+    /// The log could not be synced (`durability = "power"`).
+    #[error("cannot sync the log: {0}")]
+    Sync(std::io::Error),
 }
 
 /// The files a running session writes.
@@ -221,7 +233,7 @@ impl Writer {
                 }
             }
             Err(e) => {
-                self.fail(format!("cannot append to the log: {e}"));
+                self.fail(LogError::Append(e));
                 refuse(&self.log, self.refuse, index, ack);
             }
         }
@@ -235,7 +247,7 @@ impl Writer {
         };
         if self.power {
             if let Err(e) = self.files.wal.sync_data() {
-                self.fail(format!("cannot sync the log: {e}"));
+                self.fail(LogError::Sync(e));
                 return;
             }
             self.log.syncs.fetch_add(1, Ordering::Relaxed);
@@ -253,7 +265,7 @@ impl Writer {
     /// The log cannot be written: the records since the last commit are refused and cut
     /// off (a torn or unsynced tail must not stay before the records that follow the
     /// snapshot which heals the log), and appends are refused until that snapshot.
-    fn fail(&mut self, why: String) {
+    fn fail(&mut self, why: LogError) {
         if !self.log.broken() {
             let then = if self.refuse {
                 "states are refused"
@@ -263,7 +275,7 @@ impl Writer {
             tracing::error!(dir = %self.files.dir.path().display(), "{why}: {then} until a snapshot of the session has been written");
         }
         if let Ok(mut w) = self.log.why.lock() {
-            *w = why;
+            *w = why.to_string();
         }
         self.log.broken.store(true, Ordering::Release);
         let len = self.files.wal.metadata().map_or(0, |m| m.len());

@@ -311,7 +311,7 @@ fn a_failed_write_is_cut_back_to_the_last_logged_record() {
         heal_told: false,
     };
     drop(rx);
-    w.fail("No space left on device".into());
+    w.fail(LogError::Append(std::io::Error::from_raw_os_error(28)));
     assert!(w.log.broken());
     assert!(w.log.unavailable(Some(4)).message.contains("No space left"));
     assert_eq!(w.files.wal.metadata().unwrap().len(), len);
