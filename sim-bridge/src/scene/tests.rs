@@ -1,3 +1,6 @@
+//! The physics against the controller's model: a pose held with gravity torques does not
+//! drift, rapier accelerates and places link 7 as the model says, impedance converges, and
+//! the peg meets the hole as the geometry says (slides in aligned, rests 5 mm off, jams tilted).
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 use super::*;
 use crate::impedance::{Gains, Impedance};
