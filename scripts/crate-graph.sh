@@ -32,7 +32,8 @@ for p in sorted(meta["packages"], key=lambda p: p["name"]):
     label = "<b>" + name + "</b>"
     if bins:
         label += "<br/>binary " + ", ".join(bins)
-    outside = [d for d in shown if d in normal]
+    optional = {d["name"] for d in p["dependencies"] if d["optional"]}
+    outside = [d + (" (optional)" if d in optional else "") for d in shown if d in normal]
     if outside:
         label += "<br/><font color=\"#666666\" point-size=\"9\">" + ", ".join(outside) + "</font>"
     print(f"  \"{name}\" [label=<{label}>];")
