@@ -45,7 +45,14 @@ pub(crate) async fn on_admin(ctx: Arc<Context>, query: Query) {
         Ok(m) => m,
         Err(e) => {
             ctx.count_refusal(&e);
-            tracing::info!(op = op.map_or("?", AdminOp::name), code = ?e.code, "refused: {}", e.message);
+            let op = op.map_or("?", AdminOp::name);
+            // A refusal is the client's business; an internal failure (a snapshot that could
+            // not be written, say) is the operator's as well.
+            if e.code == ErrorCode::Internal {
+                tracing::error!(op, "failed: {}", e.message);
+            } else {
+                tracing::info!(op, code = ?e.code, "refused: {}", e.message);
+            }
             Message::Error(e)
         }
     };

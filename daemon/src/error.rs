@@ -1,5 +1,5 @@
 //! Why the daemon could not start or stop cleanly (a session that cannot be restored is not
-//! one of these: it is logged and left on disk, `restore.rs`).
+//! one of these: `service.rs` logs it and leaves its files on disk).
 
 use std::path::PathBuf;
 
@@ -25,10 +25,10 @@ pub enum DaemonError {
         error: std::io::Error,
     },
     /// A session's thread could not be started.
-    #[error("state directory: cannot start a session thread: {0}")]
+    #[error("cannot start a session thread: {0}")]
     Thread(std::io::Error),
     /// The task restoring a session panicked or was cancelled.
-    #[error("state directory: {0}")]
+    #[error("restoring a session: {0}")]
     RestoreTask(tokio::task::JoinError),
     /// The Rerun target cannot be opened (or this build has no Rerun).
     #[error(transparent)]

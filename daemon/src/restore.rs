@@ -123,15 +123,6 @@ pub(crate) fn restore(
                 found: index,
             });
         }
-        let logged = |daemon_ns, agent, seq, stamp_ns, observation, point| Logged {
-            index,
-            daemon_ns,
-            agent,
-            seq,
-            stamp_ns,
-            observation,
-            point,
-        };
         let applied = match rec {
             WalRecord::Observed {
                 daemon_ns,
@@ -141,14 +132,15 @@ pub(crate) fn restore(
                 observation,
                 point,
                 ..
-            } => session.apply_logged(logged(
+            } => session.apply_logged(Logged {
+                index,
                 daemon_ns,
                 agent,
                 seq,
                 stamp_ns,
-                Some(observation),
+                observation: Some(observation),
                 point,
-            )),
+            }),
             // Version 1 kept no observation: the point stands for it, and a same-seq state
             // stays a retry as in version 1.
             WalRecord::State {
@@ -158,7 +150,15 @@ pub(crate) fn restore(
                 stamp_ns,
                 point,
                 ..
-            } => session.apply_logged(logged(daemon_ns, agent, seq, stamp_ns, None, point)),
+            } => session.apply_logged(Logged {
+                index,
+                daemon_ns,
+                agent,
+                seq,
+                stamp_ns,
+                observation: None,
+                point,
+            }),
             WalRecord::Reset { daemon_ns, .. } => {
                 session.reset();
                 Ok(record::reset(index, daemon_ns))

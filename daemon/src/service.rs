@@ -195,7 +195,7 @@ impl Server {
                     tracing::info!(session = id, "snapshot written, stopped");
                 }
                 Ok(Ok(Err(e))) => {
-                    tracing::error!(session = id, "final snapshot failed: {}", e.message)
+                    tracing::error!(session = id, "stopping failed: {}", e.message)
                 }
                 Ok(Err(_)) => tracing::error!(session = id, "final snapshot failed"),
                 Err(_) => tracing::error!(session = id, "final snapshot did not finish in time"),

@@ -10,7 +10,11 @@ use zenoh::query::Query;
 /// The Zenoh encoding of one of the protocol's encodings (its mime string, from the protocol
 /// crate, so the clients and the daemon name them alike).
 pub(crate) fn mime(e: Encoding) -> zenoh::bytes::Encoding {
-    zenoh::bytes::Encoding::from(e.mime())
+    match e {
+        // Zenoh's predefined constant: no lookup of the string on every reply.
+        Encoding::Json => zenoh::bytes::Encoding::APPLICATION_JSON,
+        Encoding::Bincode => zenoh::bytes::Encoding::from(e.mime()),
+    }
 }
 
 /// How a request's payload decodes: its encoding (for the reply) and the message.

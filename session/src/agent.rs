@@ -27,7 +27,7 @@ pub(crate) struct Last {
 }
 
 /// The same numbers, bit for bit (so -0.0 differs from 0.0 and NaN equals itself).
-pub(crate) fn same_floats(x: &[f64], y: &[f64]) -> bool {
+pub fn same_floats(x: &[f64], y: &[f64]) -> bool {
     x.len() == y.len() && x.iter().zip(y).all(|(p, q)| p.to_bits() == q.to_bits())
 }
 

@@ -12,5 +12,5 @@ mod agent;
 pub mod record;
 mod session;
 
-pub use agent::{AgentLast, same_bits};
+pub use agent::{AgentLast, same_bits, same_floats};
 pub use session::{Seen, Session, compute_what, same_decisions};

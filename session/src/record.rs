@@ -49,7 +49,7 @@ pub fn reset(index: u64, daemon_ns: u64) -> RecordLine {
 
 /// The state a logged record stands for. A version-1 record kept no observation: its point
 /// stands for it (a point session's observation is its point).
-pub fn logged_state(session: &str, logged: &Logged) -> State {
+pub(crate) fn logged_state(session: &str, logged: &Logged) -> State {
     State {
         session: session.to_string(),
         agent: logged.agent,

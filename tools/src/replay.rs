@@ -19,7 +19,7 @@ use ergodic_engine::control::Controller;
 use ergodic_engine::preprocess::preprocess;
 use ergodic_protocol::recording::{RecordLine, parse_part_name, part_name, series_parts};
 use ergodic_protocol::{Command, Limits, State, check_create};
-use ergodic_session::{Seen, Session, same_decisions};
+use ergodic_session::{Seen, Session, same_decisions, same_floats};
 use ergodic_viz::{Frame, Sink, Target};
 
 /// What a replay found.
@@ -109,10 +109,6 @@ pub fn run(path: &Path, out: &Output) -> Result<()> {
         ),
     }
     Ok(())
-}
-
-fn same(a: &[f64], b: &[f64]) -> bool {
-    a.len() == b.len() && a.iter().zip(b).all(|(x, y)| x.to_bits() == y.to_bits())
 }
 
 /// One file of a recording.
@@ -245,7 +241,7 @@ fn check_step(
             e.message
         )
     })?;
-    if !same(&point, &s.point) {
+    if !same_floats(&point, &s.point) {
         return Err(format!(
             "record {i}: point {:?} is not what state.observation gives ({point:?}): the \
              observation or the point was changed",

@@ -1,4 +1,4 @@
-//! `ergodic replay` over recordings written by the daemon's own session and recorder.
+//! `ergodic replay` over recordings written by the session model and the daemon's recorder.
 
 use std::io::{Read, Write};
 use std::path::{Path, PathBuf};

@@ -42,14 +42,13 @@ pub(super) fn write_header(
 ) -> Result<(File, u64), RecordingError> {
     let path = dir.join(part_name(base, part, false));
     let tmp = PathBuf::from(format!("{}.tmp", path.display()));
-    let mut line = serde_json::to_vec(&RecordLine::Part(RecordPart {
+    let line = ergodic_session::record::to_bytes(&RecordLine::Part(RecordPart {
         session: session.to_string(),
         part,
         first_index,
         daemon_ns: now_ns,
     }))
     .map_err(|e| corrupt(&path, e.to_string()))?;
-    line.push(b'\n');
     let mut file = File::create(&tmp).map_err(io_err(&tmp))?;
     file.write_all(&line).map_err(io_err(&tmp))?;
     std::fs::rename(&tmp, &path).map_err(io_err(&path))?;

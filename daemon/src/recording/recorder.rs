@@ -52,12 +52,11 @@ impl Recordings {
         let now = self.clock.now_ns();
         let base = format!("{}-{}", req.session, now / 1_000_000);
         let path = self.dir.join(part_name(&base, 0, false));
-        let mut line = serde_json::to_vec(&RecordLine::Create(RecordCreate {
+        let line = ergodic_session::record::to_bytes(&RecordLine::Create(RecordCreate {
             daemon_ns: now,
             request: req.clone(),
         }))
         .map_err(|e| corrupt(&path, e.to_string()))?;
-        line.push(b'\n');
         let mut file = OpenOptions::new()
             .write(true)
             .create_new(true)
