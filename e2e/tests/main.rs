@@ -12,3 +12,4 @@ mod durability;
 mod network;
 mod rerun;
 mod sim_bridge;
+mod store_compat;
