@@ -7,7 +7,8 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 work=$(mktemp -d "${TMPDIR:-/tmp}/build-times.XXXXXX")
-trap 'rm -rf "$work"' EXIT
+# KEEP=1 leaves the clone and its targets for a look afterwards.
+[ -n "${KEEP:-}" ] && echo "kept in $work" || trap 'rm -rf "$work"' EXIT
 git clone --quiet . "$work/clone"
 cd "$work/clone"
 echo "commit $(git rev-parse --short HEAD), $(nproc) cores, $(lscpu | sed -n 's/^Model name: *//p')"
