@@ -2,7 +2,9 @@
 //! the version before this layout wrote and left after `kill -9` (`fixtures/store-v2/`, its
 //! README says how it was made) restores, answers the next states with the very commands
 //! that daemon answered on the same files, bit for bit, and its recording replays with
-//! `--verify`.
+//! `--verify`. The files were written in another directory than the test restores them
+//! from (`what.bin` names the recording where it was made), as a moved or backed-up state
+//! directory is.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

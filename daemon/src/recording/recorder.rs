@@ -87,12 +87,12 @@ impl Recordings {
     /// cut off, and the index of the last record in the series is returned (`None`: none
     /// yet). Closed parts left uncompressed or beyond the retention are dealt with on the
     /// recorder's own thread.
+    ///
+    /// Only `first`'s file name is used: the series is looked for in this daemon's
+    /// recordings directory, so a state directory moved or restored elsewhere as a whole
+    /// (`what.bin` keeps the path the recording had when it was made) restores.
     pub fn reopen(&self, first: &Path) -> Result<(Recorder, Option<u64>), RecordingError> {
-        let dir = first
-            .parent()
-            .filter(|d| !d.as_os_str().is_empty())
-            .unwrap_or(Path::new("."))
-            .to_path_buf();
+        let dir = self.dir.clone();
         let base = first
             .file_name()
             .and_then(|n| n.to_str())
