@@ -326,19 +326,9 @@ mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
     use crate::geometry::Geometry;
-    use crate::grasp::{GraspLimits, demonstrations};
+    use crate::grasp::{GraspLimits, test_reference as reference};
     use crate::trial::start_pose;
-    use ergodic_engine::rng::Rng;
     use ergodic_protocol::{ErrorCode, ErrorReply, SessionRef};
-
-    fn reference() -> Reference {
-        let g = Geometry::default();
-        Reference::fit(
-            &demonstrations(&g, &mut Rng::new(1), 204, 12, &GraspLimits::default()),
-            0,
-        )
-        .unwrap()
-    }
 
     fn settings(lead: Lead, plunge: Option<Plunge>) -> Settings {
         Settings {

@@ -360,6 +360,16 @@ fn to_pose(iso: &Isometry3<f64>) -> Pose {
     }
 }
 
+/// The reference the unit tests of the trial, its policies and the closed loop fit: 204
+/// demonstrations of the default geometry, seed 1.
+#[cfg(test)]
+#[allow(clippy::unwrap_used)]
+pub(crate) fn test_reference() -> Reference {
+    let limits = GraspLimits::default();
+    let demos = demonstrations(&Geometry::default(), &mut Rng::new(1), 204, 12, &limits);
+    Reference::fit(&demos, 0).unwrap()
+}
+
 #[cfg(test)]
 mod tests {
     #![allow(clippy::unwrap_used)]

@@ -160,17 +160,8 @@ pub fn oracle_target(
 mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
-    use crate::grasp::{self, GraspLimits, demonstrations};
+    use crate::grasp::{self, test_reference as reference};
     use crate::trial::{TrialConfig, run_trial, start_pose};
-
-    fn reference() -> Reference {
-        let g = Geometry::default();
-        Reference::fit(
-            &demonstrations(&g, &mut Rng::new(1), 204, 12, &GraspLimits::default()),
-            0,
-        )
-        .unwrap()
-    }
 
     #[test]
     fn sampling_moves_u_max_dt_per_period_in_its_units() {

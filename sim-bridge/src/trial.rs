@@ -350,18 +350,9 @@ fn trace_row(
 mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
-    use crate::grasp::demonstrations;
-    use ergodic_engine::rng::Rng;
+    use crate::grasp::test_reference as reference;
     use nalgebra::Translation3;
 
-    fn reference() -> Reference {
-        let g = Geometry::default();
-        Reference::fit(
-            &demonstrations(&g, &mut Rng::new(1), 204, 12, &GraspLimits::default()),
-            0,
-        )
-        .unwrap()
-    }
     /// Offers poses from a clock that lags: every command is 150 ms old.
     struct Late(Isometry3<f64>);
     impl Policy for Late {
