@@ -14,7 +14,7 @@ use ergodic_session::Session;
 use ergodic_viz::SinkHandle;
 use zenoh::query::Query;
 
-use crate::config::{DaemonLimits, Durability, LogFailure};
+use crate::config::{Config, DaemonLimits, Durability, LogFailure};
 use crate::error::DaemonError;
 use crate::job::{Handle, Job, Shared};
 use crate::recording::Recordings;
@@ -73,40 +73,37 @@ impl Drop for InFlight {
     }
 }
 
-/// What a [`Context`] is made of besides its bookkeeping.
-pub(crate) struct Parts {
-    pub(crate) keys: Keys,
-    pub(crate) zenoh: zenoh::Session,
-    pub(crate) limits: DaemonLimits,
-    pub(crate) counters: Arc<Counters>,
-    pub(crate) clock: Arc<dyn Clock>,
-    pub(crate) state_dir: PathBuf,
-    pub(crate) snapshot_interval: Duration,
-    pub(crate) record: bool,
-    pub(crate) recordings: Recordings,
-    pub(crate) durability: Durability,
-    pub(crate) log_failure: LogFailure,
-    pub(crate) viz: SinkHandle,
-}
-
 impl Context {
-    /// A daemon's state, not ready yet, with no session.
-    pub(crate) fn new(p: Parts) -> Self {
+    /// A daemon's state for `config`, on the Zenoh session and Rerun sink `run` opened, not
+    /// ready yet, with no session.
+    pub(crate) fn new(
+        config: &Config,
+        zenoh: zenoh::Session,
+        clock: Arc<dyn Clock>,
+        viz: SinkHandle,
+    ) -> Self {
+        let counters = Arc::new(Counters::default());
+        let recordings = Recordings::new(
+            config.state_dir.join("recordings"),
+            config.recording.clone(),
+            clock.clone(),
+            counters.clone(),
+        );
         Self {
-            keys: p.keys,
-            zenoh: p.zenoh,
-            limits: RwLock::new(p.limits),
+            keys: config.keys.clone(),
+            zenoh,
+            limits: RwLock::new(config.limits.clone()),
             registry: RwLock::new(Registry::default()),
-            counters: p.counters,
-            clock: p.clock,
-            state_dir: p.state_dir,
-            snapshot_interval: p.snapshot_interval,
-            record: p.record,
-            recordings: p.recordings,
-            durability: p.durability,
-            log_failure: p.log_failure,
+            counters,
+            clock,
+            state_dir: config.state_dir.clone(),
+            snapshot_interval: config.snapshot_interval,
+            record: config.record,
+            recordings,
+            durability: config.durability,
+            log_failure: config.log_failure,
             epoch: Instant::now(),
-            viz: p.viz,
+            viz,
             ready: AtomicBool::new(false),
             in_flight: AtomicUsize::new(0),
             idle: tokio::sync::Notify::new(),

@@ -15,14 +15,13 @@ use tokio::sync::oneshot;
 
 use crate::admin::on_admin;
 use crate::config::{Config, DaemonLimits};
-use crate::context::{Context, InFlight, Parts};
+use crate::context::{Context, InFlight};
 use crate::error::DaemonError;
 use crate::ingress::{on_state, on_step};
 use crate::job::{Handle, Job};
-use crate::recording::Recordings;
 use crate::registry::{read, write};
 use crate::restore::restore;
-use crate::stats::{Clock, Counters};
+use crate::stats::Clock;
 use crate::store::{SessionDir, sessions_dir};
 
 /// Runs a daemon with `config` and `clock` (the wall clock of its records' timestamps) until
@@ -100,27 +99,7 @@ impl Server {
         let zenoh = zenoh::open(config.zenoh_config()?)
             .await
             .map_err(DaemonError::Zenoh)?;
-        let counters = Arc::new(Counters::default());
-        let recordings = Recordings::new(
-            config.state_dir.join("recordings"),
-            config.recording.clone(),
-            clock.clone(),
-            counters.clone(),
-        );
-        let ctx = Arc::new(Context::new(Parts {
-            keys: config.keys.clone(),
-            zenoh: zenoh.clone(),
-            limits: config.limits.clone(),
-            counters,
-            clock,
-            state_dir: config.state_dir.clone(),
-            snapshot_interval: config.snapshot_interval,
-            record: config.record,
-            recordings,
-            durability: config.durability,
-            log_failure: config.log_failure,
-            viz: viz.handle(),
-        }));
+        let ctx = Arc::new(Context::new(config, zenoh.clone(), clock, viz.handle()));
 
         let c = ctx.clone();
         let states = zenoh
