@@ -1,9 +1,8 @@
 //! `ergodic bench`: the paper's Table II and Fig. 4, and the project's speed targets, measured
-//! here with the TT controller and the dense one in the same run.
+//! here with the TT controller and the dense one in the same run (`peers`, beside the
+//! authors' library, is in bench_peers.rs).
 
-use std::io::Write;
 use std::path::{Path, PathBuf};
-use std::time::Instant;
 
 use anyhow::{Context, Result};
 use clap::Subcommand;
@@ -12,10 +11,18 @@ use ergodic_engine::control::{
 };
 use ergodic_engine::density::{Density, Gmm};
 use ergodic_engine::rng::Rng;
-use ergodic_engine::spectral::{CosineBasis, Domain, lambda_tt, method2_quadrature};
-use ergodic_engine::tt::{CrossOptions, TensorTrain};
+use ergodic_engine::spectral::{CosineBasis, Domain, lambda_tt};
 
+use crate::bench_kit::{
+    StepTimes, fmt_s, fmt_times, paper_options, preprocess, seeds_for, time_steps, write_csv,
+};
 use crate::progress;
+
+/// Mean and median seconds per step after a warm-up of up to 50 steps (Table II, Fig. 4).
+fn mean_median(c: &mut dyn Controller, x0: &[f64], steps: usize) -> Result<(f64, f64)> {
+    let t = time_steps(c, x0, steps.min(50), steps)?;
+    Ok((t.mean, t.median))
+}
 
 /// Which benchmark.
 #[derive(Subcommand)]
@@ -43,6 +50,10 @@ pub enum Which {
         #[arg(long, default_value_t = 2000)]
         steps: usize,
     },
+    /// The control step of Table II's 6D cases and Fig. 4's 15D case with the TT controller
+    /// (fast and reference W(t) updates) and the dense one, beside the authors' library
+    /// (ttpy) when given its CSV (`scripts/ttpy_peer.py`).
+    Peers(crate::bench_peers::Peers),
     /// ergodicd's round trip against a bare Zenoh echo, 16 sessions at 100 Hz, memory.
     Roundtrip(crate::bench_net::RoundTrip),
     /// The echo process of `roundtrip` (started by it).
@@ -64,6 +75,7 @@ pub enum Which {
 pub fn run(which: Which) -> Result<()> {
     match which {
         Which::Roundtrip(args) => crate::bench_net::roundtrip(&args),
+        Which::Peers(args) => crate::bench_peers::run(&args),
         Which::Echo(args) => crate::bench_net::echo(&args),
         Which::Table2 { out, steps } => table2(&out, steps),
         Which::Scaling {
@@ -73,25 +85,6 @@ pub fn run(which: Which) -> Result<()> {
         } => scaling(&out, max_dim, steps),
         Which::Targets { spec, steps } => targets(&spec, steps),
     }
-}
-
-/// Mean and median seconds per step over `steps` closed-loop steps (after a warm-up).
-fn time_steps(c: &mut dyn Controller, x0: &[f64], steps: usize) -> Result<(f64, f64)> {
-    let mut x = x0.to_vec();
-    for _ in 0..steps.min(50) {
-        let s = c.step(&x)?;
-        x.copy_from_slice(s.next);
-    }
-    let mut t = Vec::with_capacity(steps);
-    for _ in 0..steps {
-        let t0 = Instant::now();
-        let s = c.step(&x)?;
-        t.push(t0.elapsed().as_secs_f64());
-        x.copy_from_slice(s.next);
-    }
-    let mean = t.iter().sum::<f64>() / t.len() as f64;
-    t.sort_by(f64::total_cmp);
-    Ok((mean, t[t.len() / 2]))
 }
 
 /// Runs `steps` closed-loop steps; returns the states observed and the controller's metrics.
@@ -109,57 +102,6 @@ fn closed_loop(
         x.copy_from_slice(s.next);
     }
     Ok((path, metric))
-}
-
-/// W-hat by method 2 and the time it took.
-fn preprocess(
-    pdf: &(dyn Fn(&[f64]) -> f64 + Sync),
-    basis: &CosineBasis,
-    nodes: usize,
-    seeds: Vec<Vec<usize>>,
-) -> Result<(TensorTrain, f64)> {
-    let opts = CrossOptions {
-        tolerance: 1e-2,
-        seeds,
-        ..CrossOptions::default()
-    };
-    let t0 = Instant::now();
-    let (what, _) = method2_quadrature(pdf, basis, nodes, &opts)?;
-    Ok((what, t0.elapsed().as_secs_f64()))
-}
-
-fn seeds_for(means: &[Vec<f64>], nodes: usize) -> Vec<Vec<usize>> {
-    let (x, _) = ergodic_engine::spectral::gauss_legendre_unit(nodes);
-    means
-        .iter()
-        .map(|m| {
-            m.iter()
-                .map(|&v| {
-                    (0..nodes)
-                        .min_by(|&a, &b| (x[a] - v).abs().total_cmp(&(x[b] - v).abs()))
-                        .unwrap_or(0)
-                })
-                .collect()
-        })
-        .collect()
-}
-
-/// Controller options of the paper's benchmarks: every TT approximation at 1e-2.
-fn paper_options() -> TtControllerOptions {
-    TtControllerOptions {
-        lambda_tolerance: 1e-2,
-        ..TtControllerOptions::default()
-    }
-}
-
-fn fmt_s(v: f64) -> String {
-    if v >= 1.0 {
-        format!("{v:.2} s")
-    } else if v >= 1e-3 {
-        format!("{:.2} ms", v * 1e3)
-    } else {
-        format!("{:.1} us", v * 1e6)
-    }
 }
 
 /// The paper's Table II (with TT): time per loop and preprocessing, seconds.
@@ -211,10 +153,10 @@ fn table2(out: &Path, steps: usize) -> Result<()> {
                 )?
             };
             let mut tt = TtController::new(motion.clone(), &basis, what.clone(), &paper_options())?;
-            let (tt_mean, tt_med) = time_steps(&mut tt, &x0, steps)?;
+            let (tt_mean, tt_med) = mean_median(&mut tt, &x0, steps)?;
             let mut dense = DenseController::new(motion.clone(), &basis, what.to_full(), 8 << 30)?;
             let dense_steps = if d == 7 { 10 } else { 50 };
-            let (dense_mean, _) = time_steps(&mut dense, &x0, dense_steps)?;
+            let (dense_mean, _) = mean_median(&mut dense, &x0, dense_steps)?;
             let paper = PAPER_TABLE2
                 .iter()
                 .find(|p| p.0 == d && p.1 == name)
@@ -275,11 +217,11 @@ fn scaling(out: &Path, max_dim: usize, steps: usize) -> Result<()> {
         let motion = Motion::new(Domain::unit(d), 0.1, 0.01)?;
         let x0: Vec<f64> = (0..d).map(|i| 0.3 + 0.4 * (i % 2) as f64).collect();
         let mut tt = TtController::new(motion.clone(), &basis, what.clone(), &paper_options())?;
-        let (tt_mean, tt_med) = time_steps(&mut tt, &x0, steps)?;
+        let (tt_mean, tt_med) = mean_median(&mut tt, &x0, steps)?;
         let w_rank = tt.w_ranks().into_iter().max().unwrap_or(1);
         let dense_mean = if d <= 7 {
             let mut dense = DenseController::new(motion, &basis, what.to_full(), 8 << 30)?;
-            time_steps(&mut dense, &x0, if d == 7 { 50 } else { 200 })?.0
+            mean_median(&mut dense, &x0, if d == 7 { 50 } else { 200 })?.0
         } else {
             f64::NAN
         };
@@ -368,11 +310,11 @@ fn targets(spec_path: &Path, steps: usize) -> Result<()> {
     }
     let pre = pre.context("no preprocessing run")?;
     let mut tt = tt_controller(&spec, pre.what.clone())?;
-    let (tt_mean, tt_med) = time_steps(&mut tt, &spec.x0, steps)?;
+    let tt_t = time_steps(&mut tt, &spec.x0, steps.min(50), steps)?;
     let mut dense = dense_controller(&spec, 8 << 30)?;
-    let (dense_mean, dense_med) = time_steps(&mut dense, &spec.x0, 200)?;
+    let dense_t = time_steps(&mut dense, &spec.x0, 50, 200)?;
     println!(
-        "| case | preprocessing (best of 5) | step with TT (mean / median) | dense step (mean / median) | speed-up (median) | W-hat ranks | W(t) cap |"
+        "| case | preprocessing (best of 5) | step with TT (mean / median / p99 / max) | dense step (mean / median / p99 / max) | speed-up (median) | W-hat ranks | W(t) cap |"
     );
     println!("|---|---|---|---|---|---|---|");
     println!(
@@ -381,11 +323,11 @@ fn targets(spec_path: &Path, steps: usize) -> Result<()> {
         spec.basis.dim(),
         spec.basis.sizes()[0],
         fmt_s(best),
-        fmt_s(tt_mean),
-        fmt_s(tt_med),
-        fmt_s(dense_mean),
-        fmt_s(dense_med),
-        dense_med / tt_med,
+        fmt_s(tt_t.mean),
+        fmt_times(&tt_t),
+        fmt_s(dense_t.mean),
+        fmt_times(&dense_t),
+        dense_t.median / tt_t.median,
         pre.what.ranks(),
         tt.w_max_rank()
     );
@@ -404,12 +346,12 @@ fn targets(spec_path: &Path, steps: usize) -> Result<()> {
         what.clone(),
         &TtControllerOptions::default(),
     )?;
-    let (m15, med15) = time_steps(&mut tt15, &vec![0.5; d], steps)?;
+    let t15 = time_steps(&mut tt15, &vec![0.5; d], steps.min(50), steps)?;
     println!(
         "| 15D, K = 5, 8 spherical components | {} | {} / {} | - | - | {:?} | {} |",
         fmt_s(pre15),
-        fmt_s(m15),
-        fmt_s(med15),
+        fmt_s(t15.mean),
+        fmt_times(&t15),
         what.ranks(),
         tt15.w_max_rank()
     );
@@ -421,13 +363,18 @@ fn targets(spec_path: &Path, steps: usize) -> Result<()> {
         |v: &[f64]| v[v.len() - v.len() / 10..].iter().sum::<f64>() / (v.len() / 10).max(1) as f64;
     let dense_tail = tail(&dense_curve);
     println!(
-        "\n| W(t) cap | median step | TT path's true metric, last 10 % of {steps} steps | dense controller's | ratio | TT's own (rounded) metric |"
+        "\n| W(t) cap | step (median / p99 / max) | TT path's true metric, last 10 % of {steps} steps | dense controller's | ratio | TT's own (rounded) metric |"
     );
     println!("|---|---|---|---|---|---|");
     for cap in [4, 8, 16] {
         let mut s2 = spec.clone();
         s2.w_max_rank = Some(cap);
-        let (_, med) = time_steps(&mut tt_controller(&s2, pre.what.clone())?, &spec.x0, steps)?;
+        let t_cap: StepTimes = time_steps(
+            &mut tt_controller(&s2, pre.what.clone())?,
+            &spec.x0,
+            steps.min(50),
+            steps,
+        )?;
         let mut t = tt_controller(&s2, pre.what.clone())?;
         let (path, own) = closed_loop(&mut t, &spec.x0, steps)?;
         let mut judge = dense_controller(&spec, 8 << 30)?;
@@ -438,19 +385,11 @@ fn targets(spec_path: &Path, steps: usize) -> Result<()> {
         let tt_tail = tail(&truth);
         println!(
             "| {cap} | {} | {tt_tail:.3e} | {dense_tail:.3e} | {:.2} | {:.3e} |",
-            fmt_s(med),
+            fmt_times(&t_cap),
             tt_tail / dense_tail,
             tail(&own)
         );
     }
     println!();
-    Ok(())
-}
-
-fn write_csv(out: &Path, csv: &str) -> Result<()> {
-    let mut f =
-        std::fs::File::create(out).with_context(|| format!("cannot create {}", out.display()))?;
-    f.write_all(csv.as_bytes())?;
-    println!("\nwritten to {}", out.display());
     Ok(())
 }

@@ -6,7 +6,9 @@
 //! recordings of) a running `ergodicd`.
 
 mod bench;
+mod bench_kit;
 mod bench_net;
+mod bench_peers;
 mod demo;
 mod explore;
 mod npz;

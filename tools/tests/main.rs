@@ -7,5 +7,6 @@ mod bad_specs;
 mod common;
 mod explore;
 mod layout;
+mod peers;
 mod replay;
 mod study;
