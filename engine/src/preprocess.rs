@@ -282,6 +282,7 @@ pub fn motion(spec: &ValidSpec) -> Result<Motion, ControlError> {
 pub fn tt_controller(spec: &ValidSpec, what: TensorTrain) -> Result<TtController, ControlError> {
     let opts = TtControllerOptions {
         w_max_rank: spec.w_max_rank,
+        metric_every: spec.metric_every,
         ..TtControllerOptions::default()
     };
     TtController::new(motion(spec)?, &spec.basis, what, &opts)
@@ -325,6 +326,7 @@ mod tests {
             dt: 0.01,
             x0: vec![0.5; d],
             w_max_rank: None,
+            metric_every: 1,
         }
     }
 

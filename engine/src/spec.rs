@@ -127,6 +127,10 @@ pub struct ControllerSpec {
     /// What `u_max` measures: `domain` units (the default) or `unit_box` sides.
     #[serde(default)]
     pub speed_units: Option<SpeedUnits>,
+    /// Steps between two computations of the ergodic metric (default 1: every step). The
+    /// control law never reads the metric; a command in between carries the last one.
+    #[serde(default)]
+    pub metric_every: Option<u32>,
 }
 
 /// The whole spec, as written.
@@ -203,6 +207,8 @@ pub struct ValidSpec {
     pub x0: Vec<f64>,
     /// Rank cap of W(t), if set.
     pub w_max_rank: Option<usize>,
+    /// Steps between two computations of the metric (>= 1).
+    pub metric_every: u32,
 }
 
 fn check_finite(field: &str, v: &[f64]) -> Result<(), SpecError> {
@@ -332,6 +338,10 @@ impl Spec {
                 format!("must be in 1..={}", limits::MAX_RANK),
             ));
         }
+        let metric_every = c.metric_every.unwrap_or(1);
+        if metric_every == 0 {
+            return Err(err("controller.metric_every", 0, "must be >= 1"));
+        }
         Ok(ValidSpec {
             domain,
             basis,
@@ -345,6 +355,7 @@ impl Spec {
             dt: c.dt,
             x0: c.x0.clone(),
             w_max_rank: c.max_rank,
+            metric_every,
         })
     }
 

@@ -6,7 +6,7 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 
 use ergodic_engine::control::{
-    Controller, DenseController, Motion, TtController, TtControllerOptions,
+    Controller, DenseController, Motion, TtController, TtControllerOptions, WUpdate,
 };
 use ergodic_engine::density::{Density, Gmm};
 use ergodic_engine::spectral::{CosineBasis, Domain, dense_quadrature, method2_quadrature};
@@ -63,18 +63,23 @@ fn tt_and_dense_steps_do_not_allocate() {
     let basis = CosineBasis::new(vec![8; d]).unwrap();
     let (what, _) = method2_quadrature(&pdf, &basis, 16, &CrossOptions::default()).unwrap();
     let motion = Motion::new(Domain::unit(d), 0.2, 0.01).unwrap();
-    let mut tt = TtController::new(
-        motion.clone(),
-        &basis,
-        what,
-        &TtControllerOptions::default(),
-    )
-    .unwrap();
-    assert_eq!(
-        steps_allocate(&mut tt, &[0.5; 4], 500),
-        0,
-        "TT step allocated"
-    );
+    for (update, metric_every) in [
+        (WUpdate::Fast, 1),
+        (WUpdate::Fast, 7),
+        (WUpdate::Reference, 1),
+    ] {
+        let opts = TtControllerOptions {
+            update,
+            metric_every,
+            ..TtControllerOptions::default()
+        };
+        let mut tt = TtController::new(motion.clone(), &basis, what.clone(), &opts).unwrap();
+        assert_eq!(
+            steps_allocate(&mut tt, &[0.5; 4], 500),
+            0,
+            "TT step allocated ({update:?}, metric every {metric_every})"
+        );
+    }
     let dw = dense_quadrature(&pdf, &basis, 16, 1 << 30).unwrap();
     let mut dense = DenseController::new(motion, &basis, dw, 1 << 30).unwrap();
     assert_eq!(

@@ -35,6 +35,7 @@ fn spec(d: usize) -> Spec {
             x0: vec![0.5; d],
             max_rank: Some(6),
             speed_units: None,
+            metric_every: None,
         },
     }
 }

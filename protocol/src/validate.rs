@@ -365,6 +365,7 @@ mod work_tests {
                     x0: vec![0.5; d],
                     max_rank: None,
                     speed_units: None,
+                    metric_every: None,
                 },
             },
             orientation: None,

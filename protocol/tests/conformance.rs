@@ -49,6 +49,7 @@ fn spec_2d() -> Spec {
             x0: vec![0.5, 0.5],
             max_rank: None,
             speed_units: None,
+            metric_every: None,
         },
     }
 }

@@ -339,6 +339,7 @@ impl Reference {
                 x0: self.clamp(x0).to_vec(),
                 max_rank: None,
                 speed_units: Some(units),
+                metric_every: None,
             },
         };
         let q = self.base;

@@ -149,6 +149,7 @@ impl SnapshotFile {
             steps: self.steps,
             reversed: self.reversed,
             canonical: self.canonical,
+            metric: None,
         })
     }
 }

@@ -10,7 +10,7 @@ mod dense;
 mod tt;
 
 pub use dense::{DENSE_MAX_DIM, DenseController};
-pub use tt::{TtController, TtControllerOptions, TtState, default_w_rank};
+pub use tt::{TtController, TtControllerOptions, TtState, WUpdate, default_w_rank};
 
 use serde::{Deserialize, Serialize};
 use thiserror::Error;

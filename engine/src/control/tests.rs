@@ -73,7 +73,12 @@ fn run(c: &mut dyn Controller, x0: &[f64], steps: usize) -> (Vec<Vec<f64>>, Vec<
 
 #[test]
 fn tight_tt_and_dense_trajectories_agree_step_by_step() {
-    for d in [2, 3] {
+    for (d, update) in [
+        (2, WUpdate::Fast),
+        (3, WUpdate::Fast),
+        (2, WUpdate::Reference),
+        (3, WUpdate::Reference),
+    ] {
         let g = mixture(d);
         let pdf = |y: &[f64]| g.pdf(y);
         let s = setup(d, 8, &pdf, 1e-12);
@@ -83,6 +88,8 @@ fn tight_tt_and_dense_trajectories_agree_step_by_step() {
             w_tolerance: 1e-14,
             lambda_tolerance: 1e-13,
             product_tolerance: 1e-14,
+            update,
+            ..TtControllerOptions::default()
         };
         let mut tt = s.tt(&opts);
         let x0 = vec![0.5; d];
@@ -98,7 +105,7 @@ fn tight_tt_and_dense_trajectories_agree_step_by_step() {
         // Both algorithms compute the same quantities; with tolerances at 1e-13..1e-14 the
         // per-step difference is roundoff, which the chaotic loop amplifies. 1e-6 over 2000
         // steps (20 s at speed 0.2 in a unit box) means the two paths are the same path.
-        assert!(worst < 1e-6, "d {d}: paths differ by {worst}");
+        assert!(worst < 1e-6, "d {d}, {update:?}: paths differ by {worst}");
         // W(t) recovered from the TT controller's scaled state equals the dense W(t).
         let wt = tt.w(1e-12).unwrap().to_full();
         let err = wt
@@ -106,7 +113,7 @@ fn tight_tt_and_dense_trajectories_agree_step_by_step() {
             .zip(dense.w())
             .map(|(a, b)| (a - b).abs())
             .fold(0.0, f64::max);
-        assert!(err < 1e-8, "d {d}: W(t) differs by {err}");
+        assert!(err < 1e-8, "d {d}, {update:?}: W(t) differs by {err}");
         for (a, b) in md.iter().zip(&mt) {
             assert!(
                 (a - b).abs() <= 1e-8 * (1.0 + a.abs()),
@@ -303,6 +310,126 @@ fn restoring_a_state_reproduces_the_next_commands_exactly() {
     a.reset();
     assert_eq!(a.time(), 0.0);
     assert_eq!(a.w_ranks(), vec![1, 1]);
+}
+
+/// Feeds the same states to two controllers and returns the largest difference of their
+/// velocities (relative to u_max) and of their Y(t) (relative to its norm) over the steps.
+fn same_states_gap(a: &mut TtController, b: &mut TtController, path: &[Vec<f64>]) -> (f64, f64) {
+    let (mut dv, mut dy) = (0.0f64, 0.0f64);
+    for x in path {
+        let va = a.step(x).unwrap().velocity.to_vec();
+        let vb = b.step(x).unwrap().velocity.to_vec();
+        for (p, q) in va.iter().zip(&vb) {
+            dv = dv.max((p - q).abs() / 0.2);
+        }
+        let (ya, yb) = (a.y(), b.y());
+        dy = dy.max(ya.sub(&yb).unwrap().norm() / ya.norm());
+    }
+    (dv, dy)
+}
+
+#[test]
+fn fast_update_rounds_to_the_reference_train() {
+    // Default tolerances and the default cap, so every step truncates by the cap (the case
+    // the fast kernels exist for); the same states go into both, so the loop's chaos does not
+    // enter. Both keep the same leading singular directions and differ by roundoff in the
+    // Gram matrix (relative 1e-16 of sigma_1^2, hence about 1e-8 of the smallest kept
+    // sigma): 1e-6 relative in Y(t) and in the command leaves room for that, and is a
+    // thousand times below what a wrong truncation (a dropped direction) would show.
+    for d in [2, 4] {
+        let g = mixture(d);
+        let pdf = |y: &[f64]| g.pdf(y);
+        let s = setup(d, 8, &pdf, 1e-3);
+        let (path, _) = run(
+            &mut s.tt(&TtControllerOptions::default()),
+            &vec![0.5; d],
+            600,
+        );
+        let fast = TtControllerOptions::default();
+        let reference = TtControllerOptions {
+            update: WUpdate::Reference,
+            ..fast.clone()
+        };
+        let (mut a, mut b) = (s.tt(&fast), s.tt(&reference));
+        let (dv, dy) = same_states_gap(&mut a, &mut b, &path);
+        assert_eq!(a.w_ranks(), b.w_ranks());
+        assert!(dy < 1e-6, "d {d}: Y(t) differs by {dy:e}");
+        assert!(dv < 1e-6, "d {d}: commands differ by {dv:e}");
+    }
+}
+
+#[test]
+fn metric_every_n_steps_changes_nothing_else() {
+    let g = mixture(3);
+    let pdf = |y: &[f64]| g.pdf(y);
+    let s = setup(3, 8, &pdf, 1e-3);
+    let every = TtControllerOptions::default();
+    let sparse = TtControllerOptions {
+        metric_every: 5,
+        ..every.clone()
+    };
+    let (mut a, mut b) = (s.tt(&every), s.tt(&sparse));
+    let mut x = vec![0.3, 0.5, 0.7];
+    let mut last = f64::NAN;
+    for step in 1..=60u64 {
+        let sa = a.step(&x).unwrap();
+        let (na, ma) = (sa.next.to_vec(), sa.metric);
+        let sb = b.step(&x).unwrap();
+        // The control law never reads the metric: the same command, bit for bit.
+        assert_eq!(na, sb.next, "step {step}");
+        if (step - 1) % 5 == 0 {
+            assert_eq!(sb.metric.to_bits(), ma.to_bits(), "step {step}: recomputed");
+            last = ma;
+        } else {
+            assert_eq!(sb.metric.to_bits(), last.to_bits(), "step {step}: carried");
+        }
+        x = na;
+    }
+    assert!(
+        TtController::new(
+            s.motion.clone(),
+            &s.basis,
+            s.tt_what.clone(),
+            &TtControllerOptions {
+                metric_every: 0,
+                ..every
+            }
+        )
+        .is_err()
+    );
+}
+
+#[test]
+fn a_restore_between_two_metrics_carries_the_last_one() {
+    let g = mixture(3);
+    let pdf = |y: &[f64]| g.pdf(y);
+    let s = setup(3, 8, &pdf, 1e-3);
+    let opts = TtControllerOptions {
+        metric_every: 10,
+        ..TtControllerOptions::default()
+    };
+    let mut a = s.tt(&opts);
+    let (path, _) = run(&mut a, &[0.2, 0.4, 0.6], 37);
+    let mut b = s.tt(&opts);
+    b.restore(a.state()).unwrap();
+    assert_eq!(b.metric().to_bits(), a.metric().to_bits());
+    let mut x = path[path.len() - 1].clone();
+    for _ in 0..30 {
+        let sa = a.step(&x).unwrap();
+        let (na, ma) = (sa.next.to_vec(), sa.metric);
+        let sb = b.step(&x).unwrap();
+        assert_eq!(
+            (na.as_slice(), ma.to_bits()),
+            (sb.next, sb.metric.to_bits())
+        );
+        x = na;
+    }
+    // A state from before metric_every (no metric in it) recomputes the metric from Y(t).
+    let mut legacy = a.state();
+    legacy.metric = None;
+    let mut c = s.tt(&TtControllerOptions::default());
+    c.restore(legacy).unwrap();
+    assert!(c.metric().is_finite());
 }
 
 #[test]

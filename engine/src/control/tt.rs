@@ -11,7 +11,10 @@
 
 use super::{ControlError, Controller, Kinematics, Motion, Step};
 use crate::spectral::{CosineBasis, SpectralError, lambda_power_tt};
-use crate::tt::{Core, CrossReport, OrthoScratch, RoundWorkspace, TensorTrain, Truncation};
+use crate::tt::{
+    BlockAddScratch, Core, CrossReport, GramWorkspace, OrthoScratch, RoundWorkspace, TensorTrain,
+    Truncation,
+};
 
 /// Accuracy and size settings of the TT controller.
 #[derive(Debug, Clone, PartialEq)]
@@ -27,6 +30,22 @@ pub struct TtControllerOptions {
     pub lambda_tolerance: f64,
     /// Rounding tolerance of the products Lambda^(1/2) (.) W-hat and Lambda (.) W-hat.
     pub product_tolerance: f64,
+    /// How each step rounds W(t) back under the cap.
+    pub update: WUpdate,
+    /// The metric is recomputed every this many steps (1: every step); a command between
+    /// carries the last one computed. The control law never reads it.
+    pub metric_every: u32,
+}
+
+/// How a step rounds W(t) back under its rank cap after adding the new sample.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum WUpdate {
+    /// The first phase's update, kept as the tested reference: an SVD of every core
+    /// (faer's kernels) after each addition.
+    Reference,
+    /// The fast update (see [`TtController`]).
+    #[default]
+    Fast,
 }
 
 impl Default for TtControllerOptions {
@@ -36,6 +55,8 @@ impl Default for TtControllerOptions {
             w_tolerance: 1e-6,
             lambda_tolerance: 5e-2,
             product_tolerance: 1e-3,
+            update: WUpdate::default(),
+            metric_every: 1,
         }
     }
 }
@@ -67,13 +88,17 @@ pub struct TtController {
     y_norm: f64,
     trunc: Truncation,
     ws: RoundWorkspace,
+    gram: GramWorkspace,
     ortho: OrthoScratch,
+    blocks: BlockAddScratch,
     buf: Buffers,
     /// phi, dphi and b in reversed mode order.
     phi_rev: Vec<Vec<f64>>,
     dphi_rev: Vec<Vec<f64>>,
     b_rev: Vec<f64>,
     metric: f64,
+    metric_every: u64,
+    update: WUpdate,
 }
 
 /// Lambda^(1/2), the all-ones train, Y-hat = Lambda^(1/2) (.) W-hat and G = Lambda (.) W-hat.
@@ -106,6 +131,9 @@ pub struct TtState {
     pub reversed: bool,
     /// Whether `y` is left-orthogonal in its stored order.
     pub canonical: bool,
+    /// The metric as last computed (`None`: recompute it from `y`, as a state taken before
+    /// `metric_every` existed, when the metric was computed every step, needs).
+    pub metric: Option<f64>,
 }
 
 /// Preallocated sweep storage.
@@ -169,6 +197,13 @@ impl TtController {
                 });
             }
         }
+        if options.metric_every == 0 {
+            return Err(ControlError::Setting {
+                field: "controller.metric_every",
+                value: 0.0,
+                why: "must be >= 1",
+            });
+        }
         let cap = options.w_max_rank.unwrap_or_else(|| default_w_rank(d));
         if cap == 0 || cap > 512 {
             return Err(ControlError::Setting {
@@ -216,7 +251,9 @@ impl TtController {
         Ok(Self {
             kin,
             ws: RoundWorkspace::new(cap + rl, n),
+            gram: GramWorkspace::new(cap + rl, n),
             ortho: OrthoScratch::new(d, cap + rl, n),
+            blocks: BlockAddScratch::new(cap + rl, n, rl),
             buf: Buffers::new(d, r, rl, n),
             trunc: Truncation::new(options.w_tolerance, cap),
             what,
@@ -232,6 +269,8 @@ impl TtController {
             dphi_rev,
             b_rev: vec![0.0; d],
             metric: f64::NAN,
+            metric_every: u64::from(options.metric_every),
+            update: options.update,
         })
     }
 
@@ -261,6 +300,7 @@ impl TtController {
             steps: self.kin.steps(),
             reversed: self.reversed,
             canonical: self.canonical,
+            metric: Some(self.metric),
         }
     }
 
@@ -295,10 +335,10 @@ impl TtController {
             self.y.norm()
         };
         self.kin.set_steps(state.steps);
-        self.metric = if state.steps == 0 {
-            f64::NAN
-        } else {
-            self.current_metric()
+        self.metric = match state.metric {
+            Some(m) => m,
+            None if state.steps == 0 => f64::NAN,
+            None => self.current_metric(),
         };
         Ok(())
     }
@@ -369,14 +409,29 @@ impl Controller for TtController {
         if self.canonical {
             // Y is left-orthogonal: orthogonalise only the new columns, then reversing the
             // mode order makes it right-orthogonal, ready for the truncating sweep.
-            self.y
-                .add_left_orthogonal(1.0 - alpha, alpha, Some(&fixed.half), phi, &mut self.ortho);
+            match self.update {
+                WUpdate::Reference => self.y.add_left_orthogonal(
+                    1.0 - alpha,
+                    alpha,
+                    Some(&fixed.half),
+                    phi,
+                    &mut self.ortho,
+                ),
+                WUpdate::Fast => self.y.add_left_orthogonal_blocks(
+                    1.0 - alpha,
+                    alpha,
+                    Some(&fixed.half),
+                    phi,
+                    &mut self.blocks,
+                ),
+            }
             self.y.reverse_in_place(&mut self.buf.scratch);
             self.reversed = !self.reversed;
-            self.y_norm = self
-                .y
-                .truncate_sweep(self.trunc, &mut self.ws)
-                .map_err(tt_err)?;
+            self.y_norm = match self.update {
+                WUpdate::Reference => self.y.truncate_sweep(self.trunc, &mut self.ws),
+                WUpdate::Fast => self.y.truncate_sweep_gram(self.trunc, &mut self.gram),
+            }
+            .map_err(tt_err)?;
         } else {
             self.y.axpby_weighted(
                 1.0 - alpha,
@@ -404,7 +459,9 @@ impl Controller for TtController {
         for j in 0..d {
             self.kin.b[j] = if self.reversed { b[d - 1 - j] } else { b[j] };
         }
-        self.metric = self.current_metric();
+        if (self.kin.steps() - 1) % self.metric_every == 0 {
+            self.metric = self.current_metric();
+        }
         Ok(self.kin.command(self.metric))
     }
 

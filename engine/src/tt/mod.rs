@@ -4,15 +4,19 @@
 //! and contractions cost O(d n r^2) instead of O(n^d). Construction from a full tensor
 //! (TT-SVD), rounding and cross approximation live in the submodules.
 
+mod block_add;
 mod core;
 mod cross;
 mod full;
+mod gram;
 mod round;
 mod update;
 
 pub use self::core::Core;
+pub use block_add::BlockAddScratch;
 pub use cross::{CrossOptions, CrossReport, EVAL_CHUNK, cross};
 pub use full::{ravel, unravel};
+pub use gram::GramWorkspace;
 pub use round::{RoundWorkspace, Truncation};
 pub use update::OrthoScratch;
 
@@ -568,6 +572,23 @@ pub(crate) mod tests {
             cores.push(Core::from_data(r0, shape[i], r1, data).unwrap());
         }
         TensorTrain::from_cores(cores).unwrap()
+    }
+
+    /// The largest entry of C^T C - I over the left unfoldings of cores 0..d-2.
+    pub(crate) fn left_orthonormality(tt: &TensorTrain) -> f64 {
+        let mut worst = 0.0f64;
+        for c in &tt.cores()[..tt.ndim() - 1] {
+            let (m, q) = (c.r0() * c.n(), c.r1());
+            for a in 0..q {
+                for b in 0..q {
+                    let dot: f64 = (0..m)
+                        .map(|r| c.data()[r * q + a] * c.data()[r * q + b])
+                        .sum();
+                    worst = worst.max((dot - if a == b { 1.0 } else { 0.0 }).abs());
+                }
+            }
+        }
+        worst
     }
 
     fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {

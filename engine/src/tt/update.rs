@@ -224,22 +224,6 @@ mod tests {
     use crate::tt::tests::random_tt;
     use crate::tt::{RoundWorkspace, Truncation};
 
-    fn left_orthonormal(tt: &TensorTrain) -> f64 {
-        let mut worst = 0.0f64;
-        for c in &tt.cores()[..tt.ndim() - 1] {
-            let (m, q) = (c.r0() * c.n(), c.r1());
-            for a in 0..q {
-                for b in 0..q {
-                    let dot: f64 = (0..m)
-                        .map(|r| c.data()[r * q + a] * c.data()[r * q + b])
-                        .sum();
-                    worst = worst.max((dot - if a == b { 1.0 } else { 0.0 }).abs());
-                }
-            }
-        }
-        worst
-    }
-
     #[test]
     fn update_keeps_left_orthogonality_and_the_tensor() {
         let mut rng = Rng::new(12);
@@ -261,7 +245,7 @@ mod tests {
         // Same tensor (1e-12: a few hundred roundings), orthonormal cores (1e-13).
         let err = y.sub(&want).unwrap().norm() / want.norm();
         assert!(err < 1e-12, "err {err}");
-        assert!(left_orthonormal(&y) < 1e-13);
+        assert!(crate::tt::tests::left_orthonormality(&y) < 1e-13);
         // Reversal: the same tensor with its modes in the other order.
         let full = y.to_full();
         y.reverse_in_place(&mut sc);

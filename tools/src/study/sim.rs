@@ -253,6 +253,7 @@ impl Setting {
                 x0: start(d),
                 max_rank: cfg.w_rank.or_else(|| default_w_rank(d, k)),
                 speed_units: None,
+                metric_every: None,
             },
         }
         .validate()?;
