@@ -38,10 +38,11 @@ so the 6D mixtures are the very ones `bench table2` and `bench peers` use):
   part of the timed step.
 - Timing: `time.perf_counter` around each step; `--warmup` untimed steps (100), then `--steps`
   timed ones (3000); the median, the 99th percentile (nearest rank) and the maximum, as
-  `ergodic bench peers` reports its own.
+  `ergodic bench peers` reports its own, and the mean: with a rounding every 5th step the
+  median is a step without one, the mean carries the roundings' share.
 
 u_max = 0.1 and dt = 0.01 on the unit box, as the Rust benchmarks. Output: a CSV with the header
-`case,dims,k,nodes,what_ranks,w_rmax,steps,median_s,p99_s,max_s`, one row per case, which
+`case,dims,k,nodes,what_ranks,w_rmax,steps,mean_s,median_s,p99_s,max_s`, one row per case, which
 `ergodic bench peers --ttpy FILE` reads (it needs case, median_s, p99_s and max_s).
 """
 
@@ -236,10 +237,11 @@ def run_case(d, k, what, lam, x0, warmup, steps, round_every):
         t2 = time.perf_counter()
         if i >= warmup:
             times.append(t2 - t1)
+    mean = sum(times) / len(times)
     times.sort()
     n = len(times)
     p99 = times[min(n, max(1, int(np.ceil(0.99 * n)))) - 1]
-    return times[n // 2], p99, times[-1], rmax
+    return mean, times[n // 2], p99, times[-1], rmax
 
 
 def main():
@@ -260,20 +262,22 @@ def main():
         means = means_of(d, comps)
         what = what_tt(d, k, pdf_of(d, comps, var, means))
         lam = lambda_tt(d, k)
-        med, p99, mx, rmax = run_case(
+        mean, med, p99, mx, rmax = run_case(
             d, k, what, lam, x0_of(d), args.warmup, args.steps, args.round_every
         )
         ranks = "-".join(str(r) for r in what.r)
         print(
             f"{name}: W-hat ranks {ranks}, Lambda ranks {'-'.join(map(str, lam.r))}, "
-            f"rmax {rmax}: median {med * 1e6:.0f} us, p99 {p99 * 1e6:.0f} us, "
+            f"rmax {rmax}: mean {mean * 1e6:.0f} us, median {med * 1e6:.0f} us, p99 {p99 * 1e6:.0f} us, "
             f"max {mx * 1e6:.0f} us",
             file=sys.stderr,
         )
-        rows.append(f"{name},{d},{k},{NODES},{ranks},{rmax},{args.steps},{med:e},{p99:e},{mx:e}")
+        rows.append(
+            f"{name},{d},{k},{NODES},{ranks},{rmax},{args.steps},{mean:e},{med:e},{p99:e},{mx:e}"
+        )
     with open(args.out, "w") as f:
         f.write("# ttpy 1.2.1, scripts/ttpy_peer.py\n")
-        f.write("case,dims,k,nodes,what_ranks,w_rmax,steps,median_s,p99_s,max_s\n")
+        f.write("case,dims,k,nodes,what_ranks,w_rmax,steps,mean_s,median_s,p99_s,max_s\n")
         f.write("".join(r + "\n" for r in rows))
     print(f"written to {args.out}", file=sys.stderr)
 

@@ -118,13 +118,26 @@ impl Case {
 /// The authors' library's step on one case, seconds.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PeerStep {
+    /// NaN when the file has no `mean_s` column.
+    pub mean: f64,
     pub median: f64,
     pub p99: f64,
     pub max: f64,
 }
 
+impl From<&StepTimes> for PeerStep {
+    fn from(t: &StepTimes) -> Self {
+        Self {
+            mean: t.mean,
+            median: t.median,
+            p99: t.p99,
+            max: t.max,
+        }
+    }
+}
+
 /// Reads the CSV of `scripts/ttpy_peer.py`: a header naming at least `case`, `median_s`,
-/// `p99_s` and `max_s` (other columns are ignored), then one row per case; `#` lines and
+/// `p99_s` and `max_s` (and perhaps `mean_s`; other columns are ignored), then one row per case; `#` lines and
 /// blank lines are skipped. Every error names the file and the line.
 pub fn read_peer_csv(path: &Path) -> Result<BTreeMap<String, PeerStep>> {
     let text = std::fs::read_to_string(path)
@@ -151,6 +164,7 @@ fn parse_peer_csv(text: &str) -> Result<BTreeMap<String, PeerStep>, (usize, Stri
         ))
     };
     let (ic, im, ip, ix) = (col("case")?, col("median_s")?, col("p99_s")?, col("max_s")?);
+    let imean = col("mean_s").ok();
     let mut out = BTreeMap::new();
     for (n, line) in lines {
         let f: Vec<&str> = line.split(',').map(str::trim).collect();
@@ -178,6 +192,7 @@ fn parse_peer_csv(text: &str) -> Result<BTreeMap<String, PeerStep>, (usize, Stri
             }
         };
         let step = PeerStep {
+            mean: imean.map_or(Ok(f64::NAN), |i| num(i, "mean_s"))?,
             median: num(im, "median_s")?,
             p99: num(ip, "p99_s")?,
             max: num(ix, "max_s")?,
@@ -212,7 +227,7 @@ pub fn run(args: &Peers) -> Result<()> {
     pb.finish_and_clear();
     print_table(&rows, peer.as_ref());
     let mut csv = String::from(
-        "case,dims,k,nodes,what_max_rank,w_cap,controller,steps,median_s,p99_s,max_s\n",
+        "case,dims,k,nodes,what_max_rank,w_cap,controller,steps,mean_s,median_s,p99_s,max_s\n",
     );
     for (case, row) in CASES.iter().zip(&rows) {
         let what_max = row.what_ranks.iter().copied().max().unwrap_or(1);
@@ -220,17 +235,18 @@ pub fn run(args: &Peers) -> Result<()> {
             "{},{},{},{NODES},{what_max},{}",
             case.name, case.d, case.k, row.w_cap
         );
-        let mut line = |who: &str, steps: usize, m: f64, p: f64, x: f64| {
-            csv.push_str(&format!("{head},{who},{steps},{m:e},{p:e},{x:e}\n"));
+        let mut line = |who: &str, steps: usize, t: &PeerStep| {
+            let (a, m, p, x) = (t.mean, t.median, t.p99, t.max);
+            csv.push_str(&format!("{head},{who},{steps},{a:e},{m:e},{p:e},{x:e}\n"));
         };
         for (who, t) in [("tt-fast", &row.fast), ("tt-reference", &row.reference)] {
-            line(who, args.steps, t.median, t.p99, t.max);
+            line(who, args.steps, &PeerStep::from(t));
         }
         if let Some(t) = &row.dense {
-            line("dense", args.dense_steps, t.median, t.p99, t.max);
+            line("dense", args.dense_steps, &PeerStep::from(t));
         }
         if let Some(p) = peer.as_ref().and_then(|p| p.get(case.name)) {
-            line("ttpy", 0, p.median, p.p99, p.max);
+            line("ttpy", 0, p);
         }
     }
     write_csv(&args.out, &csv)

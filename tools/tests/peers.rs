@@ -138,7 +138,7 @@ fn a_short_run_prints_every_case_beside_ttpy_and_writes_its_csv() {
     let mut lines = text.lines();
     assert_eq!(
         lines.next(),
-        Some("case,dims,k,nodes,what_max_rank,w_cap,controller,steps,median_s,p99_s,max_s")
+        Some("case,dims,k,nodes,what_max_rank,w_cap,controller,steps,mean_s,median_s,p99_s,max_s")
     );
     let rows: Vec<Vec<&str>> = lines.map(|l| l.split(',').collect()).collect();
     let count = |who: &str| rows.iter().filter(|r| r[6] == who).count();
@@ -147,7 +147,9 @@ fn a_short_run_prints_every_case_beside_ttpy_and_writes_its_csv() {
     assert_eq!(count("dense"), 4, "no dense controller in 15D");
     assert_eq!(count("ttpy"), 2);
     for r in &rows {
+        // mean (NaN for ttpy here: the file has no mean_s), median, p99, max
         let v: Vec<f64> = r[8..].iter().map(|v| v.parse().unwrap()).collect();
-        assert!(v[0] > 0.0 && v[0] <= v[1] && v[1] <= v[2], "{r:?}");
+        assert_eq!(v[0].is_nan(), r[6] == "ttpy", "{r:?}");
+        assert!(v[1] > 0.0 && v[1] <= v[2] && v[2] <= v[3], "{r:?}");
     }
 }
