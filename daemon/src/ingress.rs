@@ -3,13 +3,16 @@
 //! bounded queue: when it is full the state is dropped and counted); refusals are answered
 //! on the command key or as the query's reply.
 
+use std::time::Instant;
+
 use ergodic_protocol::{ErrorCode, ErrorReply, Message, State};
 use zenoh::Wait;
 use zenoh::query::Query;
 use zenoh::sample::Sample;
 
 use crate::context::Context;
-use crate::job::Job;
+use crate::job::{Arrival, Job};
+use crate::stats::Stage;
 use crate::wire::{decode_payload, encode_or_internal, mime, reply};
 
 /// Checks a state's key and envelope; the session it names, if it is a valid id.
@@ -36,8 +39,18 @@ fn state_of(
     (session, r)
 }
 
+/// When a state's callback started and when it is queued (now), with the ingress stage timed.
+fn arrival(ctx: &Context, received: Instant) -> Arrival {
+    let queued = Instant::now();
+    ctx.counters
+        .stages
+        .record(Stage::Ingress, queued.duration_since(received));
+    Arrival { received, queued }
+}
+
 /// A state published on a session's `state` key.
 pub(crate) fn on_state(ctx: &Context, sample: Sample) {
+    let received = Instant::now();
     let (encoding, msg) = decode_payload(Some(sample.payload()), Some(sample.encoding()));
     let key = sample.key_expr().as_str();
     let refusal = match ctx.unready() {
@@ -53,6 +66,7 @@ pub(crate) fn on_state(ctx: &Context, sample: Sample) {
                         state,
                         encoding,
                         reply: None,
+                        arrival: arrival(ctx, received),
                     },
                 )
                 .map_err(|(e, _)| e.with_seq(seq))
@@ -82,6 +96,7 @@ pub(crate) fn on_state(ctx: &Context, sample: Sample) {
 
 /// A state sent as a query on a session's `step` key (request/response).
 pub(crate) fn on_step(ctx: &Context, query: Query) {
+    let received = Instant::now();
     let (encoding, msg) = decode_payload(query.payload(), query.encoding());
     if let Some(e) = ctx.unready() {
         ctx.count_refusal(&e);
@@ -100,6 +115,7 @@ pub(crate) fn on_step(ctx: &Context, query: Query) {
                     state,
                     encoding,
                     reply: Some(query),
+                    arrival: arrival(ctx, received),
                 },
             ) {
                 Ok(()) => return,

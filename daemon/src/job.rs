@@ -31,6 +31,8 @@ pub(crate) enum Job {
         encoding: Encoding,
         /// The query to answer, for request/response steps.
         reply: Option<Query>,
+        /// When its callback started and when it was queued (for the stage timers).
+        arrival: Arrival,
     },
     /// Describe the session.
     Info(oneshot::Sender<SessionInfo>),
@@ -45,6 +47,15 @@ pub(crate) enum Job {
         /// Answered when the writer is done.
         done: Ack,
     },
+}
+
+/// When a state reached the daemon (its Zenoh callback's start) and when it was queued.
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct Arrival {
+    /// The callback's start.
+    pub(crate) received: Instant,
+    /// Handed to the queue.
+    pub(crate) queued: Instant,
 }
 
 /// What the worker shares with the rest of the daemon.

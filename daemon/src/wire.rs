@@ -3,7 +3,7 @@
 //! `internal` error), and sending it, published or as a query's reply. Nothing here knows
 //! about sessions.
 
-use ergodic_protocol::{Encoding, Envelope, ErrorCode, ErrorReply, Message, decode};
+use ergodic_protocol::{Command, Encoding, Envelope, ErrorCode, ErrorReply, Message, decode};
 use zenoh::Wait;
 use zenoh::query::Query;
 
@@ -13,7 +13,24 @@ pub(crate) fn mime(e: Encoding) -> zenoh::bytes::Encoding {
     match e {
         // Zenoh's predefined constant: no lookup of the string on every reply.
         Encoding::Json => zenoh::bytes::Encoding::APPLICATION_JSON,
-        Encoding::Bincode => zenoh::bytes::Encoding::from(e.mime()),
+        // Made once: a clone shares its string instead of parsing and allocating it per reply.
+        Encoding::Bincode => BINCODE.clone(),
+    }
+}
+
+/// The Zenoh encoding of bincode messages.
+static BINCODE: std::sync::LazyLock<zenoh::bytes::Encoding> =
+    std::sync::LazyLock::new(|| zenoh::bytes::Encoding::from(Encoding::Bincode.mime()));
+
+/// The protocol encoding a Zenoh encoding names, if any (the two of [`mime`] without making
+/// a string).
+fn encoding_of(e: &zenoh::bytes::Encoding) -> Option<Encoding> {
+    if *e == zenoh::bytes::Encoding::APPLICATION_JSON {
+        Some(Encoding::Json)
+    } else if *e == *BINCODE {
+        Some(Encoding::Bincode)
+    } else {
+        Encoding::from_mime(&e.to_string())
     }
 }
 
@@ -22,7 +39,7 @@ pub(crate) fn decode_payload(
     payload: Option<&zenoh::bytes::ZBytes>,
     encoding: Option<&zenoh::bytes::Encoding>,
 ) -> (Encoding, Result<Message, ErrorReply>) {
-    let Some(enc) = encoding.and_then(|e| Encoding::from_mime(&e.to_string())) else {
+    let Some(enc) = encoding.and_then(encoding_of) else {
         return (
             Encoding::Json,
             Err(ErrorReply::new(
@@ -49,6 +66,23 @@ pub(crate) fn encode_or_internal(message: Message, encoding: Encoding) -> Vec<u8
         let err = ErrorReply::new(ErrorCode::Internal, format!("cannot encode the reply: {e}"));
         ergodic_protocol::encode(&Envelope::new(Message::Error(err)), encoding).unwrap_or_default()
     })
+}
+
+/// Encodes a command (an `internal` error if it cannot be) and hands the command back, so
+/// that the caller keeps it without a copy.
+pub(crate) fn encode_command(cmd: Command, encoding: Encoding) -> (Vec<u8>, Command) {
+    let env = Envelope::new(Message::Command(cmd));
+    let bytes = ergodic_protocol::encode(&env, encoding);
+    let Message::Command(cmd) = env.message else {
+        unreachable!("the envelope holds the command it was made of")
+    };
+    match bytes {
+        Ok(b) => (b, cmd),
+        Err(e) => {
+            let err = ErrorReply::new(ErrorCode::Internal, format!("cannot encode the reply: {e}"));
+            (encode_or_internal(Message::Error(err), encoding), cmd)
+        }
+    }
 }
 
 /// Answers a query with a message in the query's encoding.
@@ -114,6 +148,28 @@ mod tests {
         );
         for e in [Encoding::Json, Encoding::Bincode] {
             assert_eq!(Encoding::from_mime(&mime(e).to_string()), Some(e));
+        }
+    }
+
+    #[test]
+    fn a_command_encodes_as_the_message_does_and_comes_back_unchanged() {
+        let cmd = Command {
+            session: "s".into(),
+            agent: 1,
+            seq: 7,
+            stamp_ns: 9,
+            velocity: vec![0.25, -0.5],
+            next: vec![0.5, 1.0],
+            pose: None,
+            metric: 0.125,
+            compute_us: 42,
+        };
+        for e in [Encoding::Json, Encoding::Bincode] {
+            let (bytes, back) = encode_command(cmd.clone(), e);
+            assert_eq!(bytes, encode_or_internal(Message::Command(cmd.clone()), e));
+            assert_eq!(back, cmd);
+            // And the encodings are recognised without their strings.
+            assert_eq!(encoding_of(&mime(e)), Some(e));
         }
     }
 

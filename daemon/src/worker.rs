@@ -22,12 +22,12 @@ use ergodic_viz::Frame;
 use zenoh::query::Query;
 
 use crate::config::{Durability, LogFailure};
-use crate::job::{Ack, Handle, Job, Shared};
+use crate::job::{Ack, Arrival, Handle, Job, Shared};
 use crate::log_state::{HEAL_RETRY, LogState, PIPELINE, Status};
 use crate::snapshotter::write_snapshot;
-use crate::stats::Counters;
+use crate::stats::{Counters, Stage};
 use crate::store::{SnapshotFile, TrainData, WalRecord, frame};
-use crate::wire::{Out, encode_or_internal, send};
+use crate::wire::{Out, encode_command, encode_or_internal, send};
 use crate::writer::{Files, ToWriter, start_writer};
 
 /// How long the worker sleeps between looks at the log (the writer wakes it sooner).
@@ -43,6 +43,18 @@ struct Pending {
     bytes: Vec<u8>,
     encoding: Encoding,
     reply: Option<Query>,
+    /// A command's timing so far, for the stage timers.
+    timing: Option<Timing>,
+}
+
+/// A command's times for the stage timers, until it is sent.
+struct Timing {
+    /// When its state reached the daemon.
+    received: Instant,
+    /// When it was encoded (the log wait starts).
+    encoded: Instant,
+    /// How long the engine's step took (not the daemon's own).
+    engine: Duration,
 }
 
 /// Spins a little, then sleeps until the writer wakes this thread (or [`PARK`] passes).
@@ -205,8 +217,19 @@ impl Worker {
                 Counters::bump(&self.shared.counters.unlogged);
                 self.unlogged += 1;
             }
+            let sending = p.timing.as_ref().map(|_| Instant::now());
             if send(&self.publisher, Out::to(p.bytes, p.encoding, p.reply)) && command {
                 Counters::bump(&self.shared.counters.commands);
+            }
+            if let (Some(t), Some(sending)) = (p.timing, sending) {
+                let sent = Instant::now();
+                let timers = &self.shared.counters.stages;
+                timers.record(Stage::LogWait, sending.duration_since(t.encoded));
+                timers.record(Stage::Send, sent.duration_since(sending));
+                timers.record(
+                    Stage::Own,
+                    sent.duration_since(t.received).saturating_sub(t.engine),
+                );
             }
         }
         true
@@ -222,28 +245,40 @@ impl Worker {
 
     /// Sends a state's command once its record `index` is logged: at once in process mode
     /// (the write is normally done before the step), later with `power` (the worker steps
-    /// the next states while the fsync runs).
+    /// the next states while the fsync runs). The command comes back, for the recording.
     fn command(
         &mut self,
         index: u64,
         cmd: ergodic_protocol::Command,
         encoding: Encoding,
         reply: Option<Query>,
-    ) {
+        (received, engine, stepped): (Instant, Duration, Instant),
+    ) -> ergodic_protocol::Command {
         let seq = cmd.seq;
-        let bytes = encode_or_internal(Message::Command(cmd), encoding);
+        let (bytes, cmd) = encode_command(cmd, encoding);
+        let encoded = Instant::now();
+        self.shared
+            .counters
+            .stages
+            .record(Stage::Encode, encoded.duration_since(stepped));
         self.pending.push_back(Pending {
             needs: Some(index),
             seq: Some(seq),
             bytes,
             encoding,
             reply,
+            timing: Some(Timing {
+                received,
+                encoded,
+                engine,
+            }),
         });
         if self.pipeline {
             self.flush();
         } else {
             self.flush_all();
         }
+        cmd
     }
 
     /// While the log cannot be written: asks for the snapshot that heals it (at most every
@@ -325,7 +360,8 @@ impl Worker {
                 state,
                 encoding,
                 reply,
-            } => self.step(state, encoding, reply),
+                arrival,
+            } => self.step(state, encoding, reply, arrival),
             Job::Info(tx) => {
                 let mut info = self.session.info();
                 info.unlogged = self.unlogged;
@@ -383,14 +419,17 @@ impl Worker {
                 bytes,
                 encoding,
                 reply,
+                timing: None,
             });
             return true;
         }
         send(&self.publisher, Out::to(bytes, encoding, reply))
     }
 
-    fn step(&mut self, state: State, encoding: Encoding, reply: Option<Query>) {
+    fn step(&mut self, state: State, encoding: Encoding, reply: Option<Query>, arrival: Arrival) {
         let started = Instant::now();
+        let timers = &self.shared.counters.stages;
+        timers.record(Stage::Queue, started.duration_since(arrival.queued));
         if let Some(e) = self.log_check(Some(state.seq)) {
             // The log cannot be written: nothing is applied, retries included.
             Counters::bump(&self.shared.counters.rejected);
@@ -430,6 +469,7 @@ impl Worker {
                 return;
             }
         };
+        let checked = Instant::now();
         // The record goes to the writer first, so the log write overlaps the step.
         let index = self.session.next_index();
         let daemon_ns = self.shared.clock.now_ns();
@@ -452,7 +492,8 @@ impl Worker {
             ack: None,
         });
         self.dirty = true;
-        let cmd = match self.session.apply(
+        let logged = Instant::now();
+        let mut cmd = match self.session.apply(
             state.agent,
             state.seq,
             state.stamp_ns,
@@ -467,23 +508,37 @@ impl Worker {
                 return;
             }
         };
+        let stepped = Instant::now();
+        let timers = &self.shared.counters.stages;
+        timers.record(Stage::Check, checked.duration_since(started));
+        timers.record(Stage::LogRecord, logged.duration_since(checked));
+        let engine = stepped.duration_since(logged);
+        timers.record(Stage::Engine, engine);
         let us = started.elapsed().as_micros().min(u32::MAX as u128) as u32;
         self.session.set_compute_us(state.agent, us);
-        let cmd = ergodic_protocol::Command {
-            compute_us: us,
-            ..cmd
-        };
+        cmd.compute_us = us;
         Counters::bump(&self.shared.counters.states);
         self.shared
             .steps
             .store(self.session.steps(), Ordering::Relaxed);
-        self.command(index, cmd.clone(), encoding, reply);
+        let cmd = self.command(
+            index,
+            cmd,
+            encoding,
+            reply,
+            (arrival.received, engine, stepped),
+        );
+        let after = Instant::now();
         self.show_step(index, &point, &cmd);
         if self.recording
             && let Some(line) = self.line(&record::step(index, daemon_ns, state, point, cmd))
         {
             self.send(ToWriter::Record(index, line));
         }
+        self.shared
+            .counters
+            .stages
+            .record(Stage::After, after.elapsed());
     }
 
     fn snapshot(&mut self, ack: Option<Ack>) {
@@ -495,6 +550,7 @@ impl Worker {
             reversed: st.reversed,
             canonical: st.canonical,
             agents: self.session.agents(),
+            metric: st.metric,
         };
         self.last_snapshot = Instant::now();
         self.dirty = false;

@@ -12,4 +12,5 @@ mod durability;
 mod network;
 mod rerun;
 mod sim_bridge;
+mod stages;
 mod store_compat;

@@ -226,6 +226,61 @@ pub struct Stats {
     pub unlogged: u64,
     /// Closed recording files deleted by the recording retention.
     pub recordings_pruned: u64,
+    /// How long each stage of the control path took, per step, since the daemon started
+    /// (the README lists the stages): one histogram each, in a fixed order.
+    pub stages: Vec<StageTimes>,
+}
+
+/// The durations of one stage of the control path: a histogram with log-spaced buckets.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StageTimes {
+    /// The stage's name.
+    pub stage: String,
+    /// Steps timed.
+    pub count: u64,
+    /// Their total duration, nanoseconds.
+    pub sum_ns: u64,
+    /// The longest, nanoseconds.
+    pub max_ns: u64,
+    /// The buckets that hold any step, in ascending order.
+    pub buckets: Vec<StageBucket>,
+}
+
+/// One bucket of a [`StageTimes`]: `count` steps took at least `lo_ns` and less than
+/// `hi_ns`.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StageBucket {
+    /// Lower bound, nanoseconds (inclusive).
+    pub lo_ns: u64,
+    /// Upper bound, nanoseconds (exclusive).
+    pub hi_ns: u64,
+    /// Steps in it.
+    pub count: u64,
+}
+
+impl StageTimes {
+    /// The duration below which a fraction `p` (0 to 1) of the steps fell, nanoseconds,
+    /// interpolated linearly inside its bucket and never above the maximum; 0 with no step.
+    pub fn quantile_ns(&self, p: f64) -> f64 {
+        let total: u64 = self.buckets.iter().map(|b| b.count).sum();
+        if total == 0 {
+            return 0.0;
+        }
+        let rank = p.clamp(0.0, 1.0) * total as f64;
+        let mut below = 0u64;
+        for b in &self.buckets {
+            let upto = below + b.count;
+            if upto as f64 >= rank {
+                let within = (rank - below as f64) / b.count.max(1) as f64;
+                let v = b.lo_ns as f64 + within * (b.hi_ns - b.lo_ns) as f64;
+                return v.min(self.max_ns as f64);
+            }
+            below = upto;
+        }
+        self.max_ns as f64
+    }
 }
 
 /// Why something was refused, by kind.

@@ -36,6 +36,7 @@ fn spec(d: usize) -> Spec {
             max_rank: Some(6),
             speed_units: None,
             metric_every: None,
+            update: None,
         },
     }
 }
@@ -130,6 +131,17 @@ fn samples(rng: &mut Rng) -> Vec<Message> {
             retries: 6,
             unlogged: 7,
             recordings_pruned: rng.next_u64(),
+            stages: vec![StageTimes {
+                stage: "engine".into(),
+                count: 3,
+                sum_ns: rng.next_u64(),
+                max_ns: 900,
+                buckets: vec![StageBucket {
+                    lo_ns: 512,
+                    hi_ns: 544,
+                    count: 3,
+                }],
+            }],
         }),
         Message::Done(SessionRef { session: name(rng) }),
         Message::Error(ErrorReply {

@@ -50,6 +50,7 @@ fn spec_2d() -> Spec {
             max_rank: None,
             speed_units: None,
             metric_every: None,
+            update: None,
         },
     }
 }
@@ -121,6 +122,30 @@ fn expected(name: &str) -> Message {
                 position: [0.5; 3],
                 orientation: [0.0, 1.0, 0.0, 0.0],
             }),
+        }),
+        "stats" => Message::Stats(Stats {
+            sessions: 1,
+            states: 2,
+            commands: 2,
+            stages: vec![StageTimes {
+                stage: "queue".into(),
+                count: 2,
+                sum_ns: 41_000,
+                max_ns: 24_000,
+                buckets: vec![
+                    StageBucket {
+                        lo_ns: 16_384,
+                        hi_ns: 17_408,
+                        count: 1,
+                    },
+                    StageBucket {
+                        lo_ns: 23_552,
+                        hi_ns: 24_576,
+                        count: 1,
+                    },
+                ],
+            }],
+            ..Stats::default()
         }),
         _ => panic!("README example {name:?} has no expected message in this test"),
     }
@@ -371,6 +396,7 @@ fn every_example_is_what_the_encoder_writes() {
         "command",
         "create_session",
         "pose_state",
+        "stats",
     ] {
         assert!(json.contains_key(name), "no JSON example {name}");
     }

@@ -1,6 +1,9 @@
 //! `ergodic bench roundtrip`: ergodicd's round trip (state out -> command in) against a bare
 //! Zenoh echo in another process, same payload size, same pattern, same run; the in-process
-//! step beside it; 16 sessions at 100 Hz; memory per session.
+//! step beside it; 16 and 64 sessions at 100 Hz; memory per session; with `--stages` the
+//! daemon's own per-stage timers (`stages.rs`).
+
+mod stages;
 
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -10,7 +13,9 @@ use anyhow::{Context, Result, anyhow, bail};
 use ergodic_client::{Client, CommandSubscriber, decode_sample, mime, peer_config};
 use ergodic_engine::control::Controller;
 use ergodic_engine::preprocess::{preprocess, tt_controller};
-use ergodic_protocol::{CreateSession, Encoding, Envelope, Message, Observation, State, encode};
+use ergodic_protocol::{
+    CreateSession, Encoding, Envelope, Message, Observation, State, Stats, encode,
+};
 use zenoh::Wait;
 
 use crate::procs::{Proc, free_port, sibling};
@@ -29,6 +34,12 @@ pub struct RoundTrip {
     /// Sessions in the load test.
     #[arg(long, default_value_t = 16)]
     pub sessions: usize,
+    /// Sessions in the second, heavier load test (each at 100 Hz as well); 0 skips it.
+    #[arg(long, default_value_t = 64)]
+    pub many: usize,
+    /// Print the daemon's own per-stage timers (its `stats`) for each part of the run.
+    #[arg(long)]
+    pub stages: bool,
     /// Seconds of the load test.
     #[arg(long, default_value_t = 5.0)]
     pub seconds: f64,
@@ -213,6 +224,60 @@ async fn block(
     Ok(out)
 }
 
+/// `n` new sessions named `<name><i>`, each its own robot (its own Zenoh session) stepping at
+/// 100 Hz for `steps` steps: the steps later than 10 ms, and every round trip (us).
+async fn load(
+    dc: &Client,
+    (ep, prefix): (&str, &str),
+    spec: &ergodic_engine::spec::Spec,
+    x0: &[f64],
+    (name, n, steps): (&str, usize, usize),
+) -> Result<(usize, Vec<f64>)> {
+    let mut creates = Vec::new();
+    for i in 0..n {
+        creates.push(dc.create(CreateSession {
+            session: format!("{name}{i}"),
+            spec: spec.clone(),
+            orientation: None,
+        }));
+    }
+    for c in creates {
+        c.await?;
+    }
+    let mut tasks = Vec::new();
+    for i in 0..n {
+        let ep = ep.to_string();
+        let prefix = prefix.to_string();
+        let x0 = x0.to_vec();
+        let id = format!("{name}{i}");
+        tasks.push(tokio::spawn(async move {
+            let c = Client::open(peer_config(std::slice::from_ref(&ep))?, &prefix).await?;
+            c.wait_for_daemon(Duration::from_secs(20)).await?;
+            let mut tick = tokio::time::interval(Duration::from_millis(10));
+            let (mut x, mut late, mut rtts) = (x0, 0usize, Vec::with_capacity(steps));
+            for seq in 0..steps as u64 {
+                tick.tick().await;
+                let t = Instant::now();
+                let cmd = c.step(state(&id, seq, &x)).await?;
+                let e = t.elapsed();
+                if e > Duration::from_millis(10) {
+                    late += 1;
+                }
+                rtts.push(e.as_secs_f64() * 1e6);
+                x = cmd.next;
+            }
+            anyhow::Ok((late, rtts))
+        }));
+    }
+    let (mut late, mut all) = (0, Vec::new());
+    for t in tasks {
+        let (l, r) = t.await??;
+        late += l;
+        all.extend(r);
+    }
+    Ok((late, all))
+}
+
 /// Runs the benchmark and prints its tables.
 pub fn roundtrip(args: &RoundTrip) -> Result<()> {
     let spec = crate::specfile::load_inline(&args.spec)?;
@@ -273,7 +338,7 @@ pub fn roundtrip(args: &RoundTrip) -> Result<()> {
                 "off"
             },
             args.durability,
-            args.sessions + 2
+            args.sessions + args.many + 3
         ),
     )?;
     let daemon = Proc(
@@ -321,6 +386,7 @@ pub fn roundtrip(args: &RoundTrip) -> Result<()> {
             "ergodicd query",
         ];
         let mut samples: [Vec<f64>; 4] = Default::default();
+        let stats0 = dc.stats().await?;
         let per = 250.min(args.rounds.max(1));
         let blocks = args.rounds.div_ceil(per);
         let bar = crate::progress::bar((blocks * 4) as u64, "round trips");
@@ -341,66 +407,43 @@ pub fn roundtrip(args: &RoundTrip) -> Result<()> {
             }
         }
         bar.finish_and_clear();
+        let stats1 = dc.stats().await?;
 
-        // Load: 16 sessions, each its own robot at 100 Hz.
-        let mut creates = Vec::new();
-        for i in 0..args.sessions {
-            creates.push(dc.create(CreateSession {
-                session: format!("load{i}"),
-                spec: spec.clone(),
-                orientation: None,
-            }));
-        }
-        for c in creates {
-            c.await?;
-        }
-        let rss1 = rss_kib(daemon.0.id())?;
+        // Load: 16 sessions, each its own robot at 100 Hz, then 64.
         let steps = (args.seconds * 100.0) as usize;
-        let mut tasks = Vec::new();
-        for i in 0..args.sessions {
-            let ep = d_ep.clone();
-            let prefix = prefix.clone();
-            let x0 = valid.x0.clone();
-            tasks.push(tokio::spawn(async move {
-                let c = Client::open(peer_config(std::slice::from_ref(&ep))?, &prefix).await?;
-                c.wait_for_daemon(Duration::from_secs(20)).await?;
-                let id = format!("load{i}");
-                let mut tick = tokio::time::interval(Duration::from_millis(10));
-                let (mut x, mut late, mut rtts) = (x0, 0usize, Vec::with_capacity(steps));
-                for seq in 0..steps as u64 {
-                    tick.tick().await;
-                    let t = Instant::now();
-                    let cmd = c.step(state(&id, seq, &x)).await?;
-                    let e = t.elapsed();
-                    if e > Duration::from_millis(10) {
-                        late += 1;
-                    }
-                    rtts.push(e.as_secs_f64() * 1e6);
-                    x = cmd.next;
-                }
-                anyhow::Ok((late, rtts))
-            }));
-        }
-        let (mut late, mut all) = (0, Vec::new());
-        for t in tasks {
-            let (l, r) = t.await??;
-            late += l;
-            all.extend(r);
-        }
+        let at = (d_ep.as_str(), prefix.as_str());
+        let (late, all) = load(&dc, at, &spec, &valid.x0, ("load", args.sessions, steps)).await?;
+        let rss1 = rss_kib(daemon.0.id())?;
+        let stats2 = dc.stats().await?;
+        let many = if args.many > 0 {
+            Some(load(&dc, at, &spec, &valid.x0, ("many", args.many, steps)).await?)
+        } else {
+            None
+        };
+        let stats3 = dc.stats().await?;
         let per_session_kib = (rss1.saturating_sub(rss0)) as f64 / (args.sessions + 1) as f64;
         let agents = agents(&dc, &spec, &valid.x0, args.agents, args.seconds).await?;
-        anyhow::Ok((
+        anyhow::Ok(Run {
             names,
             samples,
-            late,
-            all,
+            loads: [Some((late, all)), many],
             rss0,
             per_session_kib,
             steps,
             agents,
-        ))
+            stats: [stats0, stats1, stats2, stats3],
+        })
     })?;
-    let (names, mut samples, late, mut all, rss0, per_session_kib, steps, agents) = summary;
+    let Run {
+        names,
+        mut samples,
+        loads,
+        rss0,
+        per_session_kib,
+        steps,
+        agents,
+        stats,
+    } = summary;
     let _ = std::fs::remove_dir_all(&dir);
     let _ = std::fs::remove_dir_all(&state_dir);
 
@@ -441,21 +484,25 @@ pub fn roundtrip(args: &RoundTrip) -> Result<()> {
         "in-process step sink off,{},{o50:.1},{o99:.1}\n",
         local_sink_off.len()
     );
-    let (a50, a99) = (pct(&mut all, 0.5), pct(&mut all, 0.99));
-    println!(
-        "{} sessions at 100 Hz for {steps} steps each: {late} of {} steps late (> 10 ms), round trip p50 {a50:.0} us, p99 {a99:.0} us",
-        args.sessions,
-        all.len()
-    );
-    csv += &format!(
-        "load {} sessions at 100 Hz,{},{a50:.1},{a99:.1}\n",
-        args.sessions,
-        all.len()
-    );
+    let mut late_total = Vec::new();
+    let ran = loads.into_iter().zip([args.sessions, args.many]);
+    for ((late, mut all), n) in ran.filter_map(|(l, n)| l.map(|l| (l, n))) {
+        let (a50, a99) = (pct(&mut all, 0.5), pct(&mut all, 0.99));
+        println!(
+            "{n} sessions at 100 Hz for {steps} steps each: {late} of {} steps late (> 10 ms), round trip p50 {a50:.0} us, p99 {a99:.0} us",
+            all.len()
+        );
+        csv += &format!(
+            "load {n} sessions at 100 Hz,{},{a50:.1},{a99:.1}\n",
+            all.len()
+        );
+        late_total.push(format!("late steps {n} sessions,{late},,\n"));
+    }
     println!(
         "memory: daemon RSS {rss0} KiB with no session, {per_session_kib:.0} KiB more per 6D session"
     );
-    csv += &format!("late steps,{late},,\nrss_per_session_kib,{per_session_kib:.0},,\n");
+    csv += &late_total.concat();
+    csv += &format!("rss_per_session_kib,{per_session_kib:.0},,\n");
     if let Some((n, secs, mut rtts)) = agents {
         let (g50, g99) = (pct(&mut rtts, 0.5), pct(&mut rtts, 0.99));
         println!(
@@ -470,7 +517,51 @@ pub fn roundtrip(args: &RoundTrip) -> Result<()> {
             n as f64 / secs
         );
     }
+    if args.stages {
+        let parts = [
+            (
+                "the round trips above (both patterns)".to_string(),
+                "round trips".to_string(),
+            ),
+            (
+                format!("{} sessions at 100 Hz", args.sessions),
+                format!("load {}", args.sessions),
+            ),
+            (
+                format!("{} sessions at 100 Hz", args.many),
+                format!("load {}", args.many),
+            ),
+        ];
+        for (i, (title, label)) in parts.iter().enumerate() {
+            let (Some(a), Some(b)) = (stats.get(i), stats.get(i + 1)) else {
+                continue;
+            };
+            let between = stages::between(a, b);
+            if between.iter().all(|s| s.count == 0) {
+                continue;
+            }
+            let title =
+                format!("\nergodicd's own stages, {title} (max: since the daemon's start):");
+            let (t, c) = stages::table(&title, label, &between);
+            println!("{t}");
+            csv += &c;
+        }
+    }
     write_csv(&args.out, &csv)
+}
+
+/// What the Zenoh part of the benchmark measured.
+struct Run {
+    names: [&'static str; 4],
+    samples: [Vec<f64>; 4],
+    /// The two load tests: late steps and round trips.
+    loads: [Option<(usize, Vec<f64>)>; 2],
+    rss0: u64,
+    per_session_kib: f64,
+    steps: usize,
+    agents: Option<(usize, f64, Vec<f64>)>,
+    /// The daemon's stats before the round trips, after them, after each load test.
+    stats: [Stats; 4],
 }
 
 /// `n` agents step one new session at once, each as fast as it is answered, for `seconds`:
