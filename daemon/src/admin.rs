@@ -119,6 +119,8 @@ async fn delete(ctx: &Context, r: SessionRef) -> Result<Message, ErrorReply> {
 /// Creates a session: checks the request, takes its id, preprocesses, writes its files and
 /// starts its threads.
 async fn create(ctx: Arc<Context>, req: CreateSession) -> Result<Message, ErrorReply> {
+    // Stored with its update method named, so a restore steps it the same way.
+    let req = ergodic_session::pin_new(req);
     let limits = read(&ctx.limits).clone();
     let checked = check_create(&req, &limits.request)?;
     let id = checked.session.clone();

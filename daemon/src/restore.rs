@@ -81,6 +81,7 @@ pub(crate) fn restore(
     recordings: &Recordings,
 ) -> Result<Restored, RestoreError> {
     let (request, what) = dir.load()?;
+    let request = ergodic_session::pin_stored(request);
     // Its W-hat is stored, so the preprocessing's work limits do not apply to a restore.
     let limits = Limits {
         max_work: u64::MAX,

@@ -283,6 +283,7 @@ pub fn tt_controller(spec: &ValidSpec, what: TensorTrain) -> Result<TtController
     let opts = TtControllerOptions {
         w_max_rank: spec.w_max_rank,
         metric_every: spec.metric_every,
+        update: spec.update,
         ..TtControllerOptions::default()
     };
     TtController::new(motion(spec)?, &spec.basis, what, &opts)
@@ -327,6 +328,7 @@ mod tests {
             x0: vec![0.5; d],
             w_max_rank: None,
             metric_every: 1,
+            update: Default::default(),
         }
     }
 

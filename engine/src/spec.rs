@@ -5,7 +5,7 @@
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use crate::control::SpeedUnits;
+use crate::control::{SpeedUnits, WUpdate};
 use crate::density::{DensityError, FitOptions, Gmm};
 use crate::spectral::{CosineBasis, Domain};
 
@@ -131,6 +131,10 @@ pub struct ControllerSpec {
     /// control law never reads the metric; a command in between carries the last one.
     #[serde(default)]
     pub metric_every: Option<u32>,
+    /// How each step rounds W(t): `fast` (the default) or `reference` (the first update, which
+    /// sessions stored before `update` existed continue with; see `control::WUpdate`).
+    #[serde(default)]
+    pub update: Option<WUpdate>,
 }
 
 /// The whole spec, as written.
@@ -209,6 +213,8 @@ pub struct ValidSpec {
     pub w_max_rank: Option<usize>,
     /// Steps between two computations of the metric (>= 1).
     pub metric_every: u32,
+    /// How each step rounds W(t).
+    pub update: WUpdate,
 }
 
 fn check_finite(field: &str, v: &[f64]) -> Result<(), SpecError> {
@@ -356,6 +362,7 @@ impl Spec {
             x0: c.x0.clone(),
             w_max_rank: c.max_rank,
             metric_every,
+            update: c.update.unwrap_or_default(),
         })
     }
 

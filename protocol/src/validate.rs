@@ -366,6 +366,7 @@ mod work_tests {
                     max_rank: None,
                     speed_units: None,
                     metric_every: None,
+                    update: None,
                 },
             },
             orientation: None,

@@ -9,8 +9,10 @@
 //! No I/O, no threads, no Zenoh: the daemon adds those around it.
 
 mod agent;
+mod pinned;
 pub mod record;
 mod session;
 
 pub use agent::{AgentLast, same_bits, same_floats};
+pub use pinned::{pin_new, pin_stored};
 pub use session::{Seen, Session, compute_what, same_decisions};

@@ -340,6 +340,7 @@ impl Reference {
                 max_rank: None,
                 speed_units: Some(units),
                 metric_every: None,
+                update: None,
             },
         };
         let q = self.base;

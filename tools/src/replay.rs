@@ -295,11 +295,13 @@ pub fn replay_file(path: &Path, verify: bool, sink: &Sink, speed: f64) -> Result
         .next()
         .ok_or_else(|| anyhow!("{}: empty recording", first.path.display()))?
         .with_context(at0)?;
-    let RecordLine::Create(create) =
+    let RecordLine::Create(mut create) =
         serde_json::from_str(&line).map_err(|e| anyhow!("{}: {e}", at0()))?
     else {
         bail!("{} is not the create record", at0());
     };
+    // A recording made before `controller.update` existed was stepped with the reference one.
+    create.request = ergodic_session::pin_stored(create.request);
     // The daemon checked the request against its limits; here only the spec matters.
     let generous = Limits::unlimited();
     let checked = check_create(&create.request, &generous)

@@ -85,6 +85,18 @@ fn bad_specs_fail_with_the_field_and_the_value() {
             &["speed_units", "furlongs", "unit_box"],
         ),
         (
+            "metric-every",
+            GOOD.replace("dt = 0.01", "dt = 0.01\nmetric_every = 0"),
+            &[],
+            &["controller.metric_every", "0", ">= 1"],
+        ),
+        (
+            "update",
+            GOOD.replace("dt = 0.01", "dt = 0.01\nupdate = \"quick\""),
+            &[],
+            &["update", "quick", "reference"],
+        ),
+        (
             "dense-limit",
             GOOD.replace("k = 8", "k = 200"),
             &["--dense", "--dense-limit-mib", "1"],

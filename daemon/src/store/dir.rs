@@ -155,7 +155,8 @@ mod tests {
     use ergodic_protocol::{Command, Observation};
 
     use super::super::snapshot::{
-        AgentLast, SNAPSHOT_MAGIC, SnapshotError, SnapshotFileV1, SnapshotLayout,
+        AgentLast, SNAPSHOT_MAGIC, SNAPSHOT_MAGIC_V2, SnapshotError, SnapshotFileV1,
+        SnapshotFileV2, SnapshotLayout,
     };
     use super::*;
 
@@ -182,7 +183,7 @@ mod tests {
     }
 
     #[test]
-    fn a_version_1_snapshot_still_reads_and_version_2_keeps_observations() {
+    fn snapshots_of_versions_1_and_2_still_read_and_version_3_keeps_the_metric() {
         let dir = SessionDir::at(tmpdir("snapv1"));
         let y = TrainData::of(&TensorTrain::zeros(&[2, 3]).unwrap());
         // The bytes version 1 wrote: its struct, no magic.
@@ -207,15 +208,35 @@ mod tests {
                 observation: None
             }]
         );
-        // Version 2 round-trips its observations and starts with the magic.
-        let mut v2 = got.clone();
-        v2.agents[0].observation = Some(Observation::Point(vec![-0.0, 0.5]));
-        dir.write_snapshot(&v2).unwrap();
+        assert_eq!(got.metric, None);
+        // Version 2's bytes (its magic, its struct: observations, no metric) still read.
+        let v2 = SnapshotFileV2 {
+            next_index: 42,
+            y: y.clone(),
+            steps: 40,
+            reversed: true,
+            canonical: false,
+            agents: vec![AgentLast {
+                agent: 3,
+                command: command(41),
+                observation: Some(Observation::Point(vec![0.25, 0.5])),
+            }],
+        };
+        let mut bytes = SNAPSHOT_MAGIC_V2.to_vec();
+        bytes.extend(bincode::serde::encode_to_vec(&v2, bincode_config()).unwrap());
+        fs::write(dir.path().join("snapshot.bin"), &bytes).unwrap();
+        let got = dir.read_snapshot().unwrap().unwrap();
+        assert_eq!((got.agents, got.metric), (v2.agents, None));
+        // Version 3, the one written, round-trips observations and the metric, magic first.
+        let mut v3 = dir.read_snapshot().unwrap().unwrap();
+        v3.agents[0].observation = Some(Observation::Point(vec![-0.0, 0.5]));
+        v3.metric = Some(0.125);
+        dir.write_snapshot(&v3).unwrap();
         let written = fs::read(dir.path().join("snapshot.bin")).unwrap();
         assert_eq!(written[..8], SNAPSHOT_MAGIC);
         let back = dir.read_snapshot().unwrap().unwrap();
-        assert_eq!(back.agents, v2.agents);
-        // A damaged version-2 payload is an error naming the file, not a version-1 read.
+        assert_eq!((back.agents, back.metric), (v3.agents, Some(0.125)));
+        // A damaged version-3 payload is an error naming the file, not a version-1 read.
         fs::write(
             dir.path().join("snapshot.bin"),
             &written[..written.len() - 1],
@@ -228,7 +249,7 @@ mod tests {
                     matches!(
                         error,
                         SnapshotError::Decode {
-                            layout: SnapshotLayout::V2,
+                            layout: SnapshotLayout::V3,
                             ..
                         }
                     ),

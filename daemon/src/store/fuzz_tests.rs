@@ -10,7 +10,9 @@ use ergodic_protocol::{Command, Observation, Pose};
 use proptest::prelude::*;
 
 use super::codec::{bincode_config, decode_bounded};
-use super::snapshot::{AgentLast, SNAPSHOT_MAGIC, SnapshotError, SnapshotLayout};
+use super::snapshot::{
+    AgentLast, SNAPSHOT_MAGIC, SNAPSHOT_MAGIC_V2, SnapshotError, SnapshotLayout,
+};
 use super::wal::parse_record;
 use super::{SessionDir, SnapshotFile, StoreError, TrainData, WalRecord, frame};
 
@@ -22,8 +24,8 @@ fn tmpdir(name: &str) -> PathBuf {
     p
 }
 
-/// A version-2 snapshot with one agent whose command's session id claims `len` bytes (and
-/// has four).
+/// A version-3 snapshot (the layout written) with one agent whose command's session id
+/// claims `len` bytes (and has four). Versions 2 and 1 share these first fields.
 fn snapshot_claiming(len: u64) -> Vec<u8> {
     let mut b = SNAPSHOT_MAGIC.to_vec();
     b.extend(0u64.to_le_bytes()); // next_index
@@ -65,7 +67,10 @@ fn a_snapshot_claiming_a_huge_string_is_corrupt_not_an_abort() {
     };
     for len in [1u64 << 62, 1 << 33, 2 << 20] {
         let r = SnapshotFile::from_bytes(&snapshot_claiming(len));
-        assert!(limit_exceeded(r, SnapshotLayout::V2), "{len}");
+        assert!(limit_exceeded(r, SnapshotLayout::V3), "{len}");
+        let mut v2 = snapshot_claiming(len);
+        v2[..8].copy_from_slice(&SNAPSHOT_MAGIC_V2);
+        assert!(limit_exceeded(SnapshotFile::from_bytes(&v2), SnapshotLayout::V2), "{len}");
         // The version-1 layout (no magic) goes through the same decoder.
         let r = SnapshotFile::from_bytes(&snapshot_claiming(len)[8..]);
         assert!(limit_exceeded(r, SnapshotLayout::V1), "{len}");
@@ -121,6 +126,7 @@ fn a_stored_core_whose_size_overflows_is_an_error() {
         reversed: false,
         canonical: false,
         agents: Vec::new(),
+        metric: None,
     };
     let back = SnapshotFile::from_bytes(&snap.to_bytes().unwrap()).unwrap();
     assert!(back.tt_state().is_err());
@@ -237,15 +243,17 @@ fn snapshot() -> impl Strategy<Value = SnapshotFile> {
         any::<(u64, u64, bool, bool)>(),
         prop::collection::vec(core, 0..3),
         prop::collection::vec(agent, 0..3),
+        any::<Option<f64>>(),
     )
         .prop_map(
-            |((next_index, steps, reversed, canonical), cores, agents)| SnapshotFile {
+            |((next_index, steps, reversed, canonical), cores, agents, metric)| SnapshotFile {
                 next_index,
                 y: TrainData { cores },
                 steps,
                 reversed,
                 canonical,
                 agents,
+                metric,
             },
         )
 }

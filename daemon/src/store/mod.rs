@@ -3,9 +3,9 @@
 //! - `create.json`: the create request, as received;
 //! - `what.bin`: W-hat's TT cores and the preprocessing time (restores skip the cross);
 //! - `snapshot.bin`: the controller state after `next_index` records (atomic: temp, fsync,
-//!   rename, fsync of the directory). Since protocol version 2 it starts with
-//!   [`snapshot::SNAPSHOT_MAGIC`] and keeps each agent's last observation; a file without the magic is
-//!   the version-1 layout and still restores;
+//!   rename, fsync of the directory). It starts with [`snapshot::SNAPSHOT_MAGIC`]
+//!   (`ergsnap3`) and keeps each agent's last observation and the last metric computed; the
+//!   layouts before it (`ergsnap2`: no metric; no magic: no observations) still restore;
 //! - `wal-<first index>.log`: the write-ahead log, one framed record per accepted state or
 //!   reset: `u32 length | u32 crc32 | bincode payload`, little-endian. A torn last record
 //!   (a crash mid-write) is cut off on restore; a bad record anywhere else is an error.
@@ -13,7 +13,7 @@
 //!   [`WalRecord::Observed`] (the observation as received as well) and reads both.
 //!
 //! Files: `dir.rs` (the directory, `create.json`, `what.bin`, writing and reading the
-//! snapshot), `snapshot.rs` (its two layouts), `wal.rs` (the log's records, framing and
+//! snapshot), `snapshot.rs` (its three layouts), `wal.rs` (the log's records, framing and
 //! files), `train.rs` (a tensor train as stored), `codec.rs` (the bounded bincode decoder),
 //! `error.rs`. docs/ARCHITECTURE.md describes the format with the rest of the persistence.
 

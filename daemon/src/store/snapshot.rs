@@ -1,6 +1,7 @@
-//! `snapshot.bin`: the controller state after `next_index` records, in either layout (version
-//! 2 starts with [`SNAPSHOT_MAGIC`] and keeps each agent's last observation; version 1 has no
-//! magic and still restores).
+//! `snapshot.bin`: the controller state after `next_index` records. Version 3 starts with
+//! [`SNAPSHOT_MAGIC`] and keeps the last metric computed (a session with `metric_every` > 1
+//! carries it between two computations); version 2 (magic [`SNAPSHOT_MAGIC_V2`]) keeps each
+//! agent's last observation; version 1 has no magic. All three restore.
 
 use ergodic_engine::control::TtState;
 use ergodic_protocol::Command;
@@ -10,9 +11,12 @@ use thiserror::Error;
 use super::codec::{bincode_config, decode_bounded};
 use super::train::{TrainData, TrainError};
 
+/// The first bytes of a version-3 `snapshot.bin`, the one written.
+pub const SNAPSHOT_MAGIC: [u8; 8] = *b"ergsnap3";
+
 /// The first bytes of a version-2 `snapshot.bin`. A version-1 file starts with its
-/// `next_index` as a little-endian u64, which would have to be about 1.2e17 to match.
-pub const SNAPSHOT_MAGIC: [u8; 8] = *b"ergsnap2";
+/// `next_index` as a little-endian u64, which would have to be about 1.2e17 to match either.
+pub const SNAPSHOT_MAGIC_V2: [u8; 8] = *b"ergsnap2";
 
 /// What a session remembers of an agent (a snapshot keeps it): the session model's own type.
 pub use ergodic_session::AgentLast;
@@ -20,10 +24,12 @@ pub use ergodic_session::AgentLast;
 /// Which layout a `snapshot.bin` was read as: its first bytes decide.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum SnapshotLayout {
-    /// No [`SNAPSHOT_MAGIC`]: version 1.
+    /// No magic: version 1.
     V1,
-    /// After [`SNAPSHOT_MAGIC`]: version 2.
+    /// After [`SNAPSHOT_MAGIC_V2`]: version 2.
     V2,
+    /// After [`SNAPSHOT_MAGIC`]: version 3.
+    V3,
 }
 
 impl SnapshotLayout {
@@ -31,7 +37,8 @@ impl SnapshotLayout {
     fn note(&self) -> &'static str {
         match self {
             Self::V1 => " (read as a version-1 snapshot: no magic)",
-            Self::V2 => "",
+            Self::V2 => " (read as a version-2 snapshot)",
+            Self::V3 => "",
         }
     }
 }
@@ -57,7 +64,7 @@ pub enum SnapshotError {
     },
 }
 
-/// `snapshot.bin`, version 2 (after [`SNAPSHOT_MAGIC`]).
+/// `snapshot.bin`, version 3 (after [`SNAPSHOT_MAGIC`]).
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct SnapshotFile {
     /// Records applied before this snapshot.
@@ -72,6 +79,40 @@ pub struct SnapshotFile {
     pub canonical: bool,
     /// What each agent was last answered.
     pub agents: Vec<AgentLast>,
+    /// The metric as last computed; `None` in a file of an earlier version, whose sessions
+    /// computed it every step (the restore recomputes it from `y`).
+    pub metric: Option<f64>,
+}
+
+/// `snapshot.bin` as version 2 wrote it (after [`SNAPSHOT_MAGIC_V2`]; no metric).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct SnapshotFileV2 {
+    /// Records applied before this snapshot.
+    pub next_index: u64,
+    /// Y(t) as stored.
+    pub y: TrainData,
+    /// Controller steps.
+    pub steps: u64,
+    /// Storage order of `y`.
+    pub reversed: bool,
+    /// Whether `y` is left-orthogonal.
+    pub canonical: bool,
+    /// What each agent was last answered.
+    pub agents: Vec<AgentLast>,
+}
+
+impl From<SnapshotFileV2> for SnapshotFile {
+    fn from(v2: SnapshotFileV2) -> Self {
+        Self {
+            next_index: v2.next_index,
+            y: v2.y,
+            steps: v2.steps,
+            reversed: v2.reversed,
+            canonical: v2.canonical,
+            agents: v2.agents,
+            metric: None,
+        }
+    }
 }
 
 /// `snapshot.bin` as version 1 wrote it (no magic; agents without observations).
@@ -108,6 +149,7 @@ impl From<SnapshotFileV1> for SnapshotFile {
                     observation: None,
                 })
                 .collect(),
+            metric: None,
         }
     }
 }
@@ -136,9 +178,12 @@ impl SnapshotFile {
             }
             Ok(v)
         }
-        match bytes.strip_prefix(&SNAPSHOT_MAGIC) {
-            Some(rest) => whole::<SnapshotFile>(rest, SnapshotLayout::V2),
-            None => whole::<SnapshotFileV1>(bytes, SnapshotLayout::V1).map(Self::from),
+        if let Some(rest) = bytes.strip_prefix(&SNAPSHOT_MAGIC) {
+            whole::<SnapshotFile>(rest, SnapshotLayout::V3)
+        } else if let Some(rest) = bytes.strip_prefix(&SNAPSHOT_MAGIC_V2) {
+            whole::<SnapshotFileV2>(rest, SnapshotLayout::V2).map(Self::from)
+        } else {
+            whole::<SnapshotFileV1>(bytes, SnapshotLayout::V1).map(Self::from)
         }
     }
 
@@ -149,7 +194,7 @@ impl SnapshotFile {
             steps: self.steps,
             reversed: self.reversed,
             canonical: self.canonical,
-            metric: None,
+            metric: self.metric,
         })
     }
 }

@@ -39,6 +39,7 @@ fn snapshot(next_index: u64) -> Box<SnapshotFile> {
         reversed: false,
         canonical: false,
         agents: Vec::new(),
+        metric: None,
     })
 }
 

@@ -7,6 +7,7 @@
 //! Algorithm 1 on full tensors, the reference it is checked against.
 
 mod dense;
+mod gradient;
 mod tt;
 
 pub use dense::{DENSE_MAX_DIM, DenseController};

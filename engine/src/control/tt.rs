@@ -9,6 +9,7 @@
 //! O(d K r^2 r_L) for the gradient, O(d K r^3) for the rounding, instead of O(d K^d).
 //! Nothing is allocated after construction.
 
+use super::gradient::Sweeps;
 use super::{ControlError, Controller, Kinematics, Motion, Step};
 use crate::spectral::{CosineBasis, SpectralError, lambda_power_tt};
 use crate::tt::{
@@ -37,8 +38,10 @@ pub struct TtControllerOptions {
     pub metric_every: u32,
 }
 
-/// How a step rounds W(t) back under its rank cap after adding the new sample.
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+/// How a step rounds W(t) back under its rank cap after adding the new sample (the spec's
+/// `[controller] update`: `fast`, the default, or `reference`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
 pub enum WUpdate {
     /// The first phase's update, kept as the tested reference: an SVD of every core
     /// (faer's kernels) after each addition.
@@ -92,6 +95,7 @@ pub struct TtController {
     ortho: OrthoScratch,
     blocks: BlockAddScratch,
     buf: Buffers,
+    sweeps: Sweeps,
     /// phi, dphi and b in reversed mode order.
     phi_rev: Vec<Vec<f64>>,
     dphi_rev: Vec<Vec<f64>>,
@@ -255,6 +259,7 @@ impl TtController {
             ortho: OrthoScratch::new(d, cap + rl, n),
             blocks: BlockAddScratch::new(cap + rl, n, rl),
             buf: Buffers::new(d, r, rl, n),
+            sweeps: Sweeps::new(d, r, rl, n),
             trunc: Truncation::new(options.w_tolerance, cap),
             what,
             half_report,
@@ -453,9 +458,18 @@ impl Controller for TtController {
         };
         let b = &mut self.b_rev;
         b.iter_mut().for_each(|v| *v = 0.0);
-        let buf = &mut self.buf;
-        gradient(&self.y, &fixed.half, phi, dphi, b, 1.0, buf);
-        gradient(&fixed.g, &fixed.ones, phi, dphi, b, -1.0, buf);
+        match self.update {
+            WUpdate::Reference => {
+                let buf = &mut self.buf;
+                gradient(&self.y, &fixed.half, phi, dphi, b, 1.0, buf);
+                gradient(&fixed.g, &fixed.ones, phi, dphi, b, -1.0, buf);
+            }
+            WUpdate::Fast => {
+                let s = &mut self.sweeps;
+                super::gradient::gradient(&self.y, &fixed.half, phi, dphi, b, 1.0, s);
+                super::gradient::gradient(&fixed.g, &fixed.ones, phi, dphi, b, -1.0, s);
+            }
+        }
         for j in 0..d {
             self.kin.b[j] = if self.reversed { b[d - 1 - j] } else { b[j] };
         }

@@ -6,7 +6,7 @@
 //! The same result as [`TensorTrain::add_left_orthogonal`] up to roundoff, with no pass over
 //! the zero blocks, and its inner loops laid out to run over contiguous memory.
 
-use super::TensorTrain;
+use super::{TensorTrain, dot};
 
 /// Preallocated storage of [`TensorTrain::add_left_orthogonal_blocks`].
 #[derive(Debug, Default)]
@@ -214,23 +214,6 @@ impl TensorTrain {
             extra = kept;
         }
     }
-}
-
-/// A dot product in four interleaved lanes (a fixed order: the same bits on every run).
-fn dot(x: &[f64], y: &[f64]) -> f64 {
-    let mut acc = [0.0; 4];
-    let (xc, yc) = (x.chunks_exact(4), y.chunks_exact(4));
-    let (xr, yr) = (xc.remainder(), yc.remainder());
-    for (a, b) in xc.zip(yc) {
-        for l in 0..4 {
-            acc[l] += a[l] * b[l];
-        }
-    }
-    let mut tail = 0.0;
-    for (a, b) in xr.iter().zip(yr) {
-        tail += a * b;
-    }
-    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
 }
 
 #[cfg(test)]

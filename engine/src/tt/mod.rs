@@ -64,6 +64,24 @@ pub enum TtError {
     Stopped(#[from] crate::cancel::Stopped),
 }
 
+/// A dot product in four interleaved lanes, which the compiler vectorises; a fixed order of
+/// additions, so the same bits on every run (the hot path's kernels use it).
+pub(crate) fn dot(x: &[f64], y: &[f64]) -> f64 {
+    let mut acc = [0.0; 4];
+    let (xc, yc) = (x.chunks_exact(4), y.chunks_exact(4));
+    let (xr, yr) = (xc.remainder(), yc.remainder());
+    for (a, b) in xc.zip(yc) {
+        for l in 0..4 {
+            acc[l] += a[l] * b[l];
+        }
+    }
+    let mut tail = 0.0;
+    for (a, b) in xr.iter().zip(yr) {
+        tail += a * b;
+    }
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
+}
+
 /// A tensor train: cores `G_0 .. G_{d-1}`, core i of shape r_i x n_i x r_{i+1}, r_0 = r_d = 1.
 #[derive(Debug, Clone, PartialEq)]
 pub struct TensorTrain {

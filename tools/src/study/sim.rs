@@ -254,6 +254,7 @@ impl Setting {
                 max_rank: cfg.w_rank.or_else(|| default_w_rank(d, k)),
                 speed_units: None,
                 metric_every: None,
+                update: None,
             },
         }
         .validate()?;
