@@ -74,7 +74,6 @@ impl TensorTrain {
         let m = r0 * n;
         let a = cores[j].data();
         gram_upper(a, k, &mut ws.gram);
-        mirror(&mut ws.gram, k);
         jacobi_eigen(&mut ws.gram, k, &mut ws.vecs).map_err(|sweeps| {
             TtError::Numerical(format!(
                 "Jacobi eigensolver on a {k}x{k} Gram matrix at bond {j}: no convergence in {sweeps} sweeps"
@@ -161,14 +160,6 @@ fn gram_upper(x: &[f64], k: usize, g: &mut Vec<f64>) {
             for (o, &w) in g[p * k + p..(p + 1) * k].iter_mut().zip(&row[p..]) {
                 *o += v * w;
             }
-        }
-    }
-}
-
-fn mirror(g: &mut [f64], k: usize) {
-    for p in 0..k {
-        for q in 0..p {
-            g[p * k + q] = g[q * k + p];
         }
     }
 }
@@ -268,7 +259,31 @@ fn reorthonormalise(
     }
 }
 
-/// Cyclic Jacobi on a symmetric k x k row-major `a`: on return its diagonal holds the
+/// The off-diagonal part of a Jacobi rotation in the (p, q) plane, p < q, on the upper
+/// triangle of `a`: entry (x, y) with x < y lives at a[x * k + y].
+fn rotate(a: &mut [f64], k: usize, p: usize, q: usize, c: f64, s: f64) {
+    for r in 0..p {
+        let (x, y) = (a[r * k + p], a[r * k + q]);
+        a[r * k + p] = c * x - s * y;
+        a[r * k + q] = s * x + c * y;
+    }
+    for r in p + 1..q {
+        let (x, y) = (a[p * k + r], a[r * k + q]);
+        a[p * k + r] = c * x - s * y;
+        a[r * k + q] = s * x + c * y;
+    }
+    let (rp, rq) = a.split_at_mut(q * k);
+    for (x, y) in rp[p * k + q + 1..(p + 1) * k]
+        .iter_mut()
+        .zip(&mut rq[q + 1..k])
+    {
+        let (xv, yv) = (*x, *y);
+        *x = c * xv - s * yv;
+        *y = s * xv + c * yv;
+    }
+}
+
+/// Cyclic Jacobi on a symmetric k x k row-major `a` (its upper triangle is read): on return its diagonal holds the
 /// eigenvalues and row p of `vecs` (k x k) the eigenvector of the p-th. A pair is rotated
 /// while its coupling is above roundoff of sqrt(a_pp a_qq), which keeps the small
 /// eigenvalues of a graded Gram matrix to relative accuracy; `Err` gives the sweeps tried.
@@ -285,9 +300,8 @@ fn jacobi_eigen(a: &mut [f64], k: usize, vecs: &mut Vec<f64>) -> Result<(), usiz
             for q in p + 1..k {
                 let apq = a[p * k + q];
                 let (app, aqq) = (a[p * k + p], a[q * k + q]);
-                if apq.abs() <= f64::EPSILON * (app * aqq).abs().sqrt() {
+                if apq * apq <= (f64::EPSILON * f64::EPSILON) * (app * aqq).abs() {
                     a[p * k + q] = 0.0;
-                    a[q * k + p] = 0.0;
                     continue;
                 }
                 rotated = true;
@@ -295,22 +309,12 @@ fn jacobi_eigen(a: &mut [f64], k: usize, vecs: &mut Vec<f64>) -> Result<(), usiz
                 let t = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
                 let c = 1.0 / (t * t + 1.0).sqrt();
                 let s = t * c;
-                // A <- J^T A J: rows p and q change (and, by symmetry, columns p and q).
-                for r in 0..k {
-                    if r == p || r == q {
-                        continue;
-                    }
-                    let (apr, aqr) = (a[p * k + r], a[q * k + r]);
-                    let (np, nq) = (c * apr - s * aqr, s * apr + c * aqr);
-                    a[p * k + r] = np;
-                    a[r * k + p] = np;
-                    a[q * k + r] = nq;
-                    a[r * k + q] = nq;
-                }
+                // A <- J^T A J: rows and columns p and q change; only the upper triangle is
+                // kept (the caller reads the diagonal alone).
+                rotate(a, k, p, q, c, s);
                 a[p * k + p] = app - t * apq;
                 a[q * k + q] = aqq + t * apq;
                 a[p * k + q] = 0.0;
-                a[q * k + p] = 0.0;
                 let (vp, vq) = vecs.split_at_mut(q * k);
                 for (x, y) in vp[p * k..(p + 1) * k].iter_mut().zip(&mut vq[..k]) {
                     let (xp, yq) = (*x, *y);
