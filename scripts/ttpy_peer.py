@@ -7,13 +7,13 @@ Usage (from the repository root; the first run builds ttpy, about 3 minutes):
     target/release/ergodic bench peers --ttpy /tmp/ttpy-peers.csv
 
 Install: when `import tt` fails, this script installs what it needs and re-runs itself in a
-virtual environment at target/ttpy-venv: Debian's gfortran, liblapack-dev and libblas-dev
+virtual environment at target/ttpy-venv ($TTPY_VENV if set): Debian's gfortran, liblapack-dev and libblas-dev
 (apt-get, when gfortran is missing; needs root), then scripts/ttpy-requirements.txt, then
 ttpy==1.2.1 from PyPI with --no-build-isolation (its setup.py imports numpy.distutils) and two
 Fortran flags its sources need with gfortran >= 10: -fallow-argument-mismatch, and an include
 of the build directory where numpy.distutils leaves the library's .mod files (it looks for
-them under a directory named for "3.1" on Python 3.11). Nothing beyond PyPI and Debian's
-packages is fetched.
+them under a directory named for "3.1" on Python 3.11). numpy.distutils needs Python 3.11 or
+older (tested with 3.11.7). Nothing beyond PyPI and Debian's packages is fetched.
 
 What it implements, per case (the same names, densities, seeds and starts as
 tools/src/bench_peers.rs; the means come from the engine's xoshiro256** generator, ported below,
@@ -54,7 +54,7 @@ import time
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
-VENV = ROOT / "target" / "ttpy-venv"
+VENV = Path(os.environ.get("TTPY_VENV", ROOT / "target" / "ttpy-venv"))
 REQUIREMENTS = ROOT / "scripts" / "ttpy-requirements.txt"
 
 
@@ -79,7 +79,10 @@ def ensure_ttpy():
         subprocess.run([sys.executable, "-m", "venv", str(VENV)], check=True)
     pip = [str(py), "-m", "pip", "install", "-q"]
     subprocess.run(pip + ["-r", str(REQUIREMENTS)], check=True)
-    flags = "-fallow-argument-mismatch -Ibuild/temp.linux-x86_64-3.11"
+    # numpy.distutils leaves the library's .mod files under build/temp.<platform>-<X.Y>
+    # (setuptools 59) and the extension's compile does not look there.
+    v = sys.version_info
+    flags = f"-fallow-argument-mismatch -Ibuild/temp.linux-x86_64-{v.major}.{v.minor}"
     env = dict(os.environ, FFLAGS=flags, F90FLAGS=flags)
     subprocess.run(pip + ["--no-build-isolation", "ttpy==1.2.1"], check=True, env=env)
     env = dict(os.environ, TTPY_PEER_INSTALLED="1")
