@@ -157,6 +157,13 @@ async fn a_daemon_run_in_process_steps_a_session_and_its_log_carries_the_injecte
     // Shut down with a final snapshot, which holds the record.
     let snap = SessionDir::new(&state_dir, "s").read_snapshot().unwrap();
     assert_eq!(snap.map(|s| s.next_index), Some(1));
+    // The request was stored with the update method it steps with named (it named none).
+    assert_eq!(request().spec.controller.update, None);
+    let (stored, _) = SessionDir::new(&state_dir, "s").load().unwrap();
+    assert_eq!(
+        stored.spec.controller.update,
+        Some(ergodic_engine::control::WUpdate::Fast)
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
 

@@ -377,7 +377,7 @@ fn metric_every_n_steps_changes_nothing_else() {
         let sb = b.step(&x).unwrap();
         // The control law never reads the metric: the same command, bit for bit.
         assert_eq!(na, sb.next, "step {step}");
-        if (step - 1) % 5 == 0 {
+        if (step - 1).is_multiple_of(5) {
             assert_eq!(sb.metric.to_bits(), ma.to_bits(), "step {step}: recomputed");
             last = ma;
         } else {

@@ -473,7 +473,7 @@ impl Controller for TtController {
         for j in 0..d {
             self.kin.b[j] = if self.reversed { b[d - 1 - j] } else { b[j] };
         }
-        if (self.kin.steps() - 1) % self.metric_every == 0 {
+        if (self.kin.steps() - 1).is_multiple_of(self.metric_every) {
             self.metric = self.current_metric();
         }
         Ok(self.kin.command(self.metric))
