@@ -7,7 +7,7 @@ use std::path::{Path, PathBuf};
 use anyhow::{Context, Result};
 use clap::Subcommand;
 use ergodic_engine::control::{
-    Controller, DenseController, Motion, TtController, TtControllerOptions,
+    Controller, DenseController, Motion, TtController, TtControllerOptions, WUpdate,
 };
 use ergodic_engine::density::{Density, Gmm};
 use ergodic_engine::rng::Rng;
@@ -355,6 +355,61 @@ fn targets(spec_path: &Path, steps: usize) -> Result<()> {
         what.ranks(),
         tt15.w_max_rank()
     );
+    // The W(t) update and the metric's schedule, on the 6D spec and on the 15D case.
+    println!(
+        "\n| case | update | metric_every | step (mean / median / p99 / max) | median against the reference update's |"
+    );
+    println!("|---|---|---|---|---|");
+    let mut base = None;
+    for (update, every) in [
+        (WUpdate::Reference, 1),
+        (WUpdate::Fast, 1),
+        (WUpdate::Fast, 10),
+    ] {
+        let mut s2 = spec.clone();
+        s2.update = update;
+        s2.metric_every = every;
+        let t = time_steps(
+            &mut tt_controller(&s2, pre.what.clone())?,
+            &spec.x0,
+            steps.min(50),
+            steps,
+        )?;
+        let base = *base.get_or_insert(t.median);
+        println!(
+            "| {} | {update:?} | {every} | {} / {} | {:.2}x faster |",
+            spec_path.display(),
+            fmt_s(t.mean),
+            fmt_times(&t),
+            base / t.median
+        );
+    }
+    let mut base = None;
+    for (update, every) in [
+        (WUpdate::Reference, 1),
+        (WUpdate::Fast, 1),
+        (WUpdate::Fast, 10),
+    ] {
+        let opts = TtControllerOptions {
+            update,
+            metric_every: every,
+            ..TtControllerOptions::default()
+        };
+        let mut c = TtController::new(
+            Motion::new(Domain::unit(d), 0.1, 0.01)?,
+            &basis,
+            what.clone(),
+            &opts,
+        )?;
+        let t = time_steps(&mut c, &vec![0.5; d], steps.min(50), steps)?;
+        let base = *base.get_or_insert(t.median);
+        println!(
+            "| 15D, K = 5, 8 spherical components | {update:?} | {every} | {} / {} | {:.2}x faster |",
+            fmt_s(t.mean),
+            fmt_times(&t),
+            base / t.median
+        );
+    }
     // Quality: the true metric (full tensors, exact Lambda) of TT paths at several caps against
     // the dense controller's own path, each run `steps` steps from x0.
     let mut dense_run = dense_controller(&spec, 8 << 30)?;

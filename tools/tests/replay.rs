@@ -30,7 +30,8 @@ fn request() -> CreateSession {
 /// `steps / 2`), recording it in `dir` in parts of `max_file_bytes`, gzipped; part 0.
 fn record(dir: &Path, steps: u64, max_file_bytes: u64) -> PathBuf {
     let _ = std::fs::remove_dir_all(dir);
-    let req = request();
+    // Stored as the daemon stores a new request: with its update method named.
+    let req = ergodic_session::pin_new(request());
     let checked = check_create(&req, &Limits::default()).unwrap();
     let (what, us) = compute_what(&checked, &ergodic_engine::cancel::Cancel::new()).unwrap();
     let mut session = Session::new(checked, req.clone(), what, us).unwrap();
