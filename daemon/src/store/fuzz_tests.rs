@@ -70,7 +70,10 @@ fn a_snapshot_claiming_a_huge_string_is_corrupt_not_an_abort() {
         assert!(limit_exceeded(r, SnapshotLayout::V3), "{len}");
         let mut v2 = snapshot_claiming(len);
         v2[..8].copy_from_slice(&SNAPSHOT_MAGIC_V2);
-        assert!(limit_exceeded(SnapshotFile::from_bytes(&v2), SnapshotLayout::V2), "{len}");
+        assert!(
+            limit_exceeded(SnapshotFile::from_bytes(&v2), SnapshotLayout::V2),
+            "{len}"
+        );
         // The version-1 layout (no magic) goes through the same decoder.
         let r = SnapshotFile::from_bytes(&snapshot_claiming(len)[8..]);
         assert!(limit_exceeded(r, SnapshotLayout::V1), "{len}");
