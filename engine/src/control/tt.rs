@@ -7,7 +7,9 @@
 //! A step adds Lambda^(1/2) (.) Phi(x) (rank r_L) to Y and rounds back under the cap in place,
 //! then computes every b_i with one right and one left sweep of partial contractions:
 //! O(d K r^2 r_L) for the gradient, O(d K r^3) for the rounding, instead of O(d K^d).
-//! Nothing is allocated after construction.
+//! Nothing is allocated after construction. Two updates compute that step: the fast one
+//! (`tt/block_add.rs`, `tt/gram.rs`, `control/gradient.rs`) and the first phase's, kept as
+//! the reference it is tested against and for sessions stored before it (`WUpdate`).
 
 use super::gradient::Sweeps;
 use super::{ControlError, Controller, Kinematics, Motion, Step};
@@ -46,7 +48,8 @@ pub enum WUpdate {
     /// The first phase's update, kept as the tested reference: an SVD of every core
     /// (faer's kernels) after each addition.
     Reference,
-    /// The fast update (see [`TtController`]).
+    /// The new columns orthogonalised block by block, each bond truncated from its Gram
+    /// matrix (Jacobi), the gradient's sweeps transposed: the same rounding up to roundoff.
     #[default]
     Fast,
 }
