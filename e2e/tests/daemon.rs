@@ -33,6 +33,13 @@ fn code_of(r: Result<impl std::fmt::Debug, ClientError>) -> ErrorCode {
 fn kill_9_at_random_instants_loses_nothing_and_changes_no_command() {
     let rt = runtime();
     const STEPS: u64 = 400;
+    // The metric every 3rd step: a restore between two computations (from a snapshot or
+    // the log) must carry the last one, bit for bit, as the daemon that never stops does.
+    let create = |id: &str| {
+        let mut req = create(id);
+        req.spec.controller.metric_every = Some(3);
+        req
+    };
     // The reference: a daemon that never stops.
     let reference = {
         let dir = scratch("kill-ref");
@@ -537,6 +544,51 @@ fn a_retry_repeats_the_observation_and_a_reused_seq_is_refused_across_a_restart(
             assert_eq!(key(&again), key(&last), "{stop}");
         });
     }
+}
+
+#[test]
+fn a_session_restored_between_two_metrics_sends_the_one_it_carried() {
+    let rt = runtime();
+    let mut req = create("m");
+    req.spec.controller.metric_every = Some(3);
+    // The reference: six steps on a daemon that never stops. The metric is computed after
+    // steps 1 and 4, so the commands of steps 5 and 6 carry step 4's.
+    let reference = {
+        let dir = scratch("metric-ref");
+        let d = Daemon::start(&dir, "");
+        rt.block_on(async {
+            let c = d.client(Encoding::Bincode).await;
+            c.create(req.clone()).await.unwrap();
+            closed_loop(&c, "m", 6).await
+        })
+    };
+    let bits = |i: usize| reference[i].metric.to_bits();
+    assert_eq!((bits(4), bits(5)), (bits(3), bits(3)));
+    assert_ne!(bits(3), bits(2));
+    // The same five steps, a SIGTERM (its final snapshot holds step 5, and no log record
+    // follows it), a restart, step 6: it must carry step 4's metric, not one recomputed.
+    let dir = scratch("metric");
+    let mut d = Daemon::start(&dir, "");
+    let mut got = rt.block_on(async {
+        let c = d.client(Encoding::Bincode).await;
+        c.create(req.clone()).await.unwrap();
+        closed_loop(&c, "m", 5).await
+    });
+    d.signal("TERM");
+    assert!(
+        d.wait_exit(Duration::from_secs(20)).is_some(),
+        "no exit on TERM"
+    );
+    d.restart_with(&[]);
+    rt.block_on(async {
+        let c = d.client(Encoding::Bincode).await;
+        let x = got[4].next.clone();
+        got.push(c.step(state("m", 5, &x)).await.unwrap());
+    });
+    for (a, b) in got.iter().zip(&reference) {
+        assert_eq!(key(a), key(b), "seq {}", a.seq);
+    }
+    assert!(d.log_text().contains("restored"));
 }
 
 #[test]
