@@ -13,6 +13,7 @@ use ergodic_session::{Seen, Session, compute_what};
 
 use crate::common::{bin, tmpdir};
 
+/// The metric every 3rd step, so a replay must follow the schedule across the reset too.
 fn request() -> CreateSession {
     serde_json::from_str(
         r#"{"session": "arm", "orientation": null, "spec": {
@@ -21,7 +22,7 @@ fn request() -> CreateSession {
             "reference": {"kind": "gmm", "weights": [0.6, 0.4],
                 "means": [[0.5, 0.3], [1.4, 0.7]],
                 "covariances": [[[0.02, 0.0], [0.0, 0.01]], [[0.04, 0.0], [0.0, 0.008]]]},
-            "controller": {"u_max": 0.2, "dt": 0.01, "x0": [1.0, 0.5]}}}"#,
+            "controller": {"u_max": 0.2, "dt": 0.01, "x0": [1.0, 0.5], "metric_every": 3}}}"#,
     )
     .unwrap()
 }
