@@ -125,7 +125,7 @@ pub struct Step<'a> {
     pub velocity: &'a [f64],
     /// Next desired point x + u dt, inside the box.
     pub next: &'a [f64],
-    /// Ergodic metric after adding this state to W(t).
+    /// Ergodic metric after adding this state to W(t), or as last computed (`metric_every`).
     pub metric: f64,
 }
 
@@ -139,7 +139,9 @@ pub trait Controller: Send {
     fn step(&mut self, x: &[f64]) -> Result<Step<'_>, ControlError>;
     /// Time covered so far (steps x dt).
     fn time(&self) -> f64;
-    /// Ergodic metric of the current W(t); NaN before the first step.
+    /// Ergodic metric as last computed (of the current W(t), unless a TT controller's
+    /// `metric_every` skips steps; the dense controller computes it every step); NaN before
+    /// the first step.
     fn metric(&self) -> f64;
     /// Forgets the trajectory: W(t) = 0, t = 0.
     fn reset(&mut self);
