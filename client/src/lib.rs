@@ -199,9 +199,18 @@ impl Client {
             }
             tokio::time::sleep(Duration::from_millis(50)).await;
         };
-        let sample = reply
-            .result()
-            .map_err(|e| ClientError::Unexpected(format!("error reply {e:?}")))?;
+        let sample = match reply.result() {
+            Ok(sample) => sample,
+            // ergodicd never sends an error reply; Zenoh answers a query that was routed but
+            // not answered within its timeout with one saying "Timeout": that is no reply.
+            Err(e) if e.payload().to_bytes().as_ref() == b"Timeout" => {
+                return Err(ClientError::NoReply {
+                    key: key.to_string(),
+                    timeout: self.timeout,
+                });
+            }
+            Err(e) => return Err(ClientError::Unexpected(format!("error reply {e:?}"))),
+        };
         let encoding = Encoding::from_mime(&sample.encoding().to_string()).ok_or_else(|| {
             ClientError::Unexpected(format!("reply encoding {}", sample.encoding()))
         })?;
