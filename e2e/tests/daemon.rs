@@ -516,11 +516,7 @@ fn a_retry_repeats_the_observation_and_a_reused_seq_is_refused_across_a_restart(
         if stop == "kill" {
             d.kill9();
         } else {
-            d.signal("TERM");
-            assert!(
-                d.wait_exit(Duration::from_secs(20)).is_some(),
-                "no exit on TERM"
-            );
+            d.term();
         }
         d.restart_with(&[]);
         rt.block_on(async {
@@ -574,11 +570,7 @@ fn a_session_restored_between_two_metrics_sends_the_one_it_carried() {
         c.create(req.clone()).await.unwrap();
         closed_loop(&c, "m", 5).await
     });
-    d.signal("TERM");
-    assert!(
-        d.wait_exit(Duration::from_secs(20)).is_some(),
-        "no exit on TERM"
-    );
+    d.term();
     d.restart_with(&[]);
     rt.block_on(async {
         let c = d.client(Encoding::Bincode).await;

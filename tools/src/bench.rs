@@ -360,56 +360,31 @@ fn targets(spec_path: &Path, steps: usize) -> Result<()> {
         "\n| case | update | metric_every | step (mean / median / p99 / max) | median against the reference update's |"
     );
     println!("|---|---|---|---|---|");
-    let mut base = None;
-    for (update, every) in [
-        (WUpdate::Reference, 1),
-        (WUpdate::Fast, 1),
-        (WUpdate::Fast, 10),
-    ] {
-        let mut s2 = spec.clone();
-        s2.update = update;
-        s2.metric_every = every;
-        let t = time_steps(
-            &mut tt_controller(&s2, pre.what.clone())?,
-            &spec.x0,
-            steps.min(50),
-            steps,
-        )?;
-        let base = *base.get_or_insert(t.median);
-        println!(
-            "| {} | {update:?} | {every} | {} / {} | {:.2}x faster |",
-            spec_path.display(),
-            fmt_s(t.mean),
-            fmt_times(&t),
-            base / t.median
-        );
-    }
-    let mut base = None;
-    for (update, every) in [
-        (WUpdate::Reference, 1),
-        (WUpdate::Fast, 1),
-        (WUpdate::Fast, 10),
-    ] {
-        let opts = TtControllerOptions {
-            update,
-            metric_every: every,
-            ..TtControllerOptions::default()
-        };
-        let mut c = TtController::new(
-            Motion::new(Domain::unit(d), 0.1, 0.01)?,
-            &basis,
-            what.clone(),
-            &opts,
-        )?;
-        let t = time_steps(&mut c, &vec![0.5; d], steps.min(50), steps)?;
-        let base = *base.get_or_insert(t.median);
-        println!(
-            "| 15D, K = 5, 8 spherical components | {update:?} | {every} | {} / {} | {:.2}x faster |",
-            fmt_s(t.mean),
-            fmt_times(&t),
-            base / t.median
-        );
-    }
+    schedule_rows(
+        &spec_path.display().to_string(),
+        &spec.x0,
+        steps,
+        |update, every| {
+            let mut s2 = spec.clone();
+            s2.update = update;
+            s2.metric_every = every;
+            Ok(tt_controller(&s2, pre.what.clone())?)
+        },
+    )?;
+    schedule_rows(
+        "15D, K = 5, 8 spherical components",
+        &vec![0.5; d],
+        steps,
+        |update, metric_every| {
+            let opts = TtControllerOptions {
+                update,
+                metric_every,
+                ..TtControllerOptions::default()
+            };
+            let motion = Motion::new(Domain::unit(d), 0.1, 0.01)?;
+            Ok(TtController::new(motion, &basis, what.clone(), &opts)?)
+        },
+    )?;
     // Quality: the true metric (full tensors, exact Lambda) of TT paths at several caps against
     // the dense controller's own path, each run `steps` steps from x0.
     let mut dense_run = dense_controller(&spec, 8 << 30)?;
@@ -446,5 +421,32 @@ fn targets(spec_path: &Path, steps: usize) -> Result<()> {
         );
     }
     println!();
+    Ok(())
+}
+
+/// One row per update and metric schedule compared (the reference update, the fast one, the
+/// fast one with the metric every 10 steps): the step of the controller `make` builds for
+/// it, and its median against the first row's.
+fn schedule_rows(
+    case: &str,
+    x0: &[f64],
+    steps: usize,
+    make: impl Fn(WUpdate, u32) -> Result<TtController>,
+) -> Result<()> {
+    let mut base = None;
+    for (update, every) in [
+        (WUpdate::Reference, 1),
+        (WUpdate::Fast, 1),
+        (WUpdate::Fast, 10),
+    ] {
+        let t = time_steps(&mut make(update, every)?, x0, steps.min(50), steps)?;
+        let base = *base.get_or_insert(t.median);
+        println!(
+            "| {case} | {update:?} | {every} | {} / {} | {:.2}x faster |",
+            fmt_s(t.mean),
+            fmt_times(&t),
+            base / t.median
+        );
+    }
     Ok(())
 }

@@ -111,6 +111,15 @@ impl Daemon {
         let _ = self.child.wait();
     }
 
+    /// SIGTERM, and the exit it must make within 20 s (its final snapshots written).
+    pub fn term(&mut self) {
+        self.signal("TERM");
+        assert!(
+            self.wait_exit(Duration::from_secs(20)).is_some(),
+            "no exit on TERM"
+        );
+    }
+
     /// Sends a signal by name (`TERM`, `HUP`).
     pub fn signal(&self, name: &str) {
         let ok = Command::new("kill")

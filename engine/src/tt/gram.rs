@@ -50,16 +50,9 @@ impl TensorTrain {
         trunc: Truncation,
         ws: &mut GramWorkspace,
     ) -> Result<f64, TtError> {
-        let d = self.ndim();
-        let norm = frobenius(self.cores()[0].data());
-        if d == 1 || norm == 0.0 {
-            return Ok(norm);
-        }
-        let delta = trunc.bond_threshold(norm, d);
-        for j in 0..d - 1 {
-            self.truncate_bond_gram(j, trunc, delta, ws)?;
-        }
-        Ok(frobenius(self.cores()[d - 1].data()))
+        self.sweep_bonds(trunc, |tt, j, delta| {
+            tt.truncate_bond_gram(j, trunc, delta, ws)
+        })
     }
 
     fn truncate_bond_gram(
@@ -132,18 +125,7 @@ impl TensorTrain {
         let inner = qn * q1;
         ws.cols.clear();
         ws.cols.extend_from_slice(next.data());
-        let g = next.reset(rank, qn, q1);
-        for (c, dst) in g.chunks_exact_mut(inner).enumerate() {
-            for p in 0..k {
-                let w = ws.tmp[c * k + p];
-                if w == 0.0 {
-                    continue;
-                }
-                for (o, s) in dst.iter_mut().zip(&ws.cols[p * inner..(p + 1) * inner]) {
-                    *o += w * s;
-                }
-            }
-        }
+        multiply(&ws.tmp, k, &ws.cols, inner, next.reset(rank, qn, q1));
         Ok(())
     }
 }
@@ -328,8 +310,4 @@ fn jacobi_eigen(a: &mut [f64], k: usize, vecs: &mut Vec<f64>) -> Result<(), usiz
         }
     }
     Err(MAX_SWEEPS)
-}
-
-fn frobenius(v: &[f64]) -> f64 {
-    v.iter().map(|x| x * x).sum::<f64>().sqrt()
 }

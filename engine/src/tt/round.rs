@@ -235,6 +235,18 @@ impl TensorTrain {
         ws: &mut RoundWorkspace,
     ) -> Result<f64, TtError> {
         ws.grow_for(self);
+        self.sweep_bonds(trunc, |tt, j, delta| tt.truncate_bond(j, trunc, delta, ws))
+    }
+
+    /// A truncating sweep's frame, whatever truncates a bond: the per-bond threshold from
+    /// core 0's norm (the whole train's, cores 1..d-1 being right-orthonormal), `bond` on
+    /// bonds 0..d-2 in turn, and the rounded norm read off the last core (cores 0..d-2 are
+    /// then left-orthonormal, so it carries the whole norm).
+    pub(super) fn sweep_bonds(
+        &mut self,
+        trunc: Truncation,
+        mut bond: impl FnMut(&mut Self, usize, f64) -> Result<(), TtError>,
+    ) -> Result<f64, TtError> {
         let d = self.ndim();
         let norm = frobenius(self.cores()[0].data());
         if d == 1 || norm == 0.0 {
@@ -242,9 +254,8 @@ impl TensorTrain {
         }
         let delta = trunc.bond_threshold(norm, d);
         for j in 0..d - 1 {
-            self.truncate_bond(j, trunc, delta, ws)?;
+            bond(self, j, delta)?;
         }
-        // Cores 0..d-2 are now left-orthonormal: the last core carries the whole norm.
         Ok(frobenius(self.cores()[d - 1].data()))
     }
 
