@@ -19,8 +19,11 @@
 //! The source scaling does not appear: u is linear in s and starts at 0, so a factor on s
 //! scales u and leaves the direction of its gradient, the only thing the point uses, unchanged.
 //!
-//! Where it stops: the grid has N^d cells, and each control step costs n_sub sweeps over all of
-//! them. 2D and 3D only; docs/STUDY.md gives the numbers for 6D and 10D.
+//! Where it stops: the grid has N^d cells in five fields (40 bytes a cell), and each control
+//! step sweeps them n_sub + 1 times, where the explicit scheme's bound makes n_sub grow as
+//! 2 d alpha dt / h^2. Resolving the references (component sd 0.1) needs h <= 0.05, N = 20:
+//! 6.4e7 cells (2.6 GB, about a second a step) in 6D, 1e13 in 10D. So 2D and 3D only;
+//! docs/STUDY.md has the numbers.
 
 use anyhow::{Result, bail};
 use ergodic_engine::density::{Density, Gmm};
@@ -51,19 +54,27 @@ pub struct Params {
 }
 
 impl Params {
-    /// The study's parameters in dimension `d`: 2D and 3D only.
+    /// The study's parameters in dimension `d`: 2D and 3D only. Each was the fastest, within
+    /// 1 %, of the values measured beside it on seeds 100-104 (the ignored tests in
+    /// `tuning.rs` re-check the last round).
     pub fn for_dim(d: usize) -> Option<Self> {
         match d {
             2 => Some(Self {
+                // one cell per step of travel (u_max dt = 0.01), RCFS's grid
                 cells: 100,
                 alpha: 1e-3,
+                // without cooling, old heat traps the point in corners (166 s against 54 s at 10)
                 beta: 10.0,
+                // 0.6 of the target's radius 0.040
                 sigma: 0.025,
             }),
             3 => Some(Self {
+                // 3.4 cells per target radius (0.106); finer grids were no faster
                 cells: 32,
+                // a longer reach than in 2D paid (sqrt(alpha / beta) = 0.06, two cells)
                 alpha: 1e-2,
                 beta: 3.0,
+                // half the target's radius
                 sigma: 0.05,
             }),
             _ => None,
