@@ -1,5 +1,6 @@
 //! From a validated spec to the objects a control loop needs: W-hat (TT or dense), and the
-//! TT or dense controller, with timings and sizes for reporting.
+//! TT or dense controller, with timings and sizes for reporting; and W-hat after a sensor saw
+//! nothing (a new reference is a new spec: [`crate::spec::Spec::with_reference`]).
 
 use std::time::{Duration, Instant};
 
@@ -11,10 +12,10 @@ use crate::control::{ControlError, DenseController, Motion, TtController, TtCont
 use crate::density::Density;
 use crate::spec::{Method, ValidReference, ValidSpec};
 use crate::spectral::{
-    CoefficientReport, SpectralError, dense_quadrature, gauss_legendre_unit, method1_closed_form,
-    method2_quadrature,
+    Absence, CoefficientReport, SpectralError, absence_dense, absence_tt, dense_quadrature,
+    gauss_legendre_unit, method1_closed_form, method2_quadrature,
 };
-use crate::tt::{CrossOptions, EVAL_CHUNK, TensorTrain, TtError};
+use crate::tt::{CrossOptions, EVAL_CHUNK, TensorTrain, Truncation, TtError};
 
 /// W-hat in TT form and how it was obtained.
 #[derive(Debug, Clone)]
@@ -289,6 +290,43 @@ pub fn tt_controller(spec: &ValidSpec, what: TensorTrain) -> Result<TtController
         ..TtControllerOptions::default()
     };
     TtController::new(motion(spec)?, &spec.basis, what, &opts)
+}
+
+/// A look that saw nothing, checked against the spec's domain.
+pub fn absence(
+    spec: &ValidSpec,
+    center: Vec<f64>,
+    sigma: Vec<f64>,
+    p_detect: f64,
+) -> Result<Absence, SpectralError> {
+    Absence::new(center, sigma, p_detect, &spec.domain)
+}
+
+/// W-hat after a look that saw nothing (negative information, [`crate::spectral::absence_tt`]),
+/// rounded as the spec rounds W-hat: its tolerance and rank cap. Allocates: run it off the
+/// control thread, then hand the controller built on it the old one's history
+/// ([`TtController::take_history`]).
+pub fn observe_absence(
+    spec: &ValidSpec,
+    what: &TensorTrain,
+    absence: &Absence,
+) -> Result<TensorTrain, SpectralError> {
+    absence_tt(
+        what,
+        absence,
+        &spec.domain,
+        &spec.basis,
+        Truncation::new(spec.tolerance, spec.max_rank),
+    )
+}
+
+/// The dense W-hat after the same look: the reference [`observe_absence`] is tested against.
+pub fn observe_absence_dense(
+    spec: &ValidSpec,
+    what: &[f64],
+    absence: &Absence,
+) -> Result<Vec<f64>, SpectralError> {
+    absence_dense(what, absence, &spec.domain, &spec.basis)
 }
 
 /// The dense controller for a spec (d <= 7, within `limit_bytes`).

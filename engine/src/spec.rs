@@ -272,6 +272,17 @@ fn check_finite(field: &str, v: &[f64]) -> Result<(), SpecError> {
 }
 
 impl Spec {
+    /// The same spec with another reference (a reference update: the domain, basis and
+    /// controller stay, so the controller built from it can take the old one's history).
+    pub fn with_reference(&self, reference: ReferenceSpec) -> Self {
+        Self {
+            domain: self.domain.clone(),
+            basis: self.basis.clone(),
+            reference,
+            controller: self.controller.clone(),
+        }
+    }
+
     /// Checks every field and fits the mixture for `kind = "samples"`.
     pub fn validate(&self) -> Result<ValidSpec, SpecError> {
         let d = self.domain.lower.len();

@@ -74,6 +74,35 @@ impl DenseController {
         })
     }
 
+    /// Continues `old`'s exploration on this controller's reference, as
+    /// [`super::TtController::take_history`] does: W(t), the time and the velocity move over.
+    pub fn take_history(&mut self, old: &mut DenseController) -> Result<(), ControlError> {
+        if old.sizes != self.sizes || old.kin.motion != self.kin.motion {
+            return Err(ControlError::Setting {
+                field: "reference",
+                value: self.sizes.len() as f64,
+                why: "a new reference keeps the session's basis and motion",
+            });
+        }
+        std::mem::swap(&mut self.kin, &mut old.kin);
+        std::mem::swap(&mut self.w, &mut old.w);
+        self.metric = if self.kin.steps() == 0 {
+            f64::NAN
+        } else {
+            self.w
+                .iter()
+                .zip(self.what.iter().zip(&self.lambda))
+                .map(|(w, (wh, l))| l * (w - wh) * (w - wh))
+                .sum()
+        };
+        Ok(())
+    }
+
+    /// W-hat, C order.
+    pub fn what(&self) -> &[f64] {
+        &self.what
+    }
+
     /// The running average W(t), C order.
     pub fn w(&self) -> &[f64] {
         &self.w

@@ -475,4 +475,6 @@ impl Kinematics {
 #[cfg(test)]
 mod dynamics_tests;
 #[cfg(test)]
+mod reference_tests;
+#[cfg(test)]
 mod tests;

@@ -351,6 +351,36 @@ impl TtController {
         Ok(())
     }
 
+    /// Continues `old`'s exploration on this controller's reference (a reference update):
+    /// W(t), the time, the velocity and the mode order move over from `old` without
+    /// allocating, so the next step is the one `old` would have taken, against the new W-hat.
+    /// `old` is left with this controller's fresh history. Both must come from the same spec
+    /// but for the reference (same basis, rank cap and Lambda).
+    pub fn take_history(&mut self, old: &mut TtController) -> Result<(), ControlError> {
+        if old.what.shape() != self.what.shape()
+            || old.trunc != self.trunc
+            || old.fwd.half.ranks() != self.fwd.half.ranks()
+            || old.kin.motion != self.kin.motion
+        {
+            return Err(ControlError::Setting {
+                field: "reference",
+                value: self.what.ndim() as f64,
+                why: "a new reference keeps the session's basis, motion and rank caps",
+            });
+        }
+        std::mem::swap(&mut self.kin, &mut old.kin);
+        std::mem::swap(&mut self.y, &mut old.y);
+        std::mem::swap(&mut self.reversed, &mut old.reversed);
+        std::mem::swap(&mut self.canonical, &mut old.canonical);
+        std::mem::swap(&mut self.y_norm, &mut old.y_norm);
+        self.metric = if self.kin.steps() == 0 {
+            f64::NAN
+        } else {
+            self.current_metric()
+        };
+        Ok(())
+    }
+
     /// W-hat.
     pub fn what(&self) -> &TensorTrain {
         &self.what

@@ -273,7 +273,13 @@ pub fn dense_closed_form(
 }
 
 /// Dense mode product: T (C order, `shape`) times m (rows x shape[mode]) along `mode`.
-fn mode_product(t: &[f64], shape: &[usize], mode: usize, m: &[f64], rows: usize) -> Vec<f64> {
+pub(crate) fn mode_product(
+    t: &[f64],
+    shape: &[usize],
+    mode: usize,
+    m: &[f64],
+    rows: usize,
+) -> Vec<f64> {
     let pre: usize = shape[..mode].iter().product();
     let n = shape[mode];
     let post: usize = shape[mode + 1..].iter().product();

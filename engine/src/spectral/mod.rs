@@ -1,11 +1,16 @@
 //! The spectral side of ergodic control: Gauss-Legendre quadrature, the cosine basis on a
-//! box, the weights Lambda and the reference coefficients W-hat (dense and in TT form).
+//! box, the weights Lambda, the reference coefficients W-hat (dense and in TT form), and W-hat
+//! after a sensor saw nothing (negative information).
 
+mod absence;
 mod basis;
 mod coeffs;
 mod lambda;
 mod quadrature;
 
+pub use absence::{
+    Absence, MIN_MASS_LEFT, MIN_SIGMA_FRACTION, absence_dense, absence_tt, footprint_matrix,
+};
 pub use basis::{CosineBasis, Domain};
 pub use coeffs::{
     CoefficientReport, closed_form_coefficient, dense_closed_form, dense_quadrature,

@@ -1,0 +1,161 @@
+//! A controller handed another reference mid-run: a new W-hat (a reference update) or W-hat
+//! after a look that saw nothing, each continuing the old controller's history.
+
+use super::tests::{mixture, setup};
+use super::*;
+use crate::density::Density;
+use crate::spectral::{Absence, Domain, absence_dense, absence_tt};
+use crate::tt::Truncation;
+
+fn tight() -> TtControllerOptions {
+    TtControllerOptions {
+        w_max_rank: Some(64),
+        w_tolerance: 1e-14,
+        lambda_tolerance: 1e-13,
+        product_tolerance: 1e-14,
+        ..TtControllerOptions::default()
+    }
+}
+
+fn steps(c: &mut dyn Controller, x: &mut Vec<f64>, n: usize) -> Vec<(Vec<f64>, u64)> {
+    (0..n)
+        .map(|_| {
+            let s = c.step(x).unwrap();
+            *x = s.next.to_vec();
+            (s.next.to_vec(), s.metric.to_bits())
+        })
+        .collect()
+}
+
+#[test]
+fn an_update_on_an_empty_history_is_a_fresh_controller_bit_for_bit() {
+    let (a, b) = (mixture(3), mixture(3).affine(&[0.1; 3], &[0.8; 3]).unwrap());
+    let (pa, pb) = (|y: &[f64]| a.pdf(y), |y: &[f64]| b.pdf(y));
+    let (sa, sb) = (setup(3, 6, &pa, 1e-6), setup(3, 6, &pb, 1e-6));
+    let opts = TtControllerOptions::default();
+    let mut old = sa.tt(&opts);
+    let mut swapped = sb.tt(&opts);
+    swapped.take_history(&mut old).unwrap();
+    let mut fresh = sb.tt(&opts);
+    let (mut x, mut y) = (vec![0.5; 3], vec![0.5; 3]);
+    assert_eq!(
+        steps(&mut swapped, &mut x, 300),
+        steps(&mut fresh, &mut y, 300)
+    );
+}
+
+#[test]
+fn tt_and_dense_agree_step_by_step_across_an_update_and_an_absence() {
+    // 2D, tolerances at roundoff: 400 steps on one mixture, then another (history kept), then
+    // a look that saw nothing around the current point, 400 steps each. As in
+    // `tight_tt_and_dense_trajectories_agree_step_by_step`, 1e-6 means the same path.
+    let (a, b) = (
+        mixture(2),
+        mixture(2).affine(&[0.2, -0.1], &[0.7, 1.1]).unwrap(),
+    );
+    let (pa, pb) = (|y: &[f64]| a.pdf(y), |y: &[f64]| b.pdf(y));
+    let (sa, sb) = (setup(2, 8, &pa, 1e-12), setup(2, 8, &pb, 1e-12));
+    let (mut tt, mut dense) = (sa.tt(&tight()), sa.dense());
+    let (mut xt, mut xd) = (vec![0.5; 2], vec![0.5; 2]);
+    let mut worst = 0.0f64;
+    let mut compare = |t: &[(Vec<f64>, u64)], d: &[(Vec<f64>, u64)]| {
+        for ((p, _), (q, _)) in t.iter().zip(d) {
+            for (u, v) in p.iter().zip(q) {
+                worst = worst.max((u - v).abs());
+            }
+        }
+    };
+    compare(
+        &steps(&mut tt, &mut xt, 400),
+        &steps(&mut dense, &mut xd, 400),
+    );
+    let (mut tt2, mut dense2) = (sb.tt(&tight()), sb.dense());
+    tt2.take_history(&mut tt).unwrap();
+    dense2.take_history(&mut dense).unwrap();
+    assert_eq!(tt2.time(), dense2.time());
+    assert!((tt2.metric() - dense2.metric()).abs() < 1e-8 * dense2.metric());
+    compare(
+        &steps(&mut tt2, &mut xt, 400),
+        &steps(&mut dense2, &mut xd, 400),
+    );
+    let domain = Domain::unit(2);
+    let look = Absence::new(xt.clone(), vec![0.08, 0.08], 0.9, &domain).unwrap();
+    let what = absence_tt(
+        tt2.what(),
+        &look,
+        &domain,
+        &sb.basis,
+        Truncation::tolerance(1e-13),
+    );
+    let mut tt3 = TtController::new(sb.motion.clone(), &sb.basis, what.unwrap(), &tight()).unwrap();
+    let dw = absence_dense(dense2.what(), &look, &domain, &sb.basis).unwrap();
+    let mut dense3 = DenseController::new(sb.motion.clone(), &sb.basis, dw, 1 << 30).unwrap();
+    tt3.take_history(&mut tt2).unwrap();
+    dense3.take_history(&mut dense2).unwrap();
+    compare(
+        &steps(&mut tt3, &mut xt, 400),
+        &steps(&mut dense3, &mut xd, 400),
+    );
+    assert!(worst < 1e-6, "paths differ by {worst}");
+}
+
+#[test]
+fn a_look_that_saw_nothing_sends_the_agent_elsewhere() {
+    // One component at the centre; the point starts on it. After a sure look (p = 1) of the
+    // component's own width there, the agent spends under two thirds of the steps within 0.1
+    // of the centre that a controller that did not look spends there (0.53 measured).
+    let g = crate::density::Gmm::isotropic(vec![1.0], vec![vec![0.5, 0.5]], 0.01).unwrap();
+    let pdf = |y: &[f64]| g.pdf(y);
+    let s = setup(2, 10, &pdf, 1e-8);
+    let opts = TtControllerOptions::default();
+    let domain = Domain::unit(2);
+    let look = Absence::new(vec![0.5, 0.5], vec![0.1, 0.1], 1.0, &domain).unwrap();
+    let after = absence_tt(
+        &s.tt_what,
+        &look,
+        &domain,
+        &s.basis,
+        Truncation::tolerance(1e-8),
+    );
+    let mut looked = TtController::new(s.motion.clone(), &s.basis, after.unwrap(), &opts).unwrap();
+    let mut plain = s.tt(&opts);
+    let (mut x, mut y) = (vec![0.5, 0.5], vec![0.5, 0.5]);
+    let near = |path: &[(Vec<f64>, u64)]| {
+        path.iter()
+            .filter(|(p, _)| (p[0] - 0.5).hypot(p[1] - 0.5) < 0.1)
+            .count()
+    };
+    let (l, p) = (
+        near(&steps(&mut looked, &mut x, 2000)),
+        near(&steps(&mut plain, &mut y, 2000)),
+    );
+    assert!(
+        3 * l < 2 * p,
+        "steps near the centre: {l} after the look, {p} without"
+    );
+}
+
+#[test]
+fn a_reference_of_another_basis_or_motion_is_refused_and_nothing_moves() {
+    let g = mixture(2);
+    let pdf = |y: &[f64]| g.pdf(y);
+    let (s6, s8) = (setup(2, 6, &pdf, 1e-6), setup(2, 8, &pdf, 1e-6));
+    let opts = TtControllerOptions::default();
+    let mut old = s6.tt(&opts);
+    old.step(&[0.5, 0.5]).unwrap();
+    let mut other = s8.tt(&opts);
+    assert!(other.take_history(&mut old).is_err());
+    assert_eq!((old.steps(), other.steps()), (1, 0));
+    let mut faster = TtController::new(
+        Motion::new(Domain::unit(2), 0.3, 0.01).unwrap(),
+        &s6.basis,
+        s6.tt_what.clone(),
+        &opts,
+    )
+    .unwrap();
+    assert!(faster.take_history(&mut old).is_err());
+    let (mut d6, mut d8) = (s6.dense(), s8.dense());
+    d6.step(&[0.5, 0.5]).unwrap();
+    assert!(d8.take_history(&mut d6).is_err());
+    assert_eq!(d6.time(), 0.01);
+}
