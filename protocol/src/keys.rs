@@ -36,11 +36,15 @@ pub enum AdminOp {
     Delete,
     /// The daemon's counters.
     Stats,
+    /// Replace a session's reference.
+    UpdateReference,
+    /// Report a look that saw nothing.
+    ObserveAbsence,
 }
 
 impl AdminOp {
     /// Every op.
-    pub const ALL: [AdminOp; 7] = [
+    pub const ALL: [AdminOp; 9] = [
         Self::Create,
         Self::Info,
         Self::List,
@@ -48,6 +52,8 @@ impl AdminOp {
         Self::Snapshot,
         Self::Delete,
         Self::Stats,
+        Self::UpdateReference,
+        Self::ObserveAbsence,
     ];
 
     /// The op's last key chunk.
@@ -60,6 +66,8 @@ impl AdminOp {
             Self::Snapshot => "snapshot",
             Self::Delete => "delete",
             Self::Stats => "stats",
+            Self::UpdateReference => "update_reference",
+            Self::ObserveAbsence => "observe_absence",
         }
     }
 }

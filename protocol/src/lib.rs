@@ -4,9 +4,11 @@
 //! expressions ([`keys`]), the messages ([`message`]), their two encodings ([`codec`]:
 //! bincode for Rust peers, JSON for everyone else, strict decoding, a version in every
 //! message), and the checks that turn untrusted input into values the engine may take
-//! ([`validate`]). `README.md` beside this crate specifies all of it for other languages.
+//! ([`validate`]; [`change`] for the requests that change a session's reference).
+//! `README.md` beside this crate specifies all of it for other languages.
 //! [`ros`] holds the ROS 2 messages (CDR) and names of the daemon's ROS face and MCAP files.
 
+pub mod change;
 pub mod codec;
 pub mod keys;
 pub mod message;
@@ -15,6 +17,7 @@ pub mod ros;
 mod strict_json;
 pub mod validate;
 
+pub use change::{check_absence, check_update};
 pub use codec::{CodecError, Encoding, decode, encode};
 pub use keys::{AdminOp, KeyError, Keys};
 pub use message::*;

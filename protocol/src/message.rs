@@ -1,6 +1,6 @@
 //! The messages. Every one travels inside an [`Envelope`] that carries the protocol version.
 
-use ergodic_engine::spec::Spec;
+use ergodic_engine::spec::{ReferenceSpec, Spec};
 use serde::{Deserialize, Serialize};
 
 /// The protocol version this crate speaks; a message with any other is refused. Version 2
@@ -59,6 +59,11 @@ pub enum Message {
     Done(SessionRef),
     /// A request failed, or an input was refused.
     Error(ErrorReply),
+    /// Replace a session's reference (admin, request; appended within version 2, so the
+    /// variants before it keep their bincode indices).
+    UpdateReference(UpdateReference),
+    /// A sensor looked and saw nothing: lower the reference there (admin, request).
+    ObserveAbsence(ObserveAbsence),
 }
 
 /// Names a session.
@@ -88,11 +93,43 @@ pub struct CreateSession {
     pub session: String,
     /// The exploration spec. In JSON an object with the TOML's tables; in bincode, that
     /// object's JSON text as a string.
-    #[serde(with = "spec_field")]
+    #[serde(with = "json_in_binary")]
     pub spec: Spec,
     /// Set when three dimensions are an orientation; states and commands may then carry poses.
     #[serde(deserialize_with = "present")]
     pub orientation: Option<Orientation>,
+}
+
+/// Replace a session's reference, in its domain and basis: a new mixture, samples to fit, or
+/// uniform. The new W-hat is computed off the step thread and swapped in between two steps.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct UpdateReference {
+    /// Session id.
+    pub session: String,
+    /// The new reference, as a spec's `[reference]` table. In JSON an object; in bincode, that
+    /// object's JSON text as a string.
+    #[serde(with = "json_in_binary")]
+    pub reference: ReferenceSpec,
+    /// Keep W(t), the robot's history, and the time (`true`); or start afresh on the new
+    /// reference, as a session created with it would (`false`).
+    pub keep_history: bool,
+}
+
+/// A sensor looked at `center` and saw nothing: the reference p becomes
+/// p (1 - p_detect exp(-|(x - center) / sigma|^2 / 2)), renormalised (a Bayesian search
+/// update with a smooth footprint).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ObserveAbsence {
+    /// Session id.
+    pub session: String,
+    /// Where the sensor looked, domain units (one per dimension).
+    pub center: Vec<f64>,
+    /// The footprint's standard deviation per axis, domain units.
+    pub sigma: Vec<f64>,
+    /// The probability that the sensor would have seen a target at the centre, in [0, 1].
+    pub p_detect: f64,
 }
 
 /// What a session holds and what it cost to build.
@@ -411,26 +448,28 @@ fn present<'de, D: serde::Deserializer<'de>, T: Deserialize<'de>>(
     Option::<T>::deserialize(d)
 }
 
-/// The spec as an object in human-readable formats (JSON) and as its JSON text in binary ones
-/// (bincode cannot carry the spec's tagged and untagged enums directly).
-mod spec_field {
-    use ergodic_engine::spec::Spec;
+/// A spec (or a reference) as an object in human-readable formats (JSON) and as its JSON text
+/// in binary ones (bincode cannot carry the spec's tagged and untagged enums directly).
+mod json_in_binary {
+    use serde::de::DeserializeOwned;
     use serde::{
         Deserialize, Deserializer, Serialize, Serializer, de::Error as _, ser::Error as _,
     };
 
-    pub fn serialize<S: Serializer>(spec: &Spec, s: S) -> Result<S::Ok, S::Error> {
+    pub fn serialize<S: Serializer, T: Serialize>(v: &T, s: S) -> Result<S::Ok, S::Error> {
         if s.is_human_readable() {
-            spec.serialize(s)
+            v.serialize(s)
         } else {
-            let text = serde_json::to_string(spec).map_err(S::Error::custom)?;
+            let text = serde_json::to_string(v).map_err(S::Error::custom)?;
             text.serialize(s)
         }
     }
 
-    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<Spec, D::Error> {
+    pub fn deserialize<'de, D: Deserializer<'de>, T: DeserializeOwned>(
+        d: D,
+    ) -> Result<T, D::Error> {
         if d.is_human_readable() {
-            Spec::deserialize(d)
+            T::deserialize(d)
         } else {
             let text = String::deserialize(d)?;
             // The same strict JSON as a JSON envelope's (no repeated keys), refused in the

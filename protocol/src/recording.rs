@@ -5,7 +5,8 @@
 //! pruned. Part 0, `<base>.jsonl`, starts with `{"create": {...}}` (the request that made the
 //! session); part n >= 1, `<base>.<n as 6 digits>.jsonl`, starts with `{"part": {...}}`
 //! naming its number and its first record. Then, in the order the daemon applied them,
-//! `{"step": {...}}` and `{"reset": {...}}` lines. A closed part may be gzipped (`.jsonl.gz`).
+//! `{"step": {...}}`, `{"reset": {...}}` and `{"reference": {...}}` lines (a reference change:
+//! an update, or looks that saw nothing). A closed part may be gzipped (`.jsonl.gz`).
 //! `index` counts every applied record from 0, continuous across parts; `daemon_ns` is the
 //! daemon's wall clock (Unix ns). `<base>` is `<session>-<ms>` (the create time, Unix ms).
 
@@ -14,7 +15,7 @@ use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 
-use crate::message::{Command, CreateSession, State};
+use crate::message::{Command, CreateSession, ObserveAbsence, State, UpdateReference};
 
 /// One line of a recording.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -28,6 +29,31 @@ pub enum RecordLine {
     Step(RecordStep),
     /// W(t) was reset.
     Reset(RecordReset),
+    /// The reference changed between two steps.
+    Reference(RecordReference),
+}
+
+/// A change of a session's reference, as it took effect: one update, or the looks that saw
+/// nothing batched into one change (applied in order).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum ReferenceChange {
+    /// A new reference.
+    Update(UpdateReference),
+    /// Looks that saw nothing, oldest first.
+    Absences(Vec<ObserveAbsence>),
+}
+
+/// A reference change.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RecordReference {
+    /// Record index.
+    pub index: u64,
+    /// When the daemon applied it.
+    pub daemon_ns: u64,
+    /// The change.
+    pub change: ReferenceChange,
 }
 
 /// The first line.
@@ -87,6 +113,7 @@ impl RecordLine {
             Self::Create(_) | Self::Part(_) => None,
             Self::Step(s) => Some(s.index),
             Self::Reset(r) => Some(r.index),
+            Self::Reference(r) => Some(r.index),
         }
     }
 }

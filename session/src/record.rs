@@ -3,7 +3,9 @@
 //! those a crash left unrecorded, and `ergodic replay` reads them back. A line is one JSON
 //! object and a newline.
 
-use ergodic_protocol::recording::{RecordLine, RecordReset, RecordStep};
+use ergodic_protocol::recording::{
+    RecordLine, RecordReference, RecordReset, RecordStep, ReferenceChange,
+};
 use ergodic_protocol::{Command, Observation, State};
 
 /// A logged state, as either log version holds it.
@@ -47,6 +49,15 @@ pub fn step(
 /// The line of a reset.
 pub fn reset(index: u64, daemon_ns: u64) -> RecordLine {
     RecordLine::Reset(RecordReset { index, daemon_ns })
+}
+
+/// The line of a reference change.
+pub fn reference(index: u64, daemon_ns: u64, change: ReferenceChange) -> RecordLine {
+    RecordLine::Reference(RecordReference {
+        index,
+        daemon_ns,
+        change,
+    })
 }
 
 /// The state a logged record stands for. A version-1 record kept no observation: its point
