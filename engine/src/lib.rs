@@ -9,6 +9,8 @@
 //! - [`control`]: the TT controller (Algorithm 2) and its dense reference (Algorithm 1).
 //! - [`manifold`]: unit-quaternion log/exp maps, Riemannian mean, 6D pose <-> R^6.
 //! - [`spec`], [`preprocess`]: the exploration spec, its validation, and what it builds.
+//! - [`events`]: scripted reference changes beside a spec (a new reference, a look that saw
+//!   nothing), checked and applied to either controller.
 //! - [`cancel`]: a token that stops a long preprocessing (another thread, or a deadline).
 //! - [`rng`]: a portable seeded generator, so seeded results are reproducible everywhere.
 //!
@@ -18,6 +20,7 @@
 pub mod cancel;
 pub mod control;
 pub mod density;
+pub mod events;
 pub mod manifold;
 pub mod preprocess;
 pub mod rng;

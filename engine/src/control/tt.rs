@@ -106,6 +106,8 @@ pub struct TtController {
     metric: f64,
     metric_every: u64,
     update: WUpdate,
+    /// The options it was built with ([`TtController::with_reference`] builds alike).
+    options: TtControllerOptions,
 }
 
 /// Lambda^(1/2), the all-ones train, Y-hat = Lambda^(1/2) (.) W-hat and G = Lambda (.) W-hat.
@@ -221,6 +223,43 @@ impl TtController {
         }
         let (half, half_report) =
             lambda_power_tt(basis.sizes(), 0.5, options.lambda_tolerance.max(1e-14), 32)?;
+        Self::build(motion, basis, what, options, cap, half, half_report)
+    }
+
+    /// A controller on another W-hat with this one's motion, options and Lambda^(1/2) (no new
+    /// cross), and a fresh history: what [`Self::new`] would build, bit for bit, at the cost
+    /// of the products with W-hat only. For a reference that changes often (each look of a
+    /// sensor that saw nothing); hand it the old history with [`Self::take_history`].
+    pub fn with_reference(&self, what: TensorTrain) -> Result<Self, ControlError> {
+        if what.shape() != self.what.shape() {
+            return Err(ControlError::Dimension {
+                expected: self.what.ndim(),
+                got: what.ndim(),
+            });
+        }
+        let basis = CosineBasis::new(self.what.shape())?;
+        Self::build(
+            self.kin.motion.clone(),
+            &basis,
+            what,
+            &self.options,
+            self.trunc.max_rank,
+            self.fwd.half.clone(),
+            self.half_report.clone(),
+        )
+    }
+
+    /// [`Self::new`] once Lambda^(1/2) is known and the options checked.
+    fn build(
+        motion: Motion,
+        basis: &CosineBasis,
+        what: TensorTrain,
+        options: &TtControllerOptions,
+        cap: usize,
+        half: TensorTrain,
+        half_report: CrossReport,
+    ) -> Result<Self, ControlError> {
+        let d = basis.dim();
         let prod = Truncation::tolerance(options.product_tolerance);
         let yhat = half
             .hadamard(&what)
@@ -279,6 +318,7 @@ impl TtController {
             metric: f64::NAN,
             metric_every: u64::from(options.metric_every),
             update: options.update,
+            options: options.clone(),
         })
     }
 
@@ -732,4 +772,59 @@ fn dot2(x: &TensorTrain, y: &TensorTrain, buf: &mut Buffers) -> f64 {
         rb = nb;
     }
     m[0]
+}
+
+#[cfg(test)]
+mod with_reference_tests {
+    use super::super::tests::{mixture, setup};
+    use super::*;
+    use crate::density::Density;
+
+    /// A controller built by `with_reference` from one that has already stepped is the one
+    /// `new` builds on the same W-hat, options included (a rank cap and a metric interval
+    /// that are not the defaults): the same commands and metrics, bit for bit, for 500 steps
+    /// from a fresh history, and the same Lambda^(1/2).
+    #[test]
+    fn with_reference_builds_what_new_builds_bit_for_bit() {
+        let (a, b) = (mixture(3), mixture(3).affine(&[0.1; 3], &[0.8; 3]).unwrap());
+        let (pa, pb) = (|y: &[f64]| a.pdf(y), |y: &[f64]| b.pdf(y));
+        let (sa, sb) = (setup(3, 6, &pa, 1e-6), setup(3, 6, &pb, 1e-6));
+        let opts = TtControllerOptions {
+            w_max_rank: Some(5),
+            metric_every: 3,
+            lambda_tolerance: 2e-2,
+            ..TtControllerOptions::default()
+        };
+        let mut old = sa.tt(&opts);
+        let mut x = vec![0.5; 3];
+        for _ in 0..50 {
+            x = old.step(&x).unwrap().next.to_vec();
+        }
+        let mut reused = old.with_reference(sb.tt_what.clone()).unwrap();
+        let mut fresh = sb.tt(&opts);
+        assert_eq!(reused.steps(), 0);
+        assert_eq!(reused.lambda_half().0, fresh.lambda_half().0);
+        assert_eq!(reused.w_max_rank(), 5);
+        let (mut p, mut q) = (x.clone(), x);
+        for k in 0..500 {
+            let s = reused.step(&p).unwrap();
+            let (np, mp) = (s.next.to_vec(), s.metric.to_bits());
+            let s = fresh.step(&q).unwrap();
+            assert_eq!(
+                (&np, mp),
+                (&s.next.to_vec(), s.metric.to_bits()),
+                "step {k}"
+            );
+            (p, q) = (np, s.next.to_vec());
+        }
+    }
+
+    #[test]
+    fn with_reference_refuses_another_basis() {
+        let g = mixture(2);
+        let pdf = |y: &[f64]| g.pdf(y);
+        let (s6, s8) = (setup(2, 6, &pdf, 1e-6), setup(2, 8, &pdf, 1e-6));
+        let c = s6.tt(&TtControllerOptions::default());
+        assert!(c.with_reference(s8.tt_what.clone()).is_err());
+    }
 }
