@@ -9,7 +9,8 @@ use std::time::Duration;
 
 use ergodic_protocol::{
     AdminOp, CodecError, Command, CreateSession, Encoding, Envelope, ErrorReply, KeyError, Keys,
-    Message, SessionInfo, SessionRef, SessionSummary, State, Stats, decode, encode,
+    Message, ObserveAbsence, SessionInfo, SessionRef, SessionSummary, State, Stats,
+    UpdateReference, decode, encode,
 };
 use thiserror::Error;
 use zenoh::Wait;
@@ -270,6 +271,20 @@ impl Client {
     /// Deletes a session and its files.
     pub async fn delete(&self, session: &str) -> Result<(), ClientError> {
         self.done(AdminOp::Delete, Message::Delete(sref(session)))
+            .await
+    }
+
+    /// Replaces a session's reference; returns once the change is in the session's log (the
+    /// commands after it use the new reference). `keep_history = false` starts the session
+    /// afresh on it, as a new session would.
+    pub async fn update_reference(&self, update: UpdateReference) -> Result<(), ClientError> {
+        self.done(AdminOp::UpdateReference, Message::UpdateReference(update))
+            .await
+    }
+
+    /// Reports a look that saw nothing; returns once the lowered reference is in effect.
+    pub async fn observe_absence(&self, look: ObserveAbsence) -> Result<(), ClientError> {
+        self.done(AdminOp::ObserveAbsence, Message::ObserveAbsence(look))
             .await
     }
 

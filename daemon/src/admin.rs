@@ -1,5 +1,5 @@
-//! The admin requests (`<prefix>/admin/<op>`): create, info, list, reset, snapshot, delete and
-//! stats. Each runs as a tracked task ([`crate::context::InFlight`]), so the shutdown waits
+//! The admin requests (`<prefix>/admin/<op>`): create, info, list, reset, snapshot, delete,
+//! stats, and the reference changes (update_reference, observe_absence; `changes.rs`). Each runs as a tracked task ([`crate::context::InFlight`]), so the shutdown waits
 //! for it; a create's preprocessing runs on the blocking pool, so it never stalls a session,
 //! and is cancelled by the shutdown past its timeout.
 
@@ -14,6 +14,7 @@ use ergodic_session::{Session, compute_what};
 use tokio::sync::oneshot;
 use zenoh::query::Query;
 
+use crate::changes::Ask;
 use crate::context::Context;
 use crate::job::{Handle, Job};
 use crate::registry::{read, unknown, write};
@@ -89,8 +90,32 @@ async fn admin(ctx: Arc<Context>, op: AdminOp, msg: Message) -> Result<Message, 
         }
         (AdminOp::Delete, Message::Delete(r)) => delete(&ctx, r).await,
         (AdminOp::Stats, Message::GetStats) => Ok(Message::Stats(ctx.stats())),
+        (AdminOp::UpdateReference, Message::UpdateReference(u)) => {
+            let r = SessionRef {
+                session: u.session.clone(),
+            };
+            change(&ctx, &r.session, Ask::Update(u)).await?;
+            Ok(Message::Done(r))
+        }
+        (AdminOp::ObserveAbsence, Message::ObserveAbsence(a)) => {
+            let r = SessionRef {
+                session: a.session.clone(),
+            };
+            change(&ctx, &r.session, Ask::Absence(a)).await?;
+            Ok(Message::Done(r))
+        }
         (_, m) => Err(wrong(&m)),
     }
+}
+
+/// Hands a reference change to its session's queue and waits until it is in the log.
+async fn change(ctx: &Context, session: &str, ask: Ask) -> Result<(), ErrorReply> {
+    let changes = read(&ctx.registry)
+        .sessions
+        .get(session)
+        .map(|h| h.changes.clone())
+        .ok_or_else(|| unknown(session))?;
+    changes.ask(session, ask).await
 }
 
 /// Stops a session behind the states already queued and deletes its files.

@@ -216,7 +216,7 @@ impl Context {
     /// Declares the session's publishers (the ROS 2 face's too, when it is on and serves the
     /// session) and starts its threads.
     pub(crate) async fn launch(
-        &self,
+        self: &Arc<Self>,
         session: Session,
         files: Files,
         queue_depth: usize,
@@ -255,6 +255,17 @@ impl Context {
             durability: self.durability,
             log_failure: self.log_failure,
         };
-        spawn(session, files, publishers, shape, shared, queue_depth).map_err(DaemonError::Thread)
+        let changes =
+            crate::changes::start(self.clone(), session.id().to_string(), session.current());
+        spawn(
+            session,
+            files,
+            publishers,
+            shape,
+            shared,
+            queue_depth,
+            changes,
+        )
+        .map_err(DaemonError::Thread)
     }
 }

@@ -37,6 +37,8 @@ pub(crate) enum Job {
     Info(oneshot::Sender<SessionInfo>),
     /// Reset W(t).
     Reset(Ack),
+    /// Swap in a reference change prepared off this thread (answered once it is logged).
+    Change(Box<ergodic_session::Prepared>, Ack),
     /// Write a snapshot now.
     Snapshot(Ack),
     /// Stop: a final snapshot, or the files deleted.
@@ -140,6 +142,8 @@ pub(crate) struct Handle {
     pub(crate) busy_since: Arc<AtomicU64>,
     /// The worker and the writer (which owns the snapshotter).
     pub(crate) threads: Vec<JoinHandle<()>>,
+    /// Its reference changes, applied one at a time.
+    pub(crate) changes: crate::changes::Changes,
 }
 
 impl Handle {

@@ -11,6 +11,9 @@
 //! - after `kill -9` at any instant and a restart, every session is restored from its last
 //!   snapshot plus the log, and its next commands are bit for bit those of a daemon that never
 //!   stopped (`compute_us`, a measurement, excepted);
+//! - a reference change (`update_reference`, `observe_absence`) is computed off the step
+//!   thread and swapped in between two steps, and logged: a restore computes it again to the
+//!   same bits;
 //! - bad input of any kind gets an error reply where one is possible, is counted, and changes
 //!   no session.
 //!
@@ -38,7 +41,8 @@ mod registry;
 mod ros2;
 mod wire;
 
-// A running session's threads and what they share.
+// A running session's threads and what they share, and its reference changes' queue.
+mod changes;
 mod job;
 mod log_state;
 mod snapshotter;

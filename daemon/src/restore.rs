@@ -1,5 +1,5 @@
-//! Bringing a session back from its files: the create request and W-hat, the last snapshot,
-//! then every logged record after it, applied in order exactly as the first time by the same
+//! Bringing a session back from its files: the create request and W-hat, the last snapshot
+//! (with the reference and W-hat a change left, if any), then every logged record after it, applied in order exactly as the first time by the same
 //! session model that `ergodic replay` verifies recordings with (`ergodic-session`). The
 //! persistence format is described in docs/ARCHITECTURE.md.
 
@@ -98,7 +98,18 @@ pub(crate) fn restore(
         .map_err(|e| RestoreError::What(e.to_string()))?;
     let mut session = Session::new(checked, request, train, what.preprocess_us)
         .map_err(|e| RestoreError::Session(e.message))?;
-    if let Some(snap) = dir.read_snapshot()? {
+    if let Some(mut snap) = dir.read_snapshot()? {
+        if let Some(stored) = snap.reference.take() {
+            let reference = serde_json::from_str(&stored.reference)
+                .map_err(|e| RestoreError::Snapshot(format!("its reference: {e}")))?;
+            let what = stored
+                .what
+                .train()
+                .map_err(|e| RestoreError::Snapshot(format!("its W-hat: {e}")))?;
+            session
+                .restore_reference(reference, what)
+                .map_err(|e| RestoreError::Snapshot(e.message))?;
+        }
         let st = snap
             .tt_state()
             .map_err(|e| RestoreError::Snapshot(e.to_string()))?;
@@ -126,9 +137,13 @@ pub(crate) fn restore(
         }
         let applied = match logged(rec) {
             Ok(l) => session.apply_logged(l),
-            Err(daemon_ns) => {
+            Err(Other::Reset { daemon_ns }) => {
                 session.reset();
                 Ok(record::reset(index, daemon_ns))
+            }
+            // Its W-hat is computed again from the change: the same bits as the first time.
+            Err(Other::Change { daemon_ns, change }) => {
+                session.apply_logged_change(daemon_ns, change)
             }
         };
         let line = applied.map_err(|e| RestoreError::Record {
@@ -156,12 +171,26 @@ pub(crate) fn restore(
     })
 }
 
-/// A logged state as the session model applies it; a reset's `daemon_ns` otherwise. Version 1
+/// A logged record that is not a state.
+enum Other {
+    /// A reset.
+    Reset { daemon_ns: u64 },
+    /// A reference change.
+    Change {
+        daemon_ns: u64,
+        change: ergodic_protocol::recording::ReferenceChange,
+    },
+}
+
+/// A logged state as the session model applies it; the other records otherwise. Version 1
 /// kept no observation: its point stands for it, and a same-seq state stays a retry as in
 /// version 1.
-fn logged(rec: WalRecord) -> Result<Logged, u64> {
+fn logged(rec: WalRecord) -> Result<Logged, Other> {
     let (index, daemon_ns, agent, seq, stamp_ns, observation, velocity, point) = match rec {
-        WalRecord::Reset { daemon_ns, .. } => return Err(daemon_ns),
+        WalRecord::Reset { daemon_ns, .. } => return Err(Other::Reset { daemon_ns }),
+        WalRecord::Reference {
+            daemon_ns, change, ..
+        } => return Err(Other::Change { daemon_ns, change }),
         WalRecord::State {
             index,
             daemon_ns,

@@ -212,7 +212,7 @@ impl Server {
 
 /// Restores every session stored in the state directory and starts it; one that cannot be
 /// restored is logged and left as it is for a person to look at.
-async fn restore_all(ctx: &Context) -> Result<(), DaemonError> {
+async fn restore_all(ctx: &Arc<Context>) -> Result<(), DaemonError> {
     let dir = sessions_dir(&ctx.state_dir);
     let entries = std::fs::read_dir(&dir).map_err(|error| DaemonError::StateDir {
         path: dir.clone(),

@@ -17,7 +17,7 @@ use ergodic_engine::control::Controller;
 use ergodic_protocol::recording::RecordLine;
 use ergodic_protocol::{ErrorCode, ErrorReply, Message, State};
 use ergodic_session::record;
-use ergodic_session::{Seen, Session};
+use ergodic_session::{Prepared, Seen, Session};
 use ergodic_viz::Frame;
 
 use crate::answer::{answer, command_out, orientation_of, refusal};
@@ -26,7 +26,7 @@ use crate::job::{Ack, Arrival, Handle, Job, RosShape, Route, Shared};
 use crate::log_state::{HEAL_RETRY, LogState, PIPELINE, Status};
 use crate::snapshotter::write_snapshot;
 use crate::stats::{Counters, Stage};
-use crate::store::{SnapshotFile, TrainData, WalRecord, frame};
+use crate::store::{SnapshotFile, StoredReference, TrainData, WalRecord, frame};
 use crate::wire::{Out, Publishers, send};
 use crate::writer::{Files, ToWriter, start_writer};
 
@@ -77,6 +77,7 @@ pub(crate) fn spawn(
     shape: RosShape,
     shared: Shared,
     queue_depth: usize,
+    changes: crate::changes::Changes,
 ) -> std::io::Result<Handle> {
     let (tx, rx) = sync_channel(queue_depth);
     let (wtx, wrx) = sync_channel(1024);
@@ -129,6 +130,7 @@ pub(crate) fn spawn(
         steps,
         busy_since,
         threads: vec![worker, writer],
+        changes,
     })
 }
 
@@ -388,6 +390,7 @@ impl Worker {
                     self.send(ToWriter::Record(index, line));
                 }
             }
+            Job::Change(prepared, ack) => self.change(*prepared, ack),
             Job::Snapshot(ack) => self.snapshot(Some(ack)),
             Job::Stop { delete, done } => {
                 self.flush_all();
@@ -550,8 +553,67 @@ impl Worker {
             .record(Stage::After, after.elapsed());
     }
 
+    /// Swaps in a reference change between two steps and logs it (the ack waits for the
+    /// log, as a reset's does).
+    fn change(&mut self, prepared: Prepared, ack: Ack) {
+        if let Some(e) = self.log_check(None) {
+            let _ = ack.send(Err(e));
+            return;
+        }
+        let index = self.session.next_index();
+        let daemon_ns = self.shared.clock.now_ns();
+        let change = prepared.change().clone();
+        let line = match self.session.apply_change(prepared, daemon_ns) {
+            Ok(line) => line,
+            Err(e) => {
+                let _ = ack.send(Err(e));
+                return;
+            }
+        };
+        self.shared
+            .steps
+            .store(self.session.steps(), Ordering::Relaxed);
+        let mut buf = Vec::new();
+        frame(
+            &WalRecord::Reference {
+                index,
+                daemon_ns,
+                change,
+            },
+            &mut buf,
+        );
+        self.dirty = true;
+        self.send(ToWriter::Append {
+            index,
+            frame: buf,
+            ack: Some(ack),
+        });
+        if let Some(bytes) = self.line(&line) {
+            self.send(ToWriter::Record(index, bytes));
+        }
+    }
+
     fn snapshot(&mut self, ack: Option<Ack>) {
         let st = self.session.controller().state();
+        // A changed reference goes into the snapshot as its JSON (which serde_json writes for
+        // any reference; were it ever to fail, this snapshot is skipped and the log keeps
+        // everything until the next one).
+        let reference = match self.session.changed_reference() {
+            None => None,
+            Some((r, what)) => match serde_json::to_string(r) {
+                Ok(reference) => Some(StoredReference {
+                    reference,
+                    what: TrainData::of(what),
+                }),
+                Err(e) => {
+                    tracing::error!(session = self.session.id(), "snapshot skipped: {e}");
+                    if let Some(ack) = ack {
+                        let _ = ack.send(Err(ErrorReply::new(ErrorCode::Internal, e.to_string())));
+                    }
+                    return;
+                }
+            },
+        };
         let snap = SnapshotFile {
             next_index: self.session.next_index(),
             y: TrainData::of(&st.y),
@@ -560,6 +622,7 @@ impl Worker {
             canonical: st.canonical,
             agents: self.session.agents(),
             metric: st.metric,
+            reference,
         };
         self.last_snapshot = Instant::now();
         self.dirty = false;

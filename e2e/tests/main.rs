@@ -6,6 +6,7 @@
 mod common;
 
 mod acl;
+mod adapt;
 mod agents;
 mod clients;
 mod daemon;

@@ -153,6 +153,21 @@ fn expected(name: &str) -> Message {
             }],
             ..Stats::default()
         }),
+        "update_reference" => Message::UpdateReference(UpdateReference {
+            session: "arm1".into(),
+            reference: ReferenceSpec::Gmm {
+                weights: vec![1.0],
+                means: vec![vec![0.3, 0.6]],
+                covariances: vec![vec![vec![0.01, 0.0], vec![0.0, 0.01]]],
+            },
+            keep_history: true,
+        }),
+        "observe_absence" => Message::ObserveAbsence(ObserveAbsence {
+            session: "arm1".into(),
+            center: vec![0.4, 0.5],
+            sigma: vec![0.05, 0.05],
+            p_detect: 0.9,
+        }),
         _ => panic!("README example {name:?} has no expected message in this test"),
     }
 }

@@ -16,7 +16,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, anyhow, bail};
 use ergodic_engine::manifold::r6_to_pose;
-use ergodic_protocol::recording::{RecordReset, RecordStep};
+use ergodic_protocol::recording::{RecordReference, RecordReset, RecordStep};
 use ergodic_protocol::ros::cdr::MAX_FRAME_ID;
 use ergodic_protocol::ros::{
     Float64, Header, PointStamped, PoseStamped, RosKeys, RosMessage, Time, TwistStamped,
@@ -188,6 +188,7 @@ pub struct McapExport {
     metric: Channel,
     /// Added at the first reset, so that a recording without one is CDR only.
     reset: Option<Channel>,
+    reference: Option<Channel>,
 }
 
 impl McapExport {
@@ -242,6 +243,7 @@ impl McapExport {
             twist: Channel { id: 0, count: 0 },
             metric: Channel { id: 0, count: 0 },
             reset: None,
+            reference: None,
         };
         me.out.writer = Some(
             mcap::WriteOptions::new()
@@ -365,6 +367,20 @@ impl McapExport {
         self.out.json(ch, &v, r.daemon_ns, r.daemon_ns)
     }
 
+    /// Writes a reference change as JSON (the recording's own `change`; it has no ROS type).
+    pub fn reference(&mut self, r: &RecordReference) -> Result<()> {
+        let ch = match &mut self.reference {
+            Some(ch) => ch,
+            None => {
+                let topic = self.keys.topic(&self.session, "reference");
+                self.reference
+                    .insert(self.out.json_channel(&topic, &schemas::reference())?)
+            }
+        };
+        let v = json!({"index": r.index, "daemon_ns": r.daemon_ns, "change": r.change});
+        self.out.json(ch, &v, r.daemon_ns, r.daemon_ns)
+    }
+
     /// Writes the summary (with its statistics) and puts the file in place.
     pub fn finish(mut self) -> Result<Written> {
         let mut w = self
@@ -380,7 +396,10 @@ impl McapExport {
         std::fs::rename(&self.tmp, &self.dest)
             .with_context(|| format!("cannot write {}", self.dest.display()))?;
         let all = [&self.state, &self.command, &self.twist, &self.metric];
-        let all = all.into_iter().chain(self.reset.as_ref());
+        let all = all
+            .into_iter()
+            .chain(self.reset.as_ref())
+            .chain(self.reference.as_ref());
         Ok(Written {
             messages: all.clone().map(|c| c.count).sum(),
             channels: all.count() as u64,
@@ -406,6 +425,8 @@ mod schemas {
     pub const COMMAND: &str = "ergodic/Command";
     /// Schema name of `reset`.
     pub const RESET: &str = "ergodic/Reset";
+    /// Schema name of `reference`.
+    pub const REFERENCE: &str = "ergodic/ReferenceChange";
 
     const DRAFT: &str = "https://json-schema.org/draft/2020-12/schema";
 
@@ -478,6 +499,20 @@ mod schemas {
             "type": "object",
             "properties": {"index": uint(), "daemon_ns": uint()},
             "required": ["index", "daemon_ns"],
+            "additionalProperties": false
+        })
+    }
+
+    /// A reference change: its record index, the daemon's time, and the change as the
+    /// recording holds it (`{"update": ...}` or `{"absences": [...]}`, protocol README).
+    pub fn reference() -> Value {
+        json!({
+            "$schema": DRAFT,
+            "title": REFERENCE,
+            "description": "The session's reference changed between two steps",
+            "type": "object",
+            "properties": {"index": uint(), "daemon_ns": uint(), "change": {"type": "object"}},
+            "required": ["index", "daemon_ns", "change"],
             "additionalProperties": false
         })
     }

@@ -7,7 +7,10 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, Result, anyhow, bail};
 use clap::{Args, Subcommand};
 use ergodic_client::{Client, decode_sample, peer_config, peer_config_from_file};
-use ergodic_protocol::{CreateSession, Encoding, Message, Observation, Orientation, State};
+use ergodic_protocol::{
+    CreateSession, Encoding, Message, Observation, ObserveAbsence, Orientation, State,
+    UpdateReference,
+};
 
 /// Where the daemon is.
 #[derive(Args, Debug, Clone)]
@@ -93,6 +96,39 @@ pub enum SessionCmd {
         /// The session id.
         id: String,
     },
+    /// Replace a session's reference with SPEC's `[reference]` table (its other tables are
+    /// not sent; a samples file is read here and sent inline). W(t) and the time are kept
+    /// unless --fresh.
+    UpdateReference {
+        /// The session id.
+        id: String,
+        /// A spec file whose `[reference]` is the new reference.
+        spec: PathBuf,
+        /// Start afresh on the new reference, as a new session would (W(t), the time and
+        /// the agents' last commands are forgotten).
+        #[arg(long)]
+        fresh: bool,
+    },
+    /// Report a look that saw nothing: the reference is lowered around CENTER by a Gaussian
+    /// footprint of widths SIGMA (domain units) times P_DETECT.
+    ObserveAbsence {
+        /// The session id.
+        id: String,
+        /// Where the sensor looked, one value per dimension (comma-separated).
+        #[arg(
+            long,
+            value_delimiter = ',',
+            required = true,
+            allow_hyphen_values = true
+        )]
+        center: Vec<f64>,
+        /// The footprint's standard deviation per axis, domain units (comma-separated).
+        #[arg(long, value_delimiter = ',', required = true)]
+        sigma: Vec<f64>,
+        /// Probability that the sensor would have seen a target at the centre, in [0, 1].
+        #[arg(long)]
+        p_detect: f64,
+    },
     /// The daemon's counters.
     Stats,
 }
@@ -154,6 +190,33 @@ pub fn session(cmd: SessionCmd, connect: &Connect) -> Result<()> {
             SessionCmd::Delete { id } => {
                 client.delete(&id).await?;
                 println!("deleted {id}");
+            }
+            SessionCmd::UpdateReference { id, spec, fresh } => {
+                let reference = crate::specfile::load_inline(&spec)?.reference;
+                client
+                    .update_reference(UpdateReference {
+                        session: id.clone(),
+                        reference,
+                        keep_history: !fresh,
+                    })
+                    .await?;
+                println!("reference of {id} updated");
+            }
+            SessionCmd::ObserveAbsence {
+                id,
+                center,
+                sigma,
+                p_detect,
+            } => {
+                client
+                    .observe_absence(ObserveAbsence {
+                        session: id.clone(),
+                        center,
+                        sigma,
+                        p_detect,
+                    })
+                    .await?;
+                println!("absence observed in {id}");
             }
             SessionCmd::Stats => {
                 println!("{}", serde_json::to_string_pretty(&client.stats().await?)?)

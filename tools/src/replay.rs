@@ -34,6 +34,8 @@ pub struct Verified {
     pub steps: u64,
     /// Resets applied.
     pub resets: u64,
+    /// Reference changes applied.
+    pub changes: u64,
     /// Files read.
     pub parts: u64,
     /// The MCAP file's contents, with `--mcap`.
@@ -90,11 +92,14 @@ pub fn run(path: &Path, out: &Output) -> Result<()> {
         )?;
     let dropped = sink.dropped();
     sink.close();
-    let parts = if v.parts == 1 {
+    let mut parts = if v.parts == 1 {
         String::new()
     } else {
         format!(" from {} parts", v.parts)
     };
+    if v.changes > 0 {
+        parts = format!(" ({} reference changes){parts}", v.changes);
+    }
     if out.verify {
         println!(
             "{}: {} steps and {} resets replayed{parts}, every state checked and every command \
@@ -356,6 +361,7 @@ pub fn replay_file(
     let mut out = Verified {
         steps: 0,
         resets: 0,
+        changes: 0,
         parts: parts.len() as u64,
         mcap: None,
     };
@@ -485,6 +491,17 @@ pub fn replay_file(
                     session: session.clone(),
                     index: r.index,
                 });
+            }
+            RecordLine::Reference(r) => {
+                // The change is computed again from the recording: the same W-hat, so the
+                // next commands verify bit for bit.
+                model
+                    .apply_logged_change(r.daemon_ns, r.change.clone())
+                    .map_err(|e| anyhow!("{}: record {}: {}", at(), r.index, e.message))?;
+                if let Some(m) = mcap.as_mut() {
+                    m.reference(&r).map_err(|e| anyhow!("{}: {e}", at()))?;
+                }
+                out.changes += 1;
             }
             RecordLine::Create(_) => bail!("{}: a second create record", at()),
             RecordLine::Part(_) => bail!("{}: a part record inside a part", at()),

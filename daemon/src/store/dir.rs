@@ -201,7 +201,7 @@ mod tests {
     }
 
     #[test]
-    fn snapshots_of_versions_1_to_3_still_read_and_version_4_keeps_the_velocities() {
+    fn snapshots_of_versions_1_to_3_still_read_and_version_5_keeps_velocities_and_references() {
         let dir = SessionDir::at(tmpdir("snapv1"));
         let y = TrainData::of(&TensorTrain::zeros(&[2, 3]).unwrap());
         // The bytes version 1 wrote: its struct, no magic.
@@ -261,19 +261,24 @@ mod tests {
         fs::write(dir.path().join("snapshot.bin"), &bytes).unwrap();
         let got = dir.read_snapshot().unwrap().unwrap();
         assert_eq!((got.agents, got.metric), (vec![agent(seen)], Some(0.5)));
-        // Version 4, the one written, round-trips observations, velocities, accelerations
-        // and the metric, magic first.
-        let mut v4 = dir.read_snapshot().unwrap().unwrap();
-        v4.agents[0].observation = Some(Observation::Point(vec![-0.0, 0.5]));
-        v4.agents[0].velocity = Some(vec![0.125, -0.0]);
-        v4.agents[0].command.acceleration = Some(vec![1.5, -2.0]);
-        v4.metric = Some(0.125);
-        dir.write_snapshot(&v4).unwrap();
+        // Version 5, the one written, round-trips observations, velocities, accelerations,
+        // the metric and a changed reference, magic first.
+        let mut v5 = dir.read_snapshot().unwrap().unwrap();
+        v5.agents[0].observation = Some(Observation::Point(vec![-0.0, 0.5]));
+        v5.agents[0].velocity = Some(vec![0.125, -0.0]);
+        v5.agents[0].command.acceleration = Some(vec![1.5, -2.0]);
+        v5.metric = Some(0.125);
+        v5.reference = Some(super::super::StoredReference {
+            reference: r#"{"kind":"uniform"}"#.into(),
+            what: y.clone(),
+        });
+        dir.write_snapshot(&v5).unwrap();
         let written = fs::read(dir.path().join("snapshot.bin")).unwrap();
         assert_eq!(written[..8], SNAPSHOT_MAGIC);
         let back = dir.read_snapshot().unwrap().unwrap();
-        assert_eq!((back.agents, back.metric), (v4.agents, Some(0.125)));
-        // A damaged version-4 payload is an error naming the file, not a version-1 read.
+        assert_eq!((back.agents, back.metric), (v5.agents, Some(0.125)));
+        assert_eq!(back.reference, v5.reference);
+        // A damaged version-5 payload is an error naming the file, not a version-1 read.
         fs::write(
             dir.path().join("snapshot.bin"),
             &written[..written.len() - 1],
@@ -286,7 +291,7 @@ mod tests {
                     matches!(
                         error,
                         SnapshotError::Decode {
-                            layout: SnapshotLayout::V4,
+                            layout: SnapshotLayout::V5,
                             ..
                         }
                     ),

@@ -6,7 +6,9 @@
 use std::fs;
 use std::path::PathBuf;
 
-use ergodic_protocol::{Command, Observation, Pose};
+use ergodic_engine::spec::ReferenceSpec;
+use ergodic_protocol::recording::ReferenceChange;
+use ergodic_protocol::{Command, Observation, ObserveAbsence, Pose, UpdateReference};
 use proptest::prelude::*;
 
 use super::codec::{bincode_config, decode_bounded};
@@ -14,7 +16,7 @@ use super::snapshot::{
     AgentLast, SNAPSHOT_MAGIC, SNAPSHOT_MAGIC_V2, SNAPSHOT_MAGIC_V3, SnapshotError, SnapshotLayout,
 };
 use super::wal::parse_record;
-use super::{SessionDir, SnapshotFile, StoreError, TrainData, WalRecord, frame};
+use super::{SessionDir, SnapshotFile, StoreError, StoredReference, TrainData, WalRecord, frame};
 
 /// An empty directory for one test (cleared at every call).
 fn tmpdir(name: &str) -> PathBuf {
@@ -24,8 +26,8 @@ fn tmpdir(name: &str) -> PathBuf {
     p
 }
 
-/// A version-4 snapshot (the layout written) with one agent whose command's session id
-/// claims `len` bytes (and has four). Versions 3, 2 and 1 share these first fields.
+/// A version-5 snapshot (the layout written) with one agent whose command's session id
+/// claims `len` bytes (and has four). Versions 4, 3, 2 and 1 share these first fields.
 fn snapshot_claiming(len: u64) -> Vec<u8> {
     let mut b = SNAPSHOT_MAGIC.to_vec();
     b.extend(0u64.to_le_bytes()); // next_index
@@ -67,7 +69,7 @@ fn a_snapshot_claiming_a_huge_string_is_corrupt_not_an_abort() {
     };
     for len in [1u64 << 62, 1 << 33, 2 << 20] {
         let r = SnapshotFile::from_bytes(&snapshot_claiming(len));
-        assert!(limit_exceeded(r, SnapshotLayout::V4), "{len}");
+        assert!(limit_exceeded(r, SnapshotLayout::V5), "{len}");
         let mut v3 = snapshot_claiming(len);
         v3[..8].copy_from_slice(&SNAPSHOT_MAGIC_V3);
         assert!(
@@ -136,6 +138,7 @@ fn a_stored_core_whose_size_overflows_is_an_error() {
         canonical: false,
         agents: Vec::new(),
         metric: None,
+        reference: None,
     };
     let back = SnapshotFile::from_bytes(&snap.to_bytes().unwrap()).unwrap();
     assert!(back.tt_state().is_err());
@@ -224,13 +227,46 @@ fn record() -> impl Strategy<Value = WalRecord> {
                 }
             }
         ),
+        (
+            any::<(u64, u64)>(),
+            prop::collection::vec((point(), point(), any::<f64>()), 0..3),
+        )
+            .prop_map(|((index, daemon_ns), looks)| WalRecord::Reference {
+                index,
+                daemon_ns,
+                change: ReferenceChange::Absences(
+                    looks
+                        .into_iter()
+                        .map(|(center, sigma, p_detect)| ObserveAbsence {
+                            session: "s".into(),
+                            center,
+                            sigma,
+                            p_detect,
+                        })
+                        .collect(),
+                ),
+            }),
+        (any::<(u64, u64, bool)>()).prop_map(|(index, daemon_ns, keep_history)| {
+            WalRecord::Reference {
+                index,
+                daemon_ns,
+                change: ReferenceChange::Update(UpdateReference {
+                    session: "s".into(),
+                    reference: ReferenceSpec::Uniform,
+                    keep_history,
+                }),
+            }
+        }),
     ]
 }
 
 fn snapshot() -> impl Strategy<Value = SnapshotFile> {
-    let core = (1u32..3, 1u32..4, 1u32..3).prop_flat_map(|(a, n, b)| {
-        prop::collection::vec(any::<f64>(), (a * n * b) as usize).prop_map(move |d| (a, n, b, d))
-    });
+    let core = || {
+        (1u32..3, 1u32..4, 1u32..3).prop_flat_map(|(a, n, b)| {
+            prop::collection::vec(any::<f64>(), (a * n * b) as usize)
+                .prop_map(move |d| (a, n, b, d))
+        })
+    };
     let moving = || prop::option::of(prop::collection::vec(any::<f64>(), 2));
     let agent = (
         any::<u32>(),
@@ -260,19 +296,26 @@ fn snapshot() -> impl Strategy<Value = SnapshotFile> {
         );
     (
         any::<(u64, u64, bool, bool)>(),
-        prop::collection::vec(core, 0..3),
+        prop::collection::vec(core(), 0..3),
         prop::collection::vec(agent, 0..3),
         any::<Option<f64>>(),
+        prop::option::of(prop::collection::vec(core(), 0..3)),
     )
         .prop_map(
-            |((next_index, steps, reversed, canonical), cores, agents, metric)| SnapshotFile {
-                next_index,
-                y: TrainData { cores },
-                steps,
-                reversed,
-                canonical,
-                agents,
-                metric,
+            |((next_index, steps, reversed, canonical), cores, agents, metric, what)| {
+                SnapshotFile {
+                    next_index,
+                    y: TrainData { cores },
+                    steps,
+                    reversed,
+                    canonical,
+                    agents,
+                    metric,
+                    reference: what.map(|cores| StoredReference {
+                        reference: r#"{"kind":"uniform"}"#.into(),
+                        what: TrainData { cores },
+                    }),
+                }
             },
         )
 }

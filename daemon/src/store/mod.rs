@@ -4,19 +4,22 @@
 //! - `what.bin`: W-hat's TT cores and the preprocessing time (restores skip the cross);
 //! - `snapshot.bin`: the controller state after `next_index` records (atomic: temp, fsync,
 //!   rename, fsync of the directory). It starts with [`snapshot::SNAPSHOT_MAGIC`]
-//!   (`ergsnap4`) and keeps each agent's last observation, velocity and command (with its
-//!   acceleration) and the last metric computed; the layouts before it (`ergsnap3`: no
-//!   velocity or acceleration; `ergsnap2`: no metric either; no magic: no observations) still
-//!   restore;
+//!   (`ergsnap5`) and keeps each agent's last observation, velocity and command (with its
+//!   acceleration), the last metric computed, and the reference and W-hat when a change made
+//!   them differ from `create.json` and `what.bin`; the layouts before it (`ergsnap4`: no
+//!   changed reference; `ergsnap3`: no velocity or acceleration either; `ergsnap2`: no metric
+//!   either; no magic: no observations) still restore;
 //! - `wal-<first index>.log`: the write-ahead log, one framed record per accepted state or
-//!   reset: `u32 length | u32 crc32 | bincode payload`, little-endian. A torn last record
+//!   reset or reference change: `u32 length | u32 crc32 | bincode payload`, little-endian. A torn last record
 //!   (a crash mid-write) is cut off on restore; a bad record anywhere else is an error.
 //!   Version-1 logs hold [`WalRecord::State`] records (the point only); this daemon writes
 //!   [`WalRecord::Observed`] (the observation as received as well), or
-//!   [`WalRecord::Moving`] for a state that carried a velocity, and reads all three.
+//!   [`WalRecord::Moving`] for a state that carried a velocity, and reads all three;
+//!   [`WalRecord::Reference`] logs a change of the reference (its W-hat is computed again
+//!   on restore).
 //!
 //! Files: `dir.rs` (the directory, `create.json`, `what.bin`, writing and reading the
-//! snapshot), `snapshot.rs` (its layout) and `snapshot_old.rs` (the three before it), `wal.rs` (the log's records, framing and
+//! snapshot), `snapshot.rs` (its layout) and `snapshot_old.rs` (the four before it), `wal.rs` (the log's records, framing and
 //! files), `train.rs` (a tensor train as stored), `codec.rs` (the bounded bincode decoder),
 //! `error.rs`. docs/ARCHITECTURE.md describes the format with the rest of the persistence.
 
@@ -30,7 +33,7 @@ mod wal;
 
 pub use dir::{SessionDir, WhatFile, sessions_dir};
 pub use error::StoreError;
-pub use snapshot::SnapshotFile;
+pub use snapshot::{SnapshotFile, StoredReference};
 pub use train::TrainData;
 pub use wal::{WalRecord, frame};
 

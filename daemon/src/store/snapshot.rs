@@ -1,8 +1,10 @@
-//! `snapshot.bin`: the controller state after `next_index` records. Version 4 starts with
-//! [`SNAPSHOT_MAGIC`] and keeps each agent's last velocity and acceleration (second-order
+//! `snapshot.bin`: the controller state after `next_index` records. Version 5 starts with
+//! [`SNAPSHOT_MAGIC`] and keeps the session's reference and W-hat when a change made them
+//! differ from its stored request's (an update or a look that saw nothing); version 4
+//! ([`SNAPSHOT_MAGIC_V4`]) each agent's last velocity and acceleration (second-order
 //! dynamics); version 3 ([`SNAPSHOT_MAGIC_V3`]) the last metric computed (a session with
 //! `metric_every` > 1 carries it between two computations); version 2
-//! ([`SNAPSHOT_MAGIC_V2`]) each agent's last observation; version 1 has no magic. All four
+//! ([`SNAPSHOT_MAGIC_V2`]) each agent's last observation; version 1 has no magic. All five
 //! restore; the older layouts are in `snapshot_old.rs`.
 
 use ergodic_engine::control::TtState;
@@ -10,11 +12,14 @@ use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use super::codec::{bincode_config, decode_bounded};
-pub use super::snapshot_old::{SnapshotFileV1, SnapshotFileV2, SnapshotFileV3};
+pub use super::snapshot_old::{SnapshotFileV1, SnapshotFileV2, SnapshotFileV3, SnapshotFileV4};
 use super::train::{TrainData, TrainError};
 
-/// The first bytes of a version-4 `snapshot.bin`, the one written.
-pub const SNAPSHOT_MAGIC: [u8; 8] = *b"ergsnap4";
+/// The first bytes of a version-5 `snapshot.bin`, the one written.
+pub const SNAPSHOT_MAGIC: [u8; 8] = *b"ergsnap5";
+
+/// The first bytes of a version-4 `snapshot.bin`.
+pub const SNAPSHOT_MAGIC_V4: [u8; 8] = *b"ergsnap4";
 
 /// The first bytes of a version-3 `snapshot.bin`.
 pub const SNAPSHOT_MAGIC_V3: [u8; 8] = *b"ergsnap3";
@@ -35,8 +40,10 @@ pub enum SnapshotLayout {
     V2,
     /// After [`SNAPSHOT_MAGIC_V3`]: version 3.
     V3,
-    /// After [`SNAPSHOT_MAGIC`]: version 4.
+    /// After [`SNAPSHOT_MAGIC_V4`]: version 4.
     V4,
+    /// After [`SNAPSHOT_MAGIC`]: version 5.
+    V5,
 }
 
 impl SnapshotLayout {
@@ -46,7 +53,8 @@ impl SnapshotLayout {
             Self::V1 => " (read as a version-1 snapshot: no magic)",
             Self::V2 => " (read as a version-2 snapshot)",
             Self::V3 => " (read as a version-3 snapshot)",
-            Self::V4 => "",
+            Self::V4 => " (read as a version-4 snapshot)",
+            Self::V5 => "",
         }
     }
 }
@@ -72,7 +80,16 @@ pub enum SnapshotError {
     },
 }
 
-/// `snapshot.bin`, version 4 (after [`SNAPSHOT_MAGIC`]).
+/// A reference that differs from the stored request's, as a snapshot keeps it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StoredReference {
+    /// The reference, as the JSON of a spec's `[reference]` table.
+    pub reference: String,
+    /// W-hat after every change so far.
+    pub what: TrainData,
+}
+
+/// `snapshot.bin`, version 5 (after [`SNAPSHOT_MAGIC`]).
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct SnapshotFile {
     /// Records applied before this snapshot.
@@ -90,6 +107,24 @@ pub struct SnapshotFile {
     /// The metric as last computed; `None` in a file of an earlier version, whose sessions
     /// computed it every step (the restore recomputes it from `y`).
     pub metric: Option<f64>,
+    /// The reference and W-hat, when a change made them differ from the stored request's
+    /// (`None` in a file of an earlier version, which had no changes).
+    pub reference: Option<StoredReference>,
+}
+
+impl From<SnapshotFileV4> for SnapshotFile {
+    fn from(v4: SnapshotFileV4) -> Self {
+        Self {
+            next_index: v4.next_index,
+            y: v4.y,
+            steps: v4.steps,
+            reversed: v4.reversed,
+            canonical: v4.canonical,
+            agents: v4.agents,
+            metric: v4.metric,
+            reference: None,
+        }
+    }
 }
 
 impl From<SnapshotFileV3> for SnapshotFile {
@@ -102,6 +137,7 @@ impl From<SnapshotFileV3> for SnapshotFile {
             canonical: v3.canonical,
             agents: v3.agents.into_iter().map(AgentLast::from).collect(),
             metric: v3.metric,
+            reference: None,
         }
     }
 }
@@ -116,6 +152,7 @@ impl From<SnapshotFileV2> for SnapshotFile {
             canonical: v2.canonical,
             agents: v2.agents.into_iter().map(AgentLast::from).collect(),
             metric: None,
+            reference: None,
         }
     }
 }
@@ -139,6 +176,7 @@ impl From<SnapshotFileV1> for SnapshotFile {
                 })
                 .collect(),
             metric: None,
+            reference: None,
         }
     }
 }
@@ -168,7 +206,9 @@ impl SnapshotFile {
             Ok(v)
         }
         if let Some(rest) = bytes.strip_prefix(&SNAPSHOT_MAGIC) {
-            whole::<SnapshotFile>(rest, SnapshotLayout::V4)
+            whole::<SnapshotFile>(rest, SnapshotLayout::V5)
+        } else if let Some(rest) = bytes.strip_prefix(&SNAPSHOT_MAGIC_V4) {
+            whole::<SnapshotFileV4>(rest, SnapshotLayout::V4).map(Self::from)
         } else if let Some(rest) = bytes.strip_prefix(&SNAPSHOT_MAGIC_V3) {
             whole::<SnapshotFileV3>(rest, SnapshotLayout::V3).map(Self::from)
         } else if let Some(rest) = bytes.strip_prefix(&SNAPSHOT_MAGIC_V2) {
@@ -198,10 +238,11 @@ mod tests {
 
     use super::*;
 
-    /// A version-4 snapshot with one agent of each kind of field (velocity, acceleration,
-    /// pose, observation), as `fixtures/snapshot-v4.bin` holds it (written by this code at the
-    /// commit that made version 4).
-    fn pinned() -> SnapshotFile {
+    /// A snapshot with one agent of each kind of field (velocity, acceleration, pose,
+    /// observation), as `fixtures/snapshot-v4.bin` holds it (written by this code at the commit
+    /// that made version 4) and, with a changed reference, `fixtures/snapshot-v5.bin` (at the
+    /// commit that made version 5).
+    fn pinned(reference: Option<StoredReference>) -> SnapshotFile {
         let command = Command {
             session: "arm".into(),
             agent: 2,
@@ -230,17 +271,29 @@ mod tests {
                 velocity: Some(vec![0.1, 0.0]),
             }],
             metric: Some(0.0625),
+            reference,
+        }
+    }
+
+    fn changed() -> StoredReference {
+        StoredReference {
+            reference: r#"{"kind":"uniform"}"#.into(),
+            what: TrainData { cores: Vec::new() },
         }
     }
 
     #[test]
-    fn the_version_4_layout_is_pinned_by_a_file() {
+    fn the_version_5_layout_is_pinned_by_a_file_and_version_4_still_reads() {
         // A field added to the protocol's `Command` or the session's `AgentLast` changes these
-        // bytes: the change needs a version 5, with this file still read as version 4.
-        let want = pinned();
-        let file = include_bytes!("fixtures/snapshot-v4.bin");
+        // bytes: the change needs a version 6, with this file still read as version 5.
+        let want = pinned(Some(changed()));
+        let file = include_bytes!("fixtures/snapshot-v5.bin");
         assert_eq!(want.to_bytes().unwrap(), file.to_vec());
         let got = SnapshotFile::from_bytes(file).unwrap();
-        assert_eq!((got.agents, got.metric), (want.agents, want.metric));
+        assert_eq!((got.agents, got.reference), (want.agents, want.reference));
+        let v4 = SnapshotFile::from_bytes(include_bytes!("fixtures/snapshot-v4.bin")).unwrap();
+        let old = pinned(None);
+        assert_eq!((v4.agents, v4.metric), (old.agents, old.metric));
+        assert_eq!(v4.reference, None);
     }
 }

@@ -23,7 +23,7 @@ pub enum TrainError {
 }
 
 /// A tensor train as stored.
-#[derive(Debug, Clone, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TrainData {
     /// Each core's ranks, mode size and entries.
     pub(super) cores: Vec<(u32, u32, u32, Vec<f64>)>,

@@ -7,6 +7,7 @@ use std::io::{self, Read};
 use std::path::PathBuf;
 
 use ergodic_protocol::Observation;
+use ergodic_protocol::recording::ReferenceChange;
 use serde::{Deserialize, Serialize};
 
 use super::codec::{bincode_config, decode_bounded};
@@ -76,6 +77,16 @@ pub enum WalRecord {
         /// The point the controller took, domain coordinates.
         point: Vec<f64>,
     },
+    /// A change of the reference between two steps (appended last, like `Moving`). The new
+    /// W-hat is not logged: a restore computes it again from the change, the same bits.
+    Reference {
+        /// Record index.
+        index: u64,
+        /// Daemon wall clock, Unix ns.
+        daemon_ns: u64,
+        /// The change: an update or looks that saw nothing.
+        change: ReferenceChange,
+    },
 }
 
 impl WalRecord {
@@ -85,7 +96,8 @@ impl WalRecord {
             Self::State { index, .. }
             | Self::Reset { index, .. }
             | Self::Observed { index, .. }
-            | Self::Moving { index, .. } => *index,
+            | Self::Moving { index, .. }
+            | Self::Reference { index, .. } => *index,
         }
     }
 }
@@ -94,7 +106,8 @@ impl WalRecord {
 pub fn frame(record: &WalRecord, out: &mut Vec<u8>) {
     out.clear();
     out.extend_from_slice(&[0; 8]);
-    // Writing into a Vec cannot fail, and the record has no map or unsized field.
+    // Writing into a Vec cannot fail, and the record has no map or unsized field (a reference
+    // travels as its JSON text, which serde_json always writes for a spec's reference).
     let _ = bincode::serde::encode_into_std_write(record, out, bincode_config());
     let len = (out.len() - 8) as u32;
     let crc = crc32fast::hash(&out[8..]);

@@ -40,6 +40,7 @@ fn snapshot(next_index: u64) -> Box<SnapshotFile> {
         canonical: false,
         agents: Vec::new(),
         metric: None,
+        reference: None,
     })
 }
 

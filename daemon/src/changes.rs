@@ -1,0 +1,180 @@
+//! A session's reference changes (`update_reference`, `observe_absence`): one at a time, in
+//! the order they arrive, each prepared on the blocking pool (so this session and the others
+//! keep stepping on the old reference) and swapped in by the worker between two steps, which
+//! logs it. Looks that arrive while a change is being prepared are batched into the next one.
+
+use std::sync::Arc;
+
+use ergodic_protocol::recording::ReferenceChange;
+use ergodic_protocol::{ErrorCode, ErrorReply, ObserveAbsence, UpdateReference, check_absence};
+use ergodic_session::{Current, prepare};
+use tokio::sync::{mpsc, oneshot};
+
+use crate::context::Context;
+use crate::job::Job;
+use crate::registry::read;
+
+/// Changes that may wait for a session at once; beyond, a request is refused `unavailable`.
+pub(crate) const MAX_WAITING: usize = 1024;
+
+/// What a request asks.
+pub(crate) enum Ask {
+    /// A new reference.
+    Update(UpdateReference),
+    /// A look that saw nothing.
+    Absence(ObserveAbsence),
+}
+
+/// A request and where its answer goes (`Ok` once the change is in the log).
+struct Request {
+    ask: Ask,
+    reply: oneshot::Sender<Result<(), ErrorReply>>,
+}
+
+/// The queue of a session's changes (the registry's handle keeps it; when the last clone is
+/// dropped the task ends once the change in hand is done).
+#[derive(Clone)]
+pub(crate) struct Changes {
+    tx: mpsc::Sender<Request>,
+}
+
+impl Changes {
+    /// Queues `ask` and waits until it took effect (or was refused).
+    pub(crate) async fn ask(&self, session: &str, ask: Ask) -> Result<(), ErrorReply> {
+        let (reply, rx) = oneshot::channel();
+        self.tx
+            .try_send(Request { ask, reply })
+            .map_err(|e| match e {
+                mpsc::error::TrySendError::Full(_) => ErrorReply::new(
+                    ErrorCode::Unavailable,
+                    format!(
+                        "session {session:?} has {MAX_WAITING} reference changes waiting: try again"
+                    ),
+                ),
+                mpsc::error::TrySendError::Closed(_) => stopped(session),
+            })?;
+        rx.await.unwrap_or_else(|_| Err(stopped(session)))
+    }
+}
+
+impl Changes {
+    /// A queue nobody serves (a registry test's session): every change is refused.
+    #[cfg(test)]
+    pub(crate) fn detached() -> Self {
+        Self {
+            tx: mpsc::channel(1).0,
+        }
+    }
+}
+
+fn stopped(session: &str) -> ErrorReply {
+    ErrorReply::new(
+        ErrorCode::Unavailable,
+        format!("session {session:?} stopped before its reference changed"),
+    )
+}
+
+/// Starts the task that applies `session`'s changes, from its reference now.
+pub(crate) fn start(ctx: Arc<Context>, session: String, current: Current) -> Changes {
+    let (tx, rx) = mpsc::channel(MAX_WAITING);
+    tokio::spawn(run(ctx, session, current, rx));
+    Changes { tx }
+}
+
+async fn run(
+    ctx: Arc<Context>,
+    session: String,
+    mut current: Current,
+    mut rx: mpsc::Receiver<Request>,
+) {
+    let mut held: Option<Request> = None;
+    loop {
+        let first = match held.take() {
+            Some(r) => r,
+            None => match rx.recv().await {
+                Some(r) => r,
+                None => return,
+            },
+        };
+        let (change, replies) = match first.ask {
+            Ask::Update(u) => (ReferenceChange::Update(u), vec![first.reply]),
+            Ask::Absence(a) => {
+                // This look and every look already waiting behind it, each checked alone so
+                // that one bad look is refused by itself.
+                let mut looks = Vec::new();
+                let mut replies = Vec::new();
+                let mut next = Some(Request {
+                    ask: Ask::Absence(a),
+                    reply: first.reply,
+                });
+                while let Some(r) = next.take() {
+                    match r.ask {
+                        Ask::Absence(a) => match check_absence(&a, &current.checked.spec.domain) {
+                            Ok(_) => {
+                                looks.push(a);
+                                replies.push(r.reply);
+                            }
+                            Err(e) => {
+                                let _ = r.reply.send(Err(e));
+                            }
+                        },
+                        update => {
+                            held = Some(Request {
+                                ask: update,
+                                reply: r.reply,
+                            });
+                            break;
+                        }
+                    }
+                    next = rx.try_recv().ok();
+                }
+                if looks.is_empty() {
+                    continue;
+                }
+                (ReferenceChange::Absences(looks), replies)
+            }
+        };
+        let result = apply(&ctx, &session, &current, change).await;
+        let answer = match result {
+            Ok(next) => {
+                current = next;
+                Ok(())
+            }
+            Err(e) => Err(e),
+        };
+        for reply in replies {
+            let _ = reply.send(answer.clone());
+        }
+    }
+}
+
+/// Prepares `change` from `current` on the blocking pool (within the create's time budget
+/// and the shutdown's cancellation), has the worker swap it in, and returns what the next
+/// change starts from once it is logged.
+async fn apply(
+    ctx: &Arc<Context>,
+    session: &str,
+    current: &Current,
+    change: ReferenceChange,
+) -> Result<Current, ErrorReply> {
+    let (limits, budget) = {
+        let l = read(&ctx.limits);
+        (l.request.clone(), l.max_preprocess)
+    };
+    let cancel = ctx.cancel.with_timeout(budget);
+    let from = current.clone();
+    let prepared = tokio::task::spawn_blocking(move || prepare(&from, change, &limits, &cancel))
+        .await
+        .map_err(|e| ErrorReply::new(ErrorCode::Internal, e.to_string()))??;
+    let next = prepared.current().clone();
+    let (ack, done) = oneshot::channel();
+    ctx.enqueue_admin(session, Job::Change(Box::new(prepared), ack))?;
+    match done.await {
+        Ok(Ok(())) => {
+            tracing::info!(session, what_ranks = ?next.what.ranks(), "reference changed");
+            Ok(next)
+        }
+        Ok(Err(e)) => Err(e),
+        Err(_) => Err(stopped(session)),
+    }
+}
