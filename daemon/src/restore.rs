@@ -136,15 +136,13 @@ pub(crate) fn restore(
             });
         }
         let applied = match logged(rec) {
-            Ok(l) => session.apply_logged(l),
-            Err(Other::Reset { daemon_ns }) => {
+            Record::State(l) => session.apply_logged(l),
+            Record::Reset { daemon_ns } => {
                 session.reset();
                 Ok(record::reset(index, daemon_ns))
             }
             // Its W-hat is computed again from the change: the same bits as the first time.
-            Err(Other::Change { daemon_ns, change }) => {
-                session.apply_logged_change(daemon_ns, change)
-            }
+            Record::Change { daemon_ns, change } => session.apply_logged_change(daemon_ns, change),
         };
         let line = applied.map_err(|e| RestoreError::Record {
             index,
@@ -171,8 +169,10 @@ pub(crate) fn restore(
     })
 }
 
-/// A logged record that is not a state.
-enum Other {
+/// A logged record, as the session model applies it.
+enum Record {
+    /// A state.
+    State(Logged),
     /// A reset.
     Reset { daemon_ns: u64 },
     /// A reference change.
@@ -182,15 +182,14 @@ enum Other {
     },
 }
 
-/// A logged state as the session model applies it; the other records otherwise. Version 1
-/// kept no observation: its point stands for it, and a same-seq state stays a retry as in
-/// version 1.
-fn logged(rec: WalRecord) -> Result<Logged, Other> {
+/// A logged record as the session model applies it. Version 1 kept no observation: its point
+/// stands for it, and a same-seq state stays a retry as in version 1.
+fn logged(rec: WalRecord) -> Record {
     let (index, daemon_ns, agent, seq, stamp_ns, observation, velocity, point) = match rec {
-        WalRecord::Reset { daemon_ns, .. } => return Err(Other::Reset { daemon_ns }),
+        WalRecord::Reset { daemon_ns, .. } => return Record::Reset { daemon_ns },
         WalRecord::Reference {
             daemon_ns, change, ..
-        } => return Err(Other::Change { daemon_ns, change }),
+        } => return Record::Change { daemon_ns, change },
         WalRecord::State {
             index,
             daemon_ns,
@@ -240,7 +239,7 @@ fn logged(rec: WalRecord) -> Result<Logged, Other> {
             )
         }
     };
-    Ok(Logged {
+    Record::State(Logged {
         index,
         daemon_ns,
         agent,

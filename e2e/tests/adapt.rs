@@ -104,7 +104,9 @@ fn reference_changes_survive_kill_9_and_replay_bit_for_bit() {
             c2.observe_absence(looks[1].clone()),
             c.observe_absence(looks[2].clone())
         );
-        (a.unwrap(), b.unwrap(), e.unwrap());
+        a.unwrap();
+        b.unwrap();
+        e.unwrap();
         // Their order in the log is the order the daemon took them: the recording says it.
         walk(&c, "adapt", &mut seq, 30, &mut log, &mut got).await;
     });
