@@ -1,12 +1,15 @@
-//! `ergodic explore` and `ergodic preprocess`.
+//! `ergodic explore` and `ergodic preprocess`; explore applies the spec file's `[[events]]`
+//! (a new reference, a look that saw nothing) before their steps, to either controller.
 
 use std::io::{BufWriter, Write};
 use std::path::Path;
 use std::time::Instant;
 
 use anyhow::{Context, Result};
-use ergodic_engine::control::Controller;
+use ergodic_engine::control::{Controller, DenseController, TtController};
+use ergodic_engine::events::Event;
 use ergodic_engine::preprocess::{dense_controller, preprocess as compute_what, tt_controller};
+use ergodic_engine::spec::ValidSpec;
 use ergodic_engine::spectral::unnormalised_cores;
 
 use crate::{npz, specfile};
@@ -20,12 +23,22 @@ pub fn run(
     limit_mib: u64,
     plot: bool,
 ) -> Result<()> {
-    let spec = specfile::load(spec_path)?;
+    let (spec, events) = specfile::load_with_events(spec_path)?;
+    if let Some(e) = events.iter().find(|e| e.step >= steps as u64) {
+        anyhow::bail!(
+            "{}: events[{}].step = {}: beyond the run (--steps {steps}: the last step is {})",
+            spec_path.display(),
+            e.index,
+            e.step,
+            steps as i64 - 1
+        );
+    }
     let d = spec.basis.dim();
     let k = spec.basis.sizes();
-    let mut ctrl: Box<dyn Controller> = if dense {
+    let limit_bytes = limit_mib as u128 * 1024 * 1024;
+    let mut ctrl = if dense {
         let t = Instant::now();
-        let c = dense_controller(&spec, limit_mib as u128 * 1024 * 1024)?;
+        let c = dense_controller(&spec, limit_bytes)?;
         let n: usize = k.iter().product();
         println!("dense controller: {n} coefficients per tensor (W-hat, Lambda, W(t), grad Phi)");
         println!(
@@ -33,7 +46,7 @@ pub fn run(
             spec.nodes,
             t.elapsed().as_secs_f64()
         );
-        Box::new(c)
+        Ctrl::Dense(c)
     } else {
         let pre = compute_what(&spec)?;
         let c = tt_controller(&spec, pre.what.clone())?;
@@ -70,8 +83,9 @@ pub fn run(
             k.iter().map(|&v| v as f64).product::<f64>()
         );
         println!("preprocessing: {:.3} s", pre.elapsed.as_secs_f64());
-        Box::new(c)
+        Ctrl::Tt(Box::new(c))
     };
+    let mut pending = events.iter().peekable();
     let file =
         std::fs::File::create(out).with_context(|| format!("cannot create {}", out.display()))?;
     let mut w = BufWriter::new(file);
@@ -89,6 +103,18 @@ pub fn run(
     let mut metrics = Vec::with_capacity(if plot { steps } else { 0 });
     let mut line = String::new();
     for s in 0..steps {
+        while let Some(e) = pending.next_if(|e| e.step == s as u64) {
+            let t0 = Instant::now();
+            ctrl.apply(e, &spec, limit_bytes)?;
+            println!(
+                "{}: {:.3} s{}",
+                e.describe(),
+                t0.elapsed().as_secs_f64(),
+                ctrl.what_ranks()
+                    .map_or(String::new(), |r| format!(", W-hat ranks {r:?}"))
+            );
+        }
+        let ctrl = ctrl.as_dyn();
         let t0 = Instant::now();
         let step = ctrl.step_moving(&x, Some(&v))?;
         times.push(t0.elapsed().as_secs_f64());
@@ -116,8 +142,8 @@ pub fn run(
             steps,
             mean * 1e6,
             sorted[sorted.len() / 2] * 1e6,
-            ctrl.metric(),
-            ctrl.w_ranks()
+            ctrl.as_dyn().metric(),
+            ctrl.as_dyn().w_ranks()
         );
     }
     println!("trajectory written to {}", out.display());
@@ -153,6 +179,37 @@ pub fn run(
         );
     }
     Ok(())
+}
+
+/// The controller explore runs: events rebuild it on a new W-hat, so its type is kept.
+enum Ctrl {
+    Tt(Box<TtController>),
+    Dense(DenseController),
+}
+
+impl Ctrl {
+    fn as_dyn(&mut self) -> &mut dyn Controller {
+        match self {
+            Ctrl::Tt(c) => &mut **c,
+            Ctrl::Dense(c) => c,
+        }
+    }
+
+    fn apply(&mut self, e: &Event, spec: &ValidSpec, limit_bytes: u128) -> Result<()> {
+        match self {
+            Ctrl::Tt(c) => e.apply_tt(spec, c)?,
+            Ctrl::Dense(c) => e.apply_dense(spec, c, limit_bytes)?,
+        }
+        Ok(())
+    }
+
+    /// W-hat's ranks (TT only), to show what an event did to them.
+    fn what_ranks(&self) -> Option<Vec<usize>> {
+        match self {
+            Ctrl::Tt(c) => Some(c.what().ranks()),
+            Ctrl::Dense(_) => None,
+        }
+    }
 }
 
 fn file_stem(p: &Path) -> String {

@@ -5,6 +5,7 @@
 
 mod bad_specs;
 mod common;
+mod events;
 mod explore;
 mod layout;
 mod mcap_export;
