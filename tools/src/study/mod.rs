@@ -8,6 +8,7 @@
 //! command line around them.
 
 pub mod agents;
+pub mod belief;
 pub mod detection;
 pub mod dynamics;
 pub mod hedac;
@@ -85,6 +86,10 @@ pub struct DetectionArgs {
     /// Attempts per curve in Fig. 6.
     #[arg(long, default_value_t = 30)]
     resets: usize,
+    /// Also run ergodic_belief: the ergodic controller on a belief that folds in each
+    /// stretch of path the sensor swept without a detection (negative information).
+    #[arg(long)]
+    belief: bool,
 }
 
 /// Runs one study.
@@ -179,6 +184,7 @@ fn detection(a: DetectionArgs) -> Result<()> {
         sweep_sd: a.sweep_sd,
         k: a.k,
         w_rank: a.w_rank,
+        belief: a.belief,
     };
     cfg.check()?;
     for &d in &a.dims {
@@ -202,7 +208,7 @@ fn detection(a: DetectionArgs) -> Result<()> {
     let total: usize = a
         .dims
         .iter()
-        .map(|&d| Strategy::ALL.iter().filter(|s| s.defined_in(d)).count() * cfg.gmms * cfg.targets)
+        .map(|&d| sim::strategies(d, &cfg).len() * cfg.gmms * cfg.targets)
         .sum();
     let pb = progress::bar(total as u64, "Table III trials");
     let t0 = Instant::now();

@@ -15,9 +15,10 @@ use ergodic_engine::density::Gmm;
 use ergodic_engine::preprocess::{preprocess, tt_controller};
 use ergodic_engine::rng::Rng;
 use ergodic_engine::spec::{
-    BasisSpec, ControllerSpec, DomainSpec, Method, PerAxis, ReferenceSpec, Spec,
+    BasisSpec, ControllerSpec, DomainSpec, Method, PerAxis, ReferenceSpec, Spec, ValidSpec,
 };
 
+use super::belief::{Belief, LookPlan};
 use super::detection::{Ball, Detector, Sensor, ball_radius};
 use super::hedac::{self, Hedac};
 use super::strategies::{
@@ -41,6 +42,9 @@ pub const RESET_VOLUME: f64 = 0.01;
 pub enum Strategy {
     /// Strategy 1: TT ergodic control.
     Ergodic,
+    /// Not in the paper (`--belief`): the same controller on a belief that folds in every
+    /// stretch the sensor swept without a detection ([`super::belief`]).
+    ErgodicBelief,
     /// Strategy 2: track samples of the reference one after another.
     Sampling,
     /// Strategy 3: Archimedean spiral (2D) / cylindrical spiral (3D) over the whole box.
@@ -66,6 +70,7 @@ impl Strategy {
     pub fn name(self) -> &'static str {
         match self {
             Strategy::Ergodic => "ergodic",
+            Strategy::ErgodicBelief => "ergodic_belief",
             Strategy::Sampling => "sampling",
             Strategy::Spiral => "spiral",
             Strategy::Ellipsoidal => "ellipsoidal",
@@ -75,8 +80,25 @@ impl Strategy {
 
     /// The spirals are defined in 2D and 3D only, and so is HEDAC: its grid has N^d cells.
     pub fn defined_in(self, d: usize) -> bool {
-        matches!(self, Strategy::Ergodic | Strategy::Sampling) || d == 2 || d == 3
+        matches!(
+            self,
+            Strategy::Ergodic | Strategy::ErgodicBelief | Strategy::Sampling
+        ) || d == 2
+            || d == 3
     }
+}
+
+/// The strategies a table runs in dimension `d`: [`Strategy::ALL`] where defined, with
+/// `ergodic_belief` beside plain `ergodic` when `cfg.belief`.
+pub fn strategies(d: usize, cfg: &Config) -> Vec<Strategy> {
+    let mut out = Vec::new();
+    for s in Strategy::ALL.into_iter().filter(|s| s.defined_in(d)) {
+        out.push(s);
+        if s == Strategy::Ergodic && cfg.belief {
+            out.push(Strategy::ErgodicBelief);
+        }
+    }
+    out
 }
 
 /// Settings of a study run.
@@ -102,6 +124,8 @@ pub struct Config {
     pub k: Option<usize>,
     /// Rank cap of the controller's W(t); `None`: [`default_w_rank`].
     pub w_rank: Option<usize>,
+    /// Also run `ergodic_belief` beside `ergodic`.
+    pub belief: bool,
 }
 
 impl Default for Config {
@@ -117,6 +141,7 @@ impl Default for Config {
             sweep_sd: 2.0,
             k: None,
             w_rank: None,
+            belief: false,
         }
     }
 }
@@ -200,6 +225,9 @@ pub struct Setting {
     pub gmm: Gmm,
     /// The targets (centres sampled from the reference in the box).
     pub targets: Vec<Ball>,
+    /// The validated spec the controller was built from (the belief strategy's looks
+    /// use its domain, basis and W-hat tolerance).
+    pub spec: ValidSpec,
     /// The TT ergodic controller for the reference.
     pub ctrl: TtController,
     /// Preprocessing time, s.
@@ -281,6 +309,7 @@ impl Setting {
             index,
             gmm,
             targets,
+            spec,
             ctrl,
             preprocess_s: pre.elapsed.as_secs_f64(),
             hedac,
@@ -302,6 +331,10 @@ impl Setting {
         let corner = 0.5f64.sqrt();
         Ok(match s {
             Strategy::Ergodic => Box::new(Ergodic::new(&mut self.ctrl, &x0)),
+            Strategy::ErgodicBelief => {
+                let plan = LookPlan::new(d, radius, step, cfg.p_detect);
+                Box::new(Belief::new(&self.spec, &self.ctrl, plan, &x0)?)
+            }
             Strategy::Sampling => {
                 let seed = seed_for(cfg.seed, &[d as u64, self.index as u64, 2, trial as u64]);
                 Box::new(Walker::new(
@@ -398,10 +431,7 @@ pub fn table(
     cfg.check()?;
     let mut rows = Vec::new();
     for &d in dims {
-        let strategies: Vec<Strategy> = Strategy::ALL
-            .into_iter()
-            .filter(|s| s.defined_in(d))
-            .collect();
+        let strategies = strategies(d, cfg);
         let mut acc = vec![(0usize, 0usize, 0.0f64); strategies.len()];
         for g in 0..cfg.gmms {
             let mut setting = Setting::new(d, g, cfg, TABLE_VOLUME, cfg.targets)?;

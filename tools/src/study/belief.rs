@@ -1,0 +1,369 @@
+//! `ergodic_belief`: the TT ergodic controller on a belief that learns from the sensor's
+//! silence. Every trial starts on the reference (the prior of where the target is); while
+//! the target is not detected, each stretch of path the sensor swept without a detection is
+//! folded into W-hat as a look that saw nothing (`observe_absence`, negative information),
+//! and the controller continues its W(t) on the new W-hat (`take_history`).
+//!
+//! The sensor detects a target when the path enters the ball of radius r around it, with
+//! probability p per entry. For a target centre c, a pass of the path is one entry if c is
+//! within r of the path: a tube of cross-section V_(d-1) r^(d-1) around it. The looks
+//! imitate that tube with Gaussian footprints of width sigma, one per stretch of length s:
+//! s = sqrt(2 pi) sigma puts them at unit line density (on the path's axis the footprints
+//! sum to 1, as one entry's indicator), and (2 pi)^((d-1)/2) sigma^(d-1) = V_(d-1) r^(d-1)
+//! gives the tube's cross-section, so the footprints take from the belief the mass one pass
+//! rules out (for a belief flat across the tube). Hence s = r V_(d-1)^(1/(d-1)) and
+//! sigma = s / sqrt(2 pi): in 2D s = 2r (sigma = 0.80 r), in 3D s = 1.77 r (0.71 r), in 6D
+//! s = 1.39 r (0.56 r). Each look is centred on the middle of its stretch.
+//!
+//! What it ignores: the path's turns inside a stretch (a tight turn re-looks where one entry
+//! would not count twice), and the truncation of the belief to K cosines per axis, where a
+//! footprint narrower than 1/K is blurred (docs/STUDY.md measures what that costs).
+
+use anyhow::{Context, Result};
+use ergodic_engine::control::{Controller, TtController};
+use ergodic_engine::preprocess::{absence, observe_absence};
+use ergodic_engine::spec::ValidSpec;
+use ergodic_engine::tt::TensorTrain;
+
+use super::detection::unit_ball_volume;
+use super::strategies::Mover;
+
+/// When and how the belief strategy looks: every `every` steps, a footprint of width `sigma`
+/// (the same on every axis, unit box), detecting with probability `p`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LookPlan {
+    /// Steps per look (the stretch one look accounts for).
+    pub every: usize,
+    /// Footprint width, box units.
+    pub sigma: f64,
+    /// The sensor's detection probability per entry.
+    pub p: f64,
+}
+
+impl LookPlan {
+    /// The plan for a sensor of detection radius `radius` in dimension `d` (>= 2), on a path
+    /// that covers `step` per time step (module documentation: the stretch is
+    /// r V_(d-1)^(1/(d-1)), the width that over sqrt(2 pi)).
+    pub fn new(d: usize, radius: f64, step: f64, p: f64) -> Self {
+        let k = (d.max(2) - 1) as f64;
+        let stretch = radius * unit_ball_volume(d.max(2) - 1).powf(1.0 / k);
+        Self {
+            every: ((stretch / step).round() as usize).max(1),
+            sigma: stretch / (2.0 * std::f64::consts::PI).sqrt(),
+            p,
+        }
+    }
+}
+
+/// The `ergodic_belief` point mass: its own controller, rebuilt on each new W-hat with the
+/// study's controller's options and Lambda^(1/2) (`TtController::with_reference`).
+pub struct Belief<'a> {
+    spec: &'a ValidSpec,
+    prior: &'a TensorTrain,
+    ctrl: TtController,
+    plan: LookPlan,
+    x: Vec<f64>,
+    /// Positions since the last look, the last look's end first.
+    trail: Vec<Vec<f64>>,
+    looks: usize,
+    /// Back to the prior at the next step (after a restart).
+    forget: bool,
+}
+
+impl<'a> Belief<'a> {
+    /// A fresh trial at `start`: W(t) = 0 and the belief is `base`'s W-hat (the prior).
+    pub fn new(
+        spec: &'a ValidSpec,
+        base: &'a TtController,
+        plan: LookPlan,
+        start: &[f64],
+    ) -> Result<Self> {
+        Ok(Self {
+            spec,
+            prior: base.what(),
+            ctrl: base.with_reference(base.what().clone())?,
+            plan,
+            x: start.to_vec(),
+            trail: vec![start.to_vec()],
+            looks: 0,
+            forget: false,
+        })
+    }
+
+    /// Looks folded in since the start of the trial.
+    pub fn looks(&self) -> usize {
+        self.looks
+    }
+
+    /// The current belief's coefficients.
+    pub fn what(&self) -> &TensorTrain {
+        self.ctrl.what()
+    }
+
+    /// The controller continues on `what`, its W(t) and time kept.
+    fn switch(&mut self, what: TensorTrain) -> Result<()> {
+        let mut next = self.ctrl.with_reference(what)?;
+        next.take_history(&mut self.ctrl)?;
+        self.ctrl = next;
+        Ok(())
+    }
+
+    /// The stretch since the last look was swept without a detection: one look at its middle.
+    fn look(&mut self) -> Result<()> {
+        // the trail holds `every` + 1 positions: the middle one, the later of two middles
+        let centre = self.trail[self.trail.len() / 2].clone();
+        let d = centre.len();
+        let seen = absence(self.spec, centre, vec![self.plan.sigma; d], self.plan.p)?;
+        let what = observe_absence(self.spec, self.ctrl.what(), &seen)
+            .with_context(|| format!("look {} of ergodic_belief", self.looks))?;
+        self.switch(what)?;
+        self.looks += 1;
+        let last = self.trail.pop().unwrap_or_else(|| self.x.clone());
+        self.trail.clear();
+        self.trail.push(last);
+        Ok(())
+    }
+}
+
+impl Mover for Belief<'_> {
+    fn position(&self) -> &[f64] {
+        &self.x
+    }
+
+    /// Called only while the target is undetected (a trial stops at a detection), so every
+    /// position so far saw nothing.
+    fn advance(&mut self) -> Result<()> {
+        if self.forget {
+            self.switch(self.prior.clone())?;
+            self.looks = 0;
+            self.forget = false;
+        }
+        if self.trail.len() > self.plan.every {
+            self.look()?;
+        }
+        let s = self.ctrl.step(&self.x)?;
+        self.x.copy_from_slice(s.next);
+        self.trail.push(self.x.clone());
+        Ok(())
+    }
+
+    /// After a detection the looks no longer hold (the target was there after all): the
+    /// belief goes back to the prior, W(t) stays, as the plain ergodic strategy keeps it.
+    fn restart(&mut self, start: &[f64]) {
+        self.x.copy_from_slice(start);
+        self.trail.clear();
+        self.trail.push(start.to_vec());
+        self.forget = true;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::study::sim::{Config, Setting, Strategy, TABLE_VOLUME, U_MAX, table};
+    use ergodic_engine::spectral::CosineBasis;
+
+    fn tiny() -> Config {
+        Config {
+            gmms: 2,
+            targets: 3,
+            seed: 42,
+            horizon: 300.0,
+            belief: true,
+            ..Config::default()
+        }
+    }
+
+    /// The density a belief's coefficients give at `x` (unit box), the truncated series
+    /// sum_k W_k f_k(x).
+    fn density(what: &TensorTrain, x: &[f64]) -> f64 {
+        let phis: Vec<Vec<f64>> = what
+            .shape()
+            .iter()
+            .zip(x)
+            .map(|(&k, &xi)| {
+                let mut phi = vec![0.0; k];
+                CosineBasis::eval(xi, &mut phi);
+                phi
+            })
+            .collect();
+        what.dot(&TensorTrain::rank1(&phis).unwrap()).unwrap()
+    }
+
+    #[test]
+    fn the_plan_follows_the_sensor_radius() {
+        // 2D: the tube's width is 2r; at r = 0.04 and 0.01 a step, a look every 8 steps.
+        let p = LookPlan::new(2, 0.04, 0.01, 0.5);
+        assert_eq!(p.every, 8);
+        assert!((p.sigma - 0.08 / (2.0 * std::f64::consts::PI).sqrt()).abs() < 1e-15);
+        // the footprints' cross-section is the tube's: (2 pi)^((d-1)/2) sigma^(d-1) = V r^(d-1)
+        for d in [2, 3, 6, 10] {
+            let r = 0.1;
+            let p = LookPlan::new(d, r, 0.01, 1.0);
+            let k = (d - 1) as i32;
+            let gauss = (2.0 * std::f64::consts::PI).powf(k as f64 / 2.0) * p.sigma.powi(k);
+            let tube = unit_ball_volume(d - 1) * r.powi(k);
+            assert!(
+                (gauss / tube - 1.0).abs() < 1e-12,
+                "{d}D: {gauss} vs {tube}"
+            );
+        }
+    }
+
+    /// It runs in 2D, 3D and 6D: in the box, at the set speed, one look per stretch, and the
+    /// looks are those `observe_absence` makes at the stretches' middles.
+    #[test]
+    fn the_belief_strategy_runs_and_looks_once_per_stretch() {
+        let cfg = tiny();
+        for d in [2, 3, 6] {
+            let mut s = Setting::new(d, 0, &cfg, TABLE_VOLUME, 1).unwrap();
+            let r = s.targets[0].radius;
+            let plan = LookPlan::new(d, r, U_MAX * cfg.dt, 0.5);
+            let x0 = crate::study::sim::start(d);
+            let mut m = Belief::new(&s.spec, &s.ctrl, plan.clone(), &x0).unwrap();
+            let mut path = vec![x0.clone()];
+            let n = 3 * plan.every + 1;
+            for _ in 0..n {
+                m.advance().unwrap();
+                let x = m.position();
+                assert!(x.iter().all(|v| (0.0..=1.0).contains(v)), "{d}D {x:?}");
+                path.push(x.to_vec());
+            }
+            assert_eq!(m.looks(), 3, "{d}D");
+            // replay the three looks by hand: look j covers positions j every ..= (j + 1)
+            // every, centred on the middle one (the later of two middles)
+            let mut what = s.ctrl.what().clone();
+            for j in 0..3 {
+                let centre = path[j * plan.every + plan.every.div_ceil(2)].clone();
+                let look = absence(&s.spec, centre, vec![plan.sigma; d], 0.5).unwrap();
+                what = observe_absence(&s.spec, &what, &look).unwrap();
+            }
+            assert!(what == *m.what(), "{d}D: the looks are not those replayed");
+            drop(m);
+            // the mover the study builds is this one
+            let mut a = s
+                .mover(
+                    Strategy::ErgodicBelief,
+                    0,
+                    &Config {
+                        p_detect: 0.5,
+                        ..cfg.clone()
+                    },
+                )
+                .unwrap();
+            for (k, want) in path.iter().enumerate().skip(1) {
+                a.advance().unwrap();
+                assert_eq!(a.position(), &want[..], "{d}D step {k}");
+            }
+        }
+    }
+
+    /// A look that saw nothing lowers the belief where it looked, and leaves it nearly
+    /// unchanged far away; the mass stays (the belief is renormalised).
+    #[test]
+    fn a_look_lowers_the_belief_where_the_sensor_looked() {
+        let cfg = tiny();
+        let s = Setting::new(2, 0, &cfg, TABLE_VOLUME, 1).unwrap();
+        let prior = s.ctrl.what().clone();
+        // on the heaviest component's mean, a sure look of the study's footprint
+        let c = s.gmm.means()[0].clone();
+        let plan = LookPlan::new(2, 0.04, 0.01, 1.0);
+        let look = absence(&s.spec, c.clone(), vec![plan.sigma; 2], 1.0).unwrap();
+        let post = observe_absence(&s.spec, &prior, &look).unwrap();
+        let (before, after) = (density(&prior, &c), density(&post, &c));
+        assert!(after < 0.9 * before, "at the look: {before} -> {after}");
+        assert!(
+            (post.eval(&[0, 0]).unwrap() - prior.eval(&[0, 0]).unwrap()).abs() < 1e-9,
+            "mass"
+        );
+        let far: Vec<f64> = c
+            .iter()
+            .map(|v| if *v < 0.5 { v + 0.45 } else { v - 0.45 })
+            .collect();
+        let (fb, fa) = (density(&prior, &far), density(&post, &far));
+        assert!(
+            (fa - fb).abs() < 0.1 * (before - after),
+            "far away: {fb} -> {fa}"
+        );
+    }
+
+    /// What a look costs, against a step: `cargo test --workspace --bin ergodic --
+    /// --ignored belief_cost --nocapture` (the test profile is optimised; docs/STUDY.md).
+    /// For 2D, 3D and 6D: the mean time of `observe_absence`, of a controller built by
+    /// `tt_controller` (a new Lambda^(1/2) cross) and by `with_reference`, of a plain step,
+    /// and of a belief step (looks included) over 100 looks' worth of path; W-hat's ranks
+    /// after them.
+    #[test]
+    #[ignore]
+    fn belief_cost() {
+        use ergodic_engine::preprocess::tt_controller;
+        use std::time::Instant;
+        let cfg = tiny();
+        for d in [2, 3, 6] {
+            let s = Setting::new(d, 0, &cfg, TABLE_VOLUME, 1).unwrap();
+            let plan = LookPlan::new(d, s.targets[0].radius, U_MAX * cfg.dt, 0.5);
+            let x0 = crate::study::sim::start(d);
+            let n = 100 * plan.every;
+            let mut m = Belief::new(&s.spec, &s.ctrl, plan.clone(), &x0).unwrap();
+            let t = Instant::now();
+            for _ in 0..n {
+                m.advance().unwrap();
+            }
+            let belief_step = t.elapsed().as_secs_f64() / n as f64;
+            let what = m.what().clone();
+            let mut plain = s.ctrl.with_reference(s.ctrl.what().clone()).unwrap();
+            let mut x = x0.clone();
+            let t = Instant::now();
+            for _ in 0..n {
+                x = plain.step(&x).unwrap().next.to_vec();
+            }
+            let plain_step = t.elapsed().as_secs_f64() / n as f64;
+            let reps = 20;
+            let look = absence(&s.spec, x.clone(), vec![plan.sigma; d], 0.5).unwrap();
+            let t = Instant::now();
+            for _ in 0..reps {
+                observe_absence(&s.spec, &what, &look).unwrap();
+            }
+            let absence_s = t.elapsed().as_secs_f64() / reps as f64;
+            let t = Instant::now();
+            for _ in 0..reps {
+                tt_controller(&s.spec, what.clone()).unwrap();
+            }
+            let new_s = t.elapsed().as_secs_f64() / reps as f64;
+            let t = Instant::now();
+            for _ in 0..reps {
+                s.ctrl.with_reference(what.clone()).unwrap();
+            }
+            let reuse_s = t.elapsed().as_secs_f64() / reps as f64;
+            println!(
+                "{d}D: a look every {} steps (sigma {:.4}); observe_absence {:.3} ms, \
+                 tt_controller {:.3} ms, with_reference {:.3} ms; plain step {:.1} us, belief \
+                 step {:.1} us (looks included); W-hat ranks {:?} before, {:?} after {} looks",
+                plan.every,
+                plan.sigma,
+                1e3 * absence_s,
+                1e3 * new_s,
+                1e3 * reuse_s,
+                1e6 * plain_step,
+                1e6 * belief_step,
+                s.ctrl.what().ranks(),
+                what.ranks(),
+                m.looks()
+            );
+        }
+    }
+
+    #[test]
+    fn a_seeded_belief_study_gives_the_same_rows_twice() {
+        let cfg = Config {
+            p_detect: 0.5,
+            ..tiny()
+        };
+        let a = table(&[2], &cfg, &mut || {}, &mut |_, _| {}).unwrap();
+        let b = table(&[2], &cfg, &mut || {}, &mut |_, _| {}).unwrap();
+        assert_eq!(format!("{a:?}"), format!("{b:?}"));
+        let names: Vec<&str> = a.iter().map(|r| r.strategy.name()).collect();
+        assert_eq!(names[..2], ["ergodic", "ergodic_belief"]);
+        assert!(a[1].trials == 6 && a[1].successes <= 6);
+    }
+}
