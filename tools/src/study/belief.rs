@@ -365,5 +365,16 @@ mod tests {
         let names: Vec<&str> = a.iter().map(|r| r.strategy.name()).collect();
         assert_eq!(names[..2], ["ergodic", "ergodic_belief"]);
         assert!(a[1].trials == 6 && a[1].successes <= 6);
+        // --strategies: the same rows without the others
+        let only = Config {
+            only: Some(crate::study::sim::Strategies::of(&[
+                Strategy::ErgodicBelief,
+                Strategy::Ergodic,
+            ])),
+            belief: false,
+            ..cfg
+        };
+        let c = table(&[2], &only, &mut || {}, &mut |_, _| {}).unwrap();
+        assert_eq!(format!("{c:?}"), format!("{:?}", &a[..2]));
     }
 }

@@ -90,6 +90,10 @@ pub struct DetectionArgs {
     /// stretch of path the sensor swept without a detection (negative information).
     #[arg(long)]
     belief: bool,
+    /// Run only these strategies (by their CSV names, e.g. ergodic,ergodic_belief); the rows
+    /// are those the full table prints.
+    #[arg(long, value_delimiter = ',')]
+    strategies: Option<Vec<String>>,
 }
 
 /// Runs one study.
@@ -185,6 +189,24 @@ fn detection(a: DetectionArgs) -> Result<()> {
         k: a.k,
         w_rank: a.w_rank,
         belief: a.belief,
+        only: a
+            .strategies
+            .as_ref()
+            .map(|names| {
+                names
+                    .iter()
+                    .map(|n| {
+                        Strategy::from_name(n).ok_or_else(|| {
+                            anyhow::anyhow!(
+                                "--strategies: {n:?} is not a strategy (ergodic, ergodic_belief, \
+                                 sampling, spiral, ellipsoidal, hedac)"
+                            )
+                        })
+                    })
+                    .collect::<Result<Vec<_>>>()
+                    .map(|list| sim::Strategies::of(&list))
+            })
+            .transpose()?,
     };
     cfg.check()?;
     for &d in &a.dims {

@@ -66,6 +66,14 @@ impl Strategy {
         Strategy::Hedac,
     ];
 
+    /// The strategy a CSV name stands for.
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL
+            .into_iter()
+            .chain([Strategy::ErgodicBelief])
+            .find(|s| s.name() == name)
+    }
+
     /// The name used in the CSV.
     pub fn name(self) -> &'static str {
         match self {
@@ -88,16 +96,37 @@ impl Strategy {
     }
 }
 
+/// A set of strategies (`--strategies`), a copyable bit set.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub struct Strategies(u8);
+
+impl Strategies {
+    /// The set of `list`.
+    pub fn of(list: &[Strategy]) -> Self {
+        Self(list.iter().fold(0, |m, &s| m | 1 << s as u8))
+    }
+
+    /// Whether `s` is in the set.
+    pub fn contains(self, s: Strategy) -> bool {
+        self.0 & 1 << s as u8 != 0
+    }
+}
+
 /// The strategies a table runs in dimension `d`: [`Strategy::ALL`] where defined, with
-/// `ergodic_belief` beside plain `ergodic` when `cfg.belief`.
+/// `ergodic_belief` beside plain `ergodic` when `cfg.belief`, and only those in `cfg.only`
+/// when it is set.
 pub fn strategies(d: usize, cfg: &Config) -> Vec<Strategy> {
     let mut out = Vec::new();
     for s in Strategy::ALL.into_iter().filter(|s| s.defined_in(d)) {
         out.push(s);
-        if s == Strategy::Ergodic && cfg.belief {
+        let asked = cfg
+            .only
+            .is_some_and(|o| o.contains(Strategy::ErgodicBelief));
+        if s == Strategy::Ergodic && (cfg.belief || asked) {
             out.push(Strategy::ErgodicBelief);
         }
     }
+    out.retain(|&s| cfg.only.is_none_or(|o| o.contains(s)));
     out
 }
 
@@ -126,6 +155,9 @@ pub struct Config {
     pub w_rank: Option<usize>,
     /// Also run `ergodic_belief` beside `ergodic`.
     pub belief: bool,
+    /// Run only these strategies (the others' rows would be the same without them: each
+    /// trial's draws are its own).
+    pub only: Option<Strategies>,
 }
 
 impl Default for Config {
@@ -142,6 +174,7 @@ impl Default for Config {
             k: None,
             w_rank: None,
             belief: false,
+            only: None,
         }
     }
 }
