@@ -201,3 +201,26 @@ fn a_refused_change_leaves_the_session_as_it_was() {
     assert_eq!(s.current().what, before);
     assert_eq!((s.steps(), s.next_index()), (10, 10));
 }
+
+#[test]
+fn a_look_on_an_empty_history_is_a_controller_built_on_the_posterior() {
+    // A session that has not stepped, given a look, steps as a controller created directly
+    // on the posterior W-hat does: bit for bit (the swap moves an empty history).
+    use ergodic_engine::control::Controller;
+    use ergodic_engine::preprocess::{observe_absence, tt_controller};
+    let mut s = session(MIXTURE);
+    let l = look([0.5, 0.3], 0.1, 0.9);
+    let spec = s.current().checked.spec;
+    let a = ergodic_protocol::check_absence(&l, &spec.domain).unwrap();
+    let posterior = observe_absence(&spec, &s.current().what, &a).unwrap();
+    let mut direct = tt_controller(&spec, posterior).unwrap();
+    change(&mut s, ReferenceChange::Absences(vec![l]));
+    let mut x = vec![1.0, 0.5];
+    let mut y = x.clone();
+    for (i, c) in walk(&mut s, &mut x, 0, 200).into_iter().enumerate() {
+        let step = direct.step(&y).unwrap();
+        assert_eq!(c.next, step.next, "step {i}");
+        assert_eq!(c.metric.to_bits(), step.metric.to_bits(), "step {i}");
+        y = step.next.to_vec();
+    }
+}
