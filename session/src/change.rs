@@ -34,7 +34,8 @@ pub struct Prepared {
     pub(crate) current: Current,
     pub(crate) ctrl: TtController,
     pub(crate) keep_history: bool,
-    pub(crate) preprocess_us: u64,
+    /// The new W-hat's preprocessing time (an update's; looks keep the session's).
+    pub(crate) preprocess_us: Option<u64>,
 }
 
 impl Prepared {
@@ -58,7 +59,6 @@ pub fn prepare(
     limits: &Limits,
     cancel: &Cancel,
 ) -> Result<Prepared, ErrorReply> {
-    let started = std::time::Instant::now();
     let (current, keep_history, preprocess_us) = match &change {
         ReferenceChange::Update(update) => {
             let (request, checked) = check_update(&from.request, update, limits)?;
@@ -68,7 +68,7 @@ pub fn prepare(
                 checked,
                 what,
             };
-            (current, update.keep_history, us)
+            (current, update.keep_history, Some(us))
         }
         ReferenceChange::Absences(looks) => {
             let spec = &from.checked.spec;
@@ -90,7 +90,7 @@ pub fn prepare(
                 checked: from.checked.clone(),
                 what,
             };
-            (current, true, started.elapsed().as_micros() as u64)
+            (current, true, None)
         }
     };
     let ctrl = tt_controller(&current.checked.spec, current.what.clone()).map_err(|e| {

@@ -149,7 +149,9 @@ impl Session {
         self.ctrl = ctrl;
         self.request = current.request;
         self.checked = current.checked;
-        self.preprocess_us = preprocess_us;
+        if let Some(us) = preprocess_us {
+            self.preprocess_us = us;
+        }
         self.changed = true;
         let index = self.next_index;
         self.next_index += 1;
