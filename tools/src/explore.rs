@@ -46,7 +46,7 @@ pub fn run(
             spec.nodes,
             t.elapsed().as_secs_f64()
         );
-        Ctrl::Dense(c)
+        Ctrl::Dense(Box::new(c))
     } else {
         let pre = compute_what(&spec)?;
         let c = tt_controller(&spec, pre.what.clone())?;
@@ -184,14 +184,14 @@ pub fn run(
 /// The controller explore runs: events rebuild it on a new W-hat, so its type is kept.
 enum Ctrl {
     Tt(Box<TtController>),
-    Dense(DenseController),
+    Dense(Box<DenseController>),
 }
 
 impl Ctrl {
     fn as_dyn(&mut self) -> &mut dyn Controller {
         match self {
             Ctrl::Tt(c) => &mut **c,
-            Ctrl::Dense(c) => c,
+            Ctrl::Dense(c) => &mut **c,
         }
     }
 
