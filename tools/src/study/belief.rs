@@ -55,6 +55,24 @@ impl LookPlan {
     }
 }
 
+impl LookPlan {
+    /// The plan with its width scaled by `sigma_scale` and, if given, a look every `every`
+    /// steps: a stretch of `self.every` steps then holds `self.every / every` looks, each with
+    /// the detection probability that leaves the stretch's (1 - p), 1 - (1 - p)^(every /
+    /// self.every). For measuring what the footprint and the update rate cost.
+    pub fn tuned(self, sigma_scale: f64, every: Option<usize>) -> Self {
+        let sigma = self.sigma * sigma_scale;
+        match every {
+            Some(e) if e != self.every => Self {
+                p: 1.0 - (1.0 - self.p).powf(e as f64 / self.every as f64),
+                every: e,
+                sigma,
+            },
+            _ => Self { sigma, ..self },
+        }
+    }
+}
+
 /// The `ergodic_belief` point mass: its own controller, rebuilt on each new W-hat with the
 /// study's controller's options and Lambda^(1/2) (`TtController::with_reference`).
 pub struct Belief<'a> {
@@ -91,11 +109,13 @@ impl<'a> Belief<'a> {
     }
 
     /// Looks folded in since the start of the trial.
+    #[cfg(test)]
     pub fn looks(&self) -> usize {
         self.looks
     }
 
     /// The current belief's coefficients.
+    #[cfg(test)]
     pub fn what(&self) -> &TensorTrain {
         self.ctrl.what()
     }
@@ -196,6 +216,12 @@ mod tests {
         let p = LookPlan::new(2, 0.04, 0.01, 0.5);
         assert_eq!(p.every, 8);
         assert!((p.sigma - 0.08 / (2.0 * std::f64::consts::PI).sqrt()).abs() < 1e-15);
+        // a look every 2 steps: four per stretch, each leaving (1 - 0.5)^(1/4)
+        let t = p.clone().tuned(0.5, Some(2));
+        assert_eq!(t.every, 2);
+        assert!((t.sigma - 0.5 * p.sigma).abs() < 1e-15);
+        assert!(((1.0 - t.p).powi(4) - 0.5).abs() < 1e-12);
+        assert_eq!(p.clone().tuned(1.0, None), p);
         // the footprints' cross-section is the tube's: (2 pi)^((d-1)/2) sigma^(d-1) = V r^(d-1)
         for d in [2, 3, 6, 10] {
             let r = 0.1;

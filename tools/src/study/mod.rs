@@ -90,6 +90,14 @@ pub struct DetectionArgs {
     /// stretch of path the sensor swept without a detection (negative information).
     #[arg(long)]
     belief: bool,
+    /// ergodic_belief's footprint width as a multiple of the default (the tube one entry
+    /// rules out); to measure what the footprint costs.
+    #[arg(long, default_value_t = 1.0)]
+    look_sigma: f64,
+    /// ergodic_belief's steps per look instead of the default (a stretch the width of the
+    /// tube); each look's probability keeps a stretch's 1 - p.
+    #[arg(long)]
+    look_every: Option<usize>,
     /// Run only these strategies (by their CSV names, e.g. ergodic,ergodic_belief); the rows
     /// are those the full table prints.
     #[arg(long, value_delimiter = ',')]
@@ -189,6 +197,8 @@ fn detection(a: DetectionArgs) -> Result<()> {
         k: a.k,
         w_rank: a.w_rank,
         belief: a.belief,
+        look_sigma: a.look_sigma,
+        look_every: a.look_every,
         only: a
             .strategies
             .as_ref()

@@ -155,6 +155,12 @@ pub struct Config {
     pub w_rank: Option<usize>,
     /// Also run `ergodic_belief` beside `ergodic`.
     pub belief: bool,
+    /// `ergodic_belief`'s footprint width, as a multiple of [`LookPlan::new`]'s (1: the
+    /// tube's cross-section); for measuring what the footprint costs.
+    pub look_sigma: f64,
+    /// `ergodic_belief`'s steps per look instead of [`LookPlan::new`]'s (the same mass a
+    /// stretch: the detection probability of each look scaled to keep (1 - p) per stretch).
+    pub look_every: Option<usize>,
     /// Run only these strategies (the others' rows would be the same without them: each
     /// trial's draws are its own).
     pub only: Option<Strategies>,
@@ -174,6 +180,8 @@ impl Default for Config {
             k: None,
             w_rank: None,
             belief: false,
+            look_sigma: 1.0,
+            look_every: None,
             only: None,
         }
     }
@@ -193,6 +201,12 @@ impl Config {
             if !(v.is_finite() && v > 0.0) {
                 bail!("{name} = {v}: must be finite and > 0");
             }
+        }
+        if !(self.look_sigma.is_finite() && self.look_sigma > 0.0) {
+            bail!("--look-sigma = {}: must be finite and > 0", self.look_sigma);
+        }
+        if self.look_every == Some(0) {
+            bail!("--look-every = 0: must be at least 1");
         }
         if !(self.p_detect > 0.0 && self.p_detect <= 1.0) {
             bail!("--detect-p = {}: must be in (0, 1]", self.p_detect);
@@ -365,7 +379,8 @@ impl Setting {
         Ok(match s {
             Strategy::Ergodic => Box::new(Ergodic::new(&mut self.ctrl, &x0)),
             Strategy::ErgodicBelief => {
-                let plan = LookPlan::new(d, radius, step, cfg.p_detect);
+                let plan = LookPlan::new(d, radius, step, cfg.p_detect)
+                    .tuned(cfg.look_sigma, cfg.look_every);
                 Box::new(Belief::new(&self.spec, &self.ctrl, plan, &x0)?)
             }
             Strategy::Sampling => {
