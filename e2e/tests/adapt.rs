@@ -132,12 +132,7 @@ fn reference_changes_survive_kill_9_and_replay_bit_for_bit() {
     d.term();
     // The recording holds the looks as they took effect (in one to three batches); they go
     // into the events after step 60.
-    let rec = std::fs::read_dir(d.state_dir().join("recordings"))
-        .unwrap()
-        .next()
-        .unwrap()
-        .unwrap()
-        .path();
+    let rec = d.recording();
     let text = std::fs::read_to_string(&rec).unwrap();
     let batches: Vec<ReferenceChange> = text
         .lines()

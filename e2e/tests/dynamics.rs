@@ -133,12 +133,7 @@ fn ergodic_drive_is_a_double_integrator_and_its_recording_replays() {
         let speed = c.velocity.iter().map(|v| v * v).sum::<f64>().sqrt();
         assert!(speed <= 0.2 * (1.0 + 1e-12), "{speed}");
     }
-    let rec = std::fs::read_dir(d.state_dir().join("recordings"))
-        .unwrap()
-        .next()
-        .unwrap()
-        .unwrap()
-        .path();
+    let rec = d.recording();
     let text = std::fs::read_to_string(&rec).unwrap();
     // The robot reported its velocity from the second state on.
     assert_eq!(

@@ -66,12 +66,7 @@ fn a_live_daemon_and_a_replay_show_the_same_entities() {
     assert_eq!(live["/sessions/s/metric"], 200, "{live:?}");
     assert_eq!(live["/sessions/s/state"], 200, "{live:?}");
 
-    let rec = std::fs::read_dir(d.state_dir().join("recordings"))
-        .unwrap()
-        .next()
-        .unwrap()
-        .unwrap()
-        .path();
+    let rec = d.recording();
     let out = dir.join("replay.rrd");
     let st = Command::new(bin("ergodic"))
         .args([

@@ -111,12 +111,7 @@ fn the_bridge_drives_a_second_order_session_with_acceleration_limited_poses() {
         daemon.log_text()
     );
     // Every command of the session was an acceleration.
-    let rec = std::fs::read_dir(daemon.state_dir().join("recordings"))
-        .unwrap()
-        .next()
-        .unwrap()
-        .unwrap()
-        .path();
+    let rec = daemon.recording();
     let text = std::fs::read_to_string(&rec).unwrap();
     let mut steps = 0;
     for line in text.lines().skip(1) {

@@ -168,6 +168,16 @@ impl Daemon {
     pub fn state_dir(&self) -> PathBuf {
         self.dir.join("state")
     }
+
+    /// The first recording file of a daemon that recorded one session.
+    pub fn recording(&self) -> PathBuf {
+        std::fs::read_dir(self.state_dir().join("recordings"))
+            .unwrap()
+            .next()
+            .expect("no recording")
+            .unwrap()
+            .path()
+    }
 }
 
 impl Drop for Daemon {
