@@ -1,7 +1,8 @@
 //! The admin requests (`<prefix>/admin/<op>`): create, info, list, reset, snapshot, delete,
-//! stats, and the reference changes (update_reference, observe_absence; `changes.rs`). Each runs as a tracked task ([`crate::context::InFlight`]), so the shutdown waits
-//! for it; a create's preprocessing runs on the blocking pool, so it never stalls a session,
-//! and is cancelled by the shutdown past its timeout.
+//! stats, and the reference changes (update_reference, observe_absence: `changes.rs`). Each
+//! runs as a tracked task ([`crate::context::InFlight`]), so the shutdown waits for it; a
+//! create's preprocessing runs on the blocking pool, so it never stalls a session, and is
+//! cancelled by the shutdown past its timeout.
 
 use std::sync::Arc;
 use std::time::Duration;
@@ -14,7 +15,8 @@ use ergodic_session::{Session, compute_what};
 use tokio::sync::oneshot;
 use zenoh::query::Query;
 
-use crate::changes::Ask;
+use crate::change_queue::Ask;
+use crate::changes;
 use crate::context::Context;
 use crate::job::{Handle, Job};
 use crate::registry::{read, unknown, write};
@@ -215,8 +217,9 @@ async fn build(
     .map_err(|e| internal(&e))??;
     let (session, files) = built;
     let info = session.info();
+    let changes = changes::start(ctx.clone(), session.id().to_string(), session.current());
     let handle = ctx
-        .launch(session, files, queue_depth)
+        .launch(session, files, queue_depth, changes)
         .await
         .map_err(|e| internal(&e))?;
     Ok((handle, info))

@@ -1,84 +1,26 @@
-//! A session's reference changes (`update_reference`, `observe_absence`): one at a time, in
-//! the order they arrive, each prepared on the blocking pool (so this session and the others
+//! The task that serves a session's reference changes (`update_reference`,
+//! `observe_absence`; the queue it reads is `change_queue.rs`): one at a time, in the order
+//! they arrive, each prepared on the blocking pool (so this session and the others
 //! keep stepping on the old reference) and swapped in by the worker between two steps, which
 //! logs it. Looks that arrive while a change is being prepared are batched into the next one.
 
 use std::sync::Arc;
 
 use ergodic_protocol::recording::ReferenceChange;
-use ergodic_protocol::{ErrorCode, ErrorReply, ObserveAbsence, UpdateReference, check_absence};
+use ergodic_protocol::{ErrorCode, ErrorReply, check_absence};
 use ergodic_session::{Current, prepare};
 use tokio::sync::{mpsc, oneshot};
 
+use crate::change_queue::{Ask, Changes, MAX_WAITING, Request, stopped};
 use crate::context::Context;
 use crate::job::Job;
 use crate::registry::read;
-
-/// Changes that may wait for a session at once; beyond, a request is refused `unavailable`.
-pub(crate) const MAX_WAITING: usize = 1024;
-
-/// What a request asks.
-pub(crate) enum Ask {
-    /// A new reference.
-    Update(UpdateReference),
-    /// A look that saw nothing.
-    Absence(ObserveAbsence),
-}
-
-/// A request and where its answer goes (`Ok` once the change is in the log).
-struct Request {
-    ask: Ask,
-    reply: oneshot::Sender<Result<(), ErrorReply>>,
-}
-
-/// The queue of a session's changes (the registry's handle keeps it; when the last clone is
-/// dropped the task ends once the change in hand is done).
-#[derive(Clone)]
-pub(crate) struct Changes {
-    tx: mpsc::Sender<Request>,
-}
-
-impl Changes {
-    /// Queues `ask` and waits until it took effect (or was refused).
-    pub(crate) async fn ask(&self, session: &str, ask: Ask) -> Result<(), ErrorReply> {
-        let (reply, rx) = oneshot::channel();
-        self.tx
-            .try_send(Request { ask, reply })
-            .map_err(|e| match e {
-                mpsc::error::TrySendError::Full(_) => ErrorReply::new(
-                    ErrorCode::Unavailable,
-                    format!(
-                        "session {session:?} has {MAX_WAITING} reference changes waiting: try again"
-                    ),
-                ),
-                mpsc::error::TrySendError::Closed(_) => stopped(session),
-            })?;
-        rx.await.unwrap_or_else(|_| Err(stopped(session)))
-    }
-}
-
-impl Changes {
-    /// A queue nobody serves (a registry test's session): every change is refused.
-    #[cfg(test)]
-    pub(crate) fn detached() -> Self {
-        Self {
-            tx: mpsc::channel(1).0,
-        }
-    }
-}
-
-fn stopped(session: &str) -> ErrorReply {
-    ErrorReply::new(
-        ErrorCode::Unavailable,
-        format!("session {session:?} stopped before its reference changed"),
-    )
-}
 
 /// Starts the task that applies `session`'s changes, from its reference now.
 pub(crate) fn start(ctx: Arc<Context>, session: String, current: Current) -> Changes {
     let (tx, rx) = mpsc::channel(MAX_WAITING);
     tokio::spawn(run(ctx, session, current, rx));
-    Changes { tx }
+    Changes::new(tx)
 }
 
 async fn run(

@@ -15,6 +15,7 @@ use ergodic_session::Session;
 use ergodic_viz::SinkHandle;
 use zenoh::query::Query;
 
+use crate::change_queue::Changes;
 use crate::config::{Config, DaemonLimits, Durability, LogFailure};
 use crate::error::DaemonError;
 use crate::job::{Handle, Job, RosShape, Shared};
@@ -216,10 +217,11 @@ impl Context {
     /// Declares the session's publishers (the ROS 2 face's too, when it is on and serves the
     /// session) and starts its threads.
     pub(crate) async fn launch(
-        self: &Arc<Self>,
+        &self,
         session: Session,
         files: Files,
         queue_depth: usize,
+        changes: Changes,
     ) -> Result<Handle, DaemonError> {
         let command = self
             .zenoh
@@ -255,8 +257,6 @@ impl Context {
             durability: self.durability,
             log_failure: self.log_failure,
         };
-        let changes =
-            crate::changes::start(self.clone(), session.id().to_string(), session.current());
         spawn(
             session,
             files,

@@ -143,7 +143,7 @@ pub(crate) struct Handle {
     /// The worker and the writer (which owns the snapshotter).
     pub(crate) threads: Vec<JoinHandle<()>>,
     /// Its reference changes, applied one at a time.
-    pub(crate) changes: crate::changes::Changes,
+    pub(crate) changes: crate::change_queue::Changes,
 }
 
 impl Handle {

@@ -42,6 +42,7 @@ mod ros2;
 mod wire;
 
 // A running session's threads and what they share, and its reference changes' queue.
+mod change_queue;
 mod changes;
 mod job;
 mod log_state;

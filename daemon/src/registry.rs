@@ -140,7 +140,7 @@ mod tests {
             steps: Arc::new(AtomicU64::new(u64::from(dims) * 10)),
             busy_since: Arc::new(AtomicU64::new(0)),
             threads: Vec::new(),
-            changes: crate::changes::Changes::detached(),
+            changes: crate::change_queue::Changes::detached(),
         };
         (h, rx)
     }

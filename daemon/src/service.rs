@@ -15,6 +15,7 @@ use ergodic_protocol::Stats;
 use tokio::sync::oneshot;
 
 use crate::admin::on_admin;
+use crate::changes;
 use crate::config::{Config, DaemonLimits};
 use crate::context::{Context, InFlight};
 use crate::error::DaemonError;
@@ -242,7 +243,10 @@ async fn restore_all(ctx: &Arc<Context>) -> Result<(), DaemonError> {
             Ok(r) => {
                 let id = r.session.id().to_string();
                 let next = r.session.next_index();
-                let handle = ctx.launch(r.session, r.files, limits.queue_depth).await?;
+                let changes = changes::start(ctx.clone(), id.clone(), r.session.current());
+                let handle = ctx
+                    .launch(r.session, r.files, limits.queue_depth, changes)
+                    .await?;
                 tracing::info!(
                     session = id,
                     replayed = r.replayed,

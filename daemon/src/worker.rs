@@ -79,7 +79,7 @@ pub(crate) fn spawn(
     shape: RosShape,
     shared: Shared,
     queue_depth: usize,
-    changes: crate::changes::Changes,
+    changes: crate::change_queue::Changes,
 ) -> std::io::Result<Handle> {
     let (tx, rx) = sync_channel(queue_depth);
     let (wtx, wrx) = sync_channel(1024);
