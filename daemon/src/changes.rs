@@ -76,14 +76,9 @@ async fn run(
                 (ReferenceChange::Absences(looks), replies)
             }
         };
-        let result = apply(&ctx, &session, &current, change).await;
-        let answer = match result {
-            Ok(next) => {
-                current = next;
-                Ok(())
-            }
-            Err(e) => Err(e),
-        };
+        let answer = apply(&ctx, &session, &current, change)
+            .await
+            .map(|next| current = next);
         for reply in replies {
             let _ = reply.send(answer.clone());
         }

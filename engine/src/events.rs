@@ -7,7 +7,6 @@
 //! The events live beside the spec, not in it: [`Spec`] is embedded byte for byte in stored
 //! sessions and the wire protocol, so a reader takes `events` out of the file first.
 
-use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use crate::control::{ControlError, DenseController, TtController};
@@ -15,11 +14,12 @@ use crate::preprocess::{
     motion, observe_absence, observe_absence_dense, preprocess, preprocess_dense,
 };
 use crate::spec::{ReferenceSpec, Spec, SpecError, ValidSpec};
-use crate::spectral::{Absence, MIN_SIGMA_FRACTION, SpectralError};
+use crate::spectral::{Absence, SpectralError};
 
-/// One `[[events]]` entry as written.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(tag = "kind", rename_all = "snake_case", deny_unknown_fields)]
+/// One `[[events]]` entry as written. Its TOML is read key by key by the command line
+/// (`tools/src/specfile.rs`, whose errors name `events[3].sigma[1]`), the one reader, so it
+/// has no serde derive of its own to drift from that.
+#[derive(Debug, Clone, PartialEq)]
 pub enum EventSpec {
     /// A new reference, in the spec's domain and basis.
     Update {
@@ -29,7 +29,6 @@ pub enum EventSpec {
         reference: ReferenceSpec,
         /// true (the default): W(t) and the time are kept; false: a fresh start (W(t) = 0,
         /// t = 0) on the new reference from where the agent is.
-        #[serde(default = "keep_by_default")]
         keep_history: bool,
     },
     /// A sensor looked at `center` and saw nothing.
@@ -43,10 +42,6 @@ pub enum EventSpec {
         /// The probability it would have detected a target at `center`.
         p_detect: f64,
     },
-}
-
-fn keep_by_default() -> bool {
-    true
 }
 
 impl EventSpec {
@@ -157,8 +152,8 @@ pub fn validate(
     Ok(out)
 }
 
-/// Every field of an absence, named: the centre inside the domain, each width finite and at
-/// least [`MIN_SIGMA_FRACTION`] of its axis, `p_detect` in [0, 1].
+/// Every field of an absence, named ([`Absence::new`] checks them), and the centre inside the
+/// domain.
 fn check_absence(
     spec: &ValidSpec,
     center: &[f64],
@@ -167,39 +162,22 @@ fn check_absence(
     at: &dyn Fn(&str) -> String,
 ) -> Result<Absence, SpecError> {
     let dom = &spec.domain;
-    let d = dom.dim();
-    for (name, v) in [("center", center), ("sigma", sigma)] {
-        if v.len() != d {
-            return Err(field_err(
-                at(name),
-                format!("{v:?}"),
-                format!("has {} entries, the domain has {d} axes", v.len()),
-            ));
-        }
-    }
-    for i in 0..d {
+    let look =
+        Absence::new(center.to_vec(), sigma.to_vec(), p_detect, dom).map_err(|e| match e {
+            SpectralError::Absence { field, value, why } => field_err(at(&field), value, why),
+            e => field_err(at("kind"), "absence", e.to_string()),
+        })?;
+    for (i, &c) in center.iter().enumerate() {
         let (lo, hi) = (dom.lower()[i], dom.upper()[i]);
-        if !(center[i].is_finite() && (lo..=hi).contains(&center[i])) {
+        if !(lo..=hi).contains(&c) {
             return Err(field_err(
                 at(&format!("center[{i}]")),
-                center[i],
+                c,
                 format!("is outside the domain [{lo}, {hi}]"),
             ));
         }
-        let min = MIN_SIGMA_FRACTION * dom.length(i);
-        if !(sigma[i].is_finite() && sigma[i] >= min) {
-            return Err(field_err(
-                at(&format!("sigma[{i}]")),
-                sigma[i],
-                format!("must be finite and >= {min:e} ({MIN_SIGMA_FRACTION:e} of the axis)"),
-            ));
-        }
     }
-    if !(0.0..=1.0).contains(&p_detect) {
-        return Err(field_err(at("p_detect"), p_detect, "must be in [0, 1]"));
-    }
-    Absence::new(center.to_vec(), sigma.to_vec(), p_detect, dom)
-        .map_err(|e| field_err(at("kind"), "absence", e.to_string()))
+    Ok(look)
 }
 
 impl Event {

@@ -1,7 +1,7 @@
 //! Checks of the requests that change a session's reference, `update_reference` and
 //! `observe_absence`, against the session they are for. Every refusal names the field.
 
-use ergodic_engine::spectral::{Absence, Domain, MIN_SIGMA_FRACTION};
+use ergodic_engine::spectral::{Absence, Domain, SpectralError};
 
 use crate::message::{CreateSession, ErrorCode, ErrorReply, ObserveAbsence, UpdateReference};
 use crate::validate::{CheckedCreate, Limits, check_create};
@@ -24,60 +24,35 @@ pub fn check_update(
 }
 
 /// Checks a look against the session's domain (`invalid_state`, naming `center[i]`,
-/// `sigma[i]` or `p_detect`): one finite centre coordinate per dimension, at most a box length
-/// outside the box (as for a state's point: farther is a wrong frame or unit); widths of at
-/// least [`MIN_SIGMA_FRACTION`] of their axis; p_detect in [0, 1].
+/// `sigma[i]` or `p_detect`): the engine's checks ([`Absence::new`]: per dimension one finite
+/// centre coordinate and one width of at least
+/// [`MIN_SIGMA_FRACTION`](ergodic_engine::spectral::MIN_SIGMA_FRACTION) of its axis;
+/// p_detect in [0, 1]), and a centre at most a box length outside the box (as for a state's
+/// point: farther is a wrong frame or unit).
 pub fn check_absence(look: &ObserveAbsence, domain: &Domain) -> Result<Absence, ErrorReply> {
     let refuse = |msg: String, field: String| {
-        Err(ErrorReply::new(ErrorCode::InvalidState, msg).with_field(field))
+        ErrorReply::new(ErrorCode::InvalidState, msg).with_field(field)
     };
-    let d = domain.dim();
-    for (field, v) in [("center", &look.center), ("sigma", &look.sigma)] {
-        if v.len() != d {
-            return refuse(
-                format!(
-                    "{field} has {} entries, the session has {d} dimensions",
-                    v.len()
-                ),
-                field.into(),
-            );
-        }
-    }
-    for i in 0..d {
-        let (lo, hi, len) = (domain.lower()[i], domain.upper()[i], domain.length(i));
-        let c = look.center[i];
-        if !c.is_finite() || c < lo - len || c > hi + len {
-            return refuse(
-                format!(
-                    "center[{i}] = {c} is not finite or is more than a box length outside [{lo}, {hi}]"
-                ),
-                format!("center[{i}]"),
-            );
-        }
-        let s = look.sigma[i];
-        let min = MIN_SIGMA_FRACTION * len;
-        if !(s.is_finite() && s >= min) {
-            return refuse(
-                format!(
-                    "sigma[{i}] = {s} must be finite and at least {min:e} ({MIN_SIGMA_FRACTION:e} of the axis)"
-                ),
-                format!("sigma[{i}]"),
-            );
-        }
-    }
-    if !(0.0..=1.0).contains(&look.p_detect) {
-        return refuse(
-            format!("p_detect = {} must be in [0, 1]", look.p_detect),
-            "p_detect".into(),
-        );
-    }
-    Absence::new(
+    let absence = Absence::new(
         look.center.clone(),
         look.sigma.clone(),
         look.p_detect,
         domain,
     )
-    .map_err(|e| ErrorReply::new(ErrorCode::InvalidState, e.to_string()))
+    .map_err(|e| match e {
+        SpectralError::Absence { ref field, .. } => refuse(e.to_string(), field.clone()),
+        e => ErrorReply::new(ErrorCode::InvalidState, e.to_string()),
+    })?;
+    for (i, &c) in look.center.iter().enumerate() {
+        let (lo, hi, len) = (domain.lower()[i], domain.upper()[i], domain.length(i));
+        if c < lo - len || c > hi + len {
+            return Err(refuse(
+                format!("center[{i}] = {c} is more than a box length outside [{lo}, {hi}]"),
+                format!("center[{i}]"),
+            ));
+        }
+    }
+    Ok(absence)
 }
 
 #[cfg(test)]

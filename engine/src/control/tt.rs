@@ -104,9 +104,8 @@ pub struct TtController {
     dphi_rev: Vec<Vec<f64>>,
     b_rev: Vec<f64>,
     metric: f64,
-    metric_every: u64,
-    update: WUpdate,
-    /// The options it was built with ([`TtController::with_reference`] builds alike).
+    /// The options it was built with (its update and metric schedule; and
+    /// [`TtController::with_reference`] builds alike).
     options: TtControllerOptions,
 }
 
@@ -316,8 +315,6 @@ impl TtController {
             dphi_rev,
             b_rev: vec![0.0; d],
             metric: f64::NAN,
-            metric_every: u64::from(options.metric_every),
-            update: options.update,
             options: options.clone(),
         })
     }
@@ -487,7 +484,7 @@ impl Controller for TtController {
         if self.canonical {
             // Y is left-orthogonal: orthogonalise only the new columns, then reversing the
             // mode order makes it right-orthogonal, ready for the truncating sweep.
-            match self.update {
+            match self.options.update {
                 WUpdate::Reference => self.y.add_left_orthogonal(
                     1.0 - alpha,
                     alpha,
@@ -505,7 +502,7 @@ impl Controller for TtController {
             }
             self.y.reverse_in_place(&mut self.buf.scratch);
             self.reversed = !self.reversed;
-            self.y_norm = match self.update {
+            self.y_norm = match self.options.update {
                 WUpdate::Reference => self.y.truncate_sweep(self.trunc, &mut self.ws),
                 WUpdate::Fast => self.y.truncate_sweep_gram(self.trunc, &mut self.gram),
             }
@@ -531,7 +528,7 @@ impl Controller for TtController {
         };
         let b = &mut self.b_rev;
         b.iter_mut().for_each(|v| *v = 0.0);
-        match self.update {
+        match self.options.update {
             WUpdate::Reference => {
                 let buf = &mut self.buf;
                 gradient(&self.y, &fixed.half, phi, dphi, b, 1.0, buf);
@@ -546,7 +543,7 @@ impl Controller for TtController {
         for j in 0..d {
             self.kin.b[j] = if self.reversed { b[d - 1 - j] } else { b[j] };
         }
-        if (self.kin.steps() - 1).is_multiple_of(self.metric_every) {
+        if (self.kin.steps() - 1).is_multiple_of(u64::from(self.options.metric_every)) {
             self.metric = self.current_metric();
         }
         Ok(self.kin.command(self.metric))

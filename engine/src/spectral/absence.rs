@@ -45,7 +45,9 @@ pub struct Absence {
 
 impl Absence {
     /// A look at `center` with footprint widths `sigma` (both in domain units, one per axis)
-    /// that would have detected a target there with probability `p_detect`.
+    /// that would have detected a target there with probability `p_detect`. A refusal
+    /// ([`SpectralError::Absence`]) names the field, so each caller can prefix its own path;
+    /// where the centre may lie is the caller's policy (only finiteness is checked here).
     pub fn new(
         center: Vec<f64>,
         sigma: Vec<f64>,
@@ -53,31 +55,41 @@ impl Absence {
         domain: &Domain,
     ) -> Result<Self, SpectralError> {
         let d = domain.dim();
-        for (what, v) in [("absence center", &center), ("absence sigma", &sigma)] {
+        let bad = |field: String, value: String, why: String| {
+            Err(SpectralError::Absence { field, value, why })
+        };
+        for (field, v) in [("center", &center), ("sigma", &sigma)] {
             if v.len() != d {
-                return Err(SpectralError::Dimension {
-                    what,
-                    expected: d,
-                    got: v.len(),
-                });
+                return bad(
+                    field.into(),
+                    format!("{v:?}"),
+                    format!("has {} entries, the domain has {d} axes", v.len()),
+                );
             }
         }
-        let bad = |what: String| Err(SpectralError::Reference(what));
         for i in 0..d {
             if !center[i].is_finite() {
-                return bad(format!("absence center[{i}] = {} is not finite", center[i]));
+                return bad(
+                    format!("center[{i}]"),
+                    center[i].to_string(),
+                    "is not finite".into(),
+                );
             }
             let min = MIN_SIGMA_FRACTION * domain.length(i);
             if !(sigma[i].is_finite() && sigma[i] >= min) {
-                return bad(format!(
-                    "absence sigma[{i}] = {} must be finite and >= {min:e} ({MIN_SIGMA_FRACTION:e} \
-                     of the axis)",
-                    sigma[i]
-                ));
+                return bad(
+                    format!("sigma[{i}]"),
+                    sigma[i].to_string(),
+                    format!("must be finite and >= {min:e} ({MIN_SIGMA_FRACTION:e} of the axis)"),
+                );
             }
         }
         if !(0.0..=1.0).contains(&p_detect) {
-            return bad(format!("absence p_detect = {p_detect} must be in [0, 1]"));
+            return bad(
+                "p_detect".into(),
+                p_detect.to_string(),
+                "must be in [0, 1]".into(),
+            );
         }
         Ok(Self {
             center,

@@ -67,6 +67,16 @@ pub enum SpectralError {
         /// Bytes allowed.
         limit: u128,
     },
+    /// A look that saw nothing has a bad field (`center`, `sigma[1]`, `p_detect`...).
+    #[error("absence {field} = {value}: {why}")]
+    Absence {
+        /// The field, as a request names it.
+        field: String,
+        /// Its value, printed.
+        value: String,
+        /// What is wrong.
+        why: String,
+    },
     /// The reference density could not be mapped to the unit box.
     #[error("reference: {0}")]
     Reference(String),
