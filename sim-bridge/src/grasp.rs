@@ -5,7 +5,9 @@
 //! the *actual* peg somewhere near or inside the hole for some grasp: about half of them with
 //! the peg inside the bore. The poses map to R^6 (position + `Log` of the orientation at the
 //! demonstrations' Riemannian mean, paper eqs. 9-13), are scaled to the unit box and fitted
-//! with a GMM of 8 full-covariance components and a 5e-3 isotropic prior (the paper's).
+//! with a GMM of 8 full-covariance components and a 5e-3 isotropic prior (the paper's). The
+//! reference is fitted to the recorded poses alone ([`Demo`]); the grasps the demonstrations
+//! were made with are kept apart ([`Demonstrations::grasps`]).
 
 use ergodic_engine::control::{DynamicsKind, SpeedUnits};
 use ergodic_engine::density::{FitOptions, Gmm};
@@ -67,15 +69,26 @@ pub fn grasp_row(e: &Isometry3<f64>) -> [f64; 6] {
     [p.x, p.y, p.z, r.x, r.y, r.z]
 }
 
-/// A demonstration: the end-effector pose and whether the peg was inside the bore.
+/// A demonstration as the robot recorded it: the end-effector pose and whether the peg was
+/// inside the bore. The grasp it was made with is not in it (the robot cannot measure
+/// that): it is kept apart, in [`Demonstrations::grasps`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Demo {
     /// The nominal tip frame (what the robot's kinematics report).
     pub pose: Isometry3<f64>,
     /// The actual peg was inside the bore.
     pub inside: bool,
-    /// The grasp error the demonstration was made with.
-    pub grasp: Isometry3<f64>,
+}
+
+/// The demonstrations and the grasps they were made with, kept apart: the reference is
+/// fitted to [`Demonstrations::demos`] alone, and the grasps serve only trials on the
+/// demonstrated grasps (`--demonstrated-grasps`, the paper's protocol).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Demonstrations {
+    /// What the robot recorded.
+    pub demos: Vec<Demo>,
+    /// The grasp error each demonstration was made with, one per demonstration.
+    pub grasps: Vec<Isometry3<f64>>,
 }
 
 /// Where the approach half of the demonstrations puts the actual tip.
@@ -111,7 +124,7 @@ pub fn demonstrations(
     n: usize,
     grasps: usize,
     limits: &GraspLimits,
-) -> Vec<Demo> {
+) -> Demonstrations {
     demonstrations_with(g, rng, n, grasps, limits, &Approach::default())
 }
 
@@ -123,11 +136,11 @@ pub fn demonstrations_with(
     grasps: usize,
     limits: &GraspLimits,
     approach: &Approach,
-) -> Vec<Demo> {
+) -> Demonstrations {
     let errors: Vec<Isometry3<f64>> = (0..grasps.max(1))
         .map(|_| sample_grasp(rng, limits))
         .collect();
-    (0..n)
+    let (demos, grasps) = (0..n)
         .map(|i| {
             let e = errors[i % errors.len()];
             // Alternate per round over the grasps, not per demonstration: with `i % 2` an
@@ -150,13 +163,14 @@ pub fn demonstrations_with(
                     * g.tip_in_hole(0.0)
                     * UnitQuaternion::from_scaled_axis(tilt)
             };
-            Demo {
+            let demo = Demo {
                 pose: tip * e.inverse(),
                 inside,
-                grasp: e,
-            }
+            };
+            (demo, e)
         })
-        .collect()
+        .unzip();
+    Demonstrations { demos, grasps }
 }
 
 /// The reference distribution of a session, in the domain's units.
@@ -378,8 +392,8 @@ fn to_pose(iso: &Isometry3<f64>) -> Pose {
 #[allow(clippy::unwrap_used)]
 pub(crate) fn test_reference() -> Reference {
     let limits = GraspLimits::default();
-    let demos = demonstrations(&Geometry::default(), &mut Rng::new(1), 204, 12, &limits);
-    Reference::fit(&demos, 0).unwrap()
+    let d = demonstrations(&Geometry::default(), &mut Rng::new(1), 204, 12, &limits);
+    Reference::fit(&d.demos, 0).unwrap()
 }
 
 #[cfg(test)]
@@ -407,10 +421,11 @@ mod tests {
     fn every_grasp_is_demonstrated_both_inside_and_on_the_approach() {
         let g = Geometry::default();
         for grasps in [1, 2, 3, 12] {
-            let demos = demonstrations(&g, &mut Rng::new(6), 204, grasps, &GraspLimits::default());
+            let d = demonstrations(&g, &mut Rng::new(6), 204, grasps, &GraspLimits::default());
             for k in 0..grasps {
-                let mine: Vec<&Demo> = demos.iter().skip(k).step_by(grasps).collect();
-                assert!(mine.iter().all(|d| d.grasp == mine[0].grasp));
+                let mine: Vec<&Demo> = d.demos.iter().skip(k).step_by(grasps).collect();
+                let theirs: Vec<_> = d.grasps.iter().skip(k).step_by(grasps).collect();
+                assert!(theirs.iter().all(|e| *e == theirs[0]));
                 let inside = mine.iter().filter(|d| d.inside).count();
                 // Half of each grasp's demonstrations inside, within one.
                 assert!(
@@ -430,11 +445,10 @@ mod tests {
         let e = sample_grasp(&mut rng, &lim);
         let demos = demonstrations(&g, &mut Rng::new(4), 204, 12, &lim);
         // Rounds over the 12 grasps alternate inside / approach: 17 rounds, 9 of them inside.
-        assert_eq!(demos.iter().filter(|d| d.inside).count(), 9 * 12);
+        assert_eq!(demos.demos.iter().filter(|d| d.inside).count(), 9 * 12);
         // Replaying the generator's first grasp: the actual tip = pose * error is in the bore.
-        let d = demos[0];
-        assert_eq!(d.grasp, e);
-        let tip = d.pose * e;
+        assert_eq!(demos.grasps[0], e);
+        let tip = demos.demos[0].pose * e;
         let depth = g.insertion_depth(&tip.translation.vector).unwrap();
         assert!((0.005..=0.040).contains(&depth), "{depth}");
     }
@@ -442,7 +456,7 @@ mod tests {
     #[test]
     fn the_reference_covers_the_demonstrations_and_maps_back() {
         let g = Geometry::default();
-        let demos = demonstrations(&g, &mut Rng::new(5), 204, 12, &GraspLimits::default());
+        let demos = demonstrations(&g, &mut Rng::new(5), 204, 12, &GraspLimits::default()).demos;
         let r = Reference::fit(&demos, 0).unwrap();
         assert_eq!(r.gmm.n_components(), 8);
         for (d, x) in demos.iter().zip(&r.points) {

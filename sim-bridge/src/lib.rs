@@ -16,7 +16,8 @@
 //! - [`safety`]: the watchdog between the daemon and the arm (stale, non-finite, outside).
 //!
 //! A trial and its policies:
-//! - [`trial`]: one insertion trial (the 1 kHz loop, a policy at 100 Hz) and the policy trait.
+//! - [`trial`]: one insertion trial (the 1 kHz loop, a policy at 100 Hz), the policy trait,
+//!   and the trial's true grasp ([`trial::TrueGrasp`]), which only the trial runner reads.
 //! - [`closed_loop`]: the online controller through `ergodicd`, the bridge's heart, on its
 //!   [`leash`] and with its [`plunge`].
 //! - [`policies`]: the policies without a daemon (open loop, sampling, scripted).

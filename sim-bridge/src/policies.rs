@@ -161,7 +161,7 @@ mod tests {
     #![allow(clippy::unwrap_used)]
     use super::*;
     use crate::grasp::{self, test_reference as reference};
-    use crate::trial::{TrialConfig, run_trial, start_pose};
+    use crate::trial::{TrialConfig, TrueGrasp, run_trial, start_pose};
 
     #[test]
     fn sampling_moves_u_max_dt_per_period_in_its_units() {
@@ -220,7 +220,9 @@ mod tests {
         };
         let r = reference();
         let e = grasp::sample_grasp(&mut Rng::new(9), &config.grasp);
-        let ok = run_trial(&config, &r, &e, &mut Oracle(config.geometry.clone(), e)).unwrap();
+        // The oracle is told the grasp by the test; the trial gives it nothing.
+        let oracle = &mut Oracle(config.geometry.clone(), e);
+        let ok = run_trial(&config, &r, &TrueGrasp::new(e), oracle).unwrap();
         assert!(ok.time_s.is_some(), "{ok:?}");
         assert_eq!(ok.safety.total(), 0);
         let hold = start_pose(&config.geometry, config.start_height);
@@ -230,7 +232,7 @@ mod tests {
                 ..config
             },
             &r,
-            &e,
+            &TrueGrasp::new(e),
             &mut Hold(hold),
         )
         .unwrap();

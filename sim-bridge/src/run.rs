@@ -7,13 +7,14 @@ use std::time::Duration;
 use ergodic_client::{Client, ClientError, peer_config};
 use ergodic_engine::rng::Rng;
 use ergodic_protocol::{Observation, State};
+use nalgebra::Isometry3;
 
 use crate::cli::{Config, DEMONSTRATIONS, Strategy};
 use crate::closed_loop::{ClosedLoop, Steering};
-use crate::grasp::{self, GraspError, Reference};
+use crate::grasp::{self, Demonstrations, GraspError, Reference};
 use crate::policies::{Sampling, Trajectory};
 use crate::report::{self, WriteError};
-use crate::trial::{self, Policy, TrialError, TrialOutcome};
+use crate::trial::{self, Policy, TrialError, TrialOutcome, TrueGrasp};
 use crate::views::{self, SimFrame};
 
 /// Why a run stopped.
@@ -50,17 +51,7 @@ pub fn run(config: &Config) -> Result<(), RunError> {
     } = *config;
     let trial_config = &config.trial;
     let g = trial_config.geometry.clone();
-    let mut rng = Rng::new(seed);
-    let demos = grasp::demonstrations_with(
-        &g,
-        &mut rng,
-        DEMONSTRATIONS,
-        config.grasps,
-        &trial_config.grasp,
-        &config.approach,
-    );
-    let reference = Reference::fit_with(&demos, seed, config.prior, config.box_pad)
-        .map_err(RunError::Reference)?;
+    let (demos, reference) = reference_side(config)?;
     let x0 = reference.clamp(&reference.to_r6(&trial::start_pose(&g, trial_config.start_height)));
 
     let rt = tokio::runtime::Builder::new_multi_thread()
@@ -131,17 +122,11 @@ pub fn run(config: &Config) -> Result<(), RunError> {
     sink.send_wait(SimFrame::Setup {
         geometry: g.clone(),
         reference: Box::new(reference.clone()),
-        inside: demos.iter().map(|d| d.inside).collect(),
+        inside: demos.demos.iter().map(|d| d.inside).collect(),
     });
     let mut step0 = 0u64;
-    let mut grasp_rng = Rng::new(seed ^ 0x9e37_79b9_7f4a_7c15);
     let mut rows: Vec<TrialOutcome> = Vec::with_capacity(trials);
-    for i in 0..trials {
-        let e = if config.demonstrated_grasps {
-            demos[i % demos.len()].grasp
-        } else {
-            grasp::sample_grasp(&mut grasp_rng, &trial_config.grasp)
-        };
+    for (i, e) in trial_grasps(config, &demos).into_iter().enumerate() {
         sink.send_wait(SimFrame::Trial {
             n: i,
             step: step0,
@@ -152,8 +137,14 @@ pub fn run(config: &Config) -> Result<(), RunError> {
             sink: &handle,
             step0,
         };
-        let o =
-            trial::run_trial_watched(trial_config, &reference, &e, policy.as_mut(), Some(watch))?;
+        let truth = TrueGrasp::new(e);
+        let o = trial::run_trial_watched(
+            trial_config,
+            &reference,
+            &truth,
+            policy.as_mut(),
+            Some(watch),
+        )?;
         step0 += (o.sim_s / trial_config.policy_dt).ceil() as u64 + 1;
         sink.send_wait(SimFrame::Outcome {
             n: i,
@@ -200,6 +191,39 @@ pub fn run(config: &Config) -> Result<(), RunError> {
     Ok(())
 }
 
+/// What the controller side is built from, before any trial's grasp is drawn: the
+/// demonstrations (drawn from the seed) and the reference fitted to what they recorded.
+pub fn reference_side(config: &Config) -> Result<(Demonstrations, Reference), RunError> {
+    let t = &config.trial;
+    let demos = grasp::demonstrations_with(
+        &t.geometry,
+        &mut Rng::new(config.seed),
+        DEMONSTRATIONS,
+        config.grasps,
+        &t.grasp,
+        &config.approach,
+    );
+    let reference = Reference::fit_with(&demos.demos, config.seed, config.prior, config.box_pad)
+        .map_err(RunError::Reference)?;
+    Ok((demos, reference))
+}
+
+/// The trials' grasp errors in order: drawn from the seed's own stream, or with
+/// `--demonstrated-grasps` the demonstrations' grasps in turn. Only the physics and the
+/// record get them (each wrapped in a [`TrueGrasp`]).
+pub fn trial_grasps(config: &Config, demos: &Demonstrations) -> Vec<Isometry3<f64>> {
+    let mut rng = Rng::new(config.seed ^ 0x9e37_79b9_7f4a_7c15);
+    (0..config.trials)
+        .map(|i| {
+            if config.demonstrated_grasps {
+                demos.grasps[i % demos.grasps.len()]
+            } else {
+                grasp::sample_grasp(&mut rng, &config.trial.grasp)
+            }
+        })
+        .collect()
+}
+
 /// The open-loop trajectory: the daemon's controller fed its own commands, offline.
 fn offline_trajectory(
     rt: &tokio::runtime::Runtime,
@@ -225,4 +249,33 @@ fn offline_trajectory(
         out.push(x);
     }
     Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+    use super::*;
+    use crate::cli::Cli;
+    use clap::Parser;
+
+    fn config(args: &[&str]) -> Config {
+        let argv = ["sim-bridge", "trials"].iter().chain(args);
+        Config::from_cli(Cli::try_parse_from(argv).unwrap()).unwrap()
+    }
+
+    #[test]
+    fn the_reference_side_is_the_same_whichever_grasps_the_trials_get() {
+        // New grasps or the demonstrated ones: the demonstrations and the reference fitted
+        // to them are the same bit for bit (Debug prints each f64 so that it reads back
+        // exactly), while the trials' grasps are not.
+        let drawn = config(&["--trials", "3", "--seed", "2"]);
+        let shown = config(&["--trials", "3", "--seed", "2", "--demonstrated-grasps"]);
+        let (d1, r1) = reference_side(&drawn).unwrap();
+        let (d2, r2) = reference_side(&shown).unwrap();
+        assert_eq!(d1, d2);
+        assert_eq!(format!("{r1:?}"), format!("{r2:?}"));
+        let (g1, g2) = (trial_grasps(&drawn, &d1), trial_grasps(&shown, &d2));
+        assert_eq!(g2, d2.grasps[..3]);
+        assert!(g1.iter().zip(&g2).all(|(a, b)| a != b), "{g1:?}");
+    }
 }

@@ -1,6 +1,11 @@
 //! One insertion trial: a fresh grasp error, the arm started above the hole, the 1 kHz
 //! impedance loop, and at 100 Hz a policy that sets the desired pose through the
 //! [`Watchdog`]. Success is the actual peg tip at least `success_depth` inside the bore.
+//!
+//! The trial's grasp error is a [`TrueGrasp`], which only this module reads: it goes to the
+//! physics ([`Scene`]) and to the trial's record (the outcome's grasp, the trace's desired
+//! tip), never to the [`Policy`], which is given the clock and the pose the controller's
+//! model computes from the joint encoders, as on a real arm.
 
 use std::time::{Duration, Instant};
 
@@ -27,6 +32,20 @@ pub enum TrialError {
     /// The policy failed (the daemon did not answer, say).
     #[error("policy: {0}")]
     Policy(String),
+}
+
+/// The trial's true grasp error (the peg in the nominal peg-tip frame): what the simulated
+/// fingers hold the peg at, which a real robot cannot measure. Its field is private to this
+/// file and it has no accessor, `Debug` or comparison, so nothing outside the trial runner
+/// (the policies, the closed loop, the plunge, the reference) can read it.
+#[derive(Clone)]
+pub struct TrueGrasp(Isometry3<f64>);
+
+impl TrueGrasp {
+    /// The trial's grasp is `error`.
+    pub fn new(error: Isometry3<f64>) -> Self {
+        Self(error)
+    }
 }
 
 /// A desired pose offered by a policy for the state stamped `stamp_ns`.
@@ -210,14 +229,14 @@ pub fn workspace(r: &Reference) -> (Vector3<f64>, Vector3<f64>) {
     )
 }
 
-/// Runs one trial with grasp error `error`.
+/// Runs one trial with the peg held at `grasp`.
 pub fn run_trial(
     config: &TrialConfig,
     reference: &Reference,
-    error: &Isometry3<f64>,
+    grasp: &TrueGrasp,
     policy: &mut dyn Policy,
 ) -> Result<TrialOutcome, TrialError> {
-    run_trial_watched(config, reference, error, policy, None)
+    run_trial_watched(config, reference, grasp, policy, None)
 }
 
 /// [`run_trial`], showing every policy tick on `watch` when given (never blocking: frames
@@ -225,10 +244,11 @@ pub fn run_trial(
 pub fn run_trial_watched(
     config: &TrialConfig,
     reference: &Reference,
-    error: &Isometry3<f64>,
+    grasp: &TrueGrasp,
     policy: &mut dyn Policy,
     watch: Option<Watch<'_>>,
 ) -> Result<TrialOutcome, TrialError> {
+    let error = &grasp.0;
     let g = &config.geometry;
     let model = g.controller_model();
     let start = start_pose(g, config.start_height);
@@ -347,44 +367,4 @@ fn trace_row(
 }
 
 #[cfg(test)]
-mod tests {
-    #![allow(clippy::unwrap_used)]
-    use super::*;
-    use crate::grasp::test_reference as reference;
-    use nalgebra::Translation3;
-
-    /// Offers poses from a clock that lags: every command is 150 ms old.
-    struct Late(Isometry3<f64>);
-    impl Policy for Late {
-        fn start(&mut self) -> Result<(), TrialError> {
-            Ok(())
-        }
-        fn command(
-            &mut self,
-            now_ns: u64,
-            _o: &Isometry3<f64>,
-        ) -> Result<Option<Offer>, TrialError> {
-            Ok(Some(Offer::of(now_ns.saturating_sub(150_000_000), &self.0)))
-        }
-    }
-
-    #[test]
-    fn stale_commands_are_not_applied_and_the_arm_holds() {
-        // The late policy asks for a pose 5 cm lower and 2 cm to the side (onto the plate,
-        // so that an arm that did follow could not end the trial by inserting); after the
-        // first 150 ms every command is stale, so the arm holds the start pose (the first
-        // ones are "fresh" because the clock saturates at 0 and are applied: that is the
-        // lag, not the data).
-        let config = TrialConfig {
-            max_time: 1.0,
-            ..TrialConfig::default()
-        };
-        let g = &config.geometry;
-        let start = start_pose(g, config.start_height);
-        let lower = Translation3::new(0.02, 0.0, -0.05) * start;
-        let r = reference();
-        let out = run_trial(&config, &r, &Isometry3::identity(), &mut Late(lower)).unwrap();
-        assert!(out.safety.stale >= 80, "{:?}", out.safety);
-        assert!(out.time_s.is_none());
-    }
-}
+mod tests;

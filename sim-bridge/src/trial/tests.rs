@@ -1,0 +1,166 @@
+//! The trial loop against scripted and daemon-free policies: stale commands are not applied,
+//! and a policy steers by the clock and the encoders' pose alone, whatever the true grasp.
+#![allow(clippy::unwrap_used)]
+use super::*;
+use crate::closed_loop::{self, Steering};
+use crate::grasp::test_reference as reference;
+use crate::leash::Leash;
+use crate::plunge::Plunge;
+use ergodic_engine::rng::Rng;
+use ergodic_protocol::Command;
+use nalgebra::Translation3;
+
+/// Offers poses from a clock that lags: every command is 150 ms old.
+struct Late(Isometry3<f64>);
+impl Policy for Late {
+    fn start(&mut self) -> Result<(), TrialError> {
+        Ok(())
+    }
+    fn command(&mut self, now_ns: u64, _o: &Isometry3<f64>) -> Result<Option<Offer>, TrialError> {
+        Ok(Some(Offer::of(now_ns.saturating_sub(150_000_000), &self.0)))
+    }
+}
+
+#[test]
+fn stale_commands_are_not_applied_and_the_arm_holds() {
+    // The late policy asks for a pose 5 cm lower and 2 cm to the side (onto the plate,
+    // so that an arm that did follow could not end the trial by inserting); after the
+    // first 150 ms every command is stale, so the arm holds the start pose (the first
+    // ones are "fresh" because the clock saturates at 0 and are applied: that is the
+    // lag, not the data).
+    let config = TrialConfig {
+        max_time: 1.0,
+        ..TrialConfig::default()
+    };
+    let g = &config.geometry;
+    let start = start_pose(g, config.start_height);
+    let lower = Translation3::new(0.02, 0.0, -0.05) * start;
+    let r = reference();
+    let out = run_trial(
+        &config,
+        &r,
+        &TrueGrasp::new(Isometry3::identity()),
+        &mut Late(lower),
+    )
+    .unwrap();
+    assert!(out.safety.stale >= 80, "{:?}", out.safety);
+    assert!(out.time_s.is_none());
+}
+
+/// The closed loop's [`Steering`] with the daemon replaced by a fixed rule (a velocity from
+/// the sequence number and the observed pose: a wobble about the box's centre), so a trial runs it without `ergodicd`.
+struct Offline {
+    steering: Steering,
+    reference: Reference,
+}
+
+impl Policy for Offline {
+    fn start(&mut self) -> Result<(), TrialError> {
+        self.steering.restart();
+        Ok(())
+    }
+    fn command(
+        &mut self,
+        now_ns: u64,
+        observed: &Isometry3<f64>,
+    ) -> Result<Option<Offer>, TrialError> {
+        let state = self.steering.state(now_ns, observed);
+        let x = self.reference.to_r6(observed);
+        let r = &self.reference;
+        let velocity: Vec<f64> = (0..6)
+            .map(|i| {
+                let (side, mid) = (r.upper[i] - r.lower[i], (r.upper[i] + r.lower[i]) / 2.0);
+                0.5 * side * (state.seq as f64 * 0.37 + i as f64).sin() - (x[i] - mid)
+            })
+            .collect();
+        let cmd = Command {
+            session: state.session.clone(),
+            agent: 0,
+            seq: state.seq,
+            stamp_ns: now_ns,
+            velocity,
+            next: x.to_vec(),
+            pose: None,
+            metric: 0.0,
+            compute_us: 0,
+            acceleration: None,
+        };
+        Ok(self.steering.target(now_ns, observed, &cmd))
+    }
+}
+
+/// A policy and everything it was given and gave back.
+struct Recorded<P> {
+    inner: P,
+    seen: Vec<(u64, Isometry3<f64>)>,
+    offers: Vec<Option<Offer>>,
+}
+
+impl<P: Policy> Policy for Recorded<P> {
+    fn start(&mut self) -> Result<(), TrialError> {
+        self.inner.start()
+    }
+    fn command(
+        &mut self,
+        now_ns: u64,
+        observed: &Isometry3<f64>,
+    ) -> Result<Option<Offer>, TrialError> {
+        let offer = self.inner.command(now_ns, observed)?;
+        self.seen.push((now_ns, *observed));
+        self.offers.push(offer);
+        Ok(offer)
+    }
+}
+
+#[test]
+fn a_policy_steers_by_the_clock_and_the_encoders_alone_whatever_the_true_grasp() {
+    // Two trials that differ only in the true grasp. The policy is the closed loop's
+    // steering with its leash and plunge (a stand-in rule for the daemon), built as the run
+    // builds it: from the reference, the geometry and the grasp's bounds. The grasp moves
+    // the arm (the peg's mass sits elsewhere in the hand), so the two trials observe
+    // different poses; yet replaying each trial's observations into a fresh policy, with no
+    // trial and no grasp anywhere, gives the same commands bit for bit. Had the trial told
+    // the policy anything else (the grasp through some other call, a shared value), the
+    // replay would differ.
+    let config = TrialConfig {
+        max_time: 0.3,
+        ..TrialConfig::default()
+    };
+    let r = reference();
+    let settings = closed_loop::Settings {
+        lead: closed_loop::Lead::Desired,
+        leash: Leash::default(),
+        transport: closed_loop::Transport::Query,
+        plunge: Some(Plunge::new(&config.geometry, &config.grasp)),
+        plunge_align: true,
+    };
+    let policy = || Recorded {
+        inner: Offline {
+            steering: Steering::new("s", r.clone(), config.policy_dt, settings.clone()),
+            reference: r.clone(),
+        },
+        seen: Vec::new(),
+        offers: Vec::new(),
+    };
+    let mut rng = Rng::new(21);
+    let mut runs = Vec::new();
+    for _ in 0..2 {
+        let truth = TrueGrasp::new(grasp::sample_grasp(&mut rng, &config.grasp));
+        let mut p = policy();
+        run_trial(&config, &r, &truth, &mut p).unwrap();
+        runs.push(p);
+    }
+    assert_eq!(runs[0].seen.len(), 30);
+    assert_ne!(runs[0].seen, runs[1].seen, "the grasp moved nothing");
+    for run in &runs {
+        let mut fresh = policy();
+        fresh.start().unwrap();
+        let again: Vec<Option<Offer>> = run
+            .seen
+            .iter()
+            .map(|(t, o)| fresh.command(*t, o).unwrap())
+            .collect();
+        assert!(again.iter().all(Option::is_some));
+        assert_eq!(again, run.offers);
+    }
+}
