@@ -7,6 +7,7 @@ use clap::{Parser, Subcommand, ValueEnum};
 use ergodic_engine::control::SpeedUnits;
 
 use crate::closed_loop::{self, Lead, Transport};
+use crate::disturbances::Disturbances;
 use crate::grasp::{self, Approach};
 use crate::leash::Leash;
 use crate::plunge::Plunge;
@@ -213,6 +214,24 @@ enum Cmd {
         /// the reference).
         #[arg(long)]
         no_plunge_align: bool,
+        /// Zero-mean Gaussian noise of this standard deviation, rad, on every joint position
+        /// the controller reads (the impedance law and the observed pose the policy gets),
+        /// drawn from the trial's seed; 0: none. At most 0.01.
+        #[arg(long, value_name = "RAD", default_value_t = 0.0)]
+        encoder_noise: f64,
+        /// Each commanded joint torque is multiplied by 1 + FRACTION * N(0, 1), drawn from the
+        /// trial's seed; 0: none. At most 1.
+        #[arg(long, value_name = "FRACTION", default_value_t = 0.0)]
+        torque_noise: f64,
+        /// Every desired pose the policy sets reaches the impedance controller this many
+        /// milliseconds of simulated time later (at the first 1 ms physics step at or after); 0:
+        /// at once. At most 100, the watchdog's limit on a command's age.
+        #[arg(long, value_name = "MS", default_value_t = 0.0)]
+        command_delay_ms: f64,
+        /// The simulated peg's mass and inertia times X; the controller's model keeps the
+        /// nominal peg. 1: as modelled. More than 0, at most 10.
+        #[arg(long, value_name = "X", default_value_t = 1.0)]
+        peg_mass_scale: f64,
     },
 }
 
@@ -236,7 +255,8 @@ pub struct Config {
     pub prefix: String,
     /// The session the closed and open loops create.
     pub session: String,
-    /// One trial's settings (time limit, success depth, pacing, trace, the grasp's physics).
+    /// One trial's settings (time limit, success depth, pacing, trace, the grasp's physics,
+    /// the robustness flags' disturbances and peg mass).
     pub trial: TrialConfig,
     /// Exploration speed, per second in `speed_units`.
     pub u_max: f64,
@@ -294,6 +314,16 @@ pub enum ConfigError {
     /// `--a-max` without `--dynamics second-order`.
     #[error("--a-max is only for --dynamics second-order")]
     AMaxFirstOrder,
+    /// A robustness flag outside its range.
+    #[error("--{flag} must be in {range}, got {value}")]
+    OutOfRange {
+        /// The flag, without its dashes.
+        flag: &'static str,
+        /// Its value.
+        value: f64,
+        /// The range it must be in.
+        range: &'static str,
+    },
     /// `--success-depth` below the bore's bottom.
     #[error("--success-depth {depth} m is deeper than the bore ({bore} m)")]
     DeeperThanBore {
@@ -310,6 +340,60 @@ fn positive(flag: &'static str, value: f64) -> Result<(), ConfigError> {
     } else {
         Err(ConfigError::NotPositive { flag, value })
     }
+}
+
+/// `value` when it is finite and in `[lo, hi]` (`(lo, hi]` with `above_lo`); else the
+/// refusal naming `flag` and `range`.
+fn within(
+    flag: &'static str,
+    value: f64,
+    (lo, hi): (f64, f64),
+    above_lo: bool,
+    range: &'static str,
+) -> Result<f64, ConfigError> {
+    let low_ok = if above_lo { value > lo } else { value >= lo };
+    if value.is_finite() && low_ok && value <= hi {
+        Ok(value)
+    } else {
+        Err(ConfigError::OutOfRange { flag, value, range })
+    }
+}
+
+/// The robustness flags validated, as the trial's disturbances and the peg's mass scale.
+fn robustness(
+    encoder_noise: f64,
+    torque_noise: f64,
+    command_delay_ms: f64,
+    peg_mass_scale: f64,
+) -> Result<(Disturbances, f64), ConfigError> {
+    let encoder_noise = within(
+        "encoder-noise",
+        encoder_noise,
+        (0.0, 0.01),
+        false,
+        "[0, 0.01] rad",
+    )?;
+    let torque_noise = within("torque-noise", torque_noise, (0.0, 1.0), false, "[0, 1]")?;
+    let delay_ms = within(
+        "command-delay-ms",
+        command_delay_ms,
+        (0.0, 100.0),
+        false,
+        "[0, 100] ms",
+    )?;
+    let scale = within(
+        "peg-mass-scale",
+        peg_mass_scale,
+        (0.0, 10.0),
+        true,
+        "(0, 10]",
+    )?;
+    let d = Disturbances {
+        encoder_noise,
+        torque_noise,
+        command_delay_ns: (delay_ms * 1e6).round() as u64,
+    };
+    Ok((d, scale))
 }
 
 impl Config {
@@ -350,6 +434,10 @@ impl Config {
             plunge_margin,
             plunge_patience,
             no_plunge_align,
+            encoder_noise,
+            torque_noise,
+            command_delay_ms,
+            peg_mass_scale,
         } = cli.command;
         if trials < 1 {
             return Err(ConfigError::NoTrials);
@@ -395,6 +483,12 @@ impl Config {
             positive("grasp-stiffness", *k)?;
         }
         positive("approach-lift", approach_lift)?;
+        let (disturbances, peg_mass_scale) = robustness(
+            encoder_noise,
+            torque_noise,
+            command_delay_ms,
+            peg_mass_scale,
+        )?;
         let bore = TrialConfig::default().geometry.bore_depth;
         if success_depth > bore {
             return Err(ConfigError::DeeperThanBore {
@@ -411,6 +505,7 @@ impl Config {
                 Pacing::Lockstep
             },
             trace_every: if trace.is_some() { 10 } else { 0 },
+            disturbances,
             scene: SceneConfig {
                 grasp: match (grasp_arg, &grasp_stiffness) {
                     (GraspArg::Rigid, _) => GraspModel::Rigid,
@@ -419,6 +514,7 @@ impl Config {
                         GraspModel::with_stiffness([k[0], k[1], k[2]])
                     }
                 },
+                peg_mass_scale,
                 ..SceneConfig::default()
             },
             ..TrialConfig::default()
@@ -467,134 +563,4 @@ impl Config {
 }
 
 #[cfg(test)]
-mod tests {
-    #![allow(clippy::unwrap_used)]
-    use super::*;
-
-    fn config(args: &[&str]) -> Result<Config, ConfigError> {
-        let argv = ["sim-bridge", "trials"].iter().chain(args);
-        Config::from_cli(Cli::try_parse_from(argv).unwrap())
-    }
-
-    #[test]
-    fn second_order_takes_an_acceleration_bound_and_first_order_refuses_one() {
-        assert_eq!(config(&[]).unwrap().a_max, None);
-        let c = config(&["--dynamics", "second-order"]).unwrap();
-        assert_eq!(c.a_max, Some(30.0), "10 u_max per second by default");
-        let c = config(&["--dynamics", "second-order", "--a-max", "4"]).unwrap();
-        assert_eq!(c.a_max, Some(4.0));
-        assert!(matches!(
-            config(&["--a-max", "4"]),
-            Err(ConfigError::AMaxFirstOrder)
-        ));
-        assert!(matches!(
-            config(&["--dynamics", "second-order", "--a-max=-1"]),
-            Err(ConfigError::NotPositive { flag: "a-max", .. })
-        ));
-    }
-
-    #[test]
-    fn the_defaults_are_the_papers_closed_loop() {
-        let c = config(&[]).unwrap();
-        assert_eq!(c.strategy, Strategy::ClosedLoop);
-        assert_eq!((c.trials, c.seed, c.grasps), (10, 0, 12));
-        assert_eq!(c.connect, "tcp/127.0.0.1:7447");
-        assert_eq!(
-            (c.prefix.as_str(), c.session.as_str()),
-            ("ergodic", "sim-bridge")
-        );
-        // 3 box sides per second unless --speed-units domain, whose default is 0.05.
-        assert_eq!((c.u_max, c.speed_units), (3.0, SpeedUnits::UnitBox));
-        let d = config(&["--speed-units", "domain"]).unwrap();
-        assert_eq!((d.u_max, d.speed_units), (0.05, SpeedUnits::Domain));
-        assert_eq!(c.trial.pacing, Pacing::Lockstep);
-        assert_eq!(c.trial.trace_every, 0);
-        assert_eq!(c.trial.scene.grasp, GraspModel::default());
-        let cl = &c.closed_loop;
-        assert_eq!((cl.lead, cl.transport), (Lead::Desired, Transport::Pubsub));
-        assert_eq!(cl.leash, Leash::default());
-        assert!(cl.plunge_align);
-        let p = cl.plunge.unwrap();
-        assert_eq!(p, Plunge::new(&c.trial.geometry, &c.trial.grasp));
-        assert_eq!(c.approach, grasp::Approach::default());
-        assert_eq!(c.rerun, ergodic_viz::Target::Off);
-    }
-
-    #[test]
-    fn the_flags_reach_the_trial_and_the_closed_loop() {
-        let c = config(&[
-            "--realtime",
-            "--trace",
-            "/tmp/t",
-            "--lead",
-            "observed",
-            "--transport",
-            "query",
-            "--leash-position",
-            "0.02",
-            "--plunge-margin=-0.004",
-            "--plunge-patience",
-            "2",
-            "--no-plunge-align",
-            "--grasp-stiffness",
-            "1,2,3",
-            "--max-time",
-            "7",
-            "--approach-lift",
-            "0.03",
-        ])
-        .unwrap();
-        assert_eq!(c.trial.pacing, Pacing::RealTime);
-        assert_eq!(c.trial.trace_every, 10);
-        assert_eq!(c.trial.max_time, 7.0);
-        assert_eq!(
-            c.trial.scene.grasp,
-            GraspModel::with_stiffness([1.0, 2.0, 3.0])
-        );
-        let cl = &c.closed_loop;
-        assert_eq!((cl.lead, cl.transport), (Lead::Observed, Transport::Query));
-        assert_eq!(cl.leash.position, 0.02);
-        assert!(!cl.plunge_align);
-        let p = cl.plunge.unwrap();
-        assert_eq!((p.margin, p.patience), (-0.004, 2.0));
-        assert_eq!(c.approach.lift, 0.03);
-        assert!(
-            config(&["--no-plunge"])
-                .unwrap()
-                .closed_loop
-                .plunge
-                .is_none()
-        );
-        assert_eq!(
-            config(&["--grasp", "rigid", "--grasp-stiffness", "1,2,3"])
-                .unwrap()
-                .trial
-                .scene
-                .grasp,
-            GraspModel::Rigid
-        );
-    }
-
-    #[test]
-    fn a_bad_value_is_refused_naming_its_flag() {
-        for (args, flag) in [
-            (&["--trials", "0"][..], "--trials"),
-            (&["--grasps", "205"], "--grasps"),
-            (&["--max-time", "NaN"], "--max-time"),
-            (&["--u-max", "0"], "--u-max"),
-            (&["--leash-orientation=-1"], "--leash-orientation"),
-            (&["--prior", "inf"], "--prior"),
-            (&["--plunge-margin", "NaN"], "--plunge-margin"),
-            (&["--rerun-recording-id", "a b"], "--rerun-recording-id"),
-            (&["--grasp-stiffness", "1,2"], "--grasp-stiffness"),
-            (&["--grasp-stiffness", "1,0,2"], "--grasp-stiffness"),
-            (&["--success-depth", "0.05"], "--success-depth"),
-        ] {
-            let e = config(args).unwrap_err().to_string();
-            assert!(e.starts_with(flag), "{args:?}: {e}");
-        }
-        // The first bad flag in the order of the checks is the one named.
-        let e = config(&["--prior", "0", "--trials", "0"]).unwrap_err();
-        assert!(matches!(e, ConfigError::NoTrials), "{e}");
-    }
-}
+mod tests;

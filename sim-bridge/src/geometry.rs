@@ -73,9 +73,14 @@ impl Geometry {
 
     /// The hand and the peg (at grasp `error`) as one payload on link 7.
     pub fn payload(&self, error: &Isometry3<f64>) -> Inertial {
+        self.payload_with(error, 1.0)
+    }
+
+    /// [`Geometry::payload`] with a peg `peg_mass_scale` times as heavy (mass and inertia).
+    pub fn payload_with(&self, error: &Isometry3<f64>, peg_mass_scale: f64) -> Inertial {
         panda::HAND
             .transformed(&panda::hand_in_link7())
-            .combined(&self.peg_inertial(error))
+            .combined(&self.peg_inertial(error).scaled(peg_mass_scale))
     }
 
     /// The controller's model: the arm with the hand and a peg at the nominal grasp, the tool

@@ -14,6 +14,8 @@
 //! - [`grasp`]: grasp errors, synthetic demonstrations, the fitted reference and the session.
 //! - [`impedance`]: the Cartesian impedance law of section VI-B, evaluated at 1 kHz.
 //! - [`safety`]: the watchdog between the daemon and the arm (stale, non-finite, outside).
+//! - [`disturbances`]: what a real arm adds, each off by default: encoder noise, torque
+//!   noise, a command delay (and, in [`scene`], a heavier peg than the model's).
 //!
 //! A trial and its policies:
 //! - [`trial`]: one insertion trial (the 1 kHz loop, a policy at 100 Hz), the policy trait,
@@ -33,6 +35,7 @@
 
 pub mod cli;
 pub mod closed_loop;
+pub mod disturbances;
 pub mod dynamics;
 pub mod geometry;
 pub mod grasp;

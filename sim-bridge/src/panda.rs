@@ -105,6 +105,16 @@ impl Inertial {
         }
     }
 
+    /// The same shape `k` times as heavy: mass and inertia times `k`, the centre of mass
+    /// where it was.
+    pub fn scaled(&self, k: f64) -> Self {
+        Self {
+            mass: self.mass * k,
+            com: self.com,
+            inertia: self.inertia * k,
+        }
+    }
+
     /// Two rigidly joined bodies as one (parallel-axis theorem).
     pub fn combined(&self, other: &Self) -> Self {
         let mass = self.mass + other.mass;

@@ -222,7 +222,7 @@ mod tests {
         let e = grasp::sample_grasp(&mut Rng::new(9), &config.grasp);
         // The oracle is told the grasp by the test; the trial gives it nothing.
         let oracle = &mut Oracle(config.geometry.clone(), e);
-        let ok = run_trial(&config, &r, &TrueGrasp::new(e), oracle).unwrap();
+        let ok = run_trial(&config, &r, &TrueGrasp::new(e), 0, oracle).unwrap();
         assert!(ok.time_s.is_some(), "{ok:?}");
         assert_eq!(ok.safety.total(), 0);
         let hold = start_pose(&config.geometry, config.start_height);
@@ -233,6 +233,7 @@ mod tests {
             },
             &r,
             &TrueGrasp::new(e),
+            0,
             &mut Hold(hold),
         )
         .unwrap();

@@ -142,6 +142,7 @@ pub fn run(config: &Config) -> Result<(), RunError> {
             trial_config,
             &reference,
             &truth,
+            seed.wrapping_add(i as u64),
             policy.as_mut(),
             Some(watch),
         )?;

@@ -106,6 +106,9 @@ pub struct SceneConfig {
     pub solver_iterations: usize,
     /// How the fingers hold the peg (the simulated world's, not the controller's model).
     pub grasp: GraspModel,
+    /// The simulated peg's mass and inertia are this many times the nominal aluminium
+    /// peg's (`--peg-mass-scale`); the controller's model keeps the nominal peg. 1 by default.
+    pub peg_mass_scale: f64,
 }
 
 impl SceneConfig {
@@ -129,6 +132,7 @@ impl Default for SceneConfig {
             contact_softness: (1000.0, 10.0),
             solver_iterations: 8,
             grasp: GraspModel::default(),
+            peg_mass_scale: 1.0,
         }
     }
 }
@@ -196,7 +200,7 @@ impl Scene {
 
         let base = world.bodies.insert(RigidBodyBuilder::fixed().build());
         let payload = match config.grasp {
-            GraspModel::Rigid => geometry.payload(error),
+            GraspModel::Rigid => geometry.payload_with(error, config.peg_mass_scale),
             GraspModel::Compliant { .. } => panda::HAND.transformed(&panda::hand_in_link7()),
         };
         let mut links = [base; DOF];
@@ -262,7 +266,9 @@ impl Scene {
                 let body = world
                     .bodies
                     .insert(RigidBodyBuilder::dynamic().can_sleep(false).build());
-                let c = cylinder.density(PEG_DENSITY).build();
+                let c = cylinder
+                    .density(PEG_DENSITY * config.peg_mass_scale)
+                    .build();
                 let h = world
                     .colliders
                     .insert_with_parent(c, body, &mut world.bodies);

@@ -11,6 +11,7 @@ use std::time::{Duration, Instant};
 
 use nalgebra::{Isometry3, Vector3};
 
+use crate::disturbances::{Delay, Disturbances, Noise};
 use crate::geometry::{Geometry, tip_relative_to_hole};
 use crate::grasp::{self, GraspLimits, Reference};
 use crate::impedance::{Gains, Impedance};
@@ -147,6 +148,8 @@ pub struct TrialConfig {
     pub pacing: Pacing,
     /// Record a [`TraceRow`] every this many policy periods (0: none).
     pub trace_every: usize,
+    /// Encoder noise, torque noise and command delay (none by default).
+    pub disturbances: Disturbances,
 }
 
 impl Default for TrialConfig {
@@ -163,6 +166,7 @@ impl Default for TrialConfig {
             start_height: 0.03,
             pacing: Pacing::Lockstep,
             trace_every: 0,
+            disturbances: Disturbances::default(),
         }
     }
 }
@@ -229,14 +233,16 @@ pub fn workspace(r: &Reference) -> (Vector3<f64>, Vector3<f64>) {
     )
 }
 
-/// Runs one trial with the peg held at `grasp`.
+/// Runs one trial with the peg held at `grasp`; `seed` seeds its noise
+/// ([`TrialConfig::disturbances`]).
 pub fn run_trial(
     config: &TrialConfig,
     reference: &Reference,
     grasp: &TrueGrasp,
+    seed: u64,
     policy: &mut dyn Policy,
 ) -> Result<TrialOutcome, TrialError> {
-    run_trial_watched(config, reference, grasp, policy, None)
+    run_trial_watched(config, reference, grasp, seed, policy, None)
 }
 
 /// [`run_trial`], showing every policy tick on `watch` when given (never blocking: frames
@@ -245,6 +251,7 @@ pub fn run_trial_watched(
     config: &TrialConfig,
     reference: &Reference,
     grasp: &TrueGrasp,
+    seed: u64,
     policy: &mut dyn Policy,
     watch: Option<Watch<'_>>,
 ) -> Result<TrialOutcome, TrialError> {
@@ -266,18 +273,28 @@ pub fn run_trial_watched(
     let (mut saturated, mut at_limit) = (0u64, 0u64);
     let mut time_s = None;
     let mut trace = Vec::new();
+    let mut noise = Noise::new(&config.disturbances, seed);
+    let mut line = Delay::new(config.disturbances.command_delay_ns);
     for k in 0..steps {
+        // `q` is the arm's; the controller reads `q_read`, through the encoders' noise.
         let (q, qd) = scene.joints();
-        if k % per_policy == 0 {
-            let observed = model.tool_pose(&q);
+        let q_read = noise.encoders(&q);
+        let sim_ns = (scene.time() * 1e9).round() as u64;
+        let observed = (k % per_policy == 0).then(|| model.tool_pose(&q_read));
+        if let Some(observed) = &observed {
             if config.trace_every > 0 && (k / per_policy).is_multiple_of(config.trace_every) {
-                trace.push(trace_row(g, &scene, &observed, dog.safe_pose(), error));
+                trace.push(trace_row(g, &scene, observed, dog.safe_pose(), error));
             }
-            let sim_ns = (scene.time() * 1e9).round() as u64;
-            if let Some(offer) = policy.command(sim_ns, &observed)? {
-                let now = policy.now_ns(sim_ns, wall.elapsed().as_nanos() as u64);
-                let _ = dog.offer(now, offer.stamp_ns, offer.position, offer.orientation);
+            if let Some(offer) = policy.command(sim_ns, observed)? {
+                line.send(sim_ns, offer);
             }
+        }
+        // A command reaches the watchdog and the impedance law once its delay is over.
+        while let Some(offer) = line.due(sim_ns) {
+            let now = policy.now_ns(sim_ns, wall.elapsed().as_nanos() as u64);
+            let _ = dog.offer(now, offer.stamp_ns, offer.position, offer.orientation);
+        }
+        if let Some(observed) = observed {
             if let Some(w) = &watch
                 && w.sink.enabled()
             {
@@ -304,10 +321,10 @@ pub fn run_trial_watched(
                 }
             }
         }
-        let cmd = ctl.torque(&q, &qd, dog.safe_pose());
+        let cmd = ctl.torque(&q_read, &qd, dog.safe_pose());
         saturated += u64::from(cmd.saturated());
         at_limit += u64::from((0..DOF).any(|i| q[i] < Q_MIN[i] + 0.05 || q[i] > Q_MAX[i] - 0.05));
-        scene.step(&cmd.tau);
+        scene.step(&noise.torques(&cmd.tau));
         if g.insertion_depth(&scene.peg_tip().translation.vector)
             .is_some_and(|d| d >= config.success_depth)
         {

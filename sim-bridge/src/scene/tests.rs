@@ -315,3 +315,39 @@ fn a_rigidly_held_tilted_peg_jams_where_the_geometry_says() {
         assert!(worst < 1e-5, "{deg} degrees: {worst} m into the hole");
     }
 }
+
+#[test]
+fn a_heavier_peg_reaches_the_rapier_body() {
+    // `peg_mass_scale` 1.1: the body rapier moves with the peg (the peg's own body with the
+    // compliant grasp, link 7 with the rigid one) gains a tenth of the peg's mass, and the
+    // peg's own inertia grows by the same factor (the controller's model is built from the
+    // geometry alone and is not told). The peg is 0.123 kg; 1e-12 relative is rounding.
+    let g = Geometry::default();
+    let e = Isometry3::identity();
+    let peg = g.peg_inertial(&e).mass;
+    let body = |grasp: &GraspModel, scale: f64| {
+        let config = SceneConfig {
+            grasp: grasp.clone(),
+            peg_mass_scale: scale,
+            ..SceneConfig::default()
+        };
+        let mut scene = Scene::new(&config, &g, &e, &ready()).unwrap();
+        scene.step(&JointVector::zeros());
+        let h = scene.peg_body.map_or(scene.links[DOF - 1], |(h, _)| h);
+        let b = &scene.world.bodies[h];
+        (
+            b.mass(),
+            nv(b.mass_properties().local_mprops.principal_inertia()),
+        )
+    };
+    let (m1, i1) = body(&GraspModel::default(), 1.0);
+    let (m2, i2) = body(&GraspModel::default(), 1.1);
+    assert!((m1 / peg - 1.0).abs() < 1e-12, "{m1} against {peg}");
+    assert!((m2 / m1 - 1.1).abs() < 1e-12, "{m2} / {m1}");
+    for k in 0..3 {
+        assert!((i2[k] / i1[k] - 1.1).abs() < 1e-12, "{i1} {i2}");
+    }
+    let (r1, _) = body(&GraspModel::Rigid, 1.0);
+    let (r2, _) = body(&GraspModel::Rigid, 1.1);
+    assert!(((r2 - r1) / (0.1 * peg) - 1.0).abs() < 1e-12, "{r1} {r2}");
+}

@@ -40,6 +40,7 @@ fn stale_commands_are_not_applied_and_the_arm_holds() {
         &config,
         &r,
         &TrueGrasp::new(Isometry3::identity()),
+        0,
         &mut Late(lower),
     )
     .unwrap();
@@ -147,7 +148,7 @@ fn a_policy_steers_by_the_clock_and_the_encoders_alone_whatever_the_true_grasp()
     for _ in 0..2 {
         let truth = TrueGrasp::new(grasp::sample_grasp(&mut rng, &config.grasp));
         let mut p = policy();
-        run_trial(&config, &r, &truth, &mut p).unwrap();
+        run_trial(&config, &r, &truth, 0, &mut p).unwrap();
         runs.push(p);
     }
     assert_eq!(runs[0].seen.len(), 30);
@@ -162,5 +163,91 @@ fn a_policy_steers_by_the_clock_and_the_encoders_alone_whatever_the_true_grasp()
             .collect();
         assert!(again.iter().all(Option::is_some));
         assert_eq!(again, run.offers);
+    }
+}
+
+/// Offers the same pose at every tick, stamped now.
+struct Still(Isometry3<f64>);
+impl Policy for Still {
+    fn start(&mut self) -> Result<(), TrialError> {
+        Ok(())
+    }
+    fn command(&mut self, now_ns: u64, _o: &Isometry3<f64>) -> Result<Option<Offer>, TrialError> {
+        Ok(Some(Offer::of(now_ns, &self.0)))
+    }
+}
+
+#[test]
+fn a_delayed_command_reaches_the_watchdog_as_old_as_its_delay() {
+    // 1 s at 1 kHz, a command every 10 ms. Delayed 150 ms (more than the watchdog's 100 ms
+    // shelf life) each command arrives stale: the ones sent at 0, 10, ..., 840 ms arrive
+    // within the trial, 85 of them, all refused. Delayed 50 ms, none is.
+    let r = reference();
+    let truth = TrueGrasp::new(Isometry3::identity());
+    let stale = |delay_ms: u64| {
+        let config = TrialConfig {
+            max_time: 1.0,
+            disturbances: Disturbances {
+                command_delay_ns: delay_ms * 1_000_000,
+                ..Disturbances::default()
+            },
+            ..TrialConfig::default()
+        };
+        let start = start_pose(&config.geometry, config.start_height);
+        let out = run_trial(&config, &r, &truth, 0, &mut Still(start)).unwrap();
+        (out.safety.stale, out.safety.total())
+    };
+    assert_eq!(stale(150), (85, 85));
+    assert_eq!(stale(50), (0, 0));
+}
+
+#[test]
+fn the_noise_reaches_what_the_policy_sees_and_repeats_with_the_trial_seed() {
+    // 0.2 s of the daemon-free steering. Encoder noise changes the poses the policy is
+    // given (they are computed from the noisy joint positions); torque noise changes where
+    // the arm goes, hence the poses too. Either repeats bit for bit with the same seed and
+    // differs with another.
+    let r = reference();
+    let truth = TrueGrasp::new(Isometry3::identity());
+    let seen = |d: Disturbances, seed: u64| {
+        let config = TrialConfig {
+            max_time: 0.2,
+            disturbances: d,
+            ..TrialConfig::default()
+        };
+        let settings = closed_loop::Settings {
+            lead: closed_loop::Lead::Desired,
+            leash: Leash::default(),
+            transport: closed_loop::Transport::Query,
+            plunge: None,
+            plunge_align: false,
+        };
+        let mut p = Recorded {
+            inner: Offline {
+                steering: Steering::new("s", r.clone(), config.policy_dt, settings),
+                reference: r.clone(),
+            },
+            seen: Vec::new(),
+            offers: Vec::new(),
+        };
+        run_trial(&config, &r, &truth, seed, &mut p).unwrap();
+        p.seen
+    };
+    let quiet = seen(Disturbances::default(), 1);
+    assert_eq!(quiet, seen(Disturbances::default(), 2), "no noise, no seed");
+    for d in [
+        Disturbances {
+            encoder_noise: 1e-4,
+            ..Disturbances::default()
+        },
+        Disturbances {
+            torque_noise: 0.01,
+            ..Disturbances::default()
+        },
+    ] {
+        let a = seen(d, 1);
+        assert_ne!(a, quiet, "{d:?}");
+        assert_eq!(a, seen(d, 1), "{d:?}");
+        assert_ne!(a, seen(d, 2), "{d:?}");
     }
 }
