@@ -103,12 +103,16 @@ fn serde_json_list(items: &[String]) -> String {
 pub type CommandSubscriber =
     zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
 
-/// A connection to a daemon.
+/// A connection to the daemons under one prefix. Admin requests go to whichever daemon owns
+/// their session (the daemons settle it among themselves), or to one named daemon with
+/// [`Client::with_node`]; `list` and `stats_all` gather every daemon's answer.
 pub struct Client {
     session: zenoh::Session,
     keys: Keys,
     encoding: Encoding,
     timeout: Duration,
+    /// Admin requests go to this daemon's own keys when set.
+    node: Option<String>,
 }
 
 impl Client {
@@ -121,7 +125,17 @@ impl Client {
             keys,
             encoding: Encoding::Bincode,
             timeout: Duration::from_secs(10),
+            node: None,
         })
+    }
+
+    /// Sends admin requests to the daemon named `node` only (`<prefix>/node/<node>/admin/<op>`):
+    /// a create then makes the session there; a request about a session another daemon owns
+    /// is answered `unknown_session`.
+    pub fn with_node(mut self, node: &str) -> Result<Self, ClientError> {
+        ergodic_protocol::check_node(node)?;
+        self.node = Some(node.to_string());
+        Ok(self)
     }
 
     /// Uses this encoding for requests (replies come back in the same).
@@ -177,53 +191,80 @@ impl Client {
     /// no queryable (the daemon is starting, or its declarations have not reached this peer
     /// yet) is sent again every 50 ms until the timeout.
     pub async fn query(&self, key: &str, message: Message) -> Result<Message, ClientError> {
+        let mut replies = self.ask(key, message, false).await?;
+        Ok(replies.remove(0))
+    }
+
+    /// Sends `message` to every queryable on `key` and decodes the first reply, or (`all`)
+    /// every reply that comes before the timeout; at least one, or an error. An error reply
+    /// from any daemon is the answer.
+    async fn ask(
+        &self,
+        key: &str,
+        message: Message,
+        all: bool,
+    ) -> Result<Vec<Message>, ClientError> {
         let bytes = encode(&Envelope::new(message), self.encoding)?;
         let deadline = tokio::time::Instant::now() + self.timeout;
-        let reply = loop {
+        let no_reply = || ClientError::NoReply {
+            key: key.to_string(),
+            timeout: self.timeout,
+        };
+        loop {
             let left = deadline.saturating_duration_since(tokio::time::Instant::now());
+            // Every daemon gets it (the one that answers decides), and no reply is merged
+            // with another's: two daemons' `list` replies share a key.
             let replies = self
                 .session
                 .get(key)
                 .payload(bytes.clone())
                 .encoding(mime(self.encoding))
+                .target(zenoh::query::QueryTarget::All)
+                .consolidation(zenoh::query::ConsolidationMode::None)
                 .timeout(left.max(Duration::from_millis(1)))
                 .await
                 .map_err(zerr)?;
-            if let Ok(reply) = replies.recv_async().await {
-                break reply;
+            let mut got = Vec::new();
+            while let Ok(reply) = replies.recv_async().await {
+                let sample = match reply.result() {
+                    Ok(sample) => sample,
+                    // ergodicd never sends an error reply; Zenoh answers a query that was
+                    // routed but not answered within its timeout with one saying "Timeout".
+                    Err(e) if e.payload().to_bytes().as_ref() == b"Timeout" => break,
+                    Err(e) => return Err(ClientError::Unexpected(format!("error reply {e:?}"))),
+                };
+                let encoding =
+                    Encoding::from_mime(&sample.encoding().to_string()).ok_or_else(|| {
+                        ClientError::Unexpected(format!("reply encoding {}", sample.encoding()))
+                    })?;
+                match decode(&sample.payload().to_bytes(), encoding)?.message {
+                    Message::Error(e) => return Err(e.into()),
+                    m => got.push(m),
+                }
+                if !all {
+                    break;
+                }
+            }
+            if !got.is_empty() {
+                return Ok(got);
             }
             if tokio::time::Instant::now() + Duration::from_millis(50) >= deadline {
-                return Err(ClientError::NoReply {
-                    key: key.to_string(),
-                    timeout: self.timeout,
-                });
+                return Err(no_reply());
             }
             tokio::time::sleep(Duration::from_millis(50)).await;
-        };
-        let sample = match reply.result() {
-            Ok(sample) => sample,
-            // ergodicd never sends an error reply; Zenoh answers a query that was routed but
-            // not answered within its timeout with one saying "Timeout": that is no reply.
-            Err(e) if e.payload().to_bytes().as_ref() == b"Timeout" => {
-                return Err(ClientError::NoReply {
-                    key: key.to_string(),
-                    timeout: self.timeout,
-                });
-            }
-            Err(e) => return Err(ClientError::Unexpected(format!("error reply {e:?}"))),
-        };
-        let encoding = Encoding::from_mime(&sample.encoding().to_string()).ok_or_else(|| {
-            ClientError::Unexpected(format!("reply encoding {}", sample.encoding()))
-        })?;
-        let env = decode(&sample.payload().to_bytes(), encoding)?;
-        match env.message {
-            Message::Error(e) => Err(e.into()),
-            m => Ok(m),
+        }
+    }
+
+    /// The key of admin request `op`: the unaddressed one, or the chosen node's.
+    fn admin_key(&self, op: AdminOp) -> String {
+        match &self.node {
+            Some(node) => self.keys.node_admin(node, op),
+            None => self.keys.admin(op),
         }
     }
 
     async fn admin(&self, op: AdminOp, message: Message) -> Result<Message, ClientError> {
-        self.query(&self.keys.admin(op), message).await
+        self.query(&self.admin_key(op), message).await
     }
 
     /// Creates a session (the daemon preprocesses before answering).
@@ -248,12 +289,81 @@ impl Client {
         }
     }
 
-    /// The sessions.
-    pub async fn list(&self) -> Result<Vec<SessionSummary>, ClientError> {
-        match self.admin(AdminOp::List, Message::List).await? {
-            Message::Sessions(s) => Ok(s),
-            m => Err(unexpected(&m)),
+    /// The node names of the daemons up under this prefix, from their liveliness tokens.
+    pub async fn nodes(&self) -> Result<Vec<String>, ClientError> {
+        let replies = self
+            .session
+            .liveliness()
+            .get(self.keys.all_node_tokens())
+            .timeout(Duration::from_millis(500).min(self.timeout))
+            .await
+            .map_err(zerr)?;
+        let mut nodes = std::collections::BTreeSet::new();
+        while let Ok(reply) = replies.recv_async().await {
+            if let Ok(sample) = reply.result()
+                && let Some((node, _)) = self.keys.node_token_of(sample.key_expr().as_str())
+            {
+                nodes.insert(node.to_string());
+            }
         }
+        Ok(nodes.into_iter().collect())
+    }
+
+    /// Waits until the daemons this peer reaches stop changing for `settle` (up to the
+    /// timeout), and returns their node names. A peer that has just connected to one daemon
+    /// meets the others through Zenoh's gossip a moment later; through a router it sees them
+    /// at once.
+    pub async fn wait_for_nodes(&self, settle: Duration) -> Result<Vec<String>, ClientError> {
+        let deadline = tokio::time::Instant::now() + self.timeout;
+        let mut last = self.nodes().await?;
+        let mut since = tokio::time::Instant::now();
+        loop {
+            let now = tokio::time::Instant::now();
+            if now >= since + settle || now >= deadline {
+                return Ok(last);
+            }
+            tokio::time::sleep(Duration::from_millis(100)).await;
+            let nodes = self.nodes().await?;
+            if nodes != last {
+                last = nodes;
+                since = tokio::time::Instant::now();
+            }
+        }
+    }
+
+    /// Every daemon's answer to `op`: each node found by [`Client::nodes`] asked on its own
+    /// keys (a peer that has just connected to one daemon may not reach the others' unaddressed
+    /// queryables yet, and an empty `sessions` names no node), or the chosen node alone.
+    async fn gather(&self, op: AdminOp, message: Message) -> Result<Vec<Message>, ClientError> {
+        let nodes = match &self.node {
+            Some(node) => vec![node.clone()],
+            None => self.nodes().await?,
+        };
+        if nodes.is_empty() {
+            return self.ask(&self.keys.admin(op), message, true).await;
+        }
+        let mut all = Vec::with_capacity(nodes.len());
+        for node in nodes {
+            all.push(
+                self.query(&self.keys.node_admin(&node, op), message.clone())
+                    .await?,
+            );
+        }
+        Ok(all)
+    }
+
+    /// The sessions of every daemon up (of the chosen node's alone with
+    /// [`Client::with_node`]), by node, then id.
+    pub async fn list(&self) -> Result<Vec<SessionSummary>, ClientError> {
+        let mut all = Vec::new();
+        for m in self.gather(AdminOp::List, Message::List).await? {
+            match m {
+                Message::Sessions(s) => all.extend(s),
+                m => return Err(unexpected(&m)),
+            }
+        }
+        all.sort_by(|a, b| (&a.node, &a.session).cmp(&(&b.node, &b.session)));
+        Ok(all)
     }
 
     /// Forgets a session's trajectory.
@@ -288,12 +398,33 @@ impl Client {
             .await
     }
 
-    /// The daemon's counters.
+    /// The daemon's counters: of the one daemon on the network (or the chosen node); with
+    /// several, an error that says to use [`Client::stats_all`].
     pub async fn stats(&self) -> Result<Stats, ClientError> {
-        match self.admin(AdminOp::Stats, Message::GetStats).await? {
-            Message::Stats(s) => Ok(s),
-            m => Err(unexpected(&m)),
+        let mut all = self.stats_all().await?;
+        match all.len() {
+            1 => Ok(all.remove(0)),
+            n => Err(ClientError::Unexpected(format!(
+                "{n} daemons answered ({}): ask one with with_node, or all with stats_all",
+                all.iter()
+                    .map(|s| s.node.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            ))),
         }
+    }
+
+    /// The counters of every daemon up (see [`Client::list`]), by node.
+    pub async fn stats_all(&self) -> Result<Vec<Stats>, ClientError> {
+        let mut all = Vec::new();
+        for m in self.gather(AdminOp::Stats, Message::GetStats).await? {
+            match m {
+                Message::Stats(s) => all.push(s),
+                m => return Err(unexpected(&m)),
+            }
+        }
+        all.sort_by(|a, b| a.node.cmp(&b.node));
+        Ok(all)
     }
 
     async fn done(&self, op: AdminOp, message: Message) -> Result<(), ClientError> {

@@ -24,17 +24,28 @@ use crate::store::{SessionDir, TrainData, WhatFile};
 use crate::wire::{decode_payload, reply};
 use crate::writer::Files;
 
-/// Answers one admin query; a refusal is counted and logged here, once.
-pub(crate) async fn on_admin(ctx: Arc<Context>, query: Query) {
+/// Answers one admin query, on the unaddressed keys (`<prefix>/admin/<op>`) or on this
+/// daemon's own (`<prefix>/node/<node>/admin/<op>`); a refusal is counted and logged here,
+/// once. A request on an unaddressed key that another daemon answers (see
+/// [`crate::cluster`]) is dropped without a reply.
+pub(crate) async fn on_admin(ctx: Arc<Context>, query: Query, addressed: bool) {
     let (encoding, msg) = decode_payload(query.payload(), query.encoding());
     let key = query.key_expr().as_str();
-    let op = ctx.keys.admin_op_of(key);
+    let op = match addressed {
+        false => ctx.keys.admin_op_of(key),
+        true => ctx.keys.node_admin_op_of(ctx.cluster.node(), key),
+    };
+    if !addressed && !answers(&ctx, op, &msg) {
+        return;
+    }
     let answer = match (ctx.unready(), op) {
         (Some(e), _) => Err(e),
         (None, None) => Err(ErrorReply::new(
             ErrorCode::WrongKey,
             format!(
-                "{key} is not an admin request: the admin keys are {}/admin/<op>, op one of {}",
+                "{key} is not an admin request: the admin keys are {}/admin/<op> and \
+                 {}/node/<node>/admin/<op>, op one of {}",
+                ctx.keys.prefix(),
                 ctx.keys.prefix(),
                 AdminOp::ALL.map(AdminOp::name).join(", ")
             ),
@@ -62,6 +73,35 @@ pub(crate) async fn on_admin(ctx: Arc<Context>, query: Query) {
     reply(&query, message, encoding);
 }
 
+/// Whether this daemon answers a request on an unaddressed admin key: `list` and `stats`
+/// every daemon does (the client gathers them); a create the daemon the rule picks; a
+/// request about a session its owner; while restoring, only a daemon alone on the network.
+fn answers(ctx: &Context, op: Option<AdminOp>, msg: &Result<Message, ErrorReply>) -> bool {
+    let session = msg.as_ref().ok().and_then(session_of);
+    match (op, msg) {
+        _ if ctx.unready().is_some() => ctx.answers_for(session),
+        (Some(AdminOp::List | AdminOp::Stats), _) => true,
+        (Some(AdminOp::Create), Ok(Message::CreateSession(c))) => {
+            let reg = read(&ctx.registry);
+            reg.holds(&c.session) || ctx.cluster.takes_create(&c.session, reg.held())
+        }
+        _ => ctx.answers_for(session),
+    }
+}
+
+/// The session a request is about, if it names one.
+fn session_of(m: &Message) -> Option<&str> {
+    match m {
+        Message::CreateSession(c) => Some(&c.session),
+        Message::Info(r) | Message::Reset(r) | Message::Snapshot(r) | Message::Delete(r) => {
+            Some(&r.session)
+        }
+        Message::UpdateReference(u) => Some(&u.session),
+        Message::ObserveAbsence(a) => Some(&a.session),
+        _ => None,
+    }
+}
+
 /// The answer to admin request `msg` on `op`'s key.
 async fn admin(ctx: Arc<Context>, op: AdminOp, msg: Message) -> Result<Message, ErrorReply> {
     let wrong = |m: &Message| {
@@ -79,7 +119,9 @@ async fn admin(ctx: Arc<Context>, op: AdminOp, msg: Message) -> Result<Message, 
                 .map(Message::SessionInfo)
                 .map_err(|_| gone(&r.session))
         }
-        (AdminOp::List, Message::List) => Ok(Message::Sessions(read(&ctx.registry).list())),
+        (AdminOp::List, Message::List) => Ok(Message::Sessions(
+            read(&ctx.registry).list(ctx.cluster.node()),
+        )),
         (AdminOp::Reset, Message::Reset(r)) => {
             let (tx, rx) = oneshot::channel();
             ctx.enqueue_admin(&r.session, Job::Reset(tx))?;
@@ -139,12 +181,14 @@ async fn delete(ctx: &Context, r: SessionRef) -> Result<Message, ErrorReply> {
         .map_err(|_| gone(&r.session))?;
     let res = done(rx, r.clone()).await;
     tokio::task::spawn_blocking(move || h.join()).await.ok();
+    // The network learns it is gone once its files are.
+    write(&ctx.registry).tokens.remove(&r.session);
     tracing::info!(session = r.session, "deleted");
     res
 }
 
-/// Creates a session: checks the request, takes its id, preprocesses, writes its files and
-/// starts its threads.
+/// Creates a session: checks the request, takes its id here and on the network,
+/// preprocesses, writes its files and starts its threads.
 async fn create(ctx: Arc<Context>, req: CreateSession) -> Result<Message, ErrorReply> {
     // Stored with its update method named, so a restore steps it the same way.
     let req = ergodic_session::pin_new(req);
@@ -152,7 +196,14 @@ async fn create(ctx: Arc<Context>, req: CreateSession) -> Result<Message, ErrorR
     let checked = check_create(&req, &limits.request)?;
     let id = checked.session.clone();
     ctx.check_ros_id(&id)?;
+    if let Some(owner) = ctx.cluster.owners(&id).first() {
+        return Err(exists_on(&id, owner));
+    }
     write(&ctx.registry).reserve(&id, limits.max_sessions)?;
+    if let Err(e) = claim(&ctx, &id).await {
+        write(&ctx.registry).pending.remove(&id);
+        return Err(e);
+    }
     let result = build(
         ctx.clone(),
         checked,
@@ -163,7 +214,9 @@ async fn create(ctx: Arc<Context>, req: CreateSession) -> Result<Message, ErrorR
     .await;
     let mut reg = write(&ctx.registry);
     reg.pending.remove(&id);
-    let (handle, info) = result?;
+    let (handle, info) = result.inspect_err(|_| {
+        reg.tokens.remove(&id);
+    })?;
     reg.sessions.insert(id.clone(), handle);
     tracing::info!(
         session = id,
@@ -173,6 +226,38 @@ async fn create(ctx: Arc<Context>, req: CreateSession) -> Result<Message, ErrorR
         "created"
     );
     Ok(Message::SessionInfo(info))
+}
+
+/// Claims `id` on the network: declares this daemon's token for it and, when other daemons
+/// are up, waits the claim window and gives the id up if another one claimed it too and comes
+/// first by name (it keeps the id; the other create of a race is refused). Alone on the
+/// network there is nobody to race: a daemon that starts later sees the token before it
+/// serves.
+async fn claim(ctx: &Context, id: &str) -> Result<(), ErrorReply> {
+    let token = ctx
+        .zenoh
+        .liveliness()
+        .declare_token(ctx.keys.session_token(id, ctx.cluster.node()))
+        .await
+        .map_err(|e| ErrorReply::new(ErrorCode::Internal, format!("claiming the id: {e}")))?;
+    if !ctx.cluster.others().is_empty() {
+        tokio::time::sleep(ctx.claim_window).await;
+        let me = ctx.cluster.node();
+        if let Some(first) = ctx.cluster.owners(id).iter().find(|n| n.as_str() < me) {
+            return Err(exists_on(id, first));
+        }
+    }
+    write(&ctx.registry).tokens.insert(id.to_string(), token);
+    Ok(())
+}
+
+/// The refusal of a create whose id another daemon holds or claims.
+fn exists_on(id: &str, node: &str) -> ErrorReply {
+    ErrorReply::new(
+        ErrorCode::SessionExists,
+        format!("session {id:?} exists on node {node:?}: delete it there first or pick another id"),
+    )
+    .with_field("session")
 }
 
 /// Preprocesses (on the blocking pool, within `budget` and the shutdown's cancellation),

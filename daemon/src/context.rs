@@ -16,6 +16,7 @@ use ergodic_viz::SinkHandle;
 use zenoh::query::Query;
 
 use crate::change_queue::Changes;
+use crate::cluster::Cluster;
 use crate::config::{Config, DaemonLimits, Durability, LogFailure};
 use crate::error::DaemonError;
 use crate::job::{Handle, Job, RosShape, Shared};
@@ -29,6 +30,10 @@ use crate::writer::Files;
 /// The daemon's shared state.
 pub(crate) struct Context {
     pub(crate) keys: Keys,
+    /// The other daemons on the network, and this one's name among them.
+    pub(crate) cluster: Cluster,
+    /// How long a create holds its claim on an id before it goes on (see `admin.rs`).
+    pub(crate) claim_window: Duration,
     /// The ROS 2 face's keys, when it is on.
     pub(crate) ros: Option<RosKeys>,
     pub(crate) zenoh: zenoh::Session,
@@ -96,6 +101,8 @@ impl Context {
         );
         Self {
             keys: config.keys.clone(),
+            cluster: Cluster::new(&config.node),
+            claim_window: config.claim_window,
             ros: config.ros2.clone(),
             zenoh,
             limits: RwLock::new(config.limits.clone()),
@@ -163,7 +170,22 @@ impl Context {
 
     /// The counters, and how many sessions run.
     pub(crate) fn stats(&self) -> Stats {
-        self.counters.snapshot(read(&self.registry).sessions.len())
+        let mut stats = self.counters.snapshot(read(&self.registry).sessions.len());
+        stats.node = self.cluster.node().to_string();
+        stats
+    }
+
+    /// Whether this daemon answers a request about `session` (`None`: a request that names
+    /// none it could read): when it holds the session, or when no daemon owns it and this one
+    /// is the first live node by name; while it restores, only when it is alone on the
+    /// network. Every other daemon stays silent, so a client gets one answer however many
+    /// daemons share the network.
+    pub(crate) fn answers_for(&self, session: Option<&str>) -> bool {
+        if self.unready().is_some() {
+            return self.cluster.others().is_empty();
+        }
+        session.is_some_and(|s| read(&self.registry).holds(s))
+            || self.cluster.answers_unowned(session)
     }
 
     /// Counts a refused input (and a malformed one as such).

@@ -30,6 +30,16 @@ pub enum DaemonError {
     /// The task restoring a session panicked or was cancelled.
     #[error("restoring a session: {0}")]
     RestoreTask(tokio::task::JoinError),
+    /// Another daemon on the network already runs under this node name.
+    #[error(
+        "node name {node:?} is taken: another ergodicd on this network (prefix {prefix:?}) runs under it; give this one its own `node = \"...\"` in ergodicd.toml"
+    )]
+    NodeTaken {
+        /// The name.
+        node: String,
+        /// The key prefix both use.
+        prefix: String,
+    },
     /// The Rerun target cannot be opened (or this build has no Rerun).
     #[error(transparent)]
     Viz(#[from] ergodic_viz::VizError),

@@ -82,10 +82,15 @@ pub(crate) fn on_state(ctx: &Context, sample: Sample) {
             }
         }
     };
+    // Another daemon's session is its to refuse (and one nobody owns, the first node's).
+    let chunk = ctx.keys.chunk_of(key, "state");
+    if !ctx.answers_for(chunk) {
+        return;
+    }
     ctx.count_refusal(&refusal);
     // On the command key beside the state key, whether or not its chunk is a valid session
     // id: whoever published the state listens there.
-    if let Some(chunk) = ctx.keys.chunk_of(key, "state") {
+    if let Some(chunk) = chunk {
         let bytes = encode_or_internal(Message::Error(refusal), encoding);
         let _ = ctx
             .zenoh
@@ -100,12 +105,15 @@ pub(crate) fn on_state(ctx: &Context, sample: Sample) {
 pub(crate) fn on_step(ctx: &Context, query: Query) {
     let received = Instant::now();
     let (encoding, msg) = decode_payload(query.payload(), query.encoding());
+    let key = query.key_expr().as_str().to_string();
     if let Some(e) = ctx.unready() {
+        if !ctx.answers_for(ctx.keys.chunk_of(&key, "step")) {
+            return;
+        }
         ctx.count_refusal(&e);
         reply(&query, Message::Error(e), encoding);
         return;
     }
-    let key = query.key_expr().as_str().to_string();
     let (_, state) = state_of(ctx, &key, "step", msg);
     let refused = match state {
         Ok(state) => {
@@ -130,6 +138,9 @@ pub(crate) fn on_step(ctx: &Context, query: Query) {
         Err(e) => (e, query),
     };
     let (e, query) = refused;
+    if !ctx.answers_for(ctx.keys.chunk_of(&key, "step")) {
+        return;
+    }
     if e.code != ErrorCode::Unavailable {
         ctx.count_refusal(&e);
     }

@@ -35,6 +35,7 @@ mod store;
 // The wire and the daemon's side of Zenoh (the native keys, and the ROS 2 face's).
 mod admin;
 mod answer;
+mod cluster;
 mod context;
 mod ingress;
 mod registry;

@@ -21,6 +21,9 @@ pub(crate) struct Registry {
     pub(crate) sessions: HashMap<String, Handle>,
     /// Ids whose create is still running (taken, and counted against the limit).
     pub(crate) pending: HashSet<String>,
+    /// The liveliness token that tells the network this daemon owns a session (held from a
+    /// create's claim or a restore until the session is deleted or the daemon stops).
+    pub(crate) tokens: HashMap<String, zenoh::liveliness::LivelinessToken>,
 }
 
 /// Reads a lock; poisoning only follows a panic elsewhere, and the registry stays usable.
@@ -95,8 +98,18 @@ impl Registry {
         Ok(())
     }
 
-    /// The running sessions, by id.
-    pub(crate) fn list(&self) -> Vec<SessionSummary> {
+    /// Whether `id` runs here or is being created here.
+    pub(crate) fn holds(&self, id: &str) -> bool {
+        self.sessions.contains_key(id) || self.pending.contains(id)
+    }
+
+    /// Sessions running or being created.
+    pub(crate) fn held(&self) -> usize {
+        self.sessions.len() + self.pending.len()
+    }
+
+    /// The running sessions, by id, each named as owned by `node`.
+    pub(crate) fn list(&self, node: &str) -> Vec<SessionSummary> {
         let mut list: Vec<SessionSummary> = self
             .sessions
             .iter()
@@ -104,6 +117,7 @@ impl Registry {
                 session: id.clone(),
                 dims: h.dims,
                 steps: h.steps.load(Ordering::Relaxed),
+                node: node.to_string(),
             })
             .collect();
         list.sort_by(|a, b| a.session.cmp(&b.session));
@@ -186,12 +200,20 @@ mod tests {
         assert_eq!(reg.reserve("o", 3).unwrap_err().code, ErrorCode::TooLarge);
         let (h, _rx2) = session(2, 1);
         reg.sessions.insert("a".into(), h);
-        let ids: Vec<(String, u32, u64)> = reg
-            .list()
+        let ids: Vec<(String, u32, u64, String)> = reg
+            .list("n1")
             .into_iter()
-            .map(|s| (s.session, s.dims, s.steps))
+            .map(|s| (s.session, s.dims, s.steps, s.node))
             .collect();
-        assert_eq!(ids, vec![("a".into(), 2, 20), ("z".into(), 3, 30)]);
+        assert_eq!(
+            ids,
+            vec![
+                ("a".into(), 2, 20, "n1".into()),
+                ("z".into(), 3, 30, "n1".into())
+            ]
+        );
+        assert!(reg.holds("m") && reg.holds("a") && !reg.holds("q"));
+        assert_eq!(reg.held(), 4);
     }
 
     #[test]

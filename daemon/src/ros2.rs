@@ -81,6 +81,9 @@ pub(crate) fn on_pose(ctx: &Context, keys: &RosKeys, sample: Sample) {
             Err(e) => e,
         },
     };
+    if !ctx.answers_for(Some(session)) {
+        return;
+    }
     ctx.count_refusal(&refusal);
     let _ = ctx
         .zenoh

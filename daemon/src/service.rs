@@ -1,8 +1,9 @@
-//! The daemon as a whole: [`run`] opens Zenoh, declares one subscriber for every session's
-//! states, one queryable for every session's request/response steps and one for every admin
-//! request (and, with the ROS 2 face on, one for every session's ROS poses), restores the
-//! stored sessions, declares the liveliness token, serves until told
-//! to stop, and shuts down. The subscriber and queryables exist before the stored sessions
+//! The daemon as a whole: [`run`] opens Zenoh, follows the other daemons' tokens
+//! ([`crate::cluster`]), declares one subscriber for every session's states, one queryable
+//! for every session's request/response steps and one for every admin request (and, with the
+//! ROS 2 face on, one for every session's ROS poses), takes its node name on the network and
+//! declares its own admin queryable, restores the stored sessions (each announced by a token),
+//! declares the liveliness token, serves until told to stop, and shuts down. The subscriber and queryables exist before the stored sessions
 //! are restored and answer `unavailable` until they are; the liveliness token is declared
 //! once everything is served. The path of one control step is in docs/ARCHITECTURE.md.
 
@@ -16,6 +17,7 @@ use tokio::sync::oneshot;
 
 use crate::admin::on_admin;
 use crate::changes;
+use crate::cluster::Change;
 use crate::config::{Config, DaemonLimits};
 use crate::context::{Context, InFlight};
 use crate::error::DaemonError;
@@ -74,7 +76,7 @@ impl Daemon {
     }
 }
 
-/// What a running daemon owns: its declarations, the admin loop and the Rerun sink.
+/// What a running daemon owns: its declarations, the admin loops and the Rerun sink.
 struct Server {
     ctx: Arc<Context>,
     viz: ergodic_viz::Sink,
@@ -82,7 +84,10 @@ struct Server {
     poses: Option<zenoh::pubsub::Subscriber<()>>,
     steps: zenoh::query::Queryable<()>,
     token: zenoh::liveliness::LivelinessToken,
-    admin: tokio::task::JoinHandle<()>,
+    /// Its node name on the network, and its view of the other daemons' tokens.
+    name: zenoh::liveliness::LivelinessToken,
+    watching: Vec<zenoh::pubsub::Subscriber<()>>,
+    admin: Vec<tokio::task::JoinHandle<()>>,
 }
 
 impl Server {
@@ -104,6 +109,7 @@ impl Server {
             .await
             .map_err(DaemonError::Zenoh)?;
         let ctx = Arc::new(Context::new(config, zenoh.clone(), clock, viz.handle()));
+        let watching = watch_cluster(&ctx).await?;
 
         let c = ctx.clone();
         let states = zenoh
@@ -130,20 +136,11 @@ impl Server {
             }
             None => None,
         };
-        let q = zenoh
-            .declare_queryable(ctx.keys.all_admin())
-            .await
-            .map_err(DaemonError::Zenoh)?;
-        let c = ctx.clone();
-        let admin = tokio::spawn(async move {
-            while let Ok(query) = q.recv_async().await {
-                let guard = InFlight::new(c.clone());
-                tokio::spawn(async move {
-                    on_admin(guard.0.clone(), query).await;
-                    drop(guard);
-                });
-            }
-        });
+        // The unaddressed admin keys answer `unavailable` from here on (while alone); this
+        // daemon's own keys exist once its name is its own.
+        let mut admin = vec![serve_admin(&ctx, ctx.keys.all_admin(), false).await?];
+        let name = claim_node(&ctx).await.inspect_err(|_| admin[0].abort())?;
+        admin.push(serve_admin(&ctx, ctx.keys.node_all_admin(ctx.cluster.node()), true).await?);
         restore_all(&ctx).await?;
         ctx.ready.store(true, Ordering::Release);
         let token = zenoh
@@ -151,7 +148,7 @@ impl Server {
             .declare_token(ctx.keys.liveliness())
             .await
             .map_err(DaemonError::Zenoh)?;
-        tracing::info!(prefix = ctx.keys.prefix(), listen = ?config.zenoh.listen, sessions = read(&ctx.registry).sessions.len(), "listening");
+        tracing::info!(node = ctx.cluster.node(), prefix = ctx.keys.prefix(), listen = ?config.zenoh.listen, sessions = read(&ctx.registry).sessions.len(), "listening");
         Ok(Self {
             ctx,
             viz,
@@ -159,6 +156,8 @@ impl Server {
             poses,
             steps,
             token,
+            name,
+            watching,
             admin,
         })
     }
@@ -167,7 +166,8 @@ impl Server {
     /// cancelled once `timeout` has passed), snapshots every session and closes Zenoh.
     async fn shutdown(self, timeout: Duration) -> Result<(), DaemonError> {
         let deadline = tokio::time::Instant::now() + timeout;
-        self.admin.abort();
+        self.admin.iter().for_each(tokio::task::JoinHandle::abort);
+        drop(self.watching);
         drop(self.states);
         drop(self.poses);
         drop(self.steps);
@@ -200,6 +200,8 @@ impl Server {
             }
         }
         drop(self.token);
+        write(&self.ctx.registry).tokens.clear();
+        drop(self.name);
         let dropped = self.viz.dropped();
         // Handles in the (now stopped) sessions are gone; this flushes the recording.
         let viz = self.viz;
@@ -247,19 +249,154 @@ async fn restore_all(ctx: &Arc<Context>) -> Result<(), DaemonError> {
                 let handle = ctx
                     .launch(r.session, r.files, limits.queue_depth, changes)
                     .await?;
+                let token = ctx
+                    .zenoh
+                    .liveliness()
+                    .declare_token(ctx.keys.session_token(&id, ctx.cluster.node()))
+                    .await
+                    .map_err(DaemonError::Zenoh)?;
+                if let Some(other) = ctx.cluster.owners(&id).first() {
+                    tracing::error!(
+                        session = id,
+                        other,
+                        "restored a session that node {other:?} owns too: both serve it; delete \
+                         it on one of them"
+                    );
+                }
                 tracing::info!(
                     session = id,
                     replayed = r.replayed,
                     records = next,
                     "restored"
                 );
-                write(&ctx.registry).sessions.insert(id, handle);
+                let mut reg = write(&ctx.registry);
+                reg.tokens.insert(id.clone(), token);
+                reg.sessions.insert(id, handle);
             }
             // The files are kept as they are for a person to look at.
             Err(e) => tracing::error!(session = name, "not restored: {e}"),
         }
     }
     Ok(())
+}
+
+/// Declares the admin queryable on `key` and answers each request on it in a task of its own
+/// (`addressed`: the key names this daemon).
+async fn serve_admin(
+    ctx: &Arc<Context>,
+    key: String,
+    addressed: bool,
+) -> Result<tokio::task::JoinHandle<()>, DaemonError> {
+    let q = ctx
+        .zenoh
+        .declare_queryable(key)
+        .await
+        .map_err(DaemonError::Zenoh)?;
+    let c = ctx.clone();
+    Ok(tokio::spawn(async move {
+        while let Ok(query) = q.recv_async().await {
+            let guard = InFlight::new(c.clone());
+            tokio::spawn(async move {
+                on_admin(guard.0.clone(), query, addressed).await;
+                drop(guard);
+            });
+        }
+    }))
+}
+
+/// Takes this daemon's node name on the network: refused if another daemon holds it, or
+/// claims it at the same moment with a smaller Zenoh id (so of two that race, one starts).
+async fn claim_node(ctx: &Context) -> Result<zenoh::liveliness::LivelinessToken, DaemonError> {
+    let node = ctx.cluster.node();
+    let zid = ctx.zenoh.zid().to_string();
+    let holders = || async {
+        let replies = ctx
+            .zenoh
+            .liveliness()
+            .get(ctx.keys.node_tokens(node))
+            .timeout(ctx.claim_window)
+            .await
+            .map_err(DaemonError::Zenoh)?;
+        let mut zids = Vec::new();
+        while let Ok(reply) = replies.recv_async().await {
+            if let Ok(sample) = reply.result()
+                && let Some((_, z)) = ctx.keys.node_token_of(sample.key_expr().as_str())
+                && z != zid
+            {
+                zids.push(z.to_string());
+            }
+        }
+        Ok::<_, DaemonError>(zids)
+    };
+    let taken = || DaemonError::NodeTaken {
+        node: node.to_string(),
+        prefix: ctx.keys.prefix().to_string(),
+    };
+    if !holders().await?.is_empty() {
+        return Err(taken());
+    }
+    let token = ctx
+        .zenoh
+        .liveliness()
+        .declare_token(ctx.keys.node_token(node, &zid))
+        .await
+        .map_err(DaemonError::Zenoh)?;
+    tokio::time::sleep(ctx.claim_window).await;
+    if holders().await?.iter().any(|z| *z < zid) {
+        return Err(taken());
+    }
+    Ok(token)
+}
+
+/// Follows the other daemons' node and session tokens into the context's [`Cluster`] view
+/// (history included, so tokens declared before this daemon started are seen).
+async fn watch_cluster(
+    ctx: &Arc<Context>,
+) -> Result<Vec<zenoh::pubsub::Subscriber<()>>, DaemonError> {
+    let change = |s: &zenoh::sample::Sample| match s.kind() {
+        zenoh::sample::SampleKind::Put => Change::Up,
+        zenoh::sample::SampleKind::Delete => Change::Down,
+    };
+    let c = ctx.clone();
+    let nodes = ctx
+        .zenoh
+        .liveliness()
+        .declare_subscriber(ctx.keys.all_node_tokens())
+        .history(true)
+        .callback(move |s| {
+            if let Some((node, _)) = c.keys.node_token_of(s.key_expr().as_str()) {
+                c.cluster.node_token(node, change(&s));
+            }
+        })
+        .await
+        .map_err(DaemonError::Zenoh)?;
+    let c = ctx.clone();
+    let sessions = ctx
+        .zenoh
+        .liveliness()
+        .declare_subscriber(ctx.keys.all_session_tokens())
+        .history(true)
+        .callback(move |s| {
+            let Some((session, node)) = c.keys.session_token_of(s.key_expr().as_str()) else {
+                return;
+            };
+            let kind = change(&s);
+            c.cluster.session_token(session, node, kind);
+            if kind == Change::Up
+                && node != c.cluster.node()
+                && read(&c.registry).sessions.contains_key(session)
+            {
+                tracing::error!(
+                    session,
+                    other = node,
+                    "node {node:?} owns this session too (a partition healed, or a restore of \
+                     a copy): both serve it; delete it on one of them"
+                );
+            }
+        })
+        .await
+        .map_err(DaemonError::Zenoh)?;
+    Ok(vec![nodes, sessions])
 }
 
 #[cfg(test)]

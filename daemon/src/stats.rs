@@ -51,6 +51,7 @@ impl Counters {
             unlogged: get(&self.unlogged),
             recordings_pruned: get(&self.recordings_pruned),
             stages: self.stages.snapshot(),
+            node: String::new(),
         }
     }
 }

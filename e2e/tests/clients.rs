@@ -96,8 +96,10 @@ fn session_commands_drive_and_a_recording_that_replays_exactly() {
     ));
     let list = ok(ergodic(&d, &["session", "list"]));
     assert!(
-        list.lines()
-            .any(|l| l.starts_with("arm1") && l.trim_end().ends_with(" 20")),
+        list.lines().any(|l| {
+            let cols: Vec<&str> = l.split_whitespace().collect();
+            cols.len() == 4 && cols[0] == "arm1" && cols[2] == "20"
+        }),
         "{list}"
     );
     ok(ergodic(&d, &["session", "snapshot", "arm1"]));

@@ -8,6 +8,7 @@ mod common;
 mod acl;
 mod adapt;
 mod agents;
+mod cluster;
 mod clients;
 mod daemon;
 mod demo;

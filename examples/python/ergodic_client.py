@@ -12,6 +12,7 @@ Everything here is in the protocol README; this file is one way to write it down
 """
 
 import json
+import time
 
 import zenoh
 
@@ -53,20 +54,32 @@ class ErgodicClient:
         self.session.close()
 
     def _query(self, key, message):
+        """Sends `message` to `key` and returns the first reply's message. No reply yet (the
+        daemon is starting) and `unavailable` (it is restoring its sessions) are retried every
+        0.1 s until the timeout."""
         payload = json.dumps({"version": VERSION, "message": message})
-        replies = self.session.get(key, payload=payload, encoding=zenoh.Encoding(JSON),
-                                   timeout=self.timeout)
-        for reply in replies:
-            if reply.ok is None:
-                raise RuntimeError(f"zenoh error reply on {key}: {reply.err.payload.to_string()}")
-            env = json.loads(reply.ok.payload.to_string())
-            if env.get("version") != VERSION:
-                raise RuntimeError(f"reply of protocol version {env.get('version')}")
-            msg = env["message"]
-            if isinstance(msg, dict) and "error" in msg:
-                raise DaemonError(msg["error"])
-            return msg
-        raise TimeoutError(f"no reply on {key} within {self.timeout} s: is ergodicd running?")
+        deadline = time.monotonic() + self.timeout
+        while True:
+            left = max(deadline - time.monotonic(), 0.001)
+            replies = self.session.get(key, payload=payload, encoding=zenoh.Encoding(JSON),
+                                       target=zenoh.QueryTarget.ALL,
+                                       consolidation=zenoh.ConsolidationMode.NONE,
+                                       timeout=left)
+            for reply in replies:
+                if reply.ok is None:
+                    raise RuntimeError(f"zenoh error reply on {key}: {reply.err.payload.to_string()}")
+                env = json.loads(reply.ok.payload.to_string())
+                if env.get("version") != VERSION:
+                    raise RuntimeError(f"reply of protocol version {env.get('version')}")
+                msg = env["message"]
+                if isinstance(msg, dict) and "error" in msg:
+                    if msg["error"]["code"] == "unavailable" and time.monotonic() < deadline:
+                        break
+                    raise DaemonError(msg["error"])
+                return msg
+            if time.monotonic() + 0.1 >= deadline:
+                raise TimeoutError(f"no reply on {key} within {self.timeout} s: is ergodicd running?")
+            time.sleep(0.1)
 
     def _admin(self, op, message):
         return self._query(f"{self.prefix}/admin/{op}", message)

@@ -5,6 +5,9 @@
 //! - `<prefix>/<session>/step`: queryable, a state in, its command out.
 //! - `<prefix>/admin/<op>`: queryables, op one of [`AdminOp`].
 //! - `<prefix>/daemon/alive`: the daemon's liveliness token.
+//! - `<prefix>/nodes/<node>/<zid>`: each daemon's name on the network (liveliness).
+//! - `<prefix>/sessions/<session>/<node>`: who owns a session (liveliness).
+//! - `<prefix>/node/<node>/admin/<op>`: the admin queryables of one daemon.
 
 use thiserror::Error;
 
@@ -15,8 +18,23 @@ pub enum KeyError {
     #[error("key prefix {0:?}: need non-empty `/`-separated chunks of [A-Za-z0-9_.-]")]
     BadPrefix(String),
     /// The session id is not 1-64 of `[A-Za-z0-9_-]`, or is reserved.
-    #[error("session id {0:?}: need 1-64 of [A-Za-z0-9_-], and not \"admin\" or \"daemon\"")]
+    #[error(
+        "session id {0:?}: need 1-64 of [A-Za-z0-9_-], and none of \"admin\", \"daemon\", \"node\", \"nodes\", \"sessions\""
+    )]
     BadSession(String),
+    /// The node name is not 1-64 of `[A-Za-z0-9_-]`.
+    #[error("node name {0:?}: need 1-64 of [A-Za-z0-9_-]")]
+    BadNode(String),
+}
+
+/// Session ids that are key chunks of the daemon's own keys.
+pub const RESERVED_SESSION_IDS: [&str; 5] = ["admin", "daemon", "node", "nodes", "sessions"];
+
+/// 1-64 of `[A-Za-z0-9_-]`: one key chunk without wildcards.
+fn is_chunk(s: &str) -> bool {
+    (1..=64).contains(&s.len())
+        && s.bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
 }
 
 /// The admin operations.
@@ -74,16 +92,19 @@ impl AdminOp {
 
 /// Checks a session id.
 pub fn check_session(id: &str) -> Result<(), KeyError> {
-    let ok = (1..=64).contains(&id.len())
-        && id
-            .bytes()
-            .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
-        && id != "admin"
-        && id != "daemon";
-    if ok {
+    if is_chunk(id) && !RESERVED_SESSION_IDS.contains(&id) {
         Ok(())
     } else {
         Err(KeyError::BadSession(id.to_string()))
+    }
+}
+
+/// Checks a node (daemon) name.
+pub fn check_node(name: &str) -> Result<(), KeyError> {
+    if is_chunk(name) {
+        Ok(())
+    } else {
+        Err(KeyError::BadNode(name.to_string()))
     }
 }
 
@@ -163,6 +184,72 @@ impl Keys {
         format!("{}/daemon/alive", self.prefix)
     }
 
+    /// `<prefix>/node/<node>/admin/<op>`: an admin request for one daemon only.
+    pub fn node_admin(&self, node: &str, op: AdminOp) -> String {
+        format!("{}/node/{node}/admin/{}", self.prefix, op.name())
+    }
+
+    /// `<prefix>/node/<node>/admin/**`, for that daemon's addressed admin queryable.
+    pub fn node_all_admin(&self, node: &str) -> String {
+        format!("{}/node/{node}/admin/**", self.prefix)
+    }
+
+    /// The op of a `<prefix>/node/<node>/admin/<op>` key, if it names `node` and an op.
+    pub fn node_admin_op_of(&self, node: &str, key: &str) -> Option<AdminOp> {
+        let rest = key
+            .strip_prefix(&self.prefix)?
+            .strip_prefix("/node/")?
+            .strip_prefix(node)?
+            .strip_prefix("/admin/")?;
+        AdminOp::ALL.into_iter().find(|op| op.name() == rest)
+    }
+
+    /// `<prefix>/nodes/<node>/<zid>`: a daemon's name, held while it runs (`zid`: its Zenoh
+    /// id, which tells two daemons that claim one name apart).
+    pub fn node_token(&self, node: &str, zid: &str) -> String {
+        format!("{}/nodes/{node}/{zid}", self.prefix)
+    }
+
+    /// `<prefix>/nodes/<node>/*`: every holder of one name.
+    pub fn node_tokens(&self, node: &str) -> String {
+        format!("{}/nodes/{node}/*", self.prefix)
+    }
+
+    /// `<prefix>/nodes/*/*`: every daemon's name.
+    pub fn all_node_tokens(&self) -> String {
+        format!("{}/nodes/*/*", self.prefix)
+    }
+
+    /// `(node, zid)` of a node token.
+    pub fn node_token_of<'a>(&self, key: &'a str) -> Option<(&'a str, &'a str)> {
+        let rest = key.strip_prefix(&self.prefix)?.strip_prefix("/nodes/")?;
+        let (node, zid) = rest.split_once('/')?;
+        (is_chunk(node) && !zid.is_empty() && !zid.contains('/')).then_some((node, zid))
+    }
+
+    /// `<prefix>/sessions/<session>/<node>`: `node` owns `session` (held while it does).
+    pub fn session_token(&self, session: &str, node: &str) -> String {
+        format!("{}/sessions/{session}/{node}", self.prefix)
+    }
+
+    /// `<prefix>/sessions/<session>/*`: every owner of one session (one, but for a race or a
+    /// partition).
+    pub fn session_tokens(&self, session: &str) -> String {
+        format!("{}/sessions/{session}/*", self.prefix)
+    }
+
+    /// `<prefix>/sessions/*/*`: every session's owner.
+    pub fn all_session_tokens(&self) -> String {
+        format!("{}/sessions/*/*", self.prefix)
+    }
+
+    /// `(session, node)` of a session token.
+    pub fn session_token_of<'a>(&self, key: &'a str) -> Option<(&'a str, &'a str)> {
+        let rest = key.strip_prefix(&self.prefix)?.strip_prefix("/sessions/")?;
+        let (session, node) = rest.split_once('/')?;
+        (check_session(session).is_ok() && is_chunk(node)).then_some((session, node))
+    }
+
     /// The session id of a `<prefix>/<session>/<leaf>` key, if it is one.
     pub fn session_of<'a>(&self, key: &'a str, leaf: &str) -> Option<&'a str> {
         let session = self.chunk_of(key, leaf)?;
@@ -201,5 +288,36 @@ mod tests {
         assert_eq!(k.session_of("robots/lab/arm1/state", "state"), Some("arm1"));
         assert_eq!(k.chunk_of("robots/lab/a/b/state", "state"), None);
         assert_eq!(k.chunk_of("robots/lab//state", "state"), None);
+    }
+
+    #[test]
+    fn several_daemons_keys_name_their_node_and_the_ids_they_need_are_reserved() {
+        let k = Keys::new("lab").unwrap();
+        for op in AdminOp::ALL {
+            let key = k.node_admin("cell-a", op);
+            assert_eq!(k.node_admin_op_of("cell-a", &key), Some(op));
+            assert_eq!(k.node_admin_op_of("cell", &key), None);
+            assert_eq!(
+                k.admin_op_of(&key),
+                None,
+                "{key} is not an unaddressed request"
+            );
+        }
+        assert_eq!(k.node_all_admin("b"), "lab/node/b/admin/**");
+        let t = k.session_token("arm1", "cell-a");
+        assert_eq!(t, "lab/sessions/arm1/cell-a");
+        assert_eq!(k.session_token_of(&t), Some(("arm1", "cell-a")));
+        assert_eq!(k.session_token_of("lab/sessions/arm1"), None);
+        assert_eq!(k.session_token_of("lab/sessions/admin/cell-a"), None);
+        let n = k.node_token("cell-a", "1f2e");
+        assert_eq!(k.node_token_of(&n), Some(("cell-a", "1f2e")));
+        assert_eq!(k.node_token_of("lab/nodes/cell-a"), None);
+        assert_eq!(k.node_tokens("x"), "lab/nodes/x/*");
+        for id in RESERVED_SESSION_IDS {
+            assert!(check_session(id).is_err(), "{id}");
+            assert!(check_node(id).is_ok(), "{id} is a fine node name");
+        }
+        assert!(check_node("").is_err() && check_node("a/b").is_err());
+        assert!(check_node(&"n".repeat(65)).is_err());
     }
 }

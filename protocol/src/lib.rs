@@ -19,7 +19,7 @@ pub mod validate;
 
 pub use change::{check_absence, check_update};
 pub use codec::{CodecError, Encoding, decode, encode};
-pub use keys::{AdminOp, KeyError, Keys};
+pub use keys::{AdminOp, KeyError, Keys, RESERVED_SESSION_IDS, check_node, check_session};
 pub use message::*;
 pub use validate::{CheckedCreate, Limits, check_create, check_state};
 

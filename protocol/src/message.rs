@@ -177,6 +177,8 @@ pub struct SessionSummary {
     pub dims: u32,
     /// Steps taken so far.
     pub steps: u64,
+    /// The node (daemon) that owns it.
+    pub node: String,
 }
 
 /// A 6D pose: position and unit quaternion `[w, x, y, z]`.
@@ -279,6 +281,8 @@ pub struct Stats {
     /// How long each stage of the control path took, per step, since the daemon started
     /// (the README lists the stages): one histogram each, in a fixed order.
     pub stages: Vec<StageTimes>,
+    /// The node (daemon) these counters are of.
+    pub node: String,
 }
 
 /// The durations of one stage of the control path: a histogram with log-spaced buckets.

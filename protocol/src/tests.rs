@@ -122,6 +122,7 @@ fn samples(rng: &mut Rng) -> Vec<Message> {
                     session: name(rng),
                     dims: 6,
                     steps: rng.next_u64(),
+                    node: name(rng),
                 })
                 .collect(),
         ),
@@ -147,6 +148,7 @@ fn samples(rng: &mut Rng) -> Vec<Message> {
                     count: 3,
                 }],
             }],
+            node: name(rng),
         }),
         Message::Done(SessionRef { session: name(rng) }),
         Message::Error(ErrorReply {

@@ -86,11 +86,13 @@ fn expected(name: &str) -> Message {
                 session: "arm1".into(),
                 dims: 2,
                 steps: 7,
+                node: "cell-a".into(),
             },
             SessionSummary {
                 session: "py".into(),
                 dims: 2,
                 steps: 300,
+                node: "cell-b".into(),
             },
         ]),
         "error" => Message::Error(
@@ -151,6 +153,7 @@ fn expected(name: &str) -> Message {
                     },
                 ],
             }],
+            node: "cell-a".into(),
             ..Stats::default()
         }),
         "update_reference" => Message::UpdateReference(UpdateReference {

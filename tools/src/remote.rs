@@ -31,6 +31,11 @@ pub struct Connect {
     /// Seconds to wait for a reply (creating a large session can take a while).
     #[arg(long, default_value_t = 30.0, global = true)]
     pub timeout: f64,
+    /// With several daemons on the network: send admin requests to the one with this node
+    /// name only (a create then makes the session there). Without it a create goes to the
+    /// daemon with the fewest sessions, and a request about a session to its owner.
+    #[arg(long, global = true)]
+    pub node: Option<String>,
 }
 
 impl Connect {
@@ -52,10 +57,13 @@ impl Connect {
             Encoding::Bincode
         };
         let timeout = Duration::from_secs_f64(self.timeout);
-        let client = Client::open(config, &self.prefix)
+        let mut client = Client::open(config, &self.prefix)
             .await?
             .with_encoding(enc)
             .with_timeout(timeout);
+        if let Some(node) = &self.node {
+            client = client.with_node(node).context("--node")?;
+        }
         client.wait_for_daemon(timeout).await?;
         Ok(client)
     }
@@ -79,7 +87,7 @@ pub enum SessionCmd {
         /// The session id.
         id: String,
     },
-    /// List the sessions.
+    /// List the sessions of every daemon on the network, with the node that owns each.
     List,
     /// Forget a session's trajectory.
     Reset {
@@ -129,9 +137,13 @@ pub enum SessionCmd {
         #[arg(long)]
         p_detect: f64,
     },
-    /// The daemon's counters.
+    /// The daemons' counters: one daemon's as a JSON object, several daemons' as a list.
     Stats,
 }
+
+/// How long the daemons a new peer sees must stay the same before `list` and `stats` ask
+/// them all (the others are met through Zenoh's gossip a moment after the first).
+const SETTLE: Duration = Duration::from_millis(600);
 
 /// The async runtime the network commands share (two workers: this machine's cores).
 pub(crate) fn runtime() -> Result<tokio::runtime::Runtime> {
@@ -173,10 +185,14 @@ pub fn session(cmd: SessionCmd, connect: &Connect) -> Result<()> {
                 )
             }
             SessionCmd::List => {
+                client.wait_for_nodes(SETTLE).await?;
                 let list = client.list().await?;
-                println!("{:<24} {:>4} {:>10}", "session", "dims", "steps");
+                println!("{:<24} {:>4} {:>10}  node", "session", "dims", "steps");
                 for s in list {
-                    println!("{:<24} {:>4} {:>10}", s.session, s.dims, s.steps);
+                    println!(
+                        "{:<24} {:>4} {:>10}  {}",
+                        s.session, s.dims, s.steps, s.node
+                    );
                 }
             }
             SessionCmd::Reset { id } => {
@@ -219,7 +235,13 @@ pub fn session(cmd: SessionCmd, connect: &Connect) -> Result<()> {
                 println!("absence observed in {id}");
             }
             SessionCmd::Stats => {
-                println!("{}", serde_json::to_string_pretty(&client.stats().await?)?)
+                // One daemon's counters as an object; several daemons' as a list, by node.
+                client.wait_for_nodes(SETTLE).await?;
+                let all = client.stats_all().await?;
+                match all.as_slice() {
+                    [one] => println!("{}", serde_json::to_string_pretty(one)?),
+                    _ => println!("{}", serde_json::to_string_pretty(&all)?),
+                }
             }
         }
         client.close().await?;

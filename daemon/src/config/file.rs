@@ -20,6 +20,8 @@ use crate::recording::RecordingSettings;
 #[derive(Debug, Clone, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
 struct RawConfig {
+    node: Option<String>,
+    claim_window_s: Option<f64>,
     prefix: Option<String>,
     state_dir: Option<PathBuf>,
     snapshot_interval_s: Option<f64>,
@@ -43,6 +45,11 @@ struct RawConfig {
 /// A checked configuration.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Config {
+    /// This daemon's name on the network (default: the host's name).
+    pub node: String,
+    /// How long a create holds its claim on a session id before it answers, so that of two
+    /// daemons creating one id at once exactly one keeps it.
+    pub claim_window: Duration,
     /// The key prefix.
     pub keys: Keys,
     /// Where sessions, snapshots, logs and recordings live.
@@ -103,6 +110,8 @@ impl Config {
 
     /// Checks every key, in the file's order of tables (the first error found is returned).
     fn check(raw: RawConfig, base: &Path) -> Result<Self, ConfigError> {
+        let node = super::node::node(raw.node)?;
+        let claim_window = seconds("claim_window_s", raw.claim_window_s, 0.3, 10.0)?;
         let prefix = raw.prefix.unwrap_or_else(|| "ergodic".into());
         let keys = Keys::new(&prefix).map_err(|e| bad("prefix", &prefix, e.to_string()))?;
         let state_dir = base.join(raw.state_dir.unwrap_or_else(|| "ergodicd-state".into()));
@@ -144,6 +153,8 @@ impl Config {
         let (max_sessions, queue_depth) = raw.limits.capacity()?;
         let ros2 = raw.ros2.check(&keys)?;
         Ok(Self {
+            node,
+            claim_window,
             keys,
             state_dir,
             snapshot_interval,

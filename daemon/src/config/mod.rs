@@ -8,6 +8,7 @@ mod durability;
 mod error;
 mod file;
 mod limits;
+mod node;
 mod recording;
 mod ros2;
 mod zenoh_settings;

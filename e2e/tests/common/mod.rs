@@ -60,17 +60,30 @@ impl Daemon {
     /// Writes a config into `dir` (extra TOML lines appended) and starts the daemon.
     pub fn start(dir: &Path, extra: &str) -> Self {
         let port = free_port();
-        let endpoint = format!("tcp/127.0.0.1:{port}");
-        let prefix = format!("e2e{port}");
-        let config = dir.join("ergodicd.toml");
         let (top, rest) = match extra.find('[') {
             Some(i) => (&extra[..i], &extra[i..]),
             None => (extra, ""),
         };
+        Self::start_in(dir, &format!("e2e{port}"), port, top, "", rest)
+    }
+
+    /// Starts a daemon under `prefix` listening on loopback `port`, with `top` lines at the top
+    /// of its config, `zenoh` lines in its `[zenoh]` table and `rest` (tables) after it.
+    pub fn start_in(
+        dir: &Path,
+        prefix: &str,
+        port: u16,
+        top: &str,
+        zenoh: &str,
+        rest: &str,
+    ) -> Self {
+        let endpoint = format!("tcp/127.0.0.1:{port}");
+        let prefix = prefix.to_string();
+        let config = dir.join("ergodicd.toml");
         std::fs::write(
             &config,
             format!(
-                "prefix = \"{prefix}\"\nstate_dir = \"state\"\nlog_level = \"info\"\n{top}\n[zenoh]\nlisten = [\"{endpoint}\"]\n{rest}\n"
+                "prefix = \"{prefix}\"\nstate_dir = \"state\"\nlog_level = \"info\"\n{top}\n[zenoh]\nlisten = [\"{endpoint}\"]\n{zenoh}\n{rest}\n"
             ),
         )
         .unwrap();
