@@ -160,6 +160,13 @@ fn with_the_shipped_access_control_only_credentialed_peers_create_and_steer() {
         tokio::time::sleep(Duration::from_millis(300)).await;
         assert_eq!(operator.info("arm1").await.unwrap().steps, 1);
         assert_eq!(operator.list().await.unwrap().len(), 1);
+        // The node names and owners of several daemons are visible to a credentialed peer,
+        // and the operator's requests may name the daemon.
+        assert_eq!(
+            operator.nodes().await.unwrap().len(),
+            1,
+            "node tokens denied"
+        );
     });
 }
 
