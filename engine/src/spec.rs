@@ -131,8 +131,9 @@ pub struct ControllerSpec {
     /// control law never reads the metric; a command in between carries the last one.
     #[serde(default)]
     pub metric_every: Option<u32>,
-    /// How each step rounds W(t): `fast` (the default) or `reference` (the first update, which
-    /// sessions stored before `update` existed continue with; see `control::WUpdate`).
+    /// How each step rounds W(t): `fast` (the default), `reference` (the first update, which
+    /// sessions stored before `update` existed continue with) or `splitting` (fixed ranks
+    /// once at the cap); see `control::WUpdate`.
     #[serde(default)]
     pub update: Option<WUpdate>,
     /// `first_order` (the default: the command is a velocity) or `second_order` (the command

@@ -70,6 +70,7 @@ fn tt_and_dense_steps_do_not_allocate() {
         (WUpdate::Fast, 1),
         (WUpdate::Fast, 7),
         (WUpdate::Reference, 1),
+        (WUpdate::Splitting, 1),
     ] {
         let opts = TtControllerOptions {
             update,
@@ -82,6 +83,10 @@ fn tt_and_dense_steps_do_not_allocate() {
             0,
             "TT step allocated ({update:?}, metric every {metric_every})"
         );
+        if update == WUpdate::Splitting {
+            // every bond at the cap (6): the splitting sweep took the counted steps
+            assert_eq!(tt.w_ranks(), vec![6; 3]);
+        }
     }
     let second = motion
         .clone()

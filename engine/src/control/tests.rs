@@ -83,6 +83,8 @@ fn tight_tt_and_dense_trajectories_agree_step_by_step() {
         (3, WUpdate::Fast),
         (2, WUpdate::Reference),
         (3, WUpdate::Reference),
+        (2, WUpdate::Splitting),
+        (3, WUpdate::Splitting),
     ] {
         let g = mixture(d);
         let pdf = |y: &[f64]| g.pdf(y);
@@ -101,6 +103,15 @@ fn tight_tt_and_dense_trajectories_agree_step_by_step() {
         let steps = 2000;
         let (pd, md) = run(&mut dense, &x0, steps);
         let (pt, mt) = run(&mut tt, &x0, steps);
+        if update == WUpdate::Splitting {
+            // The bonds reached their full rank (8), so the splitting update took the steps
+            // from then on (it keeps the ranks; below full rank the fast one steps).
+            assert_eq!(
+                tt.w_ranks(),
+                vec![8; d - 1],
+                "d {d}: splitting never engaged"
+            );
+        }
         let mut worst = 0.0f64;
         for (a, b) in pd.iter().zip(&pt) {
             for (x, y) in a.iter().zip(b) {
@@ -298,23 +309,33 @@ fn restoring_a_state_reproduces_the_next_commands_exactly() {
     let g = mixture(3);
     let pdf = |y: &[f64]| g.pdf(y);
     let s = setup(3, 8, &pdf, 1e-3);
-    let opts = TtControllerOptions::default();
-    let mut a = s.tt(&opts);
-    let (path, _) = run(&mut a, &[0.2, 0.4, 0.6], 500);
-    let state = a.state();
-    let mut b = s.tt(&opts);
-    b.restore(state).unwrap();
-    let mut x = path[path.len() - 1].clone();
-    for _ in 0..200 {
-        let na = a.step(&x).unwrap().next.to_vec();
-        let nb = b.step(&x).unwrap().next.to_vec();
-        assert_eq!(na, nb, "bit-for-bit after restore");
-        x = na;
+    // The splitting update chooses its sweep from the ranks alone, so a restored state
+    // continues it bit for bit too (its bonds are at the cap, 5, by step 500).
+    for update in [WUpdate::Fast, WUpdate::Splitting] {
+        let opts = TtControllerOptions {
+            update,
+            ..TtControllerOptions::default()
+        };
+        let mut a = s.tt(&opts);
+        let (path, _) = run(&mut a, &[0.2, 0.4, 0.6], 500);
+        if update == WUpdate::Splitting {
+            assert_eq!(a.w_ranks(), vec![5, 5]);
+        }
+        let state = a.state();
+        let mut b = s.tt(&opts);
+        b.restore(state).unwrap();
+        let mut x = path[path.len() - 1].clone();
+        for _ in 0..200 {
+            let na = a.step(&x).unwrap().next.to_vec();
+            let nb = b.step(&x).unwrap().next.to_vec();
+            assert_eq!(na, nb, "{update:?}: bit-for-bit after restore");
+            x = na;
+        }
+        // And reset forgets the trajectory.
+        a.reset();
+        assert_eq!(a.time(), 0.0);
+        assert_eq!(a.w_ranks(), vec![1, 1]);
     }
-    // And reset forgets the trajectory.
-    a.reset();
-    assert_eq!(a.time(), 0.0);
-    assert_eq!(a.w_ranks(), vec![1, 1]);
 }
 
 /// Feeds the same states to two controllers and returns the largest difference of their
@@ -507,4 +528,21 @@ fn unit_box_speed_is_the_unit_domain_path_stretched() {
     let (path, _) = run(&mut domain_units, &x0_stretched, 500);
     let gap = max_gap(&unit(&path), &reference);
     assert!(gap > 0.1, "domain units on a stretched box: {gap}");
+}
+
+/// The spec's `[controller] update` names: `fast`, `reference` and `splitting` (serde's
+/// snake_case of the variants); another name is refused.
+#[test]
+fn update_names_parse() {
+    use serde::Deserialize;
+    use serde::de::IntoDeserializer;
+    use serde::de::value::{Error, StrDeserializer};
+    let parse = |name: &str| {
+        let de: StrDeserializer<'_, Error> = name.into_deserializer();
+        WUpdate::deserialize(de)
+    };
+    assert_eq!(parse("fast"), Ok(WUpdate::Fast));
+    assert_eq!(parse("reference"), Ok(WUpdate::Reference));
+    assert_eq!(parse("splitting"), Ok(WUpdate::Splitting));
+    assert!(parse("ksl").is_err());
 }

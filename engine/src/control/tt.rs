@@ -9,14 +9,15 @@
 //! O(d K r^2 r_L) for the gradient, O(d K r^3) for the rounding, instead of O(d K^d).
 //! Nothing is allocated after construction. Two updates compute that step: the fast one
 //! (`tt/block_add.rs`, `tt/gram.rs`, `control/gradient.rs`) and the first phase's, kept as
-//! the reference it is tested against and for sessions stored before it (`WUpdate`).
+//! the reference it is tested against and for sessions stored before it (`WUpdate`); a
+//! third, `splitting` (`tt/splitting.rs`), keeps the ranks fixed once they reach the cap.
 
 use super::gradient::Sweeps;
 use super::{ControlError, Controller, Kinematics, Motion, Step};
 use crate::spectral::{CosineBasis, SpectralError, lambda_power_tt};
 use crate::tt::{
-    BlockAddScratch, Core, CrossReport, GramWorkspace, OrthoScratch, RoundWorkspace, TensorTrain,
-    Truncation,
+    BlockAddScratch, Core, CrossReport, GramWorkspace, OrthoScratch, RoundWorkspace,
+    SplittingScratch, TensorTrain, Truncation,
 };
 
 /// Accuracy and size settings of the TT controller.
@@ -41,7 +42,7 @@ pub struct TtControllerOptions {
 }
 
 /// How a step rounds W(t) back under its rank cap after adding the new sample (the spec's
-/// `[controller] update`: `fast`, the default, or `reference`).
+/// `[controller] update`: `fast`, the default, `reference` or `splitting`).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum WUpdate {
@@ -52,6 +53,11 @@ pub enum WUpdate {
     /// matrix (Jacobi), the gradient's sweeps transposed: the same rounding up to roundoff.
     #[default]
     Fast,
+    /// Fixed ranks by projector splitting (`tt/splitting.rs`): once every bond of W(t) is at
+    /// its largest (the cap, or the full rank of a smaller unfolding), a step adds the new
+    /// sample's tangent-space part in one QR sweep and the rounding tolerance no longer
+    /// applies; until then, the fast update, which lets the ranks grow.
+    Splitting,
 }
 
 impl Default for TtControllerOptions {
@@ -97,6 +103,10 @@ pub struct TtController {
     gram: GramWorkspace,
     ortho: OrthoScratch,
     blocks: BlockAddScratch,
+    split: SplittingScratch,
+    /// The largest rank of each bond of W(t) in the modes' own order: min(cap, the product
+    /// of the mode sizes on either side). The splitting update steps once every bond is there.
+    full_bonds: Vec<usize>,
     buf: Buffers,
     sweeps: Sweeps,
     /// phi, dphi and b in reversed mode order.
@@ -292,6 +302,16 @@ impl TtController {
         let rev = fwd.reversed(&mut scratch);
         let kin = Kinematics::new(motion, basis.sizes());
         let phi_rev = kin.phi.iter().rev().cloned().collect();
+        let sizes = basis.sizes();
+        let full_bonds = (0..d - 1)
+            .map(|j| {
+                let left = sizes[..=j].iter().fold(1usize, |p, &k| p.saturating_mul(k));
+                let right = sizes[j + 1..]
+                    .iter()
+                    .fold(1usize, |p, &k| p.saturating_mul(k));
+                cap.min(left).min(right)
+            })
+            .collect();
         let dphi_rev = kin.dphi.iter().rev().cloned().collect();
         Ok(Self {
             kin,
@@ -299,6 +319,8 @@ impl TtController {
             gram: GramWorkspace::new(cap + rl, n),
             ortho: OrthoScratch::new(d, cap + rl, n),
             blocks: BlockAddScratch::new(cap + rl, n, rl),
+            split: SplittingScratch::new(d, cap, n, rl),
+            full_bonds,
             buf: Buffers::new(d, r, rl, n),
             sweeps: Sweeps::new(d, r, rl, n),
             trunc: Truncation::new(options.w_tolerance, cap),
@@ -452,6 +474,15 @@ impl TtController {
         self.trunc.max_rank
     }
 
+    /// Whether every bond of Y is at its largest rank (`full_bonds`), in either mode order.
+    fn at_full_bonds(&self) -> bool {
+        let d = self.full_bonds.len() + 1;
+        self.y.cores()[..d - 1].iter().enumerate().all(|(j, c)| {
+            let k = if self.reversed { d - 2 - j } else { j };
+            c.r1() == self.full_bonds[k]
+        })
+    }
+
     /// ||Y - Y-hat||^2 = ||Y||^2 - 2 <Y, Y-hat> + ||Y-hat||^2 (allocation-free).
     fn current_metric(&mut self) -> f64 {
         let yhat = if self.reversed {
@@ -481,7 +512,21 @@ impl Controller for TtController {
         } else {
             (&self.fwd, &self.kin.phi)
         };
-        if self.canonical {
+        if self.canonical && self.options.update == WUpdate::Splitting && self.at_full_bonds() {
+            // Y is left-orthogonal: reversing the mode order makes it right-orthogonal, as
+            // the splitting sweep needs; the fixed trains and phi then in the new order.
+            self.y.reverse_in_place(&mut self.buf.scratch);
+            self.reversed = !self.reversed;
+            let (fixed, phi) = if self.reversed {
+                (&self.rev, &self.phi_rev)
+            } else {
+                (&self.fwd, &self.kin.phi)
+            };
+            self.y_norm = self
+                .y
+                .add_splitting(1.0 - alpha, alpha, &fixed.half, phi, &mut self.split)
+                .map_err(tt_err)?;
+        } else if self.canonical {
             // Y is left-orthogonal: orthogonalise only the new columns, then reversing the
             // mode order makes it right-orthogonal, ready for the truncating sweep.
             match self.options.update {
@@ -492,7 +537,7 @@ impl Controller for TtController {
                     phi,
                     &mut self.ortho,
                 ),
-                WUpdate::Fast => self.y.add_left_orthogonal_blocks(
+                WUpdate::Fast | WUpdate::Splitting => self.y.add_left_orthogonal_blocks(
                     1.0 - alpha,
                     alpha,
                     Some(&fixed.half),
@@ -504,7 +549,9 @@ impl Controller for TtController {
             self.reversed = !self.reversed;
             self.y_norm = match self.options.update {
                 WUpdate::Reference => self.y.truncate_sweep(self.trunc, &mut self.ws),
-                WUpdate::Fast => self.y.truncate_sweep_gram(self.trunc, &mut self.gram),
+                WUpdate::Fast | WUpdate::Splitting => {
+                    self.y.truncate_sweep_gram(self.trunc, &mut self.gram)
+                }
             }
             .map_err(tt_err)?;
         } else {
@@ -534,7 +581,7 @@ impl Controller for TtController {
                 gradient(&self.y, &fixed.half, phi, dphi, b, 1.0, buf);
                 gradient(&fixed.g, &fixed.ones, phi, dphi, b, -1.0, buf);
             }
-            WUpdate::Fast => {
+            WUpdate::Fast | WUpdate::Splitting => {
                 let s = &mut self.sweeps;
                 super::gradient::gradient(&self.y, &fixed.half, phi, dphi, b, 1.0, s);
                 super::gradient::gradient(&fixed.g, &fixed.ones, phi, dphi, b, -1.0, s);

@@ -63,6 +63,11 @@ impl Core {
         &self.data[s..s + self.r1]
     }
 
+    /// Entries in (a, i, b) row-major order, to change in place (the shape stays).
+    pub(crate) fn data_mut(&mut self) -> &mut [f64] {
+        &mut self.data
+    }
+
     /// Reshapes in place, keeping the allocation (capacity is reused by the hot path).
     pub(crate) fn reset(&mut self, r0: usize, n: usize, r1: usize) -> &mut [f64] {
         self.r0 = r0;

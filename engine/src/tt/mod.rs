@@ -10,6 +10,7 @@ mod cross;
 mod full;
 mod gram;
 mod round;
+mod splitting;
 mod update;
 
 pub use self::core::Core;
@@ -18,6 +19,7 @@ pub use cross::{CrossOptions, CrossReport, EVAL_CHUNK, cross};
 pub use full::{ravel, unravel};
 pub use gram::GramWorkspace;
 pub use round::{RoundWorkspace, Truncation};
+pub use splitting::SplittingScratch;
 pub use update::OrthoScratch;
 
 use thiserror::Error;

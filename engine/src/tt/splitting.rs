@@ -1,0 +1,543 @@
+//! The control loop's fixed-rank update by projector splitting (the KSL integrator of Lubich,
+//! Oseledets and Vandereycken, "Time integration of tensor trains", 2015): one left-to-right
+//! sweep that adds a low-rank term's tangent-space part to a train whose ranks stay as they
+//! are. Each bond costs a QR of an r0 n x r1 unfolding and products with r x r and r x r_L
+//! matrices, O(n r^3 + n r^2 r_L), instead of a truncation of an r0 n x (r1 + r_L) one.
+
+use super::{TensorTrain, TtError, dot};
+
+/// Preallocated storage of [`TensorTrain::add_splitting`].
+#[derive(Debug, Default)]
+pub struct SplittingScratch {
+    /// Right interfaces q[j] (l_j x r_j): the term's cores j..d-1 contracted with the old
+    /// right-orthonormal cores j..d-1 (q[d] = [1]).
+    q: Vec<Vec<f64>>,
+    /// Left interface (r_j x l_j): the term's cores 0..j-1 on the new left frame, times b.
+    p: Vec<f64>,
+    p_next: Vec<f64>,
+    /// g[(al, i, c)] = sum_a p[al, a] L_j[a, i, c] v_j[i]: the term's part through core j.
+    g: Vec<f64>,
+    /// The pre-pass's partial product, (i, c, al) order.
+    t: Vec<f64>,
+    qr: QrScratch,
+    s: Vec<f64>,
+    next: Vec<f64>,
+}
+
+/// The QR's storage.
+#[derive(Debug, Default)]
+struct QrScratch {
+    /// The K-step's unfolding, column-major (its columns contiguous), then the reflectors.
+    at: Vec<f64>,
+    /// The orthonormal factor Q, column-major.
+    ut: Vec<f64>,
+    beta: Vec<f64>,
+    /// R, k x k row-major.
+    r: Vec<f64>,
+}
+
+impl SplittingScratch {
+    /// Room for `d` cores of ranks up to `rank`, modes up to `n` and a term of rank up to
+    /// `term`.
+    pub fn new(d: usize, rank: usize, n: usize, term: usize) -> Self {
+        let core = rank * n * rank;
+        Self {
+            q: vec![Vec::with_capacity(term * rank); d + 1],
+            p: Vec::with_capacity(rank * term),
+            p_next: Vec::with_capacity(rank * term),
+            g: Vec::with_capacity(rank * n * term),
+            t: Vec::with_capacity(rank * n * term),
+            qr: QrScratch {
+                at: Vec::with_capacity(core),
+                ut: Vec::with_capacity(core),
+                beta: Vec::with_capacity(rank),
+                r: Vec::with_capacity(rank * rank),
+            },
+            s: Vec::with_capacity(rank * rank),
+            next: Vec::with_capacity(core),
+        }
+    }
+}
+
+impl TensorTrain {
+    /// `self <- a * self + P(b * L (.) (v_0 o ... o v_{d-1}))` at fixed ranks, for a train
+    /// whose cores 1..d-1 are right-orthonormal: P is the projector-splitting integrator's
+    /// projection onto the tangent space of the fixed-rank manifold (exact when the sum has
+    /// these ranks). Leaves cores 0..d-2 left-orthonormal (even where the sum is
+    /// rank-deficient: Householder QR completes the frames) and returns the norm.
+    /// Allocation-free once `s` has the capacity of the ranks met.
+    pub fn add_splitting(
+        &mut self,
+        a: f64,
+        b: f64,
+        weight: &TensorTrain,
+        vectors: &[Vec<f64>],
+        s: &mut SplittingScratch,
+    ) -> Result<f64, TtError> {
+        let d = self.ndim();
+        for (j, c) in self.cores()[..d - 1].iter().enumerate() {
+            if c.r1() > c.r0() * c.n() {
+                return Err(TtError::Numerical(format!(
+                    "splitting update: bond {j} has rank {} above r0 n = {}",
+                    c.r1(),
+                    c.r0() * c.n()
+                )));
+            }
+        }
+        let lc = weight.cores();
+        // Right interfaces from the old cores, right to left.
+        s.q[d].clear();
+        s.q[d].push(1.0);
+        for j in (1..d).rev() {
+            let (head, tail) = s.q.split_at_mut(j + 1);
+            right_interface(
+                self,
+                weight,
+                &vectors[j],
+                j,
+                &tail[0],
+                &mut s.t,
+                &mut head[j],
+            );
+        }
+        self.cores_mut()[0].scale(a);
+        s.p.clear();
+        s.p.push(b);
+        for j in 0..d {
+            let (r0, n, r1) = {
+                let c = &self.cores()[j];
+                (c.r0(), c.n(), c.r1())
+            };
+            let (l0, l1) = (lc[j].r0(), lc[j].r1());
+            let v = &vectors[j];
+            // g[(al, i, c)] = v[i] sum_a p[al, a] L_j[a, i, c]
+            s.g.clear();
+            s.g.resize(r0 * n * l1, 0.0);
+            for al in 0..r0 {
+                for (aa, &pv) in s.p[al * l0..(al + 1) * l0].iter().enumerate() {
+                    if pv == 0.0 {
+                        continue;
+                    }
+                    for (i, &vi) in v.iter().enumerate() {
+                        let w = pv * vi;
+                        let dst = &mut s.g[(al * n + i) * l1..(al * n + i + 1) * l1];
+                        for (o, &x) in dst.iter_mut().zip(lc[j].fiber(aa, i)) {
+                            *o += w * x;
+                        }
+                    }
+                }
+            }
+            // K-step: core j += g q[j+1]
+            let q = &s.q[j + 1];
+            let m = r0 * n;
+            {
+                let core = self.cores_mut()[j].data_mut();
+                for (row, dst) in core.chunks_exact_mut(r1).enumerate() {
+                    for (c, &gv) in s.g[row * l1..(row + 1) * l1].iter().enumerate() {
+                        if gv == 0.0 {
+                            continue;
+                        }
+                        for (o, &x) in dst.iter_mut().zip(&q[c * r1..(c + 1) * r1]) {
+                            *o += gv * x;
+                        }
+                    }
+                }
+            }
+            if j == d - 1 {
+                let c = self.cores()[j].data();
+                return Ok(dot(c, c).sqrt());
+            }
+            householder_qr(self.cores()[j].data(), m, r1, &mut s.qr);
+            // core j <- U (from column-major ut)
+            {
+                let core = self.cores_mut()[j].data_mut();
+                for (row, dst) in core.chunks_exact_mut(r1).enumerate() {
+                    for (c, o) in dst.iter_mut().enumerate() {
+                        *o = s.qr.ut[c * m + row];
+                    }
+                }
+            }
+            // p'[be, c] = sum_row U[row, be] g[row, c]
+            s.p_next.clear();
+            s.p_next.resize(r1 * l1, 0.0);
+            for be in 0..r1 {
+                let u = &s.qr.ut[be * m..(be + 1) * m];
+                let dst = &mut s.p_next[be * l1..(be + 1) * l1];
+                for (row, &uv) in u.iter().enumerate() {
+                    if uv == 0.0 {
+                        continue;
+                    }
+                    for (o, &gv) in dst.iter_mut().zip(&s.g[row * l1..(row + 1) * l1]) {
+                        *o += uv * gv;
+                    }
+                }
+            }
+            // S-step: s = R - p' q[j+1]  (r1 x r1)
+            s.s.clear();
+            s.s.extend_from_slice(&s.qr.r);
+            for be in 0..r1 {
+                let dst = &mut s.s[be * r1..(be + 1) * r1];
+                for (c, &pv) in s.p_next[be * l1..(be + 1) * l1].iter().enumerate() {
+                    for (o, &x) in dst.iter_mut().zip(&q[c * r1..(c + 1) * r1]) {
+                        *o -= pv * x;
+                    }
+                }
+            }
+            // core j+1 <- s * core j+1
+            let next = &mut self.cores_mut()[j + 1];
+            let (q0, qn, q1) = (next.r0(), next.n(), next.r1());
+            debug_assert_eq!(q0, r1);
+            let inner = qn * q1;
+            s.next.clear();
+            s.next.extend_from_slice(next.data());
+            let g = next.reset(q0, qn, q1);
+            for (p, dst) in g.chunks_exact_mut(inner).enumerate() {
+                for (qq, &w) in s.s[p * r1..(p + 1) * r1].iter().enumerate() {
+                    if w == 0.0 {
+                        continue;
+                    }
+                    for (o, &x) in dst.iter_mut().zip(&s.next[qq * inner..(qq + 1) * inner]) {
+                        *o += w * x;
+                    }
+                }
+            }
+            std::mem::swap(&mut s.p, &mut s.p_next);
+        }
+        unreachable!("the last core returns")
+    }
+}
+
+/// out[a, al] (l0 x r0) = sum_{i, c, be} L_j[a, i, c] v[i] Y_j[al, i, be] q[c, be].
+fn right_interface(
+    y: &TensorTrain,
+    weight: &TensorTrain,
+    v: &[f64],
+    j: usize,
+    q: &[f64],
+    t: &mut Vec<f64>,
+    out: &mut Vec<f64>,
+) {
+    let (yc, lc) = (&y.cores()[j], &weight.cores()[j]);
+    let (r0, n, r1) = (yc.r0(), yc.n(), yc.r1());
+    let (l0, l1) = (lc.r0(), lc.r1());
+    // t[(i, c, al)] = sum_be Y[al, i, be] q[c, be]
+    t.clear();
+    t.resize(n * l1 * r0, 0.0);
+    for al in 0..r0 {
+        for i in 0..n {
+            let yrow = yc.fiber(al, i);
+            for c in 0..l1 {
+                t[(i * l1 + c) * r0 + al] = dot(yrow, &q[c * r1..(c + 1) * r1]);
+            }
+        }
+    }
+    out.clear();
+    out.resize(l0 * r0, 0.0);
+    for aa in 0..l0 {
+        let dst = &mut out[aa * r0..(aa + 1) * r0];
+        for (i, &vi) in v.iter().enumerate() {
+            if vi == 0.0 {
+                continue;
+            }
+            for (c, &lv) in lc.fiber(aa, i).iter().enumerate() {
+                let w = vi * lv;
+                for (o, &x) in dst
+                    .iter_mut()
+                    .zip(&t[(i * l1 + c) * r0..(i * l1 + c + 1) * r0])
+                {
+                    *o += w * x;
+                }
+            }
+        }
+    }
+}
+
+/// Householder QR of the row-major m x k matrix `k_mat` (m >= k): `s.ut` gets the first k
+/// columns of Q (column-major, orthonormal whatever the rank: a column with nothing left
+/// takes the identity reflector, so its column of Q is a unit vector orthogonal to the
+/// others), `s.r` the k x k upper-triangular R (row-major).
+fn householder_qr(k_mat: &[f64], m: usize, k: usize, s: &mut QrScratch) {
+    s.at.clear();
+    s.at.resize(k * m, 0.0);
+    for (row, src) in k_mat.chunks_exact(k).enumerate() {
+        for (c, &x) in src.iter().enumerate() {
+            s.at[c * m + row] = x;
+        }
+    }
+    s.r.clear();
+    s.r.resize(k * k, 0.0);
+    s.beta.clear();
+    // Below this norm a column is taken as zero: 1 / (norm (norm + |x0|)) would overflow.
+    let tiny = f64::MIN_POSITIVE.sqrt();
+    for c in 0..k {
+        let (head, tail) = s.at.split_at_mut((c + 1) * m);
+        let x = &mut head[c * m + c..];
+        let norm = dot(x, x).sqrt();
+        if norm <= tiny {
+            s.r[c * k + c] = 0.0;
+            s.beta.push(0.0);
+            for c2 in c + 1..k {
+                s.r[c * k + c2] = tail[(c2 - c - 1) * m + c];
+            }
+            continue;
+        }
+        let alpha = if x[0] >= 0.0 { -norm } else { norm };
+        x[0] -= alpha;
+        // v^T v = 2 norm (norm + |x0|) = 2 norm |x[0]| now: beta = 2 / v^T v.
+        let beta = 1.0 / (norm * x[0].abs());
+        s.r[c * k + c] = alpha;
+        s.beta.push(beta);
+        let v = &*x;
+        for c2 in c + 1..k {
+            let col = &mut tail[(c2 - c - 1) * m + c..(c2 - c) * m];
+            let w = beta * dot(v, col);
+            for (o, &vv) in col.iter_mut().zip(v) {
+                *o -= w * vv;
+            }
+            s.r[c * k + c2] = col[0];
+        }
+    }
+    // Q's first k columns: H_0 ... H_{k-1} applied to e_0 ... e_{k-1}, the last reflector
+    // first; H_t leaves e_c alone for c < t (its rows t.. are zero), so it starts at c = t.
+    s.ut.clear();
+    s.ut.resize(k * m, 0.0);
+    for c in 0..k {
+        s.ut[c * m + c] = 1.0;
+    }
+    for t in (0..k).rev() {
+        let beta = s.beta[t];
+        if beta == 0.0 {
+            continue;
+        }
+        let v = &s.at[t * m + t..(t + 1) * m];
+        for c in t..k {
+            let col = &mut s.ut[c * m + t..(c + 1) * m];
+            let w = beta * dot(v, col);
+            for (o, &vv) in col.iter_mut().zip(v) {
+                *o -= w * vv;
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::Rng;
+    use crate::tt::tests::{left_orthonormality, random_tt};
+    use crate::tt::{RoundWorkspace, Truncation};
+
+    fn random_vectors(rng: &mut Rng, shape: &[usize]) -> Vec<Vec<f64>> {
+        shape
+            .iter()
+            .map(|&n| (0..n).map(|_| rng.normal()).collect())
+            .collect()
+    }
+
+    /// A random train of these ranks, left-orthogonal (rounded at 1e-14, ranks kept).
+    fn left_orthogonal(rng: &mut Rng, shape: &[usize], ranks: &[usize]) -> TensorTrain {
+        let mut y = random_tt(rng, shape, ranks);
+        let mut ws = RoundWorkspace::new(32, 8);
+        y.round_in_place(Truncation::tolerance(1e-14), &mut ws)
+            .unwrap();
+        assert_eq!(y.ranks(), ranks, "random cores have full rank");
+        y
+    }
+
+    /// b * (L (.) (v_0 o ... o v_{d-1})) as a full tensor.
+    fn term_full(l: &TensorTrain, vs: &[Vec<f64>], b: f64) -> Vec<f64> {
+        let shape = l.shape();
+        l.to_full()
+            .iter()
+            .enumerate()
+            .map(|(lin, x)| {
+                let idx = crate::tt::unravel(lin, &shape);
+                b * x * idx.iter().zip(vs).map(|(&i, v)| v[i]).product::<f64>()
+            })
+            .collect()
+    }
+
+    fn rel(got: &[f64], want: &[f64]) -> f64 {
+        let e: f64 = got.iter().zip(want).map(|(x, y)| (x - y).powi(2)).sum();
+        (e / want.iter().map(|y| y * y).sum::<f64>()).sqrt()
+    }
+
+    /// Matrices (d = 2): the step is a Y + P_T(D), the tangent projection at the new left
+    /// frame U and the old right frame V, UU^T D + D VV^T - UU^T D VV^T, computed densely
+    /// (1e-12 of the norm: a few dozen roundings per entry).
+    #[test]
+    fn a_matrix_step_is_the_tangent_projection() {
+        let mut rng = Rng::new(21);
+        let mut y = left_orthogonal(&mut rng, &[6, 7], &[3]);
+        y.reverse_in_place(&mut Vec::new());
+        // y: 7 x 6, core 1 (3 x 6) has orthonormal rows.
+        let (m, n, r) = (7, 6, 3);
+        let v = y.cores()[1].data().to_vec();
+        let before = y.to_full();
+        let l = random_tt(&mut rng, &[m, n], &[2]);
+        let vs = random_vectors(&mut rng, &[m, n]);
+        let (a, b) = (0.9, 0.3);
+        let dmat = term_full(&l, &vs, b);
+        let mut s = SplittingScratch::new(2, r, m, 2);
+        let norm = y.add_splitting(a, b, &l, &vs, &mut s).unwrap();
+        let u = y.cores()[0].data().to_vec(); // 7 x 3, orthonormal columns
+        // Projections: pu = U U^T D, pv = D V^T V, puv = U U^T D V^T V.
+        let proj_u = |x: &[f64]| {
+            let mut out = vec![0.0; m * n];
+            for i in 0..m {
+                for k in 0..m {
+                    let w: f64 = (0..r).map(|c| u[i * r + c] * u[k * r + c]).sum();
+                    for jj in 0..n {
+                        out[i * n + jj] += w * x[k * n + jj];
+                    }
+                }
+            }
+            out
+        };
+        let proj_v = |x: &[f64]| {
+            let mut out = vec![0.0; m * n];
+            for jj in 0..n {
+                for k in 0..n {
+                    let w: f64 = (0..r).map(|c| v[c * n + jj] * v[c * n + k]).sum();
+                    for i in 0..m {
+                        out[i * n + jj] += x[i * n + k] * w;
+                    }
+                }
+            }
+            out
+        };
+        let (pu, pv) = (proj_u(&dmat), proj_v(&dmat));
+        let puv = proj_v(&pu);
+        let want: Vec<f64> = (0..m * n)
+            .map(|e| a * before[e] + pu[e] + pv[e] - puv[e])
+            .collect();
+        let got = y.to_full();
+        let err = rel(&got, &want);
+        assert!(err < 1e-12, "err {err}");
+        let wn = want.iter().map(|x| x * x).sum::<f64>().sqrt();
+        assert!((norm - wn).abs() < 1e-12 * wn);
+        assert!(left_orthonormality(&y) < 1e-12);
+    }
+
+    /// At full ranks ([4, 4, 4] with bonds 4 and 4 the manifold is the whole space) the
+    /// integrator is exact: 200 steps, the mode order flipping each step as in the control
+    /// loop, track a Y <- a Y + b L (.) Phi summed on full tensors to 1e-10 (roundoff
+    /// accumulating over the steps; a < 1 damps it).
+    #[test]
+    fn at_full_ranks_the_steps_are_exact() {
+        let mut rng = Rng::new(8);
+        let shape = [4, 4, 4];
+        let mut y = left_orthogonal(&mut rng, &shape, &[4, 4]);
+        let mut want = y.to_full();
+        let l = random_tt(&mut rng, &shape, &[3, 3]);
+        let mut l_rev = l.clone();
+        l_rev.reverse_in_place(&mut Vec::new());
+        let mut s = SplittingScratch::new(3, 4, 4, 3);
+        let mut reversed = false;
+        let (a, b) = (0.98, 0.2);
+        for step in 0..200 {
+            let vs = random_vectors(&mut rng, &shape);
+            let term = term_full(&l, &vs, b);
+            for (w, t) in want.iter_mut().zip(&term) {
+                *w = a * *w + t;
+            }
+            y.reverse_in_place(&mut Vec::new());
+            reversed = !reversed;
+            let (lw, vw) = if reversed {
+                (&l_rev, vs.iter().rev().cloned().collect())
+            } else {
+                (&l, vs.clone())
+            };
+            y.add_splitting(a, b, lw, &vw, &mut s).unwrap();
+            assert!(left_orthonormality(&y) < 1e-12, "step {step}");
+            let mut fwd = y.clone();
+            if reversed {
+                fwd.reverse_in_place(&mut Vec::new());
+            }
+            let err = rel(&fwd.to_full(), &want);
+            assert!(err < 1e-10, "step {step}: err {err}");
+        }
+    }
+
+    /// Orthonormal cores after a step (1e-12) and the norm returned is the tensor's, over 20
+    /// steps with ranks below full (shape [5, 6, 5, 6], ranks [3, 4, 3]).
+    #[test]
+    fn steps_keep_left_orthonormality_and_the_norm() {
+        let mut rng = Rng::new(4);
+        let shape = [5, 6, 5, 6];
+        let mut y = left_orthogonal(&mut rng, &shape, &[3, 4, 3]);
+        let l = random_tt(&mut rng, &shape, &[2, 3, 2]);
+        let mut l_rev = l.clone();
+        l_rev.reverse_in_place(&mut Vec::new());
+        let mut s = SplittingScratch::new(4, 4, 6, 3);
+        let mut reversed = false;
+        for step in 0..20 {
+            let vs = random_vectors(&mut rng, &shape);
+            y.reverse_in_place(&mut Vec::new());
+            reversed = !reversed;
+            let (lw, vw) = if reversed {
+                (&l_rev, vs.iter().rev().cloned().collect())
+            } else {
+                (&l, vs.clone())
+            };
+            let norm = y.add_splitting(0.9, 0.3, lw, &vw, &mut s).unwrap();
+            assert_eq!(y.ranks(), vec![3, 4, 3]);
+            assert!(left_orthonormality(&y) < 1e-12, "step {step}");
+            let full = y.to_full();
+            let fnorm = full.iter().map(|x| x * x).sum::<f64>().sqrt();
+            assert!((norm - fnorm).abs() < 1e-12 * fnorm, "step {step}");
+        }
+    }
+
+    /// A rank-deficient sum: the tensor is zero (a = 0) and the term rank 1, below the bonds
+    /// of 4, so every K-step's unfolding has rank 1. The frames are completed (orthonormal
+    /// to 1e-12, no NaN) and the step is exact (1e-12): the term's own frames are in the new
+    /// ones. Later steps grow the content into the completed columns, orthonormal still.
+    #[test]
+    fn a_rank_deficient_sum_gets_orthonormal_frames() {
+        let mut rng = Rng::new(17);
+        let shape = [5, 5, 5, 5];
+        let mut y = left_orthogonal(&mut rng, &shape, &[4, 4, 4]);
+        let ones = TensorTrain::rank1(&vec![vec![1.0; 5]; 4]).unwrap();
+        let mut s = SplittingScratch::new(4, 4, 5, 1);
+        let vs = random_vectors(&mut rng, &shape);
+        y.reverse_in_place(&mut Vec::new());
+        let vr: Vec<Vec<f64>> = vs.iter().rev().cloned().collect();
+        y.add_splitting(0.0, 0.5, &ones, &vr, &mut s).unwrap();
+        let full = y.to_full();
+        assert!(full.iter().all(|x| x.is_finite()));
+        assert!(left_orthonormality(&y) < 1e-12);
+        assert_eq!(y.ranks(), vec![4, 4, 4]);
+        let want = term_full(&ones, &vr, 0.5);
+        let err = rel(&full, &want);
+        assert!(err < 1e-12, "err {err}");
+        let mut reversed = true;
+        for step in 0..10 {
+            let vs = random_vectors(&mut rng, &shape);
+            y.reverse_in_place(&mut Vec::new());
+            reversed = !reversed;
+            let vw = if reversed {
+                vs.iter().rev().cloned().collect()
+            } else {
+                vs
+            };
+            let norm = y.add_splitting(0.9, 0.5, &ones, &vw, &mut s).unwrap();
+            assert!(norm.is_finite() && norm > 0.0, "step {step}");
+            assert!(left_orthonormality(&y) < 1e-12, "step {step}");
+        }
+    }
+
+    /// A bond above r0 n (no orthonormal frame of that size exists) is an error, and the
+    /// train is left as it was.
+    #[test]
+    fn a_bond_above_its_row_count_is_refused() {
+        let mut rng = Rng::new(2);
+        let mut y = random_tt(&mut rng, &[2, 5], &[3]);
+        let before = y.clone();
+        let ones = TensorTrain::rank1(&[vec![1.0; 2], vec![1.0; 5]]).unwrap();
+        let vs = random_vectors(&mut rng, &[2, 5]);
+        let mut s = SplittingScratch::new(2, 3, 5, 1);
+        assert!(y.add_splitting(0.9, 0.1, &ones, &vs, &mut s).is_err());
+        assert_eq!(y, before);
+    }
+}
