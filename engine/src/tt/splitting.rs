@@ -15,7 +15,8 @@ pub struct SplittingScratch {
     /// Left interface (r_j x l_j): the term's cores 0..j-1 on the new left frame, times b.
     p: Vec<f64>,
     p_next: Vec<f64>,
-    /// g[(al, i, c)] = sum_a p[al, a] L_j[a, i, c] v_j[i]: the term's part through core j.
+    /// g[c][(al, i)] = sum_a p[al, a] L_j[a, i, c] v_j[i]: the term's part through core j,
+    /// column-major.
     g: Vec<f64>,
     /// The pre-pass's partial product, (i, c, al) order.
     t: Vec<f64>,
@@ -110,9 +111,10 @@ impl TensorTrain {
             };
             let (l0, l1) = (lc[j].r0(), lc[j].r1());
             let v = &vectors[j];
-            // g[(al, i, c)] = v[i] sum_a p[al, a] L_j[a, i, c]
+            // g (column-major, m = r0 n rows): g[c][(al, i)] = v[i] sum_a p[al, a] L_j[a, i, c]
+            let m = r0 * n;
             s.g.clear();
-            s.g.resize(r0 * n * l1, 0.0);
+            s.g.resize(l1 * m, 0.0);
             for al in 0..r0 {
                 for (aa, &pv) in s.p[al * l0..(al + 1) * l0].iter().enumerate() {
                     if pv == 0.0 {
@@ -120,34 +122,43 @@ impl TensorTrain {
                     }
                     for (i, &vi) in v.iter().enumerate() {
                         let w = pv * vi;
-                        let dst = &mut s.g[(al * n + i) * l1..(al * n + i + 1) * l1];
-                        for (o, &x) in dst.iter_mut().zip(lc[j].fiber(aa, i)) {
+                        for (c, &x) in lc[j].fiber(aa, i).iter().enumerate() {
+                            s.g[c * m + al * n + i] += w * x;
+                        }
+                    }
+                }
+            }
+            // K-step: K = core j + g q[j+1], column by column (each column contiguous).
+            let q = &s.q[j + 1];
+            if j == d - 1 {
+                let core = self.cores_mut()[j].data_mut();
+                for (c, col) in s.g.chunks_exact(m).enumerate() {
+                    let w = q[c];
+                    for (o, &x) in core.iter_mut().zip(col) {
+                        *o += w * x;
+                    }
+                }
+                return Ok(dot(core, core).sqrt());
+            }
+            {
+                let at = &mut s.qr.at;
+                at.clear();
+                at.resize(r1 * m, 0.0);
+                for (row, src) in self.cores()[j].data().chunks_exact(r1).enumerate() {
+                    for (c, &x) in src.iter().enumerate() {
+                        at[c * m + row] = x;
+                    }
+                }
+                for (cc, gcol) in s.g.chunks_exact(m).enumerate() {
+                    for (c, col) in at.chunks_exact_mut(m).enumerate() {
+                        let w = q[cc * r1 + c];
+                        for (o, &x) in col.iter_mut().zip(gcol) {
                             *o += w * x;
                         }
                     }
                 }
             }
-            // K-step: core j += g q[j+1]
-            let q = &s.q[j + 1];
-            let m = r0 * n;
-            {
-                let core = self.cores_mut()[j].data_mut();
-                for (row, dst) in core.chunks_exact_mut(r1).enumerate() {
-                    for (c, &gv) in s.g[row * l1..(row + 1) * l1].iter().enumerate() {
-                        if gv == 0.0 {
-                            continue;
-                        }
-                        for (o, &x) in dst.iter_mut().zip(&q[c * r1..(c + 1) * r1]) {
-                            *o += gv * x;
-                        }
-                    }
-                }
-            }
-            if j == d - 1 {
-                let c = self.cores()[j].data();
-                return Ok(dot(c, c).sqrt());
-            }
-            householder_qr(self.cores()[j].data(), m, r1, &mut s.qr);
+            householder_qr(m, r1, &mut s.qr);
             // core j <- U (from column-major ut)
             {
                 let core = self.cores_mut()[j].data_mut();
@@ -159,18 +170,9 @@ impl TensorTrain {
             }
             // p'[be, c] = sum_row U[row, be] g[row, c]
             s.p_next.clear();
-            s.p_next.resize(r1 * l1, 0.0);
-            for be in 0..r1 {
-                let u = &s.qr.ut[be * m..(be + 1) * m];
-                let dst = &mut s.p_next[be * l1..(be + 1) * l1];
-                for (row, &uv) in u.iter().enumerate() {
-                    if uv == 0.0 {
-                        continue;
-                    }
-                    for (o, &gv) in dst.iter_mut().zip(&s.g[row * l1..(row + 1) * l1]) {
-                        *o += uv * gv;
-                    }
-                }
+            for u in s.qr.ut.chunks_exact(m) {
+                s.p_next
+                    .extend(s.g.chunks_exact(m).map(|gcol| dot(u, gcol)));
             }
             // S-step: s = R - p' q[j+1]  (r1 x r1)
             s.s.clear();
@@ -252,18 +254,11 @@ fn right_interface(
     }
 }
 
-/// Householder QR of the row-major m x k matrix `k_mat` (m >= k): `s.ut` gets the first k
+/// Householder QR of the m x k matrix in `s.at` (column-major, m >= k): `s.ut` gets the first k
 /// columns of Q (column-major, orthonormal whatever the rank: a column with nothing left
 /// takes the identity reflector, so its column of Q is a unit vector orthogonal to the
 /// others), `s.r` the k x k upper-triangular R (row-major).
-fn householder_qr(k_mat: &[f64], m: usize, k: usize, s: &mut QrScratch) {
-    s.at.clear();
-    s.at.resize(k * m, 0.0);
-    for (row, src) in k_mat.chunks_exact(k).enumerate() {
-        for (c, &x) in src.iter().enumerate() {
-            s.at[c * m + row] = x;
-        }
-    }
+fn householder_qr(m: usize, k: usize, s: &mut QrScratch) {
     s.r.clear();
     s.r.resize(k * k, 0.0);
     s.beta.clear();
