@@ -234,6 +234,25 @@ fn main() {
         "timing" => timing(&spec, &pre.what),
         "quality" => quality(&spec, &pre.what, &[8]),
         "quality-caps" => quality(&spec, &pre.what, &[4, 8, 16]),
+        "timing-caps" => {
+            println!(
+                "| case | run | update | metric_every | step median / p99 / max | median / Fast's | final W(t) ranks |"
+            );
+            println!("|---|---|---|---|---|---|---|");
+            for cap in [4, 16] {
+                rows(
+                    &format!("6D insertion, cap {cap}"),
+                    &spec.x0,
+                    &|u, every| {
+                        let mut s = spec.clone();
+                        s.update = u;
+                        s.metric_every = every;
+                        s.w_max_rank = Some(cap);
+                        tt_controller(&s, pre.what.clone()).unwrap()
+                    },
+                );
+            }
+        }
         "profile" => {
             let mut s = spec.clone();
             s.update = WUpdate::Splitting;
