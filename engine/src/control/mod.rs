@@ -477,4 +477,6 @@ mod dynamics_tests;
 #[cfg(test)]
 mod reference_tests;
 #[cfg(test)]
+mod splitting_tests;
+#[cfg(test)]
 mod tests;

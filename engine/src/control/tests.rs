@@ -63,7 +63,7 @@ impl Setup {
     }
 }
 
-fn run(c: &mut dyn Controller, x0: &[f64], steps: usize) -> (Vec<Vec<f64>>, Vec<f64>) {
+pub(super) fn run(c: &mut dyn Controller, x0: &[f64], steps: usize) -> (Vec<Vec<f64>>, Vec<f64>) {
     let mut x = x0.to_vec();
     let mut path = Vec::with_capacity(steps);
     let mut metric = Vec::with_capacity(steps);
@@ -163,12 +163,20 @@ fn mean(v: &[f64]) -> f64 {
 
 #[test]
 fn default_tt_metric_curve_follows_the_dense_one() {
-    for d in [2, 3] {
+    for (d, update) in [
+        (2, WUpdate::Fast),
+        (3, WUpdate::Fast),
+        (2, WUpdate::Splitting),
+        (3, WUpdate::Splitting),
+    ] {
         let g = mixture(d);
         let pdf = |y: &[f64]| g.pdf(y);
         let s = setup(d, 10, &pdf, 1e-3);
         let mut dense = s.dense();
-        let mut tt = s.tt(&TtControllerOptions::default());
+        let mut tt = s.tt(&TtControllerOptions {
+            update,
+            ..TtControllerOptions::default()
+        });
         let x0 = vec![0.5; d];
         let steps = 4000;
         let md = metric_curve(&mut dense, &x0, steps);
@@ -185,7 +193,7 @@ fn default_tt_metric_curve_follows_the_dense_one() {
             let (a, b) = (mean(&md[w..w + 1000]), mean(&mt[w..w + 1000]));
             assert!(
                 b / a < 2.0 && a / b < 2.0,
-                "d {d} window {w}: dense {a:.3e} tt {b:.3e}"
+                "d {d}, {update:?}, window {w}: dense {a:.3e} tt {b:.3e}"
             );
         }
     }
@@ -213,9 +221,15 @@ fn metric_decays_for_every_reference_kind() {
         ("samples", &fit_pdf),
         ("uniform", &uniform),
     ];
-    for (name, pdf) in kinds {
+    for ((name, pdf), update) in kinds
+        .into_iter()
+        .flat_map(|k| [(k, WUpdate::Fast), (k, WUpdate::Splitting)])
+    {
         let s = setup(d, 10, pdf, 1e-3);
-        let mut tt = s.tt(&TtControllerOptions::default());
+        let mut tt = s.tt(&TtControllerOptions {
+            update,
+            ..TtControllerOptions::default()
+        });
         let mut dense = s.dense();
         // The paper's 3D start, on the face z = 0.
         let x0 = [0.5, 0.5, 0.0];
@@ -231,13 +245,19 @@ fn metric_decays_for_every_reference_kind() {
         // curve fluctuates by tens of percent from one window to the next, for dense too).
         assert!(
             late < early / 4.0,
-            "{name}: early {early:.3e} late {late:.3e}"
+            "{name}, {update:?}: early {early:.3e} late {late:.3e}"
         );
         let mid = mean(&mt[3000..5000]);
-        assert!(late < mid, "{name}: stalled at {mid:.3e} -> {late:.3e}");
+        assert!(
+            late < mid,
+            "{name}, {update:?}: stalled at {mid:.3e} -> {late:.3e}"
+        );
         // Not starved: within 2x of the dense controller at the end.
         let dl = mean(&md[steps - 2000..]);
-        assert!(late < 2.0 * dl, "{name}: tt {late:.3e} dense {dl:.3e}");
+        assert!(
+            late < 2.0 * dl,
+            "{name}, {update:?}: tt {late:.3e} dense {dl:.3e}"
+        );
     }
 }
 
@@ -528,61 +548,4 @@ fn unit_box_speed_is_the_unit_domain_path_stretched() {
     let (path, _) = run(&mut domain_units, &x0_stretched, 500);
     let gap = max_gap(&unit(&path), &reference);
     assert!(gap > 0.1, "domain units on a stretched box: {gap}");
-}
-
-/// The spec's `[controller] update` names: `fast`, `reference` and `splitting` (serde's
-/// snake_case of the variants); another name is refused.
-#[test]
-fn update_names_parse() {
-    use serde::Deserialize;
-    use serde::de::IntoDeserializer;
-    use serde::de::value::{Error, StrDeserializer};
-    let parse = |name: &str| {
-        let de: StrDeserializer<'_, Error> = name.into_deserializer();
-        WUpdate::deserialize(de)
-    };
-    assert_eq!(parse("fast"), Ok(WUpdate::Fast));
-    assert_eq!(parse("reference"), Ok(WUpdate::Reference));
-    assert_eq!(parse("splitting"), Ok(WUpdate::Splitting));
-    assert!(parse("ksl").is_err());
-}
-
-/// Mode sizes that differ ([3, 8, 8]: bonds of full rank 3 and 8, stored in the other order
-/// every other step) with no effective cap: the splitting update, which is exact only at
-/// full ranks, follows the fast update's path (tight tolerances: the same tensor to
-/// roundoff; 1e-6 over 1000 steps as in the TT-against-dense test, the loop amplifying
-/// roundoff), so it never stepped on a bond below its full rank in either order.
-#[test]
-fn splitting_follows_the_fast_update_on_unequal_mode_sizes() {
-    let g = mixture(3);
-    let pdf = |y: &[f64]| g.pdf(y);
-    let basis = CosineBasis::new(vec![3, 8, 8]).unwrap();
-    let opts = CrossOptions {
-        tolerance: 1e-12,
-        ..Default::default()
-    };
-    let (what, _) = method2_quadrature(&pdf, &basis, 24, &opts).unwrap();
-    let motion = Motion::new(Domain::unit(3), 0.2, 0.01).unwrap();
-    let make = |update| {
-        let o = TtControllerOptions {
-            w_max_rank: Some(64),
-            w_tolerance: 1e-14,
-            lambda_tolerance: 1e-13,
-            product_tolerance: 1e-14,
-            update,
-            ..TtControllerOptions::default()
-        };
-        TtController::new(motion.clone(), &basis, what.clone(), &o).unwrap()
-    };
-    let (mut fast, mut split) = (make(WUpdate::Fast), make(WUpdate::Splitting));
-    let x0 = [0.5; 3];
-    let (pf, _) = run(&mut fast, &x0, 1000);
-    let (ps, _) = run(&mut split, &x0, 1000);
-    assert_eq!(split.w_ranks(), vec![3, 8], "splitting never engaged");
-    let worst = pf
-        .iter()
-        .zip(&ps)
-        .flat_map(|(a, b)| a.iter().zip(b).map(|(x, y)| (x - y).abs()))
-        .fold(0.0, f64::max);
-    assert!(worst < 1e-6, "paths differ by {worst}");
 }
