@@ -1,18 +1,25 @@
-//! Scratch harness: the reference, fast and splitting W(t) updates timed in the same process
-//! (6D insertion spec and the 15D case of `bench targets`), and the 6D paths' true metric.
-//! `cargo run --release -p ergodic-engine --example split_bench [-- timing|quality|profile]`
+//! The measurements of docs/BENCHMARKS.md's splitting section: the reference, fast and
+//! splitting W(t) updates timed in the same process (the 6D insertion spec and the 15D case
+//! of `bench targets`), and the paths' true metric (6D, and 3D on the controller tests' references).
+//! `cargo run --release -p ergodic-engine --example split_bench [-- MODE]`, MODE one of
+//! timing (the default), timing-caps, quality, quality-caps, quality-starts, quality-3d,
+//! profile.
 #![allow(clippy::unwrap_used, clippy::print_stdout)]
 
 use std::time::Instant;
 
-use ergodic_engine::control::{Controller, Motion, TtController, TtControllerOptions, WUpdate};
+use ergodic_engine::control::{
+    Controller, DenseController, Motion, TtController, TtControllerOptions, WUpdate,
+};
 use ergodic_engine::density::{Density, Gmm};
 use ergodic_engine::preprocess::{dense_controller, preprocess, tt_controller};
 use ergodic_engine::rng::Rng;
 use ergodic_engine::spec::{
     BasisSpec, ControllerSpec, DomainSpec, Method, PerAxis, ReferenceSpec, Spec, ValidSpec,
 };
-use ergodic_engine::spectral::{CosineBasis, Domain, gauss_legendre_unit, method2_quadrature};
+use ergodic_engine::spectral::{
+    CosineBasis, Domain, dense_quadrature, gauss_legendre_unit, method2_quadrature,
+};
 use ergodic_engine::tt::CrossOptions;
 
 fn spec6() -> ValidSpec {
@@ -197,43 +204,135 @@ fn closed_loop(c: &mut dyn Controller, x0: &[f64], steps: usize) -> (Vec<Vec<f64
     (path, metric)
 }
 
-fn quality(spec: &ValidSpec, what: &ergodic_engine::tt::TensorTrain, caps: &[usize]) {
+/// The true metric of TT paths (each fed through a dense controller) over the last 10 % of
+/// 5000 steps from each start, against the dense controller's own path from there.
+fn quality(
+    spec: &ValidSpec,
+    what: &ergodic_engine::tt::TensorTrain,
+    caps: &[usize],
+    starts: &[Vec<f64>],
+) {
     let steps = 5000;
     let tail = |v: &[f64]| v[v.len() - v.len() / 10..].iter().sum::<f64>() / (v.len() / 10) as f64;
-    let mut dense = dense_controller(spec, 8 << 30).unwrap();
-    let dense_tail = tail(&closed_loop(&mut dense, &spec.x0, steps).1);
     println!(
-        "| update | cap | TT path's true metric, last 10 % of {steps} | dense's | ratio | TT's own |"
+        "| x0 | update | cap | TT path's true metric, last 10 % of {steps} | dense's | ratio | TT's own |"
     );
+    println!("|---|---|---|---|---|---|---|");
+    for x0 in starts {
+        let mut dense = dense_controller(spec, 8 << 30).unwrap();
+        let dense_tail = tail(&closed_loop(&mut dense, x0, steps).1);
+        for &cap in caps {
+            for u in [WUpdate::Fast, WUpdate::Splitting] {
+                let mut s = spec.clone();
+                s.update = u;
+                s.w_max_rank = Some(cap);
+                let mut t = tt_controller(&s, what.clone()).unwrap();
+                let (path, own) = closed_loop(&mut t, x0, steps);
+                let mut judge = dense_controller(spec, 8 << 30).unwrap();
+                let truth: Vec<f64> = path.iter().map(|x| judge.step(x).unwrap().metric).collect();
+                let tt_tail = tail(&truth);
+                println!(
+                    "| {x0:?} | {u:?} | {cap} | {tt_tail:.3e} | {dense_tail:.3e} | {:.3} | {:.3e} |",
+                    tt_tail / dense_tail,
+                    tail(&own)
+                );
+            }
+        }
+    }
+}
+
+/// 3D, K = 10, the controller tests' references (`control/tests.rs`: the 3-component
+/// mixture, a mixture fitted by EM to 400 of its samples, uniform), three starts each: the
+/// true metric of each path over the last 2000 of 20,000 steps against the dense
+/// controller's own, at caps 5 (the default in 3D) and 8, for both updates.
+fn quality3() {
+    let d = 3;
+    let means = vec![
+        (0..d).map(|i| 0.3 + 0.05 * i as f64).collect::<Vec<_>>(),
+        (0..d).map(|i| 0.7 - 0.1 * i as f64).collect(),
+        (0..d)
+            .map(|i| if i % 2 == 0 { 0.25 } else { 0.75 })
+            .collect(),
+    ];
+    let g = Gmm::isotropic(vec![0.4, 0.35, 0.25], means, 0.01).unwrap();
+    let mut rng = Rng::new(3);
+    let samples = g.sample(&mut rng, 400);
+    let fit_opts = ergodic_engine::density::FitOptions {
+        components: 3,
+        regularization: 1e-3,
+        ..Default::default()
+    };
+    let (fitted, _) = Gmm::fit(&samples, &fit_opts).unwrap();
+    let gmm_pdf = |y: &[f64]| g.pdf(y);
+    let fit_pdf = |y: &[f64]| fitted.pdf(y);
+    let uniform = |_: &[f64]| 1.0;
+    type Pdf<'a> = &'a (dyn Fn(&[f64]) -> f64 + Sync);
+    let kinds: [(&str, Pdf); 3] = [
+        ("gmm", &gmm_pdf),
+        ("samples", &fit_pdf),
+        ("uniform", &uniform),
+    ];
+    let basis = CosineBasis::new(vec![10; d]).unwrap();
+    let motion = Motion::new(Domain::unit(d), 0.2, 0.01).unwrap();
+    let steps = 20_000;
+    let tail = |v: &[f64]| v[steps - 2000..].iter().sum::<f64>() / 2000.0;
+    println!("| reference | x0 | cap 5 Fast | cap 5 Splitting | cap 8 Fast | cap 8 Splitting |");
     println!("|---|---|---|---|---|---|");
-    for &cap in caps {
-        for u in [WUpdate::Fast, WUpdate::Splitting] {
-            let mut s = spec.clone();
-            s.update = u;
-            s.w_max_rank = Some(cap);
-            let mut t = tt_controller(&s, what.clone()).unwrap();
-            let (path, own) = closed_loop(&mut t, &spec.x0, steps);
-            let mut judge = dense_controller(spec, 8 << 30).unwrap();
-            let truth: Vec<f64> = path.iter().map(|x| judge.step(x).unwrap().metric).collect();
-            let tt_tail = tail(&truth);
-            println!(
-                "| {u:?} | {cap} | {tt_tail:.3e} | {dense_tail:.3e} | {:.3} | {:.3e} |",
-                tt_tail / dense_tail,
-                tail(&own)
-            );
+    for (name, pdf) in kinds {
+        let dense_what = dense_quadrature(pdf, &basis, 24, 1 << 30).unwrap();
+        let opts = CrossOptions {
+            tolerance: 1e-3,
+            ..Default::default()
+        };
+        let (what, _) = method2_quadrature(pdf, &basis, 24, &opts).unwrap();
+        let dense =
+            || DenseController::new(motion.clone(), &basis, dense_what.clone(), 1 << 30).unwrap();
+        for x0 in [[0.5, 0.5, 0.0], [0.2, 0.7, 0.4], [0.9, 0.1, 0.6]] {
+            let dl = tail(&closed_loop(&mut dense(), &x0, steps).1);
+            let mut line = format!("| {name} | {x0:?} |");
+            for cap in [5, 8] {
+                for update in [WUpdate::Fast, WUpdate::Splitting] {
+                    let o = TtControllerOptions {
+                        update,
+                        w_max_rank: Some(cap),
+                        ..TtControllerOptions::default()
+                    };
+                    let mut tt =
+                        TtController::new(motion.clone(), &basis, what.clone(), &o).unwrap();
+                    let (path, _) = closed_loop(&mut tt, &x0, steps);
+                    let mut judge = dense();
+                    let truth: Vec<f64> =
+                        path.iter().map(|x| judge.step(x).unwrap().metric).collect();
+                    line += &format!(" {:.2} |", tail(&truth) / dl);
+                }
+            }
+            println!("{line}");
         }
     }
 }
 
 fn main() {
+    if std::env::args().nth(1).as_deref() == Some("quality-3d") {
+        quality3();
+        return;
+    }
     let arg = std::env::args().nth(1).unwrap_or_else(|| "timing".into());
     let spec = spec6();
     let pre = preprocess(&spec).unwrap();
     println!("6D W-hat ranks {:?}", pre.what.ranks());
     match arg.as_str() {
         "timing" => timing(&spec, &pre.what),
-        "quality" => quality(&spec, &pre.what, &[8]),
-        "quality-caps" => quality(&spec, &pre.what, &[4, 8, 16]),
+        "quality" => quality(&spec, &pre.what, &[8], &[spec.x0.clone()]),
+        "quality-caps" => quality(&spec, &pre.what, &[4, 8, 16], &[spec.x0.clone()]),
+        "quality-starts" => quality(
+            &spec,
+            &pre.what,
+            &[8],
+            &[
+                vec![0.2, 0.7, 0.4, 0.6, 0.3, 0.5],
+                vec![0.8, 0.3, 0.6, 0.4, 0.7, 0.2],
+            ],
+        ),
         "timing-caps" => {
             println!(
                 "| case | run | update | metric_every | step median / p99 / max | median / Fast's | final W(t) ranks |"
