@@ -322,8 +322,13 @@ fn main() {
     println!("6D W-hat ranks {:?}", pre.what.ranks());
     match arg.as_str() {
         "timing" => timing(&spec, &pre.what),
-        "quality" => quality(&spec, &pre.what, &[8], &[spec.x0.clone()]),
-        "quality-caps" => quality(&spec, &pre.what, &[4, 8, 16], &[spec.x0.clone()]),
+        "quality" => quality(&spec, &pre.what, &[8], std::slice::from_ref(&spec.x0)),
+        "quality-caps" => quality(
+            &spec,
+            &pre.what,
+            &[4, 8, 16],
+            std::slice::from_ref(&spec.x0),
+        ),
         "quality-starts" => quality(
             &spec,
             &pre.what,
