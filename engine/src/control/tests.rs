@@ -63,7 +63,7 @@ impl Setup {
     }
 }
 
-fn run(c: &mut dyn Controller, x0: &[f64], steps: usize) -> (Vec<Vec<f64>>, Vec<f64>) {
+pub(super) fn run(c: &mut dyn Controller, x0: &[f64], steps: usize) -> (Vec<Vec<f64>>, Vec<f64>) {
     let mut x = x0.to_vec();
     let mut path = Vec::with_capacity(steps);
     let mut metric = Vec::with_capacity(steps);
@@ -83,6 +83,8 @@ fn tight_tt_and_dense_trajectories_agree_step_by_step() {
         (3, WUpdate::Fast),
         (2, WUpdate::Reference),
         (3, WUpdate::Reference),
+        (2, WUpdate::Splitting),
+        (3, WUpdate::Splitting),
     ] {
         let g = mixture(d);
         let pdf = |y: &[f64]| g.pdf(y);
@@ -101,6 +103,15 @@ fn tight_tt_and_dense_trajectories_agree_step_by_step() {
         let steps = 2000;
         let (pd, md) = run(&mut dense, &x0, steps);
         let (pt, mt) = run(&mut tt, &x0, steps);
+        if update == WUpdate::Splitting {
+            // The bonds reached their full rank (8), so the splitting update took the steps
+            // from then on (it keeps the ranks; below full rank the fast one steps).
+            assert_eq!(
+                tt.w_ranks(),
+                vec![8; d - 1],
+                "d {d}: splitting never engaged"
+            );
+        }
         let mut worst = 0.0f64;
         for (a, b) in pd.iter().zip(&pt) {
             for (x, y) in a.iter().zip(b) {
@@ -152,12 +163,20 @@ fn mean(v: &[f64]) -> f64 {
 
 #[test]
 fn default_tt_metric_curve_follows_the_dense_one() {
-    for d in [2, 3] {
+    for (d, update) in [
+        (2, WUpdate::Fast),
+        (3, WUpdate::Fast),
+        (2, WUpdate::Splitting),
+        (3, WUpdate::Splitting),
+    ] {
         let g = mixture(d);
         let pdf = |y: &[f64]| g.pdf(y);
         let s = setup(d, 10, &pdf, 1e-3);
         let mut dense = s.dense();
-        let mut tt = s.tt(&TtControllerOptions::default());
+        let mut tt = s.tt(&TtControllerOptions {
+            update,
+            ..TtControllerOptions::default()
+        });
         let x0 = vec![0.5; d];
         let steps = 4000;
         let md = metric_curve(&mut dense, &x0, steps);
@@ -174,7 +193,7 @@ fn default_tt_metric_curve_follows_the_dense_one() {
             let (a, b) = (mean(&md[w..w + 1000]), mean(&mt[w..w + 1000]));
             assert!(
                 b / a < 2.0 && a / b < 2.0,
-                "d {d} window {w}: dense {a:.3e} tt {b:.3e}"
+                "d {d}, {update:?}, window {w}: dense {a:.3e} tt {b:.3e}"
             );
         }
     }
@@ -202,9 +221,15 @@ fn metric_decays_for_every_reference_kind() {
         ("samples", &fit_pdf),
         ("uniform", &uniform),
     ];
-    for (name, pdf) in kinds {
+    for ((name, pdf), update) in kinds
+        .into_iter()
+        .flat_map(|k| [(k, WUpdate::Fast), (k, WUpdate::Splitting)])
+    {
         let s = setup(d, 10, pdf, 1e-3);
-        let mut tt = s.tt(&TtControllerOptions::default());
+        let mut tt = s.tt(&TtControllerOptions {
+            update,
+            ..TtControllerOptions::default()
+        });
         let mut dense = s.dense();
         // The paper's 3D start, on the face z = 0.
         let x0 = [0.5, 0.5, 0.0];
@@ -220,13 +245,19 @@ fn metric_decays_for_every_reference_kind() {
         // curve fluctuates by tens of percent from one window to the next, for dense too).
         assert!(
             late < early / 4.0,
-            "{name}: early {early:.3e} late {late:.3e}"
+            "{name}, {update:?}: early {early:.3e} late {late:.3e}"
         );
         let mid = mean(&mt[3000..5000]);
-        assert!(late < mid, "{name}: stalled at {mid:.3e} -> {late:.3e}");
+        assert!(
+            late < mid,
+            "{name}, {update:?}: stalled at {mid:.3e} -> {late:.3e}"
+        );
         // Not starved: within 2x of the dense controller at the end.
         let dl = mean(&md[steps - 2000..]);
-        assert!(late < 2.0 * dl, "{name}: tt {late:.3e} dense {dl:.3e}");
+        assert!(
+            late < 2.0 * dl,
+            "{name}, {update:?}: tt {late:.3e} dense {dl:.3e}"
+        );
     }
 }
 
@@ -298,23 +329,33 @@ fn restoring_a_state_reproduces_the_next_commands_exactly() {
     let g = mixture(3);
     let pdf = |y: &[f64]| g.pdf(y);
     let s = setup(3, 8, &pdf, 1e-3);
-    let opts = TtControllerOptions::default();
-    let mut a = s.tt(&opts);
-    let (path, _) = run(&mut a, &[0.2, 0.4, 0.6], 500);
-    let state = a.state();
-    let mut b = s.tt(&opts);
-    b.restore(state).unwrap();
-    let mut x = path[path.len() - 1].clone();
-    for _ in 0..200 {
-        let na = a.step(&x).unwrap().next.to_vec();
-        let nb = b.step(&x).unwrap().next.to_vec();
-        assert_eq!(na, nb, "bit-for-bit after restore");
-        x = na;
+    // The splitting update chooses its sweep from the ranks alone, so a restored state
+    // continues it bit for bit too (its bonds are at the cap, 5, by step 500).
+    for update in [WUpdate::Fast, WUpdate::Splitting] {
+        let opts = TtControllerOptions {
+            update,
+            ..TtControllerOptions::default()
+        };
+        let mut a = s.tt(&opts);
+        let (path, _) = run(&mut a, &[0.2, 0.4, 0.6], 500);
+        if update == WUpdate::Splitting {
+            assert_eq!(a.w_ranks(), vec![5, 5]);
+        }
+        let state = a.state();
+        let mut b = s.tt(&opts);
+        b.restore(state).unwrap();
+        let mut x = path[path.len() - 1].clone();
+        for _ in 0..200 {
+            let na = a.step(&x).unwrap().next.to_vec();
+            let nb = b.step(&x).unwrap().next.to_vec();
+            assert_eq!(na, nb, "{update:?}: bit-for-bit after restore");
+            x = na;
+        }
+        // And reset forgets the trajectory.
+        a.reset();
+        assert_eq!(a.time(), 0.0);
+        assert_eq!(a.w_ranks(), vec![1, 1]);
     }
-    // And reset forgets the trajectory.
-    a.reset();
-    assert_eq!(a.time(), 0.0);
-    assert_eq!(a.w_ranks(), vec![1, 1]);
 }
 
 /// Feeds the same states to two controllers and returns the largest difference of their
