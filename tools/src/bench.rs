@@ -393,12 +393,17 @@ fn targets(spec_path: &Path, steps: usize) -> Result<()> {
         |v: &[f64]| v[v.len() - v.len() / 10..].iter().sum::<f64>() / (v.len() / 10).max(1) as f64;
     let dense_tail = tail(&dense_curve);
     println!(
-        "\n| W(t) cap | step (median / p99 / max) | TT path's true metric, last 10 % of {steps} steps | dense controller's | ratio | TT's own (rounded) metric |"
+        "\n| W(t) cap | update | step (median / p99 / max) | TT path's true metric, last 10 % of {steps} steps | dense controller's | ratio | TT's own (rounded) metric |"
     );
-    println!("|---|---|---|---|---|---|");
-    for cap in [4, 8, 16] {
+    println!("|---|---|---|---|---|---|---|");
+    let default_cap = tt.w_max_rank();
+    let rows = [4, default_cap, 16]
+        .into_iter()
+        .flat_map(|cap| [(cap, WUpdate::Fast), (cap, WUpdate::Splitting)]);
+    for (cap, update) in rows {
         let mut s2 = spec.clone();
         s2.w_max_rank = Some(cap);
+        s2.update = update;
         let t_cap: StepTimes = time_steps(
             &mut tt_controller(&s2, pre.what.clone())?,
             &spec.x0,
@@ -414,7 +419,7 @@ fn targets(spec_path: &Path, steps: usize) -> Result<()> {
         }
         let tt_tail = tail(&truth);
         println!(
-            "| {cap} | {} | {tt_tail:.3e} | {dense_tail:.3e} | {:.2} | {:.3e} |",
+            "| {cap} | {update:?} | {} | {tt_tail:.3e} | {dense_tail:.3e} | {:.2} | {:.3e} |",
             fmt_times(&t_cap),
             tt_tail / dense_tail,
             tail(&own)
@@ -424,9 +429,9 @@ fn targets(spec_path: &Path, steps: usize) -> Result<()> {
     Ok(())
 }
 
-/// One row per update and metric schedule compared (the reference update, the fast one, the
-/// fast one with the metric every 10 steps): the step of the controller `make` builds for
-/// it, and its median against the first row's.
+/// One row per update and metric schedule compared (the reference update, the fast one and
+/// the splitting one, each fast one also with the metric every 10 steps): the step of the
+/// controller `make` builds for it, and its median against the first row's.
 fn schedule_rows(
     case: &str,
     x0: &[f64],
@@ -438,6 +443,8 @@ fn schedule_rows(
         (WUpdate::Reference, 1),
         (WUpdate::Fast, 1),
         (WUpdate::Fast, 10),
+        (WUpdate::Splitting, 1),
+        (WUpdate::Splitting, 10),
     ] {
         let t = time_steps(&mut make(update, every)?, x0, steps.min(50), steps)?;
         let base = *base.get_or_insert(t.median);
