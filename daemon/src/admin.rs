@@ -79,7 +79,7 @@ pub(crate) async fn on_admin(ctx: Arc<Context>, query: Query, addressed: bool) {
 fn answers(ctx: &Context, op: Option<AdminOp>, msg: &Result<Message, ErrorReply>) -> bool {
     let session = msg.as_ref().ok().and_then(session_of);
     match (op, msg) {
-        _ if ctx.unready().is_some() => ctx.answers_for(session),
+        _ if ctx.restoring() => ctx.answers_for(session),
         (Some(AdminOp::List | AdminOp::Stats), _) => true,
         (Some(AdminOp::Create), Ok(Message::CreateSession(c))) => {
             let reg = read(&ctx.registry);

@@ -17,8 +17,6 @@ struct View {
     nodes: BTreeMap<String, usize>,
     /// Owners of each session other than this node.
     owners: HashMap<String, BTreeSet<String>>,
-    /// Sessions each other node owns.
-    owned: BTreeMap<String, usize>,
 }
 
 /// This daemon's view of the others.
@@ -79,19 +77,12 @@ impl Cluster {
         }
         let mut v = self.view();
         let owners = v.owners.entry(session.to_string()).or_default();
-        let changed = match change {
+        match change {
             Change::Up => owners.insert(node.to_string()),
             Change::Down => owners.remove(node),
         };
         if owners.is_empty() {
             v.owners.remove(session);
-        }
-        if changed {
-            let n = v.owned.entry(node.to_string()).or_insert(0);
-            match change {
-                Change::Up => *n += 1,
-                Change::Down => *n = n.saturating_sub(1),
-            }
         }
     }
 
@@ -125,8 +116,9 @@ impl Cluster {
         if v.owners.contains_key(session) {
             return false;
         }
+        // Counted from the owners on each create (rare), rather than kept beside them.
         v.nodes.keys().all(|other| {
-            let theirs = v.owned.get(other).copied().unwrap_or(0);
+            let theirs = v.owners.values().filter(|o| o.contains(other)).count();
             (mine, self.node.as_str()) < (theirs, other.as_str())
         })
     }

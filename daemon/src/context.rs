@@ -157,9 +157,14 @@ impl Context {
         }
     }
 
+    /// True while the stored sessions are being restored.
+    pub(crate) fn restoring(&self) -> bool {
+        !self.ready.load(Ordering::Acquire)
+    }
+
     /// Refuses everything while the stored sessions are being restored.
     pub(crate) fn unready(&self) -> Option<ErrorReply> {
-        (!self.ready.load(Ordering::Acquire)).then(|| {
+        self.restoring().then(|| {
             ErrorReply::new(
                 ErrorCode::Unavailable,
                 "the daemon is restoring its sessions: try again (its liveliness token appears \
@@ -181,7 +186,7 @@ impl Context {
     /// network. Every other daemon stays silent, so a client gets one answer however many
     /// daemons share the network.
     pub(crate) fn answers_for(&self, session: Option<&str>) -> bool {
-        if self.unready().is_some() {
+        if self.restoring() {
             return self.cluster.others().is_empty();
         }
         session.is_some_and(|s| read(&self.registry).holds(s))

@@ -245,9 +245,10 @@ fn several_daemons_on_one_network_serve_each_session_once() {
         tokio::time::sleep(Duration::from_millis(300)).await;
         on_a.create(create("arm2")).await.unwrap();
         // The ids the new keys use are refused.
-        let mut bad = create("sessions");
-        bad.session = "sessions".into();
-        assert_eq!(refused(c.create(bad).await).0, ErrorCode::InvalidSpec);
+        assert_eq!(
+            refused(c.create(create("sessions")).await).0,
+            ErrorCode::InvalidSpec
+        );
     });
     drop(b);
     drop(a);

@@ -302,6 +302,7 @@ impl TtController {
         let rev = fwd.reversed(&mut scratch);
         let kin = Kinematics::new(motion, basis.sizes());
         let phi_rev = kin.phi.iter().rev().cloned().collect();
+        let dphi_rev = kin.dphi.iter().rev().cloned().collect();
         let sizes = basis.sizes();
         let full_bonds = (0..d - 1)
             .map(|j| {
@@ -312,7 +313,6 @@ impl TtController {
                 cap.min(left).min(right)
             })
             .collect();
-        let dphi_rev = kin.dphi.iter().rev().cloned().collect();
         Ok(Self {
             kin,
             ws: RoundWorkspace::new(cap + rl, n),
