@@ -15,12 +15,19 @@ use ergodic_protocol::{
 use thiserror::Error;
 use zenoh::Wait;
 
+mod zenoh_file;
+
+pub use zenoh_file::{ZenohFileError, named_mode, read_zenoh_file};
+
 /// What can go wrong talking to a daemon.
 #[derive(Debug, Error)]
 pub enum ClientError {
     /// Zenoh could not be configured, opened or used.
     #[error("zenoh: {0}")]
     Zenoh(String),
+    /// A Zenoh JSON5 file cannot be used.
+    #[error(transparent)]
+    ZenohFile(#[from] ZenohFileError),
     /// A key prefix or session id is not valid.
     #[error(transparent)]
     Key(#[from] KeyError),
@@ -84,14 +91,23 @@ pub fn peer_config_over(
     Ok(c)
 }
 
-/// A configuration read from a Zenoh JSON5 file, then made a local peer of `endpoints`.
-pub fn peer_config_from_file(
+/// A configuration read from a Zenoh JSON5 file (its relative paths resolved beside it),
+/// connecting to `endpoints` and listening nowhere, multicast scouting off. A file that says
+/// `mode: "client"` makes a client of the router `endpoints` names; any other, a local peer.
+pub fn config_from_file(
     path: &std::path::Path,
     endpoints: &[String],
 ) -> Result<zenoh::Config, ClientError> {
-    let base = zenoh::Config::from_file(path)
-        .map_err(|e| ClientError::Zenoh(format!("{}: {e}", path.display())))?;
-    peer_config_over(base, endpoints)
+    let mut c = read_zenoh_file(path)?;
+    if named_mode(&c).as_deref() != Some("client") {
+        return peer_config_over(c, endpoints);
+    }
+    c.insert_json5("connect/endpoints", &serde_json_list(endpoints))
+        .map_err(zerr)?;
+    c.insert_json5("listen/endpoints", "[]").map_err(zerr)?;
+    c.insert_json5("scouting/multicast/enabled", "false")
+        .map_err(zerr)?;
+    Ok(c)
 }
 
 fn serde_json_list(items: &[String]) -> String {

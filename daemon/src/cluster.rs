@@ -60,9 +60,15 @@ impl Cluster {
         }
         let mut v = self.view();
         let n = v.nodes.entry(node.to_string()).or_insert(0);
+        let was = *n;
         match change {
             Change::Up => *n += 1,
             Change::Down => *n = n.saturating_sub(1),
+        }
+        match (was, *n) {
+            (0, 1) => tracing::info!(other = node, "another daemon is up"),
+            (1, 0) => tracing::info!(other = node, "another daemon is gone"),
+            _ => {}
         }
         if *n == 0 {
             v.nodes.remove(node);
@@ -75,6 +81,7 @@ impl Cluster {
         if node == self.node {
             return;
         }
+        tracing::debug!(session, owner = node, ?change, "session token");
         let mut v = self.view();
         let owners = v.owners.entry(session.to_string()).or_default();
         match change {

@@ -32,7 +32,7 @@ pub enum DaemonError {
     RestoreTask(tokio::task::JoinError),
     /// Another daemon on the network already runs under this node name.
     #[error(
-        "node name {node:?} is taken: another ergodicd on this network (prefix {prefix:?}) runs under it; give this one its own `node = \"...\"` in ergodicd.toml"
+        "node name {node:?} is taken: another ergodicd on this network (prefix {prefix:?}) runs under it (held for 15 s); give this one its own `node = \"...\"` in ergodicd.toml"
     )]
     NodeTaken {
         /// The name.

@@ -304,8 +304,13 @@ async fn serve_admin(
     }))
 }
 
-/// Takes this daemon's node name on the network: refused if another daemon holds it, or
-/// claims it at the same moment with a smaller Zenoh id (so of two that race, one starts).
+/// How long a daemon waits for its node name to be let go before it refuses to start: longer
+/// than Zenoh's default lease (10 s), after which a killed holder's token is gone.
+const NODE_WAIT: Duration = Duration::from_secs(15);
+
+/// Takes this daemon's node name on the network: refused if another daemon holds it for longer
+/// than [`NODE_WAIT`], or claims it at the same moment with a smaller Zenoh id (so of two that
+/// race, one starts).
 async fn claim_node(ctx: &Context) -> Result<zenoh::liveliness::LivelinessToken, DaemonError> {
     let node = ctx.cluster.node();
     let zid = ctx.zenoh.zid().to_string();
@@ -332,8 +337,27 @@ async fn claim_node(ctx: &Context) -> Result<zenoh::liveliness::LivelinessToken,
         node: node.to_string(),
         prefix: ctx.keys.prefix().to_string(),
     };
-    if !holders().await?.is_empty() {
-        return Err(taken());
+    // A holder may be this daemon's own previous run, killed and not yet timed out by the
+    // network (Zenoh's lease, 10 s by default): a live holder outlasts the wait.
+    let deadline = tokio::time::Instant::now() + NODE_WAIT;
+    for round in 0.. {
+        let held = holders().await?;
+        if held.is_empty() {
+            break;
+        }
+        if tokio::time::Instant::now() >= deadline {
+            return Err(taken());
+        }
+        if round > 0 {
+            tokio::time::sleep(Duration::from_millis(500)).await;
+            continue;
+        }
+        tracing::warn!(
+            node,
+            holders = ?held,
+            "the node name is held: waiting up to {NODE_WAIT:?} in case the holder is this \
+             daemon's previous run, not yet timed out"
+        );
     }
     let token = ctx
         .zenoh

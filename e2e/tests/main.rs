@@ -14,6 +14,7 @@ mod daemon;
 mod demo;
 mod durability;
 mod dynamics;
+mod hosts;
 mod network;
 mod rerun;
 mod ros2;

@@ -18,6 +18,7 @@ mod procs;
 mod progress;
 mod remote;
 mod replay;
+mod router;
 mod specfile;
 mod study;
 
@@ -79,7 +80,12 @@ enum Command {
         #[command(flatten)]
         connect: remote::Connect,
     },
-    /// Drive a session with a simulated point-mass robot over Zenoh.
+    /// A Zenoh router, for daemons and robots on several hosts (they connect to it as its
+    /// clients); runs until SIGINT or SIGTERM.
+    Router(router::RouterArgs),
+    /// Drive a session with a simulated point-mass robot over Zenoh. A step with no reply, or
+    /// answered `unavailable` (a daemon restoring its sessions), is sent again with the same
+    /// seq until --timeout; the daemon applies it at most once.
     Drive {
         #[command(flatten)]
         args: remote::DriveArgs,
@@ -144,6 +150,7 @@ fn main() -> ExitCode {
         Command::Bench { which } => bench::run(which),
         Command::Session { cmd, connect } => remote::session(cmd, &connect),
         Command::Drive { args, connect } => remote::drive(args, &connect),
+        Command::Router(args) => router::run(&args),
         Command::Replay {
             recording,
             verify,

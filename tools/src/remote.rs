@@ -6,16 +6,16 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow, bail};
 use clap::{Args, Subcommand};
-use ergodic_client::{Client, decode_sample, peer_config, peer_config_from_file};
+use ergodic_client::{Client, ClientError, config_from_file, decode_sample, peer_config};
 use ergodic_protocol::{
-    CreateSession, Encoding, Message, Observation, ObserveAbsence, Orientation, State,
+    CreateSession, Encoding, ErrorCode, Message, Observation, ObserveAbsence, Orientation, State,
     UpdateReference,
 };
 
 /// Where the daemon is.
 #[derive(Args, Debug, Clone)]
 pub struct Connect {
-    /// Zenoh endpoint of the daemon.
+    /// Zenoh endpoint of the daemon (or of the router, for a client of one).
     #[arg(long, default_value = "tcp/127.0.0.1:7447", global = true)]
     pub connect: String,
     /// The daemon's key prefix.
@@ -24,8 +24,9 @@ pub struct Connect {
     /// Speak JSON instead of bincode (what a non-Rust client would).
     #[arg(long, global = true)]
     pub json: bool,
-    /// A Zenoh JSON5 configuration to start from (credentials, TLS); the endpoint above and
-    /// local-peer settings are applied over it.
+    /// A Zenoh JSON5 configuration to start from (credentials, TLS; its relative paths are
+    /// resolved beside it). --connect is applied over it, and it runs as a local peer unless
+    /// the file says `mode: "client"`: then it is a client of the router --connect names.
     #[arg(long, global = true)]
     pub zenoh_config: Option<PathBuf>,
     /// Seconds to wait for a reply (creating a large session can take a while).
@@ -48,7 +49,7 @@ impl Connect {
         }
         let endpoints = std::slice::from_ref(&self.connect);
         let config = match &self.zenoh_config {
-            Some(p) => peer_config_from_file(p, endpoints)?,
+            Some(p) => config_from_file(p, endpoints)?,
             None => peer_config(endpoints)?,
         };
         let enc = if self.json {
@@ -291,6 +292,11 @@ pub struct DriveArgs {
     /// under congestion; the daemon answers a retry with the logged command, applying nothing.
     #[arg(long)]
     pub retry_after: Option<f64>,
+    /// Step at most this many times a second, as a robot's control loop does; the summary
+    /// then counts the late steps (a round trip over one period) and the periods that passed
+    /// with no command (an outage's missed steps). A late step is not made up for.
+    #[arg(long)]
+    pub rate: Option<f64>,
 }
 
 /// A simulated point-mass robot: it reports its position, receives the command and moves
@@ -316,7 +322,15 @@ pub fn drive(args: DriveArgs, connect: &Connect) -> Result<()> {
         {
             bail!("--retry-after = {r}: must be a positive number of seconds");
         }
-        let mut published_again = 0u64;
+        if let Some(r) = args.rate
+            && !(r.is_finite() && r > 0.0 && r <= 1e6)
+        {
+            bail!("--rate = {r}: must be a positive number of steps a second, at most 1e6");
+        }
+        let period = args.rate.map(|r| Duration::from_secs_f64(1.0 / r));
+        let (mut late, mut missed) = (0u64, 0u64);
+        let mut tick = Instant::now();
+        let (mut published_again, mut sent_again) = (0u64, 0u64);
         let subscriber = match args.mode {
             DriveMode::Pubsub => Some(client.subscribe_commands(&args.session).await?),
             DriveMode::Step => None,
@@ -339,6 +353,11 @@ pub fn drive(args: DriveArgs, connect: &Connect) -> Result<()> {
         let mut v: Option<Vec<f64>> = None;
         let started = Instant::now();
         for i in 0..args.steps {
+            if let Some(p) = period {
+                // The next tick, or now if the last step overran it.
+                tokio::time::sleep_until((tick + p).into()).await;
+                tick = (tick + p).max(Instant::now());
+            }
             let seq = args.first_seq + i;
             let state = State {
                 session: args.session.clone(),
@@ -350,7 +369,20 @@ pub fn drive(args: DriveArgs, connect: &Connect) -> Result<()> {
             };
             let t = Instant::now();
             let cmd = match &subscriber {
-                None => client.step(state).await?,
+                // Refused `unavailable` (a daemon restoring its sessions after a restart,
+                // say): the same state again until --timeout, applied at most once.
+                None => loop {
+                    match client.step(state.clone()).await {
+                        Err(ClientError::Refused {
+                            code: ErrorCode::Unavailable,
+                            ..
+                        }) if t.elapsed() < Duration::from_secs_f64(connect.timeout) => {
+                            sent_again += 1;
+                            tokio::time::sleep(Duration::from_millis(50)).await;
+                        }
+                        r => break r?,
+                    }
+                },
                 Some(sub) => {
                     let timeout = Duration::from_secs_f64(connect.timeout);
                     let every = args
@@ -368,7 +400,12 @@ pub fn drive(args: DriveArgs, connect: &Connect) -> Result<()> {
                     }
                 }
             };
-            let rtt = t.elapsed().as_micros() as u64;
+            let elapsed = t.elapsed();
+            if let Some(p) = period {
+                late += u64::from(elapsed > p);
+                missed += (elapsed.as_nanos() / p.as_nanos()) as u64;
+            }
+            let rtt = elapsed.as_micros() as u64;
             rtts.push(rtt);
             if let Some(w) = out.as_mut() {
                 let row: Vec<String> = std::iter::once(seq.to_string())
@@ -405,14 +442,20 @@ pub fn drive(args: DriveArgs, connect: &Connect) -> Result<()> {
         };
         let again = match args.retry_after {
             Some(_) => format!("; {published_again} states published again"),
+            None if sent_again > 0 => format!("; {sent_again} states sent again (unavailable)"),
+            None => String::new(),
+        };
+        let paced = match args.rate {
+            Some(r) => format!("; at {r} Hz: {late} late, {missed} periods without a command"),
             None => String::new(),
         };
         println!(
-            "{} steps in {:.2} s; metric {metric:.4e}; round trip p50 {} us, p99 {} us{again}",
+            "{} steps in {:.2} s; metric {metric:.4e}; round trip p50 {} us, p99 {} us, max {} us{again}{paced}",
             args.steps,
             started.elapsed().as_secs_f64(),
             pct(0.5),
-            pct(0.99)
+            pct(0.99),
+            pct(1.0)
         );
         client.close().await?;
         Ok(())

@@ -6,6 +6,8 @@ use std::path::{Path, PathBuf};
 use serde::Deserialize;
 use thiserror::Error;
 
+use ergodic_client::{ZenohFileError, read_zenoh_file};
+
 use super::error::{ConfigError, bad};
 
 /// `[zenoh]` as written (every key optional).
@@ -33,7 +35,7 @@ pub enum ZenohMode {
 pub struct ZenohSettings {
     /// Peer or client.
     pub mode: ZenohMode,
-    /// Endpoints to listen on (default `tcp/127.0.0.1:7447`).
+    /// Endpoints to listen on (default `tcp/127.0.0.1:7447` for a peer, none for a client).
     pub listen: Vec<String>,
     /// Endpoints to connect to (a router, other peers).
     pub connect: Vec<String>,
@@ -50,11 +52,19 @@ impl RawZenoh {
         let mode = match z.mode.as_deref().unwrap_or("peer") {
             "peer" => ZenohMode::Peer,
             "client" => ZenohMode::Client,
-            other => return Err(bad("zenoh.mode", other, "must be \"peer\" or \"client\"")),
+            other => {
+                return Err(bad(
+                    "zenoh.mode",
+                    other,
+                    "must be \"peer\" or \"client\" (a router is `ergodic router`, or zenohd)",
+                ));
+            }
         };
-        let listen = z
-            .listen
-            .unwrap_or_else(|| vec!["tcp/127.0.0.1:7447".into()]);
+        // A client of a router is reached through the router: it listens nowhere by default.
+        let listen = z.listen.unwrap_or_else(|| match mode {
+            ZenohMode::Peer => vec!["tcp/127.0.0.1:7447".into()],
+            ZenohMode::Client => Vec::new(),
+        });
         let connect = z.connect.unwrap_or_default();
         for (name, list) in [("zenoh.listen", &listen), ("zenoh.connect", &connect)] {
             for (i, e) in list.iter().enumerate() {
@@ -89,12 +99,10 @@ impl ZenohSettings {
     pub fn zenoh_config(&self) -> Result<zenoh::Config, ConfigError> {
         let z = self;
         let mut c = match &z.config_file {
-            Some(p) => {
-                let mut c = zenoh::Config::from_file(p)
-                    .map_err(|e| bad("zenoh.config_file", p, e.to_string()))?;
-                anchor_zenoh_paths(&mut c, p)?;
-                c
-            }
+            Some(p) => read_zenoh_file(p).map_err(|e| match e {
+                ZenohFileError::Read { file, why } => bad("zenoh.config_file", file, why),
+                ZenohFileError::Path { key, path, why } => bad(key, path, why),
+            })?,
             None => zenoh::Config::default(),
         };
         let list = |v: &[String]| {
@@ -127,58 +135,13 @@ impl ZenohSettings {
     }
 }
 
-/// The keys of a Zenoh 1.10 configuration whose values name files (zenoh-config's `UsrPwdConf`,
-/// `PubKeyConf` and `TLSConf`).
-const ZENOH_PATH_KEYS: [&str; 9] = [
-    "transport/auth/usrpwd/dictionary_file",
-    "transport/auth/pubkey/public_key_file",
-    "transport/auth/pubkey/private_key_file",
-    "transport/auth/pubkey/known_keys_file",
-    "transport/link/tls/root_ca_certificate",
-    "transport/link/tls/listen_private_key",
-    "transport/link/tls/listen_certificate",
-    "transport/link/tls/connect_private_key",
-    "transport/link/tls/connect_certificate",
-];
-
-/// Resolves the relative file paths in a Zenoh configuration read from `file` against `file`'s
-/// directory, and checks that each names a file. Zenoh itself would resolve them against the
-/// working directory, which under systemd is `/`.
-fn anchor_zenoh_paths(c: &mut zenoh::Config, file: &Path) -> Result<(), ConfigError> {
-    let dir = std::path::absolute(file)
-        .map_err(|e| bad("zenoh.config_file", file, e.to_string()))?
-        .parent()
-        .map(Path::to_path_buf)
-        .unwrap_or_default();
-    for key in ZENOH_PATH_KEYS {
-        let name = || format!("{} in {}", key.replace('/', "."), file.display());
-        let json = c
-            .get_json(key)
-            .map_err(|e| bad(name(), key, e.to_string()))?;
-        let Ok(serde_json::Value::String(value)) = serde_json::from_str(&json) else {
-            continue; // null: not set
-        };
-        let path = dir.join(&value);
-        if !path.is_file() {
-            return Err(bad(name(), &path, "no such file"));
-        }
-        let text = path
-            .to_str()
-            .ok_or_else(|| bad(name(), &path, "the path is not UTF-8"))?;
-        let quoted = serde_json::Value::String(text.to_string()).to_string();
-        c.insert_json5(key, &quoted)
-            .map_err(|e| bad(name(), &path, e.to_string()))?;
-    }
-    Ok(())
-}
-
 /// Why an endpoint in `zenoh.listen` or `zenoh.connect` is refused.
 #[derive(Debug, Clone, PartialEq, Eq, Error)]
 enum EndpointError {
     /// No `/` between protocol and address.
     #[error("an endpoint is <protocol>/<address>, like tcp/127.0.0.1:7447")]
     NoProtocol,
-    /// A TCP or TLS address without `:port`.
+    /// A TCP, TLS or QUIC address without `:port`.
     #[error("the address needs a :port")]
     NoPort,
     /// A port that is not a u16.
@@ -188,14 +151,14 @@ enum EndpointError {
     #[error("a unixsock-stream endpoint needs a socket path")]
     NoSocketPath,
     /// A protocol this build of Zenoh does not have.
-    #[error("protocol {0:?} is not built in: use tcp, tls or unixsock-stream")]
+    #[error("protocol {0:?} is not built in: use tcp, tls, quic or unixsock-stream")]
     UnknownProtocol(String),
 }
 
 fn check_endpoint(e: &str) -> Result<(), EndpointError> {
     let (proto, addr) = e.split_once('/').ok_or(EndpointError::NoProtocol)?;
     match proto {
-        "tcp" | "tls" => {
+        "tcp" | "tls" | "quic" => {
             let addr = addr.split('#').next().unwrap_or(addr);
             let (_, port) = addr.rsplit_once(':').ok_or(EndpointError::NoPort)?;
             port.parse::<u16>()
@@ -227,6 +190,7 @@ mod tests {
         for (e, want) in [
             ("tcp/127.0.0.1:7447", Ok(())),
             ("tls/host:1#iface=lo", Ok(())),
+            ("quic/10.0.0.1:7447", Ok(())),
             ("unixsock-stream/tmp/z.sock", Ok(())),
             ("127.0.0.1:7447", Err(EndpointError::NoProtocol)),
             ("tcp/127.0.0.1", Err(EndpointError::NoPort)),

@@ -1,0 +1,219 @@
+//! ergodicd across hosts, for real: Linux network namespaces as hosts, `ergodic router` on one,
+//! daemons and robots on the others as its clients, over TLS with mutual authentication
+//! (certificates from `config/make-test-certs.sh`). Then faults between hosts, each with its
+//! measured recovery: a robot's link down, the router restarted, a daemon host's link cut, a
+//! daemon killed and restarted; no command is lost or applied twice.
+
+mod net;
+
+use std::time::Duration;
+
+use net::{Lab, Proc, run};
+
+/// The round trip's maximum and the periods without a command, from `ergodic drive --rate`'s
+/// summary line.
+fn outage(summary: &str) -> (Duration, u64) {
+    let num = |after: &str, until: &str| -> u64 {
+        let i = summary
+            .find(after)
+            .unwrap_or_else(|| panic!("no {after:?} in {summary}"));
+        let rest = &summary[i + after.len()..];
+        rest[..rest.find(until).unwrap()].trim().parse().unwrap()
+    };
+    (
+        Duration::from_micros(num("max ", " us")),
+        num(" late, ", " periods"),
+    )
+}
+
+/// The commands a drive wrote (`--commands`), less what differs between two runs of the same
+/// states: the session's name, the state's stamp, the compute time.
+fn commands(path: &std::path::Path) -> Vec<serde_json::Value> {
+    std::fs::read_to_string(path)
+        .unwrap()
+        .lines()
+        .map(|l| {
+            let mut v: serde_json::Value = serde_json::from_str(l).unwrap();
+            let o = v.as_object_mut().unwrap();
+            for k in ["session", "stamp_ns", "compute_us"] {
+                o.remove(k);
+            }
+            v
+        })
+        .collect()
+}
+
+#[test]
+fn a_router_two_daemon_hosts_and_two_robot_hosts_over_mutual_tls() {
+    let test = "a_router_two_daemon_hosts_and_two_robot_hosts_over_mutual_tls";
+    let Some(lab) = Lab::or_skip(test, "tls", &["da", "db", "r1", "r2"]) else {
+        return;
+    };
+    let _router = lab.router();
+    let daemons = [lab.daemon("da"), lab.daemon("db")];
+    // Each robot host has a session on each daemon host.
+    let sessions = [
+        ("r1", "a1", "da"),
+        ("r1", "b1", "db"),
+        ("r2", "a2", "da"),
+        ("r2", "b2", "db"),
+    ];
+    for (robot, id, node) in sessions {
+        run(&mut lab.ergodic(
+            robot,
+            &[
+                "session",
+                "create",
+                id,
+                "examples/gmm-2d.toml",
+                "--node",
+                node,
+            ],
+        ));
+    }
+    let steps = 300;
+    let drives: Vec<Proc> = sessions
+        .iter()
+        .map(|(robot, id, _)| {
+            let mut c = lab.ergodic(robot, &["drive", "--session", id, "--rate", "100"]);
+            c.args(["--steps", &steps.to_string()]);
+            Proc::spawn(c, &lab.dir.join(format!("drive-{id}.log")))
+        })
+        .collect();
+    for (d, (_, id, _)) in drives.into_iter().zip(sessions) {
+        let (status, log) = d.finish(Duration::from_secs(60));
+        assert!(status.success(), "drive {id}:\n{log}");
+        assert!(log.contains(&format!("{steps} steps in")), "{log}");
+    }
+    // Listed from either robot host: each session on its daemon, every step applied once.
+    let list = run(&mut lab.ergodic("r2", &["session", "list"]));
+    for (_, id, node) in sessions {
+        let row = list
+            .lines()
+            .find(|l| l.split_whitespace().next() == Some(id))
+            .unwrap_or_else(|| panic!("{id} not listed:\n{list}"));
+        let cols: Vec<&str> = row.split_whitespace().collect();
+        assert_eq!(cols[2], steps.to_string(), "{row}");
+        assert_eq!(cols[3], node, "{row}");
+    }
+    for d in &daemons {
+        assert!(d.log_text().contains("listen=[]"), "{}", d.log_text());
+    }
+
+    // A host whose certificate is not from the lab's CA is refused by the router, though it
+    // trusts the router: the daemons stay out of its reach.
+    let rogue = lab.dir.join("rogue");
+    run(
+        std::process::Command::new(net::repo().join("config/make-test-certs.sh"))
+            .arg(&rogue)
+            .arg(net::ROUTER_IP)
+            .arg("r2"),
+    );
+    std::fs::copy(lab.certs("r2").join("ca.pem"), rogue.join("r2/ca.pem")).unwrap();
+    let out = lab
+        .ergodic_as(
+            "r2",
+            &rogue.join("r2/zenoh.json5"),
+            &["session", "list", "--timeout", "3"],
+        )
+        .output()
+        .unwrap();
+    assert!(!out.status.success(), "a rogue certificate was let in");
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("Unable to connect"), "{err}");
+}
+
+#[test]
+fn faults_between_hosts_lose_no_command_and_apply_none_twice() {
+    let test = "faults_between_hosts_lose_no_command_and_apply_none_twice";
+    let Some(lab) = Lab::or_skip(test, "faults", &["da", "r1"]) else {
+        return;
+    };
+    let mut router = lab.router();
+    let mut daemon = lab.daemon("da");
+    for id in ["arm", "ref"] {
+        run(&mut lab.ergodic("r1", &["session", "create", id, "examples/gmm-2d.toml"]));
+    }
+    let steps = 500u64;
+    let drive = |id: &str, first: u64, rate: bool| {
+        let out = lab.dir.join(format!("{id}-{first}.jsonl"));
+        let mut c = lab.ergodic("r1", &["drive", "--session", id, "--timeout", "30"]);
+        c.args([
+            "--steps",
+            &steps.to_string(),
+            "--first-seq",
+            &first.to_string(),
+        ])
+        .arg("--commands")
+        .arg(&out);
+        if rate {
+            c.args(["--rate", "100"]);
+        }
+        (
+            Proc::spawn(c, &lab.dir.join(format!("drive-{id}-{first}.log"))),
+            out,
+        )
+    };
+    let faults = [
+        "a robot's link down for 2 s",
+        "the router restarted",
+        "the daemon host's link cut for 2 s",
+        "the daemon killed (-9) and restarted",
+    ];
+    println!("| fault | longest round trip | periods without a command (100 Hz) |");
+    println!("|---|---|---|");
+    for (k, fault) in faults.iter().enumerate() {
+        let first = 1000 * k as u64;
+        let (p, out) = drive("arm", first, true);
+        std::thread::sleep(Duration::from_millis(1500));
+        match k {
+            0 => {
+                lab.link("r1", false);
+                std::thread::sleep(Duration::from_secs(2));
+                lab.link("r1", true);
+            }
+            1 => {
+                router.kill9();
+                router = lab.router();
+            }
+            2 => {
+                lab.link("da", false);
+                std::thread::sleep(Duration::from_secs(2));
+                lab.link("da", true);
+            }
+            _ => {
+                daemon.kill9();
+                daemon = lab.daemon("da");
+            }
+        }
+        let (status, log) = p.finish(Duration::from_secs(90));
+        assert!(status.success(), "{fault}: the drive failed:\n{log}");
+        let (longest, missed) = outage(&log);
+        println!("| {fault} | {:.2} s | {missed} |", longest.as_secs_f64());
+        // Recovered within a Zenoh lease (10 s) of the fault's end.
+        assert!(longest < Duration::from_secs(12), "{fault}: {log}");
+        assert!(
+            missed > 0,
+            "{fault}: no step was late, so the fault did nothing: {log}"
+        );
+
+        // The same states, uninterrupted, on a session created alike: the same commands bit
+        // for bit, every seq once and in order, so none was lost or applied twice.
+        let (p, reference) = drive("ref", first, false);
+        let (status, log) = p.finish(Duration::from_secs(60));
+        assert!(status.success(), "{log}");
+        let (got, want) = (commands(&out), commands(&reference));
+        assert_eq!(got.len() as u64, steps, "{fault}");
+        for (i, (g, w)) in got.iter().zip(&want).enumerate() {
+            assert_eq!(g["seq"], first + i as u64, "{fault}: step {i}");
+            assert_eq!(g, w, "{fault}: step {i}");
+        }
+    }
+    // Every state applied once: as many steps as the reference's.
+    let info = |id: &str| -> serde_json::Value {
+        serde_json::from_str(&run(&mut lab.ergodic("r1", &["session", "info", id]))).unwrap()
+    };
+    assert_eq!(info("arm")["steps"], info("ref")["steps"]);
+    assert_eq!(info("arm")["steps"], 4 * steps);
+    drop(daemon);
+}

@@ -1,0 +1,73 @@
+//! `ergodic router`: a Zenoh router (Zenoh's own, built with this workspace's transports) for
+//! daemons and robots on several hosts, which then run as its clients.
+
+use std::path::PathBuf;
+
+use anyhow::{Context, Result};
+use clap::Args;
+use ergodic_client::read_zenoh_file;
+
+/// Options of `ergodic router`.
+#[derive(Args, Debug)]
+pub struct RouterArgs {
+    /// An endpoint to listen on (repeat for several), e.g. `tls/10.0.0.1:7447`. Give a
+    /// host's address to be reached from other hosts.
+    #[arg(long, default_value = "tcp/127.0.0.1:7447")]
+    pub listen: Vec<String>,
+    /// Another router to connect to (repeat for several).
+    #[arg(long)]
+    pub connect: Vec<String>,
+    /// A Zenoh JSON5 configuration to start from: TLS (`transport.link.tls`, with
+    /// `enable_mtls` for mutual authentication), credentials, access control. Its relative
+    /// paths are resolved beside it; the mode and the endpoints above are applied over it.
+    #[arg(long)]
+    pub zenoh_config: Option<PathBuf>,
+}
+
+/// Runs the router until SIGINT or SIGTERM (it holds no state: restarting it is safe).
+pub fn run(args: &RouterArgs) -> Result<()> {
+    // Zenoh's own log on stderr: warnings and errors, or what RUST_LOG asks for.
+    zenoh::init_log_from_env_or("warn");
+    let mut c = match &args.zenoh_config {
+        Some(p) => read_zenoh_file(p).context("--zenoh-config")?,
+        None => zenoh::Config::default(),
+    };
+    let list = |v: &[String]| {
+        let q: Vec<String> = v.iter().map(|e| format!("{e:?}")).collect();
+        format!("[{}]", q.join(","))
+    };
+    for (key, value, flag) in [
+        ("mode", "\"router\"".to_string(), "mode"),
+        ("listen/endpoints", list(&args.listen), "--listen"),
+        ("connect/endpoints", list(&args.connect), "--connect"),
+        // Nothing is announced on the LAN: hosts name the router's endpoint.
+        (
+            "scouting/multicast/enabled",
+            "false".to_string(),
+            "scouting",
+        ),
+    ] {
+        c.insert_json5(key, &value)
+            .map_err(|e| anyhow::anyhow!("{flag} = {value}: {e}"))?;
+    }
+    crate::remote::runtime()?.block_on(async {
+        let session = zenoh::open(c)
+            .await
+            .map_err(|e| anyhow::anyhow!("cannot start the router on {:?}: {e}", args.listen))?;
+        println!(
+            "router {} listening on {}",
+            session.zid(),
+            args.listen.join(", ")
+        );
+        let mut term = tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate())
+            .context("cannot wait for SIGTERM")?;
+        tokio::select! {
+            _ = tokio::signal::ctrl_c() => {}
+            _ = term.recv() => {}
+        }
+        session
+            .close()
+            .await
+            .map_err(|e| anyhow::anyhow!("closing: {e}"))
+    })
+}
