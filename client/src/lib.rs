@@ -98,10 +98,26 @@ pub fn config_from_file(
     path: &std::path::Path,
     endpoints: &[String],
 ) -> Result<zenoh::Config, ClientError> {
-    let mut c = read_zenoh_file(path)?;
-    if named_mode(&c).as_deref() != Some("client") {
-        return peer_config_over(c, endpoints);
+    let c = read_zenoh_file(path)?;
+    if named_mode(&c).as_deref() == Some("client") {
+        router_client_config_over(c, endpoints)
+    } else {
+        peer_config_over(c, endpoints)
     }
+}
+
+/// A Zenoh configuration for a client of the router at `endpoints` (for example
+/// `quic/10.0.0.1:7447`): it reaches the daemons through the router, listens nowhere, and
+/// multicast scouting is off.
+pub fn router_client_config(endpoints: &[String]) -> Result<zenoh::Config, ClientError> {
+    router_client_config_over(zenoh::Config::default(), endpoints)
+}
+
+fn router_client_config_over(
+    mut c: zenoh::Config,
+    endpoints: &[String],
+) -> Result<zenoh::Config, ClientError> {
+    c.insert_json5("mode", "\"client\"").map_err(zerr)?;
     c.insert_json5("connect/endpoints", &serde_json_list(endpoints))
         .map_err(zerr)?;
     c.insert_json5("listen/endpoints", "[]").map_err(zerr)?;

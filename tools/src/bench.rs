@@ -56,6 +56,9 @@ pub enum Which {
     Peers(crate::bench_peers::Peers),
     /// ergodicd's round trip against a bare Zenoh echo, 16 sessions at 100 Hz, memory.
     Roundtrip(crate::bench_net::RoundTrip),
+    /// Request/response steps to two daemons through an `ergodic router` on loopback beside
+    /// the same steps straight to each daemon, in one run: the router's share.
+    Router(crate::bench_router::RouterBench),
     /// The echo process of `roundtrip` (started by it).
     #[command(hide = true)]
     Echo(crate::bench_net::Echo),
@@ -75,6 +78,7 @@ pub enum Which {
 pub fn run(which: Which) -> Result<()> {
     match which {
         Which::Roundtrip(args) => crate::bench_net::roundtrip(&args),
+        Which::Router(args) => crate::bench_router::run(&args),
         Which::Peers(args) => crate::bench_peers::run(&args),
         Which::Echo(args) => crate::bench_net::echo(&args),
         Which::Table2 { out, steps } => table2(&out, steps),

@@ -9,6 +9,7 @@ mod bench;
 mod bench_kit;
 mod bench_net;
 mod bench_peers;
+mod bench_router;
 mod demo;
 mod explore;
 mod mcap_export;
