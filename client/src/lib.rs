@@ -544,4 +544,38 @@ mod tests {
             assert_eq!(Encoding::from_mime(&mime(enc).to_string()), Some(enc));
         }
     }
+
+    fn json(c: &zenoh::Config, key: &str) -> serde_json::Value {
+        serde_json::from_str(&c.get_json(key).unwrap()).unwrap()
+    }
+
+    #[test]
+    fn a_file_that_says_client_makes_a_client_of_the_router_and_any_other_a_local_peer() {
+        let dir = std::env::temp_dir().join(format!("ergodic-client-{}", std::process::id()));
+        std::fs::create_dir_all(dir.join("certs")).unwrap();
+        std::fs::write(dir.join("certs/ca.pem"), "x").unwrap();
+        let router = vec!["quic/10.0.0.1:7447".to_string()];
+        for (mode, want) in [("client", "client"), ("peer", "peer"), ("router", "peer")] {
+            let file = dir.join(format!("{mode}.json5"));
+            std::fs::write(
+                &file,
+                format!(
+                    "{{ mode: \"{mode}\", connect: {{ endpoints: [\"tcp/1.2.3.4:1\"] }},
+                       listen: {{ endpoints: [\"tcp/0.0.0.0:7447\"] }},
+                       transport: {{ link: {{ tls: {{ root_ca_certificate: \"certs/ca.pem\" }} }} }} }}"
+                ),
+            )
+            .unwrap();
+            let c = config_from_file(&file, &router).unwrap();
+            assert_eq!(json(&c, "mode"), want, "{mode}");
+            assert_eq!(json(&c, "connect/endpoints"), serde_json::json!(router));
+            assert_eq!(json(&c, "listen/endpoints"), serde_json::json!([]));
+            // The certificate's path is the file's directory's, whatever the working one.
+            assert_eq!(
+                json(&c, "transport/link/tls/root_ca_certificate"),
+                dir.join("certs/ca.pem").to_str().unwrap()
+            );
+        }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
 }
