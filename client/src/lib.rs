@@ -15,8 +15,10 @@ use ergodic_protocol::{
 use thiserror::Error;
 use zenoh::Wait;
 
+mod endpoint;
 mod zenoh_file;
 
+pub use endpoint::{EndpointError, check_endpoint};
 pub use zenoh_file::{ZenohFileError, named_mode, read_zenoh_file};
 
 /// What can go wrong talking to a daemon.

@@ -6,7 +6,9 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow, bail};
 use clap::{Args, Subcommand};
-use ergodic_client::{Client, ClientError, config_from_file, decode_sample, peer_config};
+use ergodic_client::{
+    Client, ClientError, check_endpoint, config_from_file, decode_sample, peer_config,
+};
 use ergodic_protocol::{
     CreateSession, Encoding, ErrorCode, Message, Observation, ObserveAbsence, Orientation, State,
     UpdateReference,
@@ -47,6 +49,8 @@ impl Connect {
                 self.timeout
             );
         }
+        check_endpoint(&self.connect)
+            .map_err(|why| anyhow!("--connect {}: {why}", self.connect))?;
         let endpoints = std::slice::from_ref(&self.connect);
         let config = match &self.zenoh_config {
             Some(p) => config_from_file(p, endpoints)?,

@@ -5,12 +5,12 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::Args;
-use ergodic_client::read_zenoh_file;
+use ergodic_client::{check_endpoint, read_zenoh_file};
 
 /// Options of `ergodic router`.
 #[derive(Args, Debug)]
 pub struct RouterArgs {
-    /// An endpoint to listen on (repeat for several), e.g. `tls/10.0.0.1:7447`. Give a
+    /// An endpoint to listen on (repeat for several), e.g. `quic/10.0.0.1:7447`. Give a
     /// host's address to be reached from other hosts.
     #[arg(long, default_value = "tcp/127.0.0.1:7447")]
     pub listen: Vec<String>,
@@ -26,6 +26,11 @@ pub struct RouterArgs {
 
 /// Runs the router until SIGINT or SIGTERM (it holds no state: restarting it is safe).
 pub fn run(args: &RouterArgs) -> Result<()> {
+    for (flag, list) in [("--listen", &args.listen), ("--connect", &args.connect)] {
+        for e in list {
+            check_endpoint(e).map_err(|why| anyhow::anyhow!("{flag} {e}: {why}"))?;
+        }
+    }
     // Zenoh's own log on stderr: warnings and errors, or what RUST_LOG asks for.
     zenoh::init_log_from_env_or("warn");
     let mut c = match &args.zenoh_config {

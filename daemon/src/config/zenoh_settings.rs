@@ -4,9 +4,8 @@
 use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
-use thiserror::Error;
 
-use ergodic_client::{ZenohFileError, read_zenoh_file};
+use ergodic_client::{ZenohFileError, check_endpoint, read_zenoh_file};
 
 use super::error::{ConfigError, bad};
 
@@ -135,47 +134,6 @@ impl ZenohSettings {
     }
 }
 
-/// Why an endpoint in `zenoh.listen` or `zenoh.connect` is refused.
-#[derive(Debug, Clone, PartialEq, Eq, Error)]
-enum EndpointError {
-    /// No `/` between protocol and address.
-    #[error("an endpoint is <protocol>/<address>, like tcp/127.0.0.1:7447")]
-    NoProtocol,
-    /// A TCP, TLS or QUIC address without `:port`.
-    #[error("the address needs a :port")]
-    NoPort,
-    /// A port that is not a u16.
-    #[error("port {0:?} is not a number in 0..=65535")]
-    BadPort(String),
-    /// A Unix socket endpoint without a path.
-    #[error("a unixsock-stream endpoint needs a socket path")]
-    NoSocketPath,
-    /// A protocol this build of Zenoh does not have.
-    #[error("protocol {0:?} is not built in: use tcp, tls, quic or unixsock-stream")]
-    UnknownProtocol(String),
-}
-
-fn check_endpoint(e: &str) -> Result<(), EndpointError> {
-    let (proto, addr) = e.split_once('/').ok_or(EndpointError::NoProtocol)?;
-    match proto {
-        "tcp" | "tls" | "quic" => {
-            let addr = addr.split('#').next().unwrap_or(addr);
-            let (_, port) = addr.rsplit_once(':').ok_or(EndpointError::NoPort)?;
-            port.parse::<u16>()
-                .map(|_| ())
-                .map_err(|_| EndpointError::BadPort(port.to_string()))
-        }
-        "unixsock-stream" => {
-            if addr.is_empty() {
-                Err(EndpointError::NoSocketPath)
-            } else {
-                Ok(())
-            }
-        }
-        other => Err(EndpointError::UnknownProtocol(other.to_string())),
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -183,30 +141,6 @@ mod tests {
     /// `[zenoh]` as if read from a config file in `base`.
     fn settings(text: &str, base: &Path) -> Result<ZenohSettings, ConfigError> {
         toml::from_str::<RawZenoh>(text).unwrap().check(base)
-    }
-
-    #[test]
-    fn endpoints_are_refused_with_the_reason() {
-        for (e, want) in [
-            ("tcp/127.0.0.1:7447", Ok(())),
-            ("tls/host:1#iface=lo", Ok(())),
-            ("quic/10.0.0.1:7447", Ok(())),
-            ("unixsock-stream/tmp/z.sock", Ok(())),
-            ("127.0.0.1:7447", Err(EndpointError::NoProtocol)),
-            ("tcp/127.0.0.1", Err(EndpointError::NoPort)),
-            ("tcp/h:99999", Err(EndpointError::BadPort("99999".into()))),
-            ("unixsock-stream/", Err(EndpointError::NoSocketPath)),
-            (
-                "udp/1.2.3.4:5",
-                Err(EndpointError::UnknownProtocol("udp".into())),
-            ),
-        ] {
-            assert_eq!(check_endpoint(e), want, "{e}");
-        }
-        assert_eq!(
-            EndpointError::BadPort("x".into()).to_string(),
-            "port \"x\" is not a number in 0..=65535"
-        );
     }
 
     /// A fresh directory for one test.
