@@ -7,7 +7,7 @@ mod load;
 mod stages;
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, Result, anyhow, bail};
@@ -17,7 +17,7 @@ use ergodic_engine::preprocess::{preprocess, tt_controller};
 use ergodic_protocol::{CreateSession, Encoding, Envelope, Message, Stats, encode};
 use zenoh::Wait;
 
-use crate::procs::{Proc, free_port, sibling};
+use crate::procs::{Proc, free_port};
 use crate::remote::runtime;
 use load::{agents, load, state};
 use zenoh::qos::CongestionControl;
@@ -277,14 +277,7 @@ pub fn roundtrip(args: &RoundTrip) -> Result<()> {
             args.sessions + args.many + 3
         ),
     )?;
-    let daemon = Proc(
-        Command::new(sibling("ergodicd")?)
-            .arg("--config")
-            .arg(&config)
-            .stdout(Stdio::null())
-            .spawn()
-            .context("cannot start ergodicd")?,
-    );
+    let daemon = crate::procs::daemon(&config)?;
     let echo_prefix = format!("echo{eport}");
     let _echo = Proc(
         Command::new(std::env::current_exe()?)

@@ -10,7 +10,7 @@ use anyhow::{Context, Result, bail};
 use ergodic_client::{Client, peer_config, router_client_config};
 use ergodic_protocol::{CreateSession, Observation, State};
 
-use crate::procs::{Proc, free_port, sibling};
+use crate::procs::{Proc, daemon, free_port};
 use crate::remote::runtime;
 
 /// Options of `ergodic bench router`.
@@ -71,14 +71,7 @@ pub fn run(args: &RouterBench) -> Result<()> {
                 dir.join(node)
             ),
         )?;
-        daemons.push(Proc(
-            Command::new(sibling("ergodicd")?)
-                .arg("--config")
-                .arg(&config)
-                .stdout(Stdio::null())
-                .spawn()
-                .context("cannot start ergodicd")?,
-        ));
+        daemons.push(daemon(&config)?);
     }
     let rows = runtime()?.block_on(async {
         let via = Client::open(

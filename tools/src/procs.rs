@@ -1,9 +1,9 @@
 //! Starting the workspace's other binaries: found beside this one, killed when dropped.
 
-use std::path::PathBuf;
-use std::process::Child;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
 
-use anyhow::{Result, anyhow, bail};
+use anyhow::{Context, Result, anyhow, bail};
 
 /// A TCP port on loopback that was free a moment ago.
 pub fn free_port() -> Result<u16> {
@@ -37,4 +37,16 @@ pub fn sibling(name: &str) -> Result<PathBuf> {
         );
     }
     Ok(p)
+}
+
+/// `ergodicd --config CONFIG`, its standard output dropped (its log goes to standard error).
+pub fn daemon(config: &Path) -> Result<Proc> {
+    Ok(Proc(
+        Command::new(sibling("ergodicd")?)
+            .arg("--config")
+            .arg(config)
+            .stdout(Stdio::null())
+            .spawn()
+            .context("cannot start ergodicd")?,
+    ))
 }
