@@ -75,7 +75,8 @@ pub(crate) async fn on_admin(ctx: Arc<Context>, query: Query, addressed: bool) {
 
 /// Whether this daemon answers a request on an unaddressed admin key: `list` and `stats`
 /// every daemon does (the client gathers them); a create the daemon the rule picks; a
-/// request about a session its owner; while restoring, only a daemon alone on the network.
+/// request about a session its owner; while restoring, a daemon about the sessions it
+/// restores, or about anything when it is alone on the network.
 fn answers(ctx: &Context, op: Option<AdminOp>, msg: &Result<Message, ErrorReply>) -> bool {
     let session = msg.as_ref().ok().and_then(session_of);
     match (op, msg) {

@@ -182,12 +182,14 @@ impl Context {
 
     /// Whether this daemon answers a request about `session` (`None`: a request that names
     /// none it could read): when it holds the session, or when no daemon owns it and this one
-    /// is the first live node by name; while it restores, only when it is alone on the
-    /// network. Every other daemon stays silent, so a client gets one answer however many
-    /// daemons share the network.
+    /// is the first live node by name; while it restores, when the session is one it is
+    /// restoring (its token is declared) or when it is alone on the network. Every other
+    /// daemon stays silent, so a client gets one answer however many daemons share the
+    /// network.
     pub(crate) fn answers_for(&self, session: Option<&str>) -> bool {
         if self.restoring() {
-            return self.cluster.others().is_empty();
+            return self.cluster.others().is_empty()
+                || session.is_some_and(|s| read(&self.registry).tokens.contains_key(s));
         }
         session.is_some_and(|s| read(&self.registry).holds(s))
             || self.cluster.answers_unowned(session)

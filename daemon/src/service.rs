@@ -214,14 +214,17 @@ impl Server {
 }
 
 /// Restores every session stored in the state directory and starts it; one that cannot be
-/// restored is logged and left as it is for a person to look at.
+/// restored is logged and left as it is for a person to look at. Every stored session's token
+/// is declared first, so that while it is restored the other daemons know it is this one's
+/// (and stay silent), and this one answers for it `unavailable` (a robot retries) rather
+/// than another `unknown_session`.
 async fn restore_all(ctx: &Arc<Context>) -> Result<(), DaemonError> {
     let dir = sessions_dir(&ctx.state_dir);
     let entries = std::fs::read_dir(&dir).map_err(|error| DaemonError::StateDir {
         path: dir.clone(),
         error,
     })?;
-    let limits = read(&ctx.limits).clone();
+    let mut stored = Vec::new();
     for entry in entries.flatten() {
         let name = entry.file_name().to_string_lossy().into_owned();
         if name.starts_with('.') && name.ends_with(".creating") {
@@ -233,7 +236,16 @@ async fn restore_all(ctx: &Arc<Context>) -> Result<(), DaemonError> {
         if name.starts_with('.') || !entry.path().is_dir() {
             continue;
         }
-        let path = entry.path();
+        stored.push((name, entry.path()));
+    }
+    for (name, _) in &stored {
+        if ergodic_protocol::keys::check_session(name).is_ok() {
+            let token = session_token(ctx, name).await?;
+            write(&ctx.registry).tokens.insert(name.clone(), token);
+        }
+    }
+    let limits = read(&ctx.limits).clone();
+    for (name, path) in stored {
         let req_limits = limits.request.clone();
         let recordings = ctx.recordings.clone();
         let restored = tokio::task::spawn_blocking(move || {
@@ -249,12 +261,10 @@ async fn restore_all(ctx: &Arc<Context>) -> Result<(), DaemonError> {
                 let handle = ctx
                     .launch(r.session, r.files, limits.queue_depth, changes)
                     .await?;
-                let token = ctx
-                    .zenoh
-                    .liveliness()
-                    .declare_token(ctx.keys.session_token(&id, ctx.cluster.node()))
-                    .await
-                    .map_err(DaemonError::Zenoh)?;
+                if !read(&ctx.registry).tokens.contains_key(&id) {
+                    let token = session_token(ctx, &id).await?;
+                    write(&ctx.registry).tokens.insert(id.clone(), token);
+                }
                 if let Some(other) = ctx.cluster.owners(&id).first() {
                     tracing::error!(
                         session = id,
@@ -269,15 +279,29 @@ async fn restore_all(ctx: &Arc<Context>) -> Result<(), DaemonError> {
                     records = next,
                     "restored"
                 );
-                let mut reg = write(&ctx.registry);
-                reg.tokens.insert(id.clone(), token);
-                reg.sessions.insert(id, handle);
+                write(&ctx.registry).sessions.insert(id, handle);
             }
-            // The files are kept as they are for a person to look at.
-            Err(e) => tracing::error!(session = name, "not restored: {e}"),
+            // The files are kept as they are for a person to look at; the session is not
+            // this daemon's any more.
+            Err(e) => {
+                write(&ctx.registry).tokens.remove(&name);
+                tracing::error!(session = name, "not restored: {e}");
+            }
         }
     }
     Ok(())
+}
+
+/// Declares this daemon's ownership of session `id` on the network.
+async fn session_token(
+    ctx: &Context,
+    id: &str,
+) -> Result<zenoh::liveliness::LivelinessToken, DaemonError> {
+    ctx.zenoh
+        .liveliness()
+        .declare_token(ctx.keys.session_token(id, ctx.cluster.node()))
+        .await
+        .map_err(DaemonError::Zenoh)
 }
 
 /// Declares the admin queryable on `key` and answers each request on it in a task of its own

@@ -281,3 +281,78 @@ fn a_second_daemon_under_a_taken_node_name_refuses_to_start() {
     assert!(log.contains("node name \"same\" is taken"), "{log}");
     drop(a);
 }
+
+#[test]
+fn a_daemon_restoring_its_sessions_answers_for_them_and_the_others_stay_silent() {
+    let rt = runtime();
+    let (pa, pb) = (free_port(), free_port());
+    let prefix = format!("cluster{pa}");
+    // b alone first (creates need no claim window then), many sessions so that its restore
+    // lasts long enough to be asked during it; then a, which b connects to.
+    let mut b = Daemon::start_in(
+        &scratch("restoring-b"),
+        &prefix,
+        pb,
+        "node = \"cell-b\"\n[limits]\nmax_sessions = 300",
+        &format!("connect = [\"tcp/127.0.0.1:{pa}\"]"),
+        "",
+    );
+    let sessions = 250;
+    rt.block_on(async {
+        let c = b.client(Encoding::Bincode).await;
+        for i in 0..sessions {
+            c.create(create(&format!("s{i}"))).await.unwrap();
+        }
+    });
+    let a = Daemon::start_in(
+        &scratch("restoring-a"),
+        &prefix,
+        pa,
+        "node = \"cell-a\"",
+        "",
+        "",
+    );
+    rt.block_on(async {
+        let c = client_of(&a.endpoint, &prefix, 2).await;
+        b.kill9();
+        b.restart_with(&[]);
+        // From the moment b's name is back (and its claim window over), every request about
+        // its sessions is b's to answer: `unavailable` while it restores, then the session.
+        let t = Instant::now();
+        for back in [false, true] {
+            while c.nodes().await.unwrap().contains(&"cell-b".to_string()) != back {
+                assert!(t.elapsed() < Duration::from_secs(30), "{}", b.log_text());
+                tokio::time::sleep(Duration::from_millis(5)).await;
+            }
+        }
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        let c = c.with_timeout(Duration::from_millis(500));
+        let (mut unavailable, mut unknown) = (0, 0);
+        for i in (0..sessions).rev() {
+            loop {
+                match c.info(&format!("s{i}")).await {
+                    Ok(_) => break,
+                    Err(ClientError::Refused {
+                        code: ErrorCode::Unavailable,
+                        ..
+                    }) => unavailable += 1,
+                    Err(ClientError::Refused {
+                        code: ErrorCode::UnknownSession,
+                        ..
+                    }) => unknown += 1,
+                    Err(e) => panic!("s{i}: {e}"),
+                }
+                assert!(t.elapsed() < Duration::from_secs(60), "{}", b.log_text());
+            }
+        }
+        assert_eq!(
+            unknown, 0,
+            "another daemon answered for a restoring one's sessions"
+        );
+        assert!(
+            unavailable > 0,
+            "the restore was over before the first answer: make it longer"
+        );
+    });
+    drop(a);
+}
