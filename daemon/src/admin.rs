@@ -38,6 +38,12 @@ pub(crate) async fn on_admin(ctx: Arc<Context>, query: Query, addressed: bool) {
     if !addressed && !answers(&ctx, op, &msg) {
         return;
     }
+    // Unaddressed, a session whose owner is down is that owner's: not to be made again
+    // here, and `unavailable` rather than `unknown_session` for the rest.
+    let down = match (addressed, msg.as_ref().ok().and_then(session_of)) {
+        (false, Some(s)) => ctx.cluster.gone_owner(s).map(|node| (s.to_string(), node)),
+        _ => None,
+    };
     let answer = match (ctx.unready(), op) {
         (Some(e), _) => Err(e),
         (None, None) => Err(ErrorReply::new(
@@ -50,11 +56,13 @@ pub(crate) async fn on_admin(ctx: Arc<Context>, query: Query, addressed: bool) {
                 AdminOp::ALL.map(AdminOp::name).join(", ")
             ),
         )),
+        (None, Some(AdminOp::Create)) if let Some((id, node)) = &down => Err(exists_on(id, node)),
         (None, Some(op)) => match msg {
             Ok(m) => admin(ctx.clone(), op, m).await,
             Err(e) => Err(e),
         },
     };
+    let answer = answer.map_err(|e| ctx.unless_owner_down(e, down.as_ref().map(|d| d.0.as_str())));
     let message = match answer {
         Ok(m) => m,
         Err(e) => {
@@ -84,7 +92,11 @@ fn answers(ctx: &Context, op: Option<AdminOp>, msg: &Result<Message, ErrorReply>
         (Some(AdminOp::List | AdminOp::Stats), _) => true,
         (Some(AdminOp::Create), Ok(Message::CreateSession(c))) => {
             let reg = read(&ctx.registry);
-            reg.holds(&c.session) || ctx.cluster.takes_create(&c.session, reg.held())
+            reg.holds(&c.session)
+                || ctx.cluster.takes_create(&c.session, reg.held())
+                // Refused `session_exists` by the first live node.
+                || (ctx.cluster.gone_owner(&c.session).is_some()
+                    && ctx.cluster.answers_unowned(Some(&c.session)))
         }
         _ => ctx.answers_for(session),
     }

@@ -8,6 +8,7 @@
 
 use std::collections::{BTreeMap, BTreeSet, HashMap};
 use std::sync::Mutex;
+use std::time::{Duration, Instant};
 
 /// What the tokens say.
 #[derive(Debug, Default)]
@@ -17,7 +18,17 @@ struct View {
     nodes: BTreeMap<String, usize>,
     /// Owners of each session other than this node.
     owners: HashMap<String, BTreeSet<String>>,
+    /// The last other node seen to own each session, and when its token went (if it did):
+    /// while the session is unowned and that node is down, gone with it, the session is that
+    /// node's, waiting for it to come back.
+    last: HashMap<String, (String, Option<Instant>)>,
+    /// When each node that went down did.
+    down_at: HashMap<String, Instant>,
 }
+
+/// How far apart a session's token and its node's may go for the session to count as gone
+/// with its node (a crash takes them in any order) rather than deleted before.
+const GONE_TOGETHER: Duration = Duration::from_secs(1);
 
 /// This daemon's view of the others.
 #[derive(Debug)]
@@ -65,13 +76,17 @@ impl Cluster {
             Change::Up => *n += 1,
             Change::Down => *n = n.saturating_sub(1),
         }
-        match (was, *n) {
-            (0, 1) => tracing::info!(other = node, "another daemon is up"),
-            (1, 0) => tracing::info!(other = node, "another daemon is gone"),
-            _ => {}
-        }
-        if *n == 0 {
+        let now = *n;
+        if now == 0 {
             v.nodes.remove(node);
+        }
+        match (was, now) {
+            (0, 1) => tracing::info!(other = node, "another daemon is up"),
+            (1, 0) => {
+                tracing::info!(other = node, "another daemon is gone");
+                v.down_at.insert(node.to_string(), Instant::now());
+            }
+            _ => {}
         }
     }
 
@@ -83,6 +98,8 @@ impl Cluster {
         }
         tracing::debug!(session, owner = node, ?change, "session token");
         let mut v = self.view();
+        let when = (change == Change::Down).then(Instant::now);
+        v.last.insert(session.to_string(), (node.to_string(), when));
         let owners = v.owners.entry(session.to_string()).or_default();
         match change {
             Change::Up => owners.insert(node.to_string()),
@@ -100,6 +117,26 @@ impl Cluster {
             .get(session)
             .map(|o| o.iter().cloned().collect())
             .unwrap_or_default()
+    }
+
+    /// The node that owned `session` and is down, having gone with it, if nobody owns it now.
+    /// A session whose token went while its node stayed up was deleted (and is forgotten
+    /// here); a restarting node announces its sessions before its name.
+    pub(crate) fn gone_owner(&self, session: &str) -> Option<String> {
+        let mut v = self.view();
+        if v.owners.contains_key(session) {
+            return None;
+        }
+        let (last, went) = v.last.get(session)?.clone();
+        let with_its_node = match (v.nodes.contains_key(&last), went, v.down_at.get(&last)) {
+            (false, Some(went), Some(node_went)) => went + GONE_TOGETHER >= *node_went,
+            _ => false,
+        };
+        if !with_its_node {
+            v.last.remove(session);
+            return None;
+        }
+        Some(last)
     }
 
     /// The other live nodes, by name.
@@ -204,5 +241,27 @@ mod tests {
         a.session_token("s", "c", Change::Up);
         assert!(a.takes_create("t", 1), "c holds 1 and a 1: a by name");
         assert!(!a.takes_create("t", 2));
+    }
+
+    #[test]
+    fn a_session_whose_owner_is_down_is_its_until_it_is_back_without_it() {
+        let a = Cluster::new("a");
+        a.node_token("b", Change::Up);
+        a.session_token("s", "b", Change::Up);
+        assert_eq!(a.gone_owner("s"), None, "owned");
+        // b dies (its tokens go, in either order): s is b's, waiting for it.
+        a.session_token("s", "b", Change::Down);
+        a.node_token("b", Change::Down);
+        assert_eq!(a.gone_owner("s"), Some("b".to_string()));
+        assert_eq!(a.gone_owner("never-seen"), None);
+        // b restarts: its sessions' tokens come before its name.
+        a.session_token("s", "b", Change::Up);
+        a.node_token("b", Change::Up);
+        assert_eq!(a.gone_owner("s"), None);
+        // b deletes s while up: s is nobody's, and forgotten.
+        a.session_token("s", "b", Change::Down);
+        assert_eq!(a.gone_owner("s"), None);
+        a.node_token("b", Change::Down);
+        assert_eq!(a.gone_owner("s"), None, "forgotten once found deleted");
     }
 }

@@ -173,6 +173,26 @@ impl Context {
         })
     }
 
+    /// A refusal as this daemon sends it for `session`: `unknown_session` for a session whose
+    /// owner is down becomes `unavailable`, naming that daemon (the session is back when it
+    /// restarts; a robot tries again rather than gives up).
+    pub(crate) fn unless_owner_down(&self, e: ErrorReply, session: Option<&str>) -> ErrorReply {
+        if e.code != ErrorCode::UnknownSession {
+            return e;
+        }
+        match session.and_then(|s| Some((s, self.cluster.gone_owner(s)?))) {
+            Some((s, node)) => ErrorReply {
+                code: ErrorCode::Unavailable,
+                message: format!(
+                    "session {s:?} is on node {node:?}, which is down: try again (the session \
+                     is back once that daemon restarts)"
+                ),
+                ..e
+            },
+            None => e,
+        }
+    }
+
     /// The counters, and how many sessions run.
     pub(crate) fn stats(&self) -> Stats {
         let mut stats = self.counters.snapshot(read(&self.registry).sessions.len());

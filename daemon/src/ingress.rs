@@ -87,6 +87,7 @@ pub(crate) fn on_state(ctx: &Context, sample: Sample) {
     if !ctx.answers_for(chunk) {
         return;
     }
+    let refusal = ctx.unless_owner_down(refusal, chunk);
     ctx.count_refusal(&refusal);
     // On the command key beside the state key, whether or not its chunk is a valid session
     // id: whoever published the state listens there.
@@ -138,9 +139,11 @@ pub(crate) fn on_step(ctx: &Context, query: Query) {
         Err(e) => (e, query),
     };
     let (e, query) = refused;
-    if !ctx.answers_for(ctx.keys.chunk_of(&key, "step")) {
+    let chunk = ctx.keys.chunk_of(&key, "step");
+    if !ctx.answers_for(chunk) {
         return;
     }
+    let e = ctx.unless_owner_down(e, chunk);
     if e.code != ErrorCode::Unavailable {
         ctx.count_refusal(&e);
     }

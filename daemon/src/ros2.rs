@@ -84,6 +84,7 @@ pub(crate) fn on_pose(ctx: &Context, keys: &RosKeys, sample: Sample) {
     if !ctx.answers_for(Some(session)) {
         return;
     }
+    let refusal = ctx.unless_owner_down(refusal, Some(session));
     ctx.count_refusal(&refusal);
     let _ = ctx
         .zenoh

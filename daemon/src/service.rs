@@ -8,6 +8,7 @@
 //! once everything is served. The path of one control step is in docs/ARCHITECTURE.md.
 
 use std::future::Future;
+use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
 use std::time::Duration;
@@ -139,9 +140,10 @@ impl Server {
         // The unaddressed admin keys answer `unavailable` from here on (while alone); this
         // daemon's own keys exist once its name is its own.
         let mut admin = vec![serve_admin(&ctx, ctx.keys.all_admin(), false).await?];
+        let stored = announce_stored(&ctx).await?;
         let name = claim_node(&ctx).await.inspect_err(|_| admin[0].abort())?;
         admin.push(serve_admin(&ctx, ctx.keys.node_all_admin(ctx.cluster.node()), true).await?);
-        restore_all(&ctx).await?;
+        restore_all(&ctx, stored).await?;
         ctx.ready.store(true, Ordering::Release);
         let token = zenoh
             .liveliness()
@@ -213,12 +215,11 @@ impl Server {
     }
 }
 
-/// Restores every session stored in the state directory and starts it; one that cannot be
-/// restored is logged and left as it is for a person to look at. Every stored session's token
-/// is declared first, so that while it is restored the other daemons know it is this one's
-/// (and stay silent), and this one answers for it `unavailable` (a robot retries) rather
-/// than another `unknown_session`.
-async fn restore_all(ctx: &Arc<Context>) -> Result<(), DaemonError> {
+/// The sessions stored in the state directory, each announced on the network as this
+/// daemon's (its token), so that while it is restored (and before, while this daemon claims
+/// its name) the other daemons know it is this one's and stay silent. A create that a crash
+/// interrupted is removed.
+async fn announce_stored(ctx: &Arc<Context>) -> Result<Vec<(String, PathBuf)>, DaemonError> {
     let dir = sessions_dir(&ctx.state_dir);
     let entries = std::fs::read_dir(&dir).map_err(|error| DaemonError::StateDir {
         path: dir.clone(),
@@ -236,14 +237,22 @@ async fn restore_all(ctx: &Arc<Context>) -> Result<(), DaemonError> {
         if name.starts_with('.') || !entry.path().is_dir() {
             continue;
         }
-        stored.push((name, entry.path()));
-    }
-    for (name, _) in &stored {
-        if ergodic_protocol::keys::check_session(name).is_ok() {
-            let token = session_token(ctx, name).await?;
+        if ergodic_protocol::keys::check_session(&name).is_ok() {
+            let token = session_token(ctx, &name).await?;
             write(&ctx.registry).tokens.insert(name.clone(), token);
         }
+        stored.push((name, entry.path()));
     }
+    Ok(stored)
+}
+
+/// Restores the `stored` sessions and starts them, answering `unavailable` for them meanwhile;
+/// one that cannot be restored is logged, its token dropped, its files left as they are for
+/// a person to look at.
+async fn restore_all(
+    ctx: &Arc<Context>,
+    stored: Vec<(String, PathBuf)>,
+) -> Result<(), DaemonError> {
     let limits = read(&ctx.limits).clone();
     for (name, path) in stored {
         let req_limits = limits.request.clone();
@@ -362,26 +371,38 @@ async fn claim_node(ctx: &Context) -> Result<zenoh::liveliness::LivelinessToken,
         prefix: ctx.keys.prefix().to_string(),
     };
     // A holder may be this daemon's own previous run, killed and not yet timed out by the
-    // network (Zenoh's lease, 10 s by default): a live holder outlasts the wait.
-    let deadline = tokio::time::Instant::now() + NODE_WAIT;
-    for round in 0.. {
-        let held = holders().await?;
-        if held.is_empty() {
-            break;
-        }
-        if tokio::time::Instant::now() >= deadline {
-            return Err(taken());
-        }
-        if round > 0 {
+    // network (Zenoh's lease, 10 s by default): a live holder outlasts the wait. `rival`
+    // says which holders count.
+    let (holders, mine) = (&holders, zid.as_str());
+    let released = move |rival: fn(&str, &str) -> bool| async move {
+        let deadline = tokio::time::Instant::now() + NODE_WAIT;
+        let mut warned = false;
+        loop {
+            let held: Vec<String> = holders()
+                .await?
+                .into_iter()
+                .filter(|z| rival(z, mine))
+                .collect();
+            if held.is_empty() {
+                return Ok::<_, DaemonError>(true);
+            }
+            if tokio::time::Instant::now() >= deadline {
+                return Ok(false);
+            }
+            if !warned {
+                tracing::warn!(
+                    node,
+                    holders = ?held,
+                    "the node name is held: waiting up to {NODE_WAIT:?} in case the holder is \
+                     this daemon's previous run, not yet timed out"
+                );
+                warned = true;
+            }
             tokio::time::sleep(Duration::from_millis(500)).await;
-            continue;
         }
-        tracing::warn!(
-            node,
-            holders = ?held,
-            "the node name is held: waiting up to {NODE_WAIT:?} in case the holder is this \
-             daemon's previous run, not yet timed out"
-        );
+    };
+    if !released(|_, _| true).await? {
+        return Err(taken());
     }
     let token = ctx
         .zenoh
@@ -390,7 +411,9 @@ async fn claim_node(ctx: &Context) -> Result<zenoh::liveliness::LivelinessToken,
         .await
         .map_err(DaemonError::Zenoh)?;
     tokio::time::sleep(ctx.claim_window).await;
-    if holders().await?.iter().any(|z| *z < zid) {
+    // Of two that claim at once, the smaller Zenoh id keeps the name (a token first seen only
+    // now may still be a previous run's, so it too gets the wait).
+    if !released(|theirs, mine| theirs < mine).await? {
         return Err(taken());
     }
     Ok(token)

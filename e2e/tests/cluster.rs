@@ -356,3 +356,52 @@ fn a_daemon_restoring_its_sessions_answers_for_them_and_the_others_stay_silent()
     });
     drop(a);
 }
+
+#[test]
+fn a_session_whose_daemon_is_down_is_unavailable_and_not_made_again_until_it_is_back() {
+    let rt = runtime();
+    let (a, mut b, prefix) = pair("owner-down");
+    rt.block_on(async {
+        let c = client_of(&a.endpoint, &prefix, 2).await;
+        let on_b = on_node(&a.endpoint, &prefix, "cell-b").await;
+        on_b.create(create("arm")).await.unwrap();
+        on_b.create(create("gone")).await.unwrap();
+        on_b.delete("gone").await.unwrap();
+        // A session whose token goes a second or more before its daemon's was deleted; one
+        // that goes with its daemon stays that daemon's.
+        tokio::time::sleep(Duration::from_millis(1500)).await;
+        b.kill9();
+        let t = Instant::now();
+        while c.nodes().await.unwrap().contains(&"cell-b".to_string()) {
+            assert!(t.elapsed() < Duration::from_secs(30));
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        // b's session: a says it is b's and b is down, for every kind of request.
+        let (code, message) = refused(c.info("arm").await);
+        assert_eq!(code, ErrorCode::Unavailable, "{message}");
+        assert!(message.contains("\"cell-b\""), "{message}");
+        let (code, _) = refused(c.step(state("arm", 0, &[0.5, 0.5])).await);
+        assert_eq!(code, ErrorCode::Unavailable);
+        let (code, message) = refused(c.create(create("arm")).await);
+        assert_eq!(code, ErrorCode::SessionExists, "{message}");
+        // A session b deleted while up is nobody's.
+        let (code, _) = refused(c.info("gone").await);
+        assert_eq!(code, ErrorCode::UnknownSession);
+        // b is back, and so is its session.
+        b.restart_with(&[]);
+        loop {
+            match c.info("arm").await {
+                Ok(info) => {
+                    assert_eq!(info.session, "arm");
+                    break;
+                }
+                Err(e) => {
+                    let (code, _) = refused(Err::<(), _>(e));
+                    assert_eq!(code, ErrorCode::Unavailable);
+                }
+            }
+            assert!(t.elapsed() < Duration::from_secs(60), "{}", b.log_text());
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+    });
+}
