@@ -30,6 +30,31 @@ struct View {
 /// with its node (a crash takes them in any order) rather than deleted before.
 const GONE_TOGETHER: Duration = Duration::from_secs(1);
 
+impl View {
+    /// Forgets the sessions whose token went more than [`GONE_TOGETHER`] before their node
+    /// did, or while it is still up: deleted. What is left is bounded by the sessions of
+    /// the nodes that are down (and those that just went).
+    fn forget_deleted(&mut self) {
+        let View {
+            nodes,
+            last,
+            down_at,
+            ..
+        } = self;
+        last.retain(|_, (node, went)| {
+            let Some(went) = *went else { return true };
+            match (
+                nodes.contains_key(node.as_str()),
+                down_at.get(node.as_str()),
+            ) {
+                (true, _) => went.elapsed() <= GONE_TOGETHER,
+                (false, Some(node_went)) => went + GONE_TOGETHER >= *node_went,
+                (false, None) => true,
+            }
+        });
+    }
+}
+
 /// This daemon's view of the others.
 #[derive(Debug)]
 pub(crate) struct Cluster {
@@ -88,6 +113,7 @@ impl Cluster {
             }
             _ => {}
         }
+        v.forget_deleted();
     }
 
     /// A session token changed: `node` owns `session`, or no longer does (this node's own
@@ -100,6 +126,9 @@ impl Cluster {
         let mut v = self.view();
         let when = (change == Change::Down).then(Instant::now);
         v.last.insert(session.to_string(), (node.to_string(), when));
+        if change == Change::Down {
+            v.forget_deleted();
+        }
         let owners = v.owners.entry(session.to_string()).or_default();
         match change {
             Change::Up => owners.insert(node.to_string()),
