@@ -1,11 +1,12 @@
 //! The daemon as a whole: [`run`] opens Zenoh, follows the other daemons' tokens
 //! ([`crate::cluster`]), declares one subscriber for every session's states, one queryable
 //! for every session's request/response steps and one for every admin request (and, with the
-//! ROS 2 face on, one for every session's ROS poses), takes its node name on the network and
-//! declares its own admin queryable, restores the stored sessions (each announced by a token),
-//! declares the liveliness token, serves until told to stop, and shuts down. The subscriber and queryables exist before the stored sessions
-//! are restored and answer `unavailable` until they are; the liveliness token is declared
-//! once everything is served. The path of one control step is in docs/ARCHITECTURE.md.
+//! ROS 2 face on, one for every session's ROS poses) and its own admin queryable, announces
+//! its stored sessions (their tokens), takes its node name on the network, restores the
+//! sessions, declares the liveliness token, serves until told to stop, and shuts down. The
+//! subscriber and queryables exist before the stored sessions are restored and answer
+//! `unavailable` until they are; the liveliness token is declared once everything is
+//! served. The path of one control step is in docs/ARCHITECTURE.md.
 
 use std::future::Future;
 use std::path::PathBuf;
@@ -137,12 +138,17 @@ impl Server {
             }
             None => None,
         };
-        // The unaddressed admin keys answer `unavailable` from here on (while alone); this
-        // daemon's own keys exist once its name is its own.
-        let mut admin = vec![serve_admin(&ctx, ctx.keys.all_admin(), false).await?];
+        // The admin keys answer `unavailable` from here on: the unaddressed ones while this
+        // daemon is alone, its own from before its name's token shows (a client that sees
+        // the name asks there at once), so that no request meets silence.
+        let admin = vec![
+            serve_admin(&ctx, ctx.keys.all_admin(), false).await?,
+            serve_admin(&ctx, ctx.keys.node_all_admin(ctx.cluster.node()), true).await?,
+        ];
         let stored = announce_stored(&ctx).await?;
-        let name = claim_node(&ctx).await.inspect_err(|_| admin[0].abort())?;
-        admin.push(serve_admin(&ctx, ctx.keys.node_all_admin(ctx.cluster.node()), true).await?);
+        let name = claim_node(&ctx)
+            .await
+            .inspect_err(|_| admin.iter().for_each(|a| a.abort()))?;
         restore_all(&ctx, stored).await?;
         ctx.ready.store(true, Ordering::Release);
         let token = zenoh
