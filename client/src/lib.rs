@@ -84,7 +84,7 @@ pub fn peer_config_over(
     mut c: zenoh::Config,
     endpoints: &[String],
 ) -> Result<zenoh::Config, ClientError> {
-    let list = serde_json_list(endpoints);
+    let list = endpoint_list(endpoints);
     c.insert_json5("mode", "\"peer\"").map_err(zerr)?;
     c.insert_json5("connect/endpoints", &list).map_err(zerr)?;
     c.insert_json5("listen/endpoints", "[]").map_err(zerr)?;
@@ -120,7 +120,7 @@ fn router_client_config_over(
     endpoints: &[String],
 ) -> Result<zenoh::Config, ClientError> {
     c.insert_json5("mode", "\"client\"").map_err(zerr)?;
-    c.insert_json5("connect/endpoints", &serde_json_list(endpoints))
+    c.insert_json5("connect/endpoints", &endpoint_list(endpoints))
         .map_err(zerr)?;
     c.insert_json5("listen/endpoints", "[]").map_err(zerr)?;
     c.insert_json5("scouting/multicast/enabled", "false")
@@ -128,7 +128,9 @@ fn router_client_config_over(
     Ok(c)
 }
 
-fn serde_json_list(items: &[String]) -> String {
+/// Endpoints as the JSON5 list a Zenoh configuration's `listen/endpoints` or
+/// `connect/endpoints` takes.
+pub fn endpoint_list(items: &[String]) -> String {
     let quoted: Vec<String> = items.iter().map(|e| format!("{e:?}")).collect();
     format!("[{}]", quoted.join(","))
 }

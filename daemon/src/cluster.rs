@@ -30,6 +30,20 @@ struct View {
 /// with its node (a crash takes them in any order) rather than deleted before.
 const GONE_TOGETHER: Duration = Duration::from_secs(1);
 
+/// Whether a session token of `node` that went at `went` went with its node: the node is
+/// down, and went less than [`GONE_TOGETHER`] after the token.
+fn gone_with_node(
+    nodes: &BTreeMap<String, usize>,
+    down_at: &HashMap<String, Instant>,
+    node: &str,
+    went: Instant,
+) -> bool {
+    !nodes.contains_key(node)
+        && down_at
+            .get(node)
+            .is_some_and(|node_went| went + GONE_TOGETHER >= *node_went)
+}
+
 impl View {
     /// Forgets the sessions whose token went more than [`GONE_TOGETHER`] before their node
     /// did, or while it is still up: deleted. What is left is bounded by the sessions of
@@ -41,15 +55,12 @@ impl View {
             down_at,
             ..
         } = self;
-        last.retain(|_, (node, went)| {
-            let Some(went) = *went else { return true };
-            match (
-                nodes.contains_key(node.as_str()),
-                down_at.get(node.as_str()),
-            ) {
-                (true, _) => went.elapsed() <= GONE_TOGETHER,
-                (false, Some(node_went)) => went + GONE_TOGETHER >= *node_went,
-                (false, None) => true,
+        last.retain(|_, (node, went)| match *went {
+            None => true,
+            Some(went) if nodes.contains_key(node.as_str()) => went.elapsed() <= GONE_TOGETHER,
+            // A node not yet seen going: kept until it is.
+            Some(went) => {
+                !down_at.contains_key(node.as_str()) || gone_with_node(nodes, down_at, node, went)
             }
         });
     }
@@ -157,11 +168,7 @@ impl Cluster {
             return None;
         }
         let (last, went) = v.last.get(session)?.clone();
-        let with_its_node = match (v.nodes.contains_key(&last), went, v.down_at.get(&last)) {
-            (false, Some(went), Some(node_went)) => went + GONE_TOGETHER >= *node_went,
-            _ => false,
-        };
-        if !with_its_node {
+        if !went.is_some_and(|went| gone_with_node(&v.nodes, &v.down_at, &last, went)) {
             v.last.remove(session);
             return None;
         }

@@ -10,24 +10,14 @@
 
 use std::collections::HashMap;
 use std::path::Path;
-use std::process::{Command, Output, Stdio};
+use std::process::{Command, Stdio};
 
 use ergodic_protocol::recording::RecordLine;
 
-use crate::common::{Daemon, bin, key, scratch};
+use crate::common::{Daemon, bin, key, ok, scratch};
 
 const AGENTS: u32 = 8;
 const STEPS: u64 = 1000;
-
-fn ok(out: Output) -> String {
-    assert!(
-        out.status.success(),
-        "stdout: {}\nstderr: {}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
 
 /// Agent `i`'s start on the 2 m x 1 m table of examples/gmm-2d.toml: eight distinct points.
 fn start(i: u32) -> String {

@@ -2,10 +2,10 @@
 //! real ergodicd.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::{Command, Output};
 
-use crate::common::{Daemon, bin, python_with, scratch};
+use crate::common::{Daemon, bin, ok, python_with, scratch, workspace};
 
 fn ergodic(d: &Daemon, args: &[&str]) -> Output {
     Command::new(bin("ergodic"))
@@ -13,20 +13,6 @@ fn ergodic(d: &Daemon, args: &[&str]) -> Output {
         .args(["--connect", &d.endpoint, "--prefix", &d.prefix])
         .output()
         .unwrap()
-}
-
-fn ok(out: Output) -> String {
-    assert!(
-        out.status.success(),
-        "stdout: {}\nstderr: {}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
-
-fn workspace() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
 }
 
 fn recordings(d: &Daemon) -> Vec<PathBuf> {

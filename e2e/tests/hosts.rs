@@ -1,5 +1,5 @@
 //! ergodicd across hosts, for real: Linux network namespaces as hosts, `ergodic router` on one,
-//! daemons and robots on the others as its clients, over TLS with mutual authentication
+//! daemons and robots on the others as its clients, over QUIC with mutual TLS authentication
 //! (certificates from `config/make-test-certs.sh`). Then faults between hosts, each with its
 //! measured recovery: a robot's link down, the router restarted, a daemon host's link cut, a
 //! daemon killed and restarted; no command is lost or applied twice.
@@ -104,7 +104,7 @@ fn a_router_two_daemon_hosts_and_two_robot_hosts_over_mutual_tls() {
     // trusts the router: the daemons stay out of its reach.
     let rogue = lab.dir.join("rogue");
     run(
-        std::process::Command::new(net::repo().join("config/make-test-certs.sh"))
+        std::process::Command::new(crate::common::workspace().join("config/make-test-certs.sh"))
             .arg(&rogue)
             .arg(net::ROUTER_IP)
             .arg("r2"),

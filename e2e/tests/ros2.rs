@@ -5,7 +5,6 @@
 //! recording of a ROS-driven session replays exactly.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
-use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::Duration;
 
@@ -19,11 +18,7 @@ use zenoh::Wait;
 use zenoh::handlers::FifoChannelHandler;
 use zenoh::sample::Sample;
 
-use crate::common::{Daemon, bin, create, python_with, runtime, scratch};
-
-fn workspace() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
+use crate::common::{Daemon, bin, create, python_with, runtime, scratch, workspace};
 
 /// A small 6D pose session (fast to preprocess).
 fn pose_session(id: &str, base: [f64; 4]) -> CreateSession {

@@ -132,7 +132,7 @@ fn rss_kib(pid: u32) -> Result<u64> {
 }
 
 /// Percentiles of microsecond samples.
-fn pct(v: &mut [f64], p: f64) -> f64 {
+pub(crate) fn pct(v: &mut [f64], p: f64) -> f64 {
     v.sort_by(f64::total_cmp);
     v.get(((v.len().max(1) - 1) as f64 * p).round() as usize)
         .copied()

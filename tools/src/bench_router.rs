@@ -10,6 +10,7 @@ use anyhow::{Context, Result, bail};
 use ergodic_client::{Client, peer_config, router_client_config};
 use ergodic_protocol::{CreateSession, Observation, State};
 
+use crate::bench_net::pct;
 use crate::procs::{Proc, daemon, free_port};
 use crate::remote::runtime;
 
@@ -136,37 +137,28 @@ pub fn run(args: &RouterBench) -> Result<()> {
     drop(daemons);
     let _ = std::fs::remove_dir_all(&dir);
 
-    let pct = |v: &mut Vec<f64>, p: f64| {
-        v.sort_by(f64::total_cmp);
-        v[((v.len() - 1) as f64 * p).round() as usize]
-    };
-    let mut rows = rows;
+    let rounds = rows[0].len();
+    let [via_a, direct_a, via_b, direct_b] =
+        rows.map(|mut v| (pct(&mut v, 0.5), pct(&mut v, 0.99)));
     println!(
-        "6D sessions ({}) on two daemons, {} request/response steps per column, 1 kHz pacing, loopback TCP:\n",
+        "Sessions of {} on two daemons, {rounds} request/response steps per column, 1 kHz pacing, loopback TCP:\n",
         args.spec.display(),
-        rows[0].len()
     );
     println!(
         "| daemon | through the router p50 / p99 (us) | straight to the daemon p50 / p99 (us) | router's share of the p50 |"
     );
     println!("|---|---|---|---|");
     let mut csv = String::from("daemon,path,rounds,p50_us,p99_us\n");
-    for (d, node) in ["bench-a", "bench-b"].iter().enumerate() {
-        let (r, p) = rows.split_at_mut(2 * d + 1);
-        let (via, direct) = (&mut r[2 * d], &mut p[0]);
-        let (v50, v99, d50, d99) = (
-            pct(via, 0.5),
-            pct(via, 0.99),
-            pct(direct, 0.5),
-            pct(direct, 0.99),
-        );
+    for (node, (v50, v99), (d50, d99)) in
+        [("bench-a", via_a, direct_a), ("bench-b", via_b, direct_b)]
+    {
         println!(
             "| {node} | {v50:.0} / {v99:.0} | {d50:.0} / {d99:.0} | {:.0} us ({:.0} %) |",
             v50 - d50,
             100.0 * (v50 - d50) / v50
         );
-        csv += &format!("{node},router,{},{v50:.1},{v99:.1}\n", via.len());
-        csv += &format!("{node},direct,{},{d50:.1},{d99:.1}\n", direct.len());
+        csv += &format!("{node},router,{rounds},{v50:.1},{v99:.1}\n");
+        csv += &format!("{node},direct,{rounds},{d50:.1},{d99:.1}\n");
     }
     std::fs::write(&args.out, csv)
         .with_context(|| format!("cannot write {}", args.out.display()))?;

@@ -332,6 +332,7 @@ pub fn drive(args: DriveArgs, connect: &Connect) -> Result<()> {
             bail!("--rate = {r}: must be a positive number of steps a second, at most 1e6");
         }
         let period = args.rate.map(|r| Duration::from_secs_f64(1.0 / r));
+        let timeout = Duration::from_secs_f64(connect.timeout);
         let (mut late, mut missed) = (0u64, 0u64);
         let mut tick = Instant::now();
         let (mut published_again, mut sent_again) = (0u64, 0u64);
@@ -380,7 +381,7 @@ pub fn drive(args: DriveArgs, connect: &Connect) -> Result<()> {
                         Err(ClientError::Refused {
                             code: ErrorCode::Unavailable,
                             ..
-                        }) if t.elapsed() < Duration::from_secs_f64(connect.timeout) => {
+                        }) if t.elapsed() < timeout => {
                             sent_again += 1;
                             tokio::time::sleep(Duration::from_millis(50)).await;
                         }
@@ -388,7 +389,6 @@ pub fn drive(args: DriveArgs, connect: &Connect) -> Result<()> {
                     }
                 },
                 Some(sub) => {
-                    let timeout = Duration::from_secs_f64(connect.timeout);
                     let every = args
                         .retry_after
                         .map_or(timeout, |r| Duration::from_secs_f64(r).min(timeout));

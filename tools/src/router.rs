@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, Result};
 use clap::Args;
-use ergodic_client::{check_endpoint, read_zenoh_file};
+use ergodic_client::{check_endpoint, endpoint_list, read_zenoh_file};
 
 /// Options of `ergodic router`.
 #[derive(Args, Debug)]
@@ -37,14 +37,14 @@ pub fn run(args: &RouterArgs) -> Result<()> {
         Some(p) => read_zenoh_file(p).context("--zenoh-config")?,
         None => zenoh::Config::default(),
     };
-    let list = |v: &[String]| {
-        let q: Vec<String> = v.iter().map(|e| format!("{e:?}")).collect();
-        format!("[{}]", q.join(","))
-    };
     for (key, value, flag) in [
         ("mode", "\"router\"".to_string(), "mode"),
-        ("listen/endpoints", list(&args.listen), "--listen"),
-        ("connect/endpoints", list(&args.connect), "--connect"),
+        ("listen/endpoints", endpoint_list(&args.listen), "--listen"),
+        (
+            "connect/endpoints",
+            endpoint_list(&args.connect),
+            "--connect",
+        ),
         // Nothing is announced on the LAN: hosts name the router's endpoint.
         (
             "scouting/multicast/enabled",

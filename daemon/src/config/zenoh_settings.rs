@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 
-use ergodic_client::{ZenohFileError, check_endpoint, read_zenoh_file};
+use ergodic_client::{ZenohFileError, check_endpoint, endpoint_list, read_zenoh_file};
 
 use super::error::{ConfigError, bad};
 
@@ -104,18 +104,18 @@ impl ZenohSettings {
             })?,
             None => zenoh::Config::default(),
         };
-        let list = |v: &[String]| {
-            let q: Vec<String> = v.iter().map(|e| format!("{e:?}")).collect();
-            format!("[{}]", q.join(","))
-        };
         let mode = match z.mode {
             ZenohMode::Peer => "\"peer\"",
             ZenohMode::Client => "\"client\"",
         };
         for (key, value, name) in [
             ("mode", mode.to_string(), "zenoh.mode"),
-            ("listen/endpoints", list(&z.listen), "zenoh.listen"),
-            ("connect/endpoints", list(&z.connect), "zenoh.connect"),
+            ("listen/endpoints", endpoint_list(&z.listen), "zenoh.listen"),
+            (
+                "connect/endpoints",
+                endpoint_list(&z.connect),
+                "zenoh.connect",
+            ),
             (
                 "scouting/multicast/enabled",
                 z.multicast_scouting.to_string(),

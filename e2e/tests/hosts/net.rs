@@ -4,10 +4,10 @@
 //! it goes when the [`Lab`] is dropped.
 
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-use crate::common::{bin, scratch};
+use crate::common::{bin, ok, scratch, workspace};
 
 /// The router host's address, the one its certificate names.
 pub const ROUTER_IP: &str = "10.201.0.1";
@@ -85,7 +85,7 @@ impl Lab {
             ip(&["-n", &n, "addr", "add", &addr, "dev", "eth0"])?;
             ip(&["-n", &n, "link", "set", "eth0", "up"])?;
         }
-        let mut certs = Command::new(repo().join("config/make-test-certs.sh"));
+        let mut certs = Command::new(workspace().join("config/make-test-certs.sh"));
         certs.arg(lab.dir.join("certs")).arg(ROUTER_IP).args(hosts);
         let out = certs.output().map_err(|e| format!("{certs:?}: {e}"))?;
         if !out.status.success() {
@@ -173,7 +173,7 @@ impl Lab {
     /// `ergodic ARGS` on `host` with the Zenoh file `zenoh`.
     pub fn ergodic_as(&self, host: &str, zenoh: &Path, args: &[&str]) -> Command {
         let mut c = self.on(host, &bin("ergodic"));
-        c.current_dir(repo())
+        c.current_dir(workspace())
             .args(args)
             .args(["--connect", &router_endpoint(), "--prefix", PREFIX])
             .arg("--zenoh-config")
@@ -194,14 +194,6 @@ impl Drop for Lab {
             let _ = ip(&["netns", "del", &ns]);
         }
     }
-}
-
-/// The workspace's root.
-pub fn repo() -> PathBuf {
-    Path::new(env!("CARGO_MANIFEST_DIR"))
-        .parent()
-        .unwrap()
-        .to_path_buf()
 }
 
 /// A process on a host, its output appended to a log; killed when dropped.
@@ -279,14 +271,7 @@ impl Drop for Proc {
     }
 }
 
-/// Runs `cmd` to its end: its stdout, or a panic with its stderr.
+/// Runs `cmd` to its end: its stdout, or a panic with both of its outputs.
 pub fn run(cmd: &mut Command) -> String {
-    let out: Output = cmd.output().unwrap();
-    assert!(
-        out.status.success(),
-        "{cmd:?} failed:\n{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    String::from_utf8_lossy(&out.stdout).into_owned()
+    ok(cmd.output().unwrap())
 }
