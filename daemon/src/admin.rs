@@ -317,7 +317,7 @@ async fn build(
     let info = session.info();
     let changes = changes::start(ctx.clone(), session.id().to_string(), session.current());
     let handle = ctx
-        .launch(session, files, queue_depth, changes)
+        .launch(session, files, queue_depth, changes, false)
         .await
         .map_err(|e| internal(&e))?;
     Ok((handle, info))

@@ -22,6 +22,8 @@ use crate::error::DaemonError;
 use crate::job::{Handle, Job, RosShape, Shared};
 use crate::recording::Recordings;
 use crate::registry::{Registry, read, unknown};
+use crate::shipper::Ship;
+use crate::standby::Follow;
 use crate::stats::{Clock, Counters};
 use crate::wire::{Publishers, declare_ros};
 use crate::worker::spawn;
@@ -62,6 +64,10 @@ pub(crate) struct Context {
     /// Raised at the shutdown timeout: every create's preprocessing stops (each create holds
     /// a clone with its own time budget).
     pub(crate) cancel: Cancel,
+    /// Sends this daemon's records to its standby, when one follows it.
+    pub(crate) ship: Arc<Ship>,
+    /// This daemon as a standby of another (`[standby]`).
+    pub(crate) standby: Option<Arc<Follow>>,
 }
 
 /// Counts an admin request in flight for as long as it lives.
@@ -121,6 +127,11 @@ impl Context {
             in_flight: AtomicUsize::new(0),
             idle: tokio::sync::Notify::new(),
             cancel: Cancel::new(),
+            ship: Arc::new(Ship::new()),
+            standby: config
+                .standby
+                .clone()
+                .map(|s| Arc::new(Follow::new(s, &config.state_dir))),
         }
     }
 
@@ -197,6 +208,10 @@ impl Context {
     pub(crate) fn stats(&self) -> Stats {
         let mut stats = self.counters.snapshot(read(&self.registry).sessions.len());
         stats.node = self.cluster.node().to_string();
+        self.ship.stats(&mut stats.standby);
+        if let Some(f) = &self.standby {
+            f.stats(&mut stats.standby);
+        }
         stats
     }
 
@@ -271,6 +286,7 @@ impl Context {
         files: Files,
         queue_depth: usize,
         changes: Changes,
+        taken_over: bool,
     ) -> Result<Handle, DaemonError> {
         let command = self
             .zenoh
@@ -305,6 +321,8 @@ impl Context {
             viz: self.viz.clone(),
             durability: self.durability,
             log_failure: self.log_failure,
+            ship: self.ship.clone(),
+            taken_over,
         };
         spawn(
             session,

@@ -104,6 +104,10 @@ pub(crate) struct Shared {
     pub(crate) durability: Durability,
     /// What the session does while its log cannot be written.
     pub(crate) log_failure: LogFailure,
+    /// The shipper of the daemon's records to its standby.
+    pub(crate) ship: Arc<crate::shipper::Ship>,
+    /// The session is a standby's copy, taken over: the states its agents missed are counted.
+    pub(crate) taken_over: bool,
 }
 
 /// What a session's ROS 2 face carries, from its dimension and orientation.

@@ -31,6 +31,7 @@ pub mod stats;
 pub mod recording;
 mod restore;
 mod store;
+mod stored;
 
 // The wire and the daemon's side of Zenoh (the native keys, and the ROS 2 face's).
 mod admin;
@@ -41,6 +42,11 @@ mod ingress;
 mod registry;
 mod ros2;
 mod wire;
+
+// A standby: the owner's shipper, the standby's copies and takeover, what goes between them.
+mod replica;
+mod shipper;
+mod standby;
 
 // A running session's threads and what they share, and its reference changes' queue.
 mod change_queue;

@@ -1,6 +1,7 @@
 //! What a session's writer tells its worker about the log: which records are logged, which
 //! were refused, whether the log is broken and why (the shared state of the two threads, all
-//! atomics but the reason).
+//! atomics but the reason); and, with a standby in sync mode, which records the standby has
+//! (the shipper's part: a command waits for both).
 
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Mutex, OnceLock};
@@ -28,6 +29,12 @@ pub(crate) struct LogState {
     pub(crate) syncs: AtomicU64,
     /// The worker, woken when `logged` or `refused` moves.
     pub(crate) worker: OnceLock<std::thread::Thread>,
+    /// Records below this index are on the standby too (moved by the shipper).
+    pub(crate) replicated: AtomicU64,
+    /// A command waits for its record to be on the standby (a sync standby is in step).
+    pub(crate) sync: AtomicBool,
+    /// Records were not handed to the shipper (its queue was full): the standby needs a copy.
+    pub(crate) unshipped: AtomicBool,
 }
 
 /// Where a record is.
@@ -51,12 +58,19 @@ impl LogState {
             why: Mutex::new(String::new()),
             syncs: AtomicU64::new(0),
             worker: OnceLock::new(),
+            replicated: AtomicU64::new(0),
+            sync: AtomicBool::new(false),
+            unshipped: AtomicBool::new(false),
         }
     }
 
-    /// Where record `index` is.
+    /// Where record `index` is (logged means on the standby too while a sync one is in step).
     pub(crate) fn status(&self, index: u64) -> Status {
         if self.logged.load(Ordering::Acquire) > index {
+            if self.sync.load(Ordering::Acquire) && self.replicated.load(Ordering::Acquire) <= index
+            {
+                return Status::Waiting;
+            }
             Status::Logged
         } else if self.refused.load(Ordering::Acquire) > index {
             Status::Refused
@@ -95,5 +109,34 @@ impl LogState {
         if let Some(t) = self.worker.get() {
             t.unpark();
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn with_a_sync_standby_in_step_a_record_is_logged_once_the_standby_has_it_too() {
+        let log = LogState::new(0);
+        log.logged.store(3, Ordering::Release);
+        assert_eq!(log.status(2), Status::Logged);
+        log.sync.store(true, Ordering::Release);
+        assert_eq!(log.status(2), Status::Waiting);
+        log.replicated.store(2, Ordering::Release);
+        assert_eq!(
+            (log.status(1), log.status(2)),
+            (Status::Logged, Status::Waiting)
+        );
+        // On the standby but not yet in this daemon's log: still waiting.
+        log.replicated.store(5, Ordering::Release);
+        assert_eq!(
+            (log.status(2), log.status(3)),
+            (Status::Logged, Status::Waiting)
+        );
+        // Out of step: the log alone decides.
+        log.replicated.store(0, Ordering::Release);
+        log.sync.store(false, Ordering::Release);
+        assert_eq!(log.status(2), Status::Logged);
     }
 }

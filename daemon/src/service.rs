@@ -9,7 +9,6 @@
 //! served. The path of one control step is in docs/ARCHITECTURE.md.
 
 use std::future::Future;
-use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
 use std::time::Duration;
@@ -18,7 +17,6 @@ use ergodic_protocol::Stats;
 use tokio::sync::oneshot;
 
 use crate::admin::on_admin;
-use crate::changes;
 use crate::cluster::Change;
 use crate::config::{Config, DaemonLimits};
 use crate::context::{Context, InFlight};
@@ -26,10 +24,11 @@ use crate::error::DaemonError;
 use crate::ingress::{on_state, on_step};
 use crate::job::{Handle, Job};
 use crate::registry::{read, write};
-use crate::restore::restore;
 use crate::ros2::on_pose;
+use crate::standby::{self, Following};
 use crate::stats::Clock;
-use crate::store::{SessionDir, sessions_dir};
+use crate::store::sessions_dir;
+use crate::stored::{announce_stored, restore_all};
 
 /// Runs a daemon with `config` and `clock` (the wall clock of its records' timestamps) until
 /// the future `until` makes of it ends, then shuts it down: the admin requests in flight are
@@ -90,6 +89,8 @@ struct Server {
     name: zenoh::liveliness::LivelinessToken,
     watching: Vec<zenoh::pubsub::Subscriber<()>>,
     admin: Vec<tokio::task::JoinHandle<()>>,
+    /// This daemon as a standby of another, when `[standby]` says so.
+    following: Option<Following>,
 }
 
 impl Server {
@@ -150,6 +151,9 @@ impl Server {
             .await
             .inspect_err(|_| admin.iter().for_each(|a| a.abort()))?;
         restore_all(&ctx, stored).await?;
+        let mut watching = watching;
+        watching.push(ship_to_standby(&ctx).await?);
+        let following = standby::start(&ctx).await?;
         ctx.ready.store(true, Ordering::Release);
         let token = zenoh
             .liveliness()
@@ -167,6 +171,7 @@ impl Server {
             name,
             watching,
             admin,
+            following,
         })
     }
 
@@ -175,6 +180,9 @@ impl Server {
     async fn shutdown(self, timeout: Duration) -> Result<(), DaemonError> {
         let deadline = tokio::time::Instant::now() + timeout;
         self.admin.iter().for_each(tokio::task::JoinHandle::abort);
+        if let Some(f) = self.following {
+            f.stop();
+        }
         drop(self.watching);
         drop(self.states);
         drop(self.poses);
@@ -207,6 +215,7 @@ impl Server {
                 Err(_) => tracing::error!(session = id, "final snapshot did not finish in time"),
             }
         }
+        self.ctx.ship.stop();
         drop(self.token);
         write(&self.ctx.registry).tokens.clear();
         drop(self.name);
@@ -219,104 +228,6 @@ impl Server {
         }
         self.ctx.zenoh.close().await.map_err(DaemonError::Zenoh)
     }
-}
-
-/// The sessions stored in the state directory, each announced on the network as this
-/// daemon's (its token), so that while it is restored (and before, while this daemon claims
-/// its name) the other daemons know it is this one's and stay silent. A create that a crash
-/// interrupted is removed.
-async fn announce_stored(ctx: &Arc<Context>) -> Result<Vec<(String, PathBuf)>, DaemonError> {
-    let dir = sessions_dir(&ctx.state_dir);
-    let entries = std::fs::read_dir(&dir).map_err(|error| DaemonError::StateDir {
-        path: dir.clone(),
-        error,
-    })?;
-    let mut stored = Vec::new();
-    for entry in entries.flatten() {
-        let name = entry.file_name().to_string_lossy().into_owned();
-        if name.starts_with('.') && name.ends_with(".creating") {
-            // A create that a crash interrupted: it was never answered, so it never was.
-            let _ = std::fs::remove_dir_all(entry.path());
-            tracing::info!(dir = name, "removed an unfinished create");
-            continue;
-        }
-        if name.starts_with('.') || !entry.path().is_dir() {
-            continue;
-        }
-        if ergodic_protocol::keys::check_session(&name).is_ok() {
-            let token = session_token(ctx, &name).await?;
-            write(&ctx.registry).tokens.insert(name.clone(), token);
-        }
-        stored.push((name, entry.path()));
-    }
-    Ok(stored)
-}
-
-/// Restores the `stored` sessions and starts them, answering `unavailable` for them meanwhile;
-/// one that cannot be restored is logged, its token dropped, its files left as they are for
-/// a person to look at.
-async fn restore_all(
-    ctx: &Arc<Context>,
-    stored: Vec<(String, PathBuf)>,
-) -> Result<(), DaemonError> {
-    let limits = read(&ctx.limits).clone();
-    for (name, path) in stored {
-        let req_limits = limits.request.clone();
-        let recordings = ctx.recordings.clone();
-        let restored = tokio::task::spawn_blocking(move || {
-            restore(SessionDir::at(path), &req_limits, &recordings)
-        })
-        .await
-        .map_err(DaemonError::RestoreTask)?;
-        match restored {
-            Ok(r) => {
-                let id = r.session.id().to_string();
-                let next = r.session.next_index();
-                let changes = changes::start(ctx.clone(), id.clone(), r.session.current());
-                let handle = ctx
-                    .launch(r.session, r.files, limits.queue_depth, changes)
-                    .await?;
-                if !read(&ctx.registry).tokens.contains_key(&id) {
-                    let token = session_token(ctx, &id).await?;
-                    write(&ctx.registry).tokens.insert(id.clone(), token);
-                }
-                if let Some(other) = ctx.cluster.owners(&id).first() {
-                    tracing::error!(
-                        session = id,
-                        other,
-                        "restored a session that node {other:?} owns too: both serve it; delete \
-                         it on one of them"
-                    );
-                }
-                tracing::info!(
-                    session = id,
-                    replayed = r.replayed,
-                    records = next,
-                    "restored"
-                );
-                write(&ctx.registry).sessions.insert(id, handle);
-            }
-            // The files are kept as they are for a person to look at; the session is not
-            // this daemon's any more.
-            Err(e) => {
-                write(&ctx.registry).tokens.remove(&name);
-                tracing::error!(session = name, "not restored: {e}");
-            }
-        }
-    }
-    Ok(())
-}
-
-/// Declares this daemon's ownership of session `id` on the network.
-async fn session_token(
-    ctx: &Context,
-    id: &str,
-) -> Result<zenoh::liveliness::LivelinessToken, DaemonError> {
-    ctx.zenoh
-        .liveliness()
-        .declare_token(ctx.keys.session_token(id, ctx.cluster.node()))
-        .await
-        .map_err(DaemonError::Zenoh)
 }
 
 /// Declares the admin queryable on `key` and answers each request on it in a task of its own
@@ -423,6 +334,32 @@ async fn claim_node(ctx: &Context) -> Result<zenoh::liveliness::LivelinessToken,
         return Err(taken());
     }
     Ok(token)
+}
+
+/// Starts the shipper, and follows the tokens of the daemons that follow this one into it
+/// (history included).
+async fn ship_to_standby(ctx: &Arc<Context>) -> Result<zenoh::pubsub::Subscriber<()>, DaemonError> {
+    ctx.ship
+        .start(
+            ctx.zenoh.clone(),
+            ctx.keys.clone(),
+            ctx.cluster.node().to_string(),
+        )
+        .map_err(DaemonError::Thread)?;
+    let c = ctx.clone();
+    let me = ctx.cluster.node().to_string();
+    ctx.zenoh
+        .liveliness()
+        .declare_subscriber(ctx.keys.standby_tokens(&me))
+        .history(true)
+        .callback(move |s| {
+            if let Some((standby, mode)) = c.keys.standby_token_of(&me, s.key_expr().as_str()) {
+                let up = s.kind() == zenoh::sample::SampleKind::Put;
+                c.ship.follower(standby, mode, up);
+            }
+        })
+        .await
+        .map_err(DaemonError::Zenoh)
 }
 
 /// Follows the other daemons' node and session tokens into the context's [`Cluster`] view

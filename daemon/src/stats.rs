@@ -27,6 +27,9 @@ pub struct Counters {
     pub unlogged: AtomicU64,
     /// Closed recording files deleted by the retention.
     pub recordings_pruned: AtomicU64,
+    /// States that sessions taken over from a standby's copy missed (see
+    /// `StandbyStats::states_lost`).
+    pub states_lost: AtomicU64,
     /// How long each stage of the control path took.
     pub stages: StageTimers,
 }
@@ -52,6 +55,10 @@ impl Counters {
             recordings_pruned: get(&self.recordings_pruned),
             stages: self.stages.snapshot(),
             node: String::new(),
+            standby: ergodic_protocol::StandbyStats {
+                states_lost: get(&self.states_lost),
+                ..Default::default()
+            },
         }
     }
 }

@@ -91,6 +91,9 @@ pub(crate) fn spawn(
     let dt = session.dt();
     let name = session.id().to_string();
     let log = Arc::new(LogState::new(session.next_index()));
+    shared.ship.open(&name, files.dir.clone(), log.clone());
+    let (ship, id): (_, Arc<str>) = (shared.ship.clone(), name.as_str().into());
+    let shipped = (ship.clone(), id.clone());
     let writer = start_writer(
         &name,
         files,
@@ -98,8 +101,25 @@ pub(crate) fn spawn(
         log.clone(),
         (shared.durability, shared.log_failure),
         session.next_index(),
-        write_snapshot,
+        move |dir: &crate::store::SessionDir, job: &crate::snapshotter::SnapshotJob| {
+            write_snapshot(dir, job)?;
+            // The standby's copy drops the records the snapshot covers.
+            if ship.active()
+                && let Ok(bytes) = job.snap.to_bytes()
+            {
+                ship.snapshot(&id, bytes);
+            }
+            Ok(())
+        },
+        shipped,
     )?;
+    let missed = shared.taken_over.then(|| {
+        session
+            .agents()
+            .into_iter()
+            .map(|a| (a.agent, a.command.seq))
+            .collect()
+    });
     let pipeline = shared.durability == Durability::Power;
     let refuse = shared.log_failure == LogFailure::Refuse;
     let worker = std::thread::Builder::new()
@@ -121,6 +141,7 @@ pub(crate) fn spawn(
                 last_coverage: Instant::now(),
                 dirty: false,
                 recording,
+                missed,
             };
             w.show_session();
             w.run(rx)
@@ -159,6 +180,9 @@ struct Worker {
     last_coverage: Instant,
     dirty: bool,
     recording: bool,
+    /// A session taken over from a standby's copy: each agent's last seq in the copy, until
+    /// its first state here says how many it missed.
+    missed: Option<std::collections::HashMap<u32, u64>>,
 }
 
 impl Worker {
@@ -429,6 +453,32 @@ impl Worker {
         send(&self.publishers, out)
     }
 
+    /// After a takeover, the states an agent's first state here says the copy missed: its seq
+    /// jumped past the copy's last one.
+    fn count_missed(&mut self, state: &State) {
+        let Some(missed) = self.missed.as_mut() else {
+            return;
+        };
+        if let Some(last) = missed.remove(&state.agent) {
+            let lost = state.seq.saturating_sub(last.saturating_add(1));
+            self.shared
+                .counters
+                .states_lost
+                .fetch_add(lost, Ordering::Relaxed);
+            tracing::info!(
+                session = self.session.id(),
+                agent = state.agent,
+                seq = state.seq,
+                copy_had = last,
+                lost,
+                "first state after the takeover"
+            );
+        }
+        if missed.is_empty() {
+            self.missed = None;
+        }
+    }
+
     fn step(&mut self, state: State, route: Route, arrival: Arrival) {
         let orientation = orientation_of(&state);
         let started = Instant::now();
@@ -440,6 +490,7 @@ impl Worker {
             self.out(Message::Error(e), route, orientation);
             return;
         }
+        self.count_missed(&state);
         match self.session.seen(&state) {
             Seen::New => {}
             Seen::Retry(cmd) => {

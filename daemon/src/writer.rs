@@ -38,6 +38,7 @@ use crate::config::{Durability, LogFailure};
 use crate::job::Ack;
 use crate::log_state::{HEAL_RETRY, LogState, PIPELINE};
 use crate::recording::Recorder;
+use crate::shipper::Ship;
 use crate::snapshotter::{self, SnapshotError, SnapshotJob};
 use crate::store::{SessionDir, SnapshotFile};
 
@@ -103,6 +104,7 @@ pub(crate) fn start_writer<W>(
     (durability, log_failure): (Durability, LogFailure),
     start: u64,
     write: W,
+    (ship, id): (Arc<Ship>, Arc<str>),
 ) -> std::io::Result<JoinHandle<()>>
 where
     W: Fn(&SessionDir, &SnapshotJob) -> Result<(), SnapshotError> + Send + 'static,
@@ -121,6 +123,10 @@ where
         group: Vec::with_capacity(PIPELINE + 8),
         heal_failures: 0,
         heal_told: false,
+        ship,
+        id,
+        outbox: Vec::new(),
+        outbox_first: 0,
     };
     std::thread::Builder::new()
         .name(format!("wal-{name}"))
@@ -148,6 +154,14 @@ struct Writer {
     heal_failures: u64,
     /// Whether a failure of those has been logged (only the first nobody else is told of).
     heal_told: bool,
+    /// Hands the committed records to the standby, when one follows this daemon.
+    ship: Arc<Ship>,
+    /// The session's id, as the shipper names it.
+    id: Arc<str>,
+    /// The records of the group being committed, for the shipper.
+    outbox: Vec<u8>,
+    /// The index of the first of them.
+    outbox_first: u64,
 }
 
 impl Writer {
@@ -186,6 +200,7 @@ impl Writer {
                 }
                 ToWriter::Snapshot { snap, ack } => self.snapshot(snap, ack),
                 ToWriter::Stop { delete, ack } => {
+                    self.ship.close(&self.id, delete);
                     let Writer {
                         mut files,
                         snapshots,
@@ -227,6 +242,12 @@ impl Writer {
             Ok(()) => {
                 self.written += frame.len() as u64;
                 self.group.push((index, ack));
+                if self.ship.active() {
+                    if self.outbox.is_empty() {
+                        self.outbox_first = index;
+                    }
+                    self.outbox.extend_from_slice(frame);
+                }
                 if !self.power {
                     // Once in the kernel the record survives kill -9 of the daemon.
                     self.commit();
@@ -254,6 +275,11 @@ impl Writer {
         }
         self.good_len = self.written;
         self.log.logged.store(last + 1, Ordering::Release);
+        if !self.outbox.is_empty() {
+            let frames = std::mem::take(&mut self.outbox);
+            self.ship
+                .records(&self.id, self.outbox_first, frames, &self.log);
+        }
         for (_, ack) in self.group.drain(..) {
             if let Some(ack) = ack {
                 let _ = ack.send(Ok(()));
@@ -285,6 +311,8 @@ impl Writer {
             tracing::error!(dir = %self.files.dir.path().display(), "cannot cut the log back to its last record: {e}");
         }
         self.written = self.good_len;
+        // Not in the log, so not for the standby either (a snapshot closes the hole there too).
+        self.outbox.clear();
         for (index, ack) in self.group.drain(..) {
             refuse(&self.log, self.refuse, index, ack);
         }

@@ -20,4 +20,5 @@ mod rerun;
 mod ros2;
 mod sim_bridge;
 mod stages;
+mod standby;
 mod store_compat;

@@ -283,6 +283,40 @@ pub struct Stats {
     pub stages: Vec<StageTimes>,
     /// The node (daemon) these counters are of.
     pub node: String,
+    /// Its standby's and its own following of another daemon (`[standby]`).
+    pub standby: StandbyStats,
+}
+
+/// A daemon as an owner followed by a standby, and as a standby following an owner. Names are
+/// empty where there is none.
+#[derive(Debug, Clone, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct StandbyStats {
+    /// The daemon that follows this one.
+    pub followed_by: String,
+    /// Its mode: `sync` (commands wait for its copy) or `async`.
+    pub followed_mode: String,
+    /// This daemon's sessions whose copy on the standby is up to date (in sync mode their
+    /// commands wait for it; the others' do not until their copy is).
+    pub in_step: u64,
+    /// Batches of records sent to the standby and answered.
+    pub batches: u64,
+    /// Whole copies of a session sent (a new standby, a new session, or a gap).
+    pub copies: u64,
+    /// Batches the standby did not answer in time, or refused.
+    pub failures: u64,
+    /// The daemon this one follows.
+    pub follows: String,
+    /// Copies of its sessions this daemon holds.
+    pub held: u64,
+    /// Sessions this daemon took over.
+    pub taken_over: u64,
+    /// States the taken-over sessions missed (`async`): on each agent's first state after
+    /// the takeover, how far its seq jumped past the last state the copy held.
+    pub states_lost: u64,
+    /// The owner computes with other vector kernels than this daemon: after a takeover the
+    /// commands are close to, not bit for bit, what the owner's would have been.
+    pub other_arch: bool,
 }
 
 /// The durations of one stage of the control path: a histogram with log-spaced buckets.

@@ -149,6 +149,14 @@ fn samples(rng: &mut Rng) -> Vec<Message> {
                 }],
             }],
             node: name(rng),
+            standby: StandbyStats {
+                followed_by: name(rng),
+                followed_mode: "sync".into(),
+                in_step: rng.next_u64(),
+                held: 2,
+                other_arch: true,
+                ..Default::default()
+            },
         }),
         Message::Done(SessionRef { session: name(rng) }),
         Message::Error(ErrorReply {

@@ -85,8 +85,9 @@ enum Command {
     /// clients); runs until SIGINT or SIGTERM.
     Router(router::RouterArgs),
     /// Drive a session with a simulated point-mass robot over Zenoh. A step with no reply, or
-    /// answered `unavailable` (a daemon restoring its sessions), is sent again with the same
-    /// seq until --timeout; the daemon applies it at most once.
+    /// answered `unavailable` (a daemon restoring its sessions, or down while its standby
+    /// takes over), is sent again with the same seq until --timeout; the daemon applies it at
+    /// most once.
     Drive {
         #[command(flatten)]
         args: remote::DriveArgs,

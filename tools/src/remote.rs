@@ -311,7 +311,20 @@ pub struct DriveArgs {
 pub fn drive(args: DriveArgs, connect: &Connect) -> Result<()> {
     runtime()?.block_on(async {
         let client = connect.client().await?;
-        let info = client.info(&args.session).await?;
+        // `unavailable` (its daemon restoring, or down with a standby about to take over):
+        // asked again until --timeout, as a step is.
+        let asked = Instant::now();
+        let info = loop {
+            match client.info(&args.session).await {
+                Err(ClientError::Refused {
+                    code: ErrorCode::Unavailable,
+                    ..
+                }) if asked.elapsed().as_secs_f64() < connect.timeout => {
+                    tokio::time::sleep(Duration::from_millis(50)).await;
+                }
+                r => break r?,
+            }
+        };
         let d = info.dims as usize;
         let mut x = args.start.clone().unwrap_or(info.x0.clone());
         if x.len() != d {

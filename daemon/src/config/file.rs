@@ -13,6 +13,7 @@ use super::error::{ConfigError, bad, seconds};
 use super::limits::{DaemonLimits, RawLimits};
 use super::recording::RawRecording;
 use super::ros2::RawRos2;
+use super::standby::{RawStandby, Standby};
 use super::zenoh_settings::{RawZenoh, ZenohSettings};
 use crate::recording::RecordingSettings;
 
@@ -40,6 +41,8 @@ struct RawConfig {
     recording: RawRecording,
     #[serde(default)]
     ros2: RawRos2,
+    #[serde(default)]
+    standby: RawStandby,
 }
 
 /// A checked configuration.
@@ -79,6 +82,8 @@ pub struct Config {
     pub limits: DaemonLimits,
     /// The ROS 2 face's keys, when `[ros2] enabled = true`.
     pub ros2: Option<RosKeys>,
+    /// The daemon this one follows as a standby, when `[standby] follow` names one.
+    pub standby: Option<Standby>,
 }
 
 impl Config {
@@ -152,6 +157,7 @@ impl Config {
         let log_failure = LogFailure::parse(raw.log_failure.as_deref())?;
         let (max_sessions, queue_depth) = raw.limits.capacity()?;
         let ros2 = raw.ros2.check(&keys)?;
+        let standby = raw.standby.check(&node)?;
         Ok(Self {
             node,
             claim_window,
@@ -174,6 +180,7 @@ impl Config {
                 queue_depth,
             },
             ros2,
+            standby,
         })
     }
 

@@ -14,7 +14,7 @@ use ergodic_protocol::{
 use ergodic_session::{Session, compute_what, same_decisions};
 
 use super::*;
-use crate::store::WalRecord;
+use crate::store::{SessionDir, WalRecord};
 use crate::wire::mime;
 
 /// A clock that says what the test sets.

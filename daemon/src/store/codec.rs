@@ -1,7 +1,7 @@
 //! The bincode layout of the session's binary files (`what.bin`, `snapshot.bin`, log
 //! records), and a decoder whose allocations are bounded by its input.
 
-pub(super) fn bincode_config() -> impl bincode::config::Config {
+pub(crate) fn bincode_config() -> impl bincode::config::Config {
     bincode::config::standard()
         .with_little_endian()
         .with_fixed_int_encoding()
@@ -13,7 +13,7 @@ pub(super) fn bincode_config() -> impl bincode::config::Config {
 /// A valid input claims exactly its own size; the limit is the first of 1, 16, 256 MiB, 4 and
 /// 64 GiB that holds it (so at most max(1 MiB, 16 x the input)), and an input over 64 GiB is
 /// refused.
-pub(super) fn decode_bounded<T: serde::de::DeserializeOwned>(
+pub(crate) fn decode_bounded<T: serde::de::DeserializeOwned>(
     bytes: &[u8],
 ) -> Result<(T, usize), bincode::error::DecodeError> {
     fn limited<T: serde::de::DeserializeOwned, const LIMIT: usize>(

@@ -24,6 +24,7 @@
 //! `error.rs`. docs/ARCHITECTURE.md describes the format with the rest of the persistence.
 
 mod codec;
+mod copy;
 mod dir;
 mod error;
 mod snapshot;
@@ -31,6 +32,8 @@ mod snapshot_old;
 mod train;
 mod wal;
 
+pub(crate) use codec::{bincode_config, decode_bounded};
+pub use copy::{CopyError, SessionCopy};
 pub use dir::{SessionDir, WhatFile, sessions_dir};
 pub use error::StoreError;
 pub use snapshot::{SnapshotFile, StoredReference};

@@ -77,7 +77,17 @@ fn appends_are_logged_while_a_snapshot_is_still_being_written() {
     let (tx, rx) = sync_channel(16);
     let log = Arc::new(LogState::new(0));
     let logged = &log.logged;
-    let writer = start_writer("test", files, rx, log.clone(), PROCESS, 0, write).unwrap();
+    let writer = start_writer(
+        "test",
+        files,
+        rx,
+        log.clone(),
+        PROCESS,
+        0,
+        write,
+        no_standby(),
+    )
+    .unwrap();
     for i in 0..3 {
         tx.send(append(i)).unwrap();
     }
@@ -157,7 +167,16 @@ fn power_group_commits_what_is_queued_with_one_fsync() {
     }
     let log = Arc::new(LogState::new(0));
     let policy = (Durability::Power, LogFailure::Refuse);
-    let writer = start_writer("group", files, rx, log.clone(), policy, 0, write_snapshot);
+    let writer = start_writer(
+        "group",
+        files,
+        rx,
+        log.clone(),
+        policy,
+        0,
+        write_snapshot,
+        no_standby(),
+    );
     assert!(wait_for(&log.logged, 40));
     assert_eq!(log.syncs.load(Ordering::Relaxed), 1);
     // One at a time, one fsync each.
@@ -180,7 +199,16 @@ fn process_mode_does_not_sync() {
     };
     let (tx, rx) = sync_channel(64);
     let log = Arc::new(LogState::new(0));
-    let writer = start_writer("nosync", files, rx, log.clone(), PROCESS, 0, write_snapshot);
+    let writer = start_writer(
+        "nosync",
+        files,
+        rx,
+        log.clone(),
+        PROCESS,
+        0,
+        write_snapshot,
+        no_standby(),
+    );
     for i in 0..5 {
         tx.send(append(i)).unwrap();
     }
@@ -225,7 +253,17 @@ fn a_failed_append_is_refused_until_a_snapshot_heals_the_log() {
             }
         };
         let policy = (durability, LogFailure::Refuse);
-        let writer = start_writer("full", files, rx, log.clone(), policy, 0, write).unwrap();
+        let writer = start_writer(
+            "full",
+            files,
+            rx,
+            log.clone(),
+            policy,
+            0,
+            write,
+            no_standby(),
+        )
+        .unwrap();
         let (a, acked) = reset_ack(0);
         tx.send(a).unwrap();
         let e = acked.blocking_recv().unwrap().unwrap_err();
@@ -311,6 +349,10 @@ fn a_failed_write_is_cut_back_to_the_last_logged_record() {
         group: Vec::new(),
         heal_failures: 0,
         heal_told: false,
+        ship: no_standby().0,
+        id: "test".into(),
+        outbox: Vec::new(),
+        outbox_first: 0,
     };
     drop(rx);
     w.fail(LogError::Append(std::io::Error::from_raw_os_error(28)));
@@ -319,4 +361,9 @@ fn a_failed_write_is_cut_back_to_the_last_logged_record() {
     assert_eq!(w.files.wal.metadata().unwrap().len(), len);
     assert_eq!(dir.read_wal().unwrap().len(), 1);
     std::fs::remove_dir_all(dir.path()).unwrap();
+}
+
+/// A shipper no standby follows: the writer hands it nothing.
+fn no_standby() -> (Arc<crate::shipper::Ship>, Arc<str>) {
+    (Arc::new(crate::shipper::Ship::new()), "test".into())
 }
