@@ -280,3 +280,125 @@ fn a_robot_credential_reaches_its_own_sessions_ros2_keys_only() {
         assert_eq!(operator.info("arm2").await.unwrap().steps, 0);
     });
 }
+
+/// An owner `cell-a` on the shipped secure config and its standby `cell-b` under the same
+/// prefix, connected to a with the daemons' own credentials. Zenoh's user/password names the
+/// side that connects only, so b (which connects out) has no name for a to match: b's file
+/// carries the credentials and no access control.
+fn secure_pair(name: &str) -> (Daemon, Daemon) {
+    let a = secure_daemon_with(&format!("{name}-a"), "node = \"cell-a\"\n");
+    let dir = scratch(&format!("{name}-b"));
+    let mut b = Daemon::start(&dir, "node = \"cell-b\"\n[standby]\nfollow = \"cell-a\"\n");
+    b.kill9();
+    std::fs::write(
+        dir.join("credentials.json5"),
+        r#"{ transport: { auth: { usrpwd: { user: "ergodicd", password: "change-me" } } } }"#,
+    )
+    .unwrap();
+    let cfg = std::fs::read_to_string(&b.config)
+        .unwrap()
+        .replace(
+            &format!("prefix = \"{}\"", b.prefix),
+            &format!("prefix = \"{}\"", a.prefix),
+        )
+        .replace(
+            "[zenoh]\n",
+            &format!(
+                "[zenoh]\nconfig_file = \"credentials.json5\"\nconnect = [\"{}\"]\n",
+                a.endpoint
+            ),
+        );
+    std::fs::write(&b.config, cfg).unwrap();
+    b.prefix = a.prefix.clone();
+    b.restart_with(&[]);
+    (a, b)
+}
+
+/// A credentialed Zenoh client of `d` (not a peer: it meets the other daemons only through
+/// `d`, and so only through its access control).
+async fn client_user(d: &Daemon, name: &str, password: &str) -> Client {
+    let mut base = zenoh::Config::default();
+    base.insert_json5("transport/auth/usrpwd/user", &format!("{name:?}"))
+        .unwrap();
+    base.insert_json5("transport/auth/usrpwd/password", &format!("{password:?}"))
+        .unwrap();
+    let mut config = peer_config_over(base, std::slice::from_ref(&d.endpoint)).unwrap();
+    config.insert_json5("mode", "\"client\"").unwrap();
+    // A client gives up at once when the daemon is not listening yet.
+    let t = std::time::Instant::now();
+    let c = loop {
+        match Client::open(config.clone(), &d.prefix).await {
+            Ok(c) => break c.with_timeout(Duration::from_secs(2)),
+            Err(e) => assert!(t.elapsed() < Duration::from_secs(20), "{e}"),
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    };
+    c.wait_for_daemon(Duration::from_secs(20)).await.unwrap();
+    c
+}
+
+#[test]
+fn under_the_shipped_access_control_a_standby_follows_and_no_robot_reaches_its_keys() {
+    let rt = runtime();
+    let (a, b) = secure_pair("acl-standby");
+    rt.block_on(async {
+        let operator = client_user(&a, "operator", "change-me-three").await;
+        let robot = client_user(&a, "robot-arm1", "change-me-too").await;
+        let t = std::time::Instant::now();
+        while operator.nodes().await.map_or(0, |n| n.len()) < 2 {
+            assert!(t.elapsed() < Duration::from_secs(30), "{}", b.log_text());
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+        let on_a = client_user(&a, "operator", "change-me-three")
+            .await
+            .with_node("cell-a")
+            .unwrap();
+        let in_step = || async { on_a.stats().await.ok().map(|s| s.standby) };
+        on_a.create(create("arm1")).await.unwrap();
+        robot
+            .step(state("arm1", 0, Observation::Point(vec![0.5, 1.0])))
+            .await
+            .unwrap();
+        // The owner's records reach its standby through the access control.
+        loop {
+            let s = in_step().await;
+            if s.as_ref()
+                .is_some_and(|s| s.followed_by == "cell-b" && s.in_step == 1)
+            {
+                break;
+            }
+            assert!(
+                t.elapsed() < Duration::from_secs(30),
+                "{s:?}\n--- a ---\n{}\n--- b ---\n{}",
+                a.log_text(),
+                b.log_text()
+            );
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+        // A robot can neither send records to the standby nor pose as one (a name that
+        // sorts first, so the owner would ship to it).
+        let z = robot.zenoh();
+        let got = z
+            .get(format!("{}/node/cell-b/replica", a.prefix))
+            .payload(vec![0u8; 8])
+            .timeout(Duration::from_secs(2))
+            .await
+            .unwrap();
+        let mut answers = 0;
+        while let Ok(r) = got.recv_async().await {
+            answers += usize::from(r.result().is_ok());
+        }
+        assert_eq!(
+            answers, 0,
+            "a robot reached the standby's replica queryable"
+        );
+        let _rogue = z
+            .liveliness()
+            .declare_token(format!("{}/node/cell-a/standby/a-rogue/async", a.prefix))
+            .await
+            .unwrap();
+        tokio::time::sleep(Duration::from_millis(800)).await;
+        assert_eq!(in_step().await.unwrap().followed_by, "cell-b");
+        assert!(!a.log_text().contains("a-rogue"), "{}", a.log_text());
+    });
+}

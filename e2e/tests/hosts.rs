@@ -2,7 +2,8 @@
 //! daemons and robots on the others as its clients, over QUIC with mutual TLS authentication
 //! (certificates from `config/make-test-certs.sh`). Then faults between hosts, each with its
 //! measured recovery: a robot's link down, the router restarted, a daemon host's link cut, a
-//! daemon killed and restarted; no command is lost or applied twice.
+//! daemon killed and restarted; no command is lost or applied twice. And a standby taking
+//! over from a daemon whose host died, its commands bit for bit the uninterrupted ones.
 
 mod net;
 
@@ -216,4 +217,104 @@ fn faults_between_hosts_lose_no_command_and_apply_none_twice() {
     assert_eq!(info("arm")["steps"], info("ref")["steps"]);
     assert_eq!(info("arm")["steps"], 4 * steps);
     drop(daemon);
+}
+
+/// A number after `key=` in a log line that contains `line`.
+fn logged_ms(log: &str, line: &str, key: &str) -> u64 {
+    let l = log
+        .lines()
+        .find(|l| l.contains(line))
+        .unwrap_or_else(|| panic!("no {line:?} in the log:\n{log}"));
+    let rest = &l[l.find(key).unwrap_or_else(|| panic!("no {key} in {l}")) + key.len()..];
+    rest.split(|c: char| !c.is_ascii_digit())
+        .next()
+        .unwrap()
+        .parse()
+        .unwrap()
+}
+
+#[test]
+fn a_sync_standby_takes_over_when_its_owners_host_dies_and_the_commands_go_on_bit_for_bit() {
+    let test =
+        "a_sync_standby_takes_over_when_its_owners_host_dies_and_the_commands_go_on_bit_for_bit";
+    let Some(lab) = Lab::or_skip(test, "standby", &["da", "db", "r1"]) else {
+        return;
+    };
+    let _router = lab.router();
+    let _owner = lab.daemon("da");
+    let standby = lab.daemon_with(
+        "db",
+        "[standby]\nfollow = \"da\"\nmode = \"sync\"\ngrace_s = 1.0\n",
+    );
+    standby.wait_for_log("following", Duration::from_secs(30));
+    for (id, node) in [("arm", "da"), ("ref", "db")] {
+        run(&mut lab.ergodic(
+            "r1",
+            &[
+                "session",
+                "create",
+                id,
+                "examples/gmm-2d.toml",
+                "--node",
+                node,
+            ],
+        ));
+    }
+    let steps = 600u64;
+    let drive = |id: &str, rate: bool| {
+        let out = lab.dir.join(format!("{id}.jsonl"));
+        let mut c = lab.ergodic("r1", &["drive", "--session", id, "--timeout", "30"]);
+        c.args(["--steps", &steps.to_string()])
+            .arg("--commands")
+            .arg(&out);
+        if rate {
+            c.args(["--rate", "100"]);
+        }
+        (
+            Proc::spawn(c, &lab.dir.join(format!("drive-{id}.log"))),
+            out,
+        )
+    };
+    let (p, out) = drive("arm", true);
+    std::thread::sleep(Duration::from_millis(2000));
+    lab.kill_host("da");
+    let (status, log) = p.finish(Duration::from_secs(90));
+    assert!(
+        status.success(),
+        "the drive failed:\n{log}\n{}",
+        standby.log_text()
+    );
+    let (longest, missed) = outage(&log);
+    let sb = standby.log_text();
+    let gone = logged_ms(&sb, "took over the sessions", "owner_gone_ms=");
+    let restore = logged_ms(&sb, "took over the sessions", "restore_ms=");
+    println!(
+        "owner's host killed: longest round trip {:.2} s, {missed} periods without a command \
+         (100 Hz); the standby took over {gone} ms after the owner's name went and restored \
+         in {restore} ms",
+        longest.as_secs_f64()
+    );
+    // Within the grace (1 s) + 1 s of the owner's name going.
+    assert!(gone + restore < 2000, "{sb}");
+    assert!(
+        missed > 0,
+        "no step was late, so the owner's death did nothing: {log}"
+    );
+    // The same states on a session created alike, uninterrupted: the same commands bit for
+    // bit, every seq once and in order.
+    let (p, reference) = drive("ref", false);
+    let (status, log) = p.finish(Duration::from_secs(60));
+    assert!(status.success(), "{log}");
+    let (got, want) = (commands(&out), commands(&reference));
+    assert_eq!(got.len() as u64, steps);
+    for (i, (g, w)) in got.iter().zip(&want).enumerate() {
+        assert_eq!(g["seq"], i as u64, "step {i}");
+        assert_eq!(g, w, "step {i}");
+    }
+    let info: serde_json::Value =
+        serde_json::from_str(&run(&mut lab.ergodic("r1", &["session", "info", "arm"]))).unwrap();
+    assert_eq!(info["steps"], steps);
+    let list = run(&mut lab.ergodic("r1", &["session", "list"]));
+    let row = list.lines().find(|l| l.starts_with("arm")).unwrap();
+    assert!(row.split_whitespace().any(|c| c == "db"), "{row}");
 }

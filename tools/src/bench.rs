@@ -59,6 +59,9 @@ pub enum Which {
     /// Request/response steps to two daemons through an `ergodic router` on loopback beside
     /// the same steps straight to each daemon, in one run: the router's share.
     Router(crate::bench_router::RouterBench),
+    /// What a standby costs a step (sync and async, beside an owner alone) and how long a
+    /// takeover takes after the owner is killed, on loopback.
+    Standby(crate::bench_standby::StandbyBench),
     /// The echo process of `roundtrip` (started by it).
     #[command(hide = true)]
     Echo(crate::bench_net::Echo),
@@ -79,6 +82,7 @@ pub fn run(which: Which) -> Result<()> {
     match which {
         Which::Roundtrip(args) => crate::bench_net::roundtrip(&args),
         Which::Router(args) => crate::bench_router::run(&args),
+        Which::Standby(args) => crate::bench_standby::run(&args),
         Which::Peers(args) => crate::bench_peers::run(&args),
         Which::Echo(args) => crate::bench_net::echo(&args),
         Which::Table2 { out, steps } => table2(&out, steps),

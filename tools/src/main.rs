@@ -10,6 +10,7 @@ mod bench_kit;
 mod bench_net;
 mod bench_peers;
 mod bench_router;
+mod bench_standby;
 mod demo;
 mod explore;
 mod mcap_export;

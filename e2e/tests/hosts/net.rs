@@ -135,6 +135,20 @@ impl Lab {
         ip(&["-n", &self.ns(host), "link", "set", "eth0", state]).unwrap();
     }
 
+    /// Kills `host` as a power cut would: its link goes down, then every process on it gets
+    /// SIGKILL (nothing it had open is closed on the network; the router notices at the end
+    /// of the lease). The link stays down.
+    pub fn kill_host(&self, host: &str) {
+        self.link(host, false);
+        let out = Command::new("ip")
+            .args(["netns", "pids", &self.ns(host)])
+            .output()
+            .unwrap();
+        for pid in String::from_utf8_lossy(&out.stdout).split_whitespace() {
+            let _ = Command::new("kill").args(["-9", pid]).status();
+        }
+    }
+
     /// Starts `ergodic router` on the router host, listening over TLS, once it listens.
     pub fn router(&self) -> Proc {
         let mut c = self.on("router", &bin("ergodic"));
@@ -147,6 +161,11 @@ impl Lab {
 
     /// Writes daemon `node`'s config (a client of the router over TLS) and starts it.
     pub fn daemon(&self, node: &str) -> Proc {
+        self.daemon_with(node, "")
+    }
+
+    /// [`Lab::daemon`] with `tables` (TOML) at the end of its config.
+    pub fn daemon_with(&self, node: &str, tables: &str) -> Proc {
         let dir = self.dir.join(node);
         std::fs::create_dir_all(&dir).unwrap();
         let config = dir.join("ergodicd.toml");
@@ -154,7 +173,7 @@ impl Lab {
             &config,
             format!(
                 "prefix = \"{PREFIX}\"\nnode = \"{node}\"\nstate_dir = \"state\"\nlog_level = \"info\"\n\
-                 [zenoh]\nmode = \"client\"\nconnect = [\"{}\"]\nconfig_file = {:?}\n",
+                 [zenoh]\nmode = \"client\"\nconnect = [\"{}\"]\nconfig_file = {:?}\n{tables}\n",
                 router_endpoint(),
                 self.certs(node).join("zenoh.json5")
             ),
