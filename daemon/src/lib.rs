@@ -44,6 +44,7 @@ mod ros2;
 mod wire;
 
 // A standby: the owner's shipper, the standby's copies and takeover, what goes between them.
+mod follow;
 mod replica;
 mod shipper;
 mod standby;

@@ -1,226 +1,27 @@
-//! A standby (`[standby] follow = "<owner>"`): this daemon keeps a copy of each of the owner's
-//! sessions under `<state_dir>/follow/<owner>/<id>/`, made of what the owner's shipper sends
-//! it on `<prefix>/node/<me>/replica`, and announces itself with the token
-//! `<prefix>/node/<owner>/standby/<me>/<mode>`. When the owner's name has been gone from the
-//! network for longer than the grace, it moves the copies into its own sessions and restores
-//! them, as a restart would, and serves them from then on (it follows nobody after that).
+//! A standby on the network (`[standby] follow = "<owner>"`): it answers
+//! `<prefix>/node/<me>/replica` with what the owner's shipper sends (applied to the copies by
+//! `follow.rs`), announces itself with the token `<prefix>/node/<owner>/standby/<me>/<mode>`,
+//! and, when the owner's name has been gone from the network for longer than the grace, moves
+//! the copies into its own sessions and restores them, as a restart would, and serves them
+//! from then on (it follows nobody after that).
 
-use std::collections::HashMap;
-use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::Arc;
+use std::sync::atomic::Ordering;
 use std::sync::mpsc::sync_channel;
-use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 
-use ergodic_protocol::{StandbyStats, check_session};
 use zenoh::Wait;
 
-use crate::config::Standby;
 use crate::context::Context;
 use crate::error::DaemonError;
+use crate::follow::{Follow, lock};
 use crate::registry::read;
-use crate::replica::{Ack, Batch, Item, arch, decode, encode};
-use crate::store::{CopyError, SessionDir, sessions_dir};
+use crate::replica::{Ack, Batch, decode, encode};
+use crate::store::sessions_dir;
 use crate::stored::restore_one;
 
 /// Batches the standby's queue holds before the owner's further batches wait in Zenoh.
 const QUEUE: usize = 64;
-
-/// What the copies are at.
-#[derive(Debug, Default)]
-struct Copies {
-    /// The record each copy needs next; `None` until the owner sends it whole (a copy found
-    /// on disk at start is kept for a takeover, but may be behind).
-    next: HashMap<String, Option<u64>>,
-    /// The copies were taken over: nothing more is taken.
-    taken: bool,
-}
-
-/// This daemon as a standby.
-pub(crate) struct Follow {
-    config: Standby,
-    /// `<state_dir>/follow/<owner>`.
-    dir: PathBuf,
-    copies: Mutex<Copies>,
-    /// Since when the owner's name has been gone (`None` while it is up).
-    down_since: Mutex<Option<Instant>>,
-    other_arch: AtomicBool,
-    taken_over: AtomicU64,
-}
-
-fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
-    m.lock().unwrap_or_else(|e| e.into_inner())
-}
-
-impl Follow {
-    /// A standby of `config.follow`, its copies in `state_dir`: those on disk are kept (a
-    /// takeover restores them) and asked for again, whole, once the owner sends.
-    pub(crate) fn new(config: Standby, state_dir: &Path) -> Self {
-        let dir = state_dir.join("follow").join(&config.follow);
-        let mut copies = Copies::default();
-        for (id, _) in copy_dirs(&dir) {
-            copies.next.insert(id, None);
-        }
-        Self {
-            config,
-            dir,
-            copies: Mutex::new(copies),
-            down_since: Mutex::new(Some(Instant::now())),
-            other_arch: AtomicBool::new(false),
-            taken_over: AtomicU64::new(0),
-        }
-    }
-
-    /// The standby's part of the counters.
-    pub(crate) fn stats(&self, into: &mut StandbyStats) {
-        let c = lock(&self.copies);
-        if !c.taken {
-            into.follows = self.config.follow.clone();
-        }
-        into.held = c.next.len() as u64;
-        into.taken_over = self.taken_over.load(Ordering::Relaxed);
-        into.other_arch = self.other_arch.load(Ordering::Relaxed);
-    }
-
-    /// The owner's name token appeared or went.
-    fn owner_token(&self, up: bool) {
-        let mut d = lock(&self.down_since);
-        match (up, d.is_some()) {
-            (true, _) => *d = None,
-            (false, false) => {
-                tracing::warn!(
-                    owner = self.config.follow,
-                    grace_s = self.config.grace.as_secs_f64(),
-                    "the daemon this one follows is gone: taking its sessions over unless it \
-                     is back within the grace"
-                );
-                *d = Some(Instant::now());
-            }
-            (false, true) => {}
-        }
-    }
-
-    /// Whether a takeover is due: the owner gone for longer than the grace, copies held, and
-    /// none taken over yet.
-    fn due(&self) -> bool {
-        let gone = lock(&self.down_since).is_some_and(|t| t.elapsed() >= self.config.grace);
-        let c = lock(&self.copies);
-        gone && !c.taken && !c.next.is_empty()
-    }
-
-    /// Applies a batch from the owner: each item to its session's copy, in order, answering
-    /// the record each copy needs next. At most `max_copies` copies are held; `sync` makes
-    /// the appended records durable first (`durability = "power"`).
-    pub(crate) fn apply(&self, batch: Batch, max_copies: usize, sync: bool) -> Ack {
-        if batch.owner != self.config.follow {
-            return Ack::Refused(format!(
-                "this daemon follows {:?}, not {:?}",
-                self.config.follow, batch.owner
-            ));
-        }
-        if batch.arch != arch() && !self.other_arch.swap(true, Ordering::Relaxed) {
-            tracing::warn!(
-                owner = batch.owner,
-                theirs = batch.arch,
-                ours = arch(),
-                "the owner computes with other vector kernels: after a takeover its sessions' \
-                 commands will be close to, not bit for bit, what it would have sent"
-            );
-        }
-        let mut c = lock(&self.copies);
-        if c.taken {
-            return Ack::Refused("this daemon took the sessions over".into());
-        }
-        let mut answers = Vec::with_capacity(batch.items.len());
-        for item in batch.items {
-            let id = item.session().to_string();
-            if check_session(&id).is_err() {
-                return Ack::Refused(format!("{id:?} is not a session id"));
-            }
-            let dir = SessionDir::at(self.dir.join(&id));
-            let next = c.next.get(&id).copied().flatten();
-            let result = match item {
-                Item::Delete { .. } => {
-                    c.next.remove(&id);
-                    if let Err(e) = std::fs::remove_dir_all(dir.path())
-                        && e.kind() != std::io::ErrorKind::NotFound
-                    {
-                        tracing::warn!(session = id, "removing the copy of a deleted session: {e}");
-                    }
-                    continue;
-                }
-                Item::Copy { copy, .. } => {
-                    if !c.next.contains_key(&id) && c.next.len() >= max_copies {
-                        tracing::warn!(
-                            session = id,
-                            "not copied: this standby holds {max_copies} copies already \
-                             ([limits] max_sessions)"
-                        );
-                        answers.push((id, None));
-                        continue;
-                    }
-                    std::fs::create_dir_all(&self.dir)
-                        .map_err(|e| CopyError::Bad {
-                            part: "follow",
-                            message: e.to_string(),
-                        })
-                        .and_then(|()| dir.write_copy(&copy))
-                }
-                Item::Records { first, frames, .. } => match next {
-                    Some(n) => dir.append_copy(n, (first, &frames), sync),
-                    None => Err(CopyError::Gap {
-                        expected: 0,
-                        found: first,
-                    }),
-                },
-                Item::Snapshot { bytes, .. } => match next {
-                    Some(n) => dir.snapshot_copy(n, &bytes),
-                    None => Err(CopyError::Gap {
-                        expected: 0,
-                        found: 0,
-                    }),
-                },
-            };
-            let n = match result {
-                Ok(n) => Some(n),
-                Err(CopyError::Gap { .. }) => None,
-                Err(e) => {
-                    tracing::warn!(session = id, "the copy is not updated: {e}");
-                    None
-                }
-            };
-            if n.is_some() || c.next.contains_key(&id) || dir.path().exists() {
-                c.next.insert(id.clone(), n);
-            }
-            answers.push((id, n));
-        }
-        Ack::Taken(answers)
-    }
-
-    /// Marks the copies taken over (no batch is taken after this) and hands their
-    /// directories out.
-    fn take(&self) -> Vec<(String, PathBuf)> {
-        let mut c = lock(&self.copies);
-        c.taken = true;
-        c.next.clear();
-        copy_dirs(&self.dir)
-    }
-}
-
-/// The session directories under `dir` (an unfinished copy, `.<id>.copying`, is not one).
-fn copy_dirs(dir: &Path) -> Vec<(String, PathBuf)> {
-    let Ok(entries) = std::fs::read_dir(dir) else {
-        return Vec::new();
-    };
-    let mut out: Vec<(String, PathBuf)> = entries
-        .flatten()
-        .filter(|e| e.path().is_dir())
-        .map(|e| (e.file_name().to_string_lossy().into_owned(), e.path()))
-        .filter(|(n, _)| check_session(n).is_ok())
-        .collect();
-    out.sort();
-    out
-}
 
 /// A running standby's declarations and its takeover task.
 pub(crate) struct Following {
@@ -383,6 +184,3 @@ async fn take_over(ctx: &Arc<Context>, follow: &Follow) {
         "took over the sessions of the daemon this one followed; it follows nobody now"
     );
 }
-
-#[cfg(test)]
-mod tests;

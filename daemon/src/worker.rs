@@ -30,7 +30,10 @@ use crate::store::{WalRecord, frame};
 use crate::wire::{Out, Publishers, send};
 use crate::writer::{Files, ToWriter, start_writer};
 
+mod missed;
 mod session_jobs;
+
+use missed::Missed;
 
 /// How long the worker sleeps between looks at the log (the writer wakes it sooner).
 const PARK: Duration = Duration::from_micros(500);
@@ -113,13 +116,7 @@ pub(crate) fn spawn(
         },
         shipped,
     )?;
-    let missed = shared.taken_over.then(|| {
-        session
-            .agents()
-            .into_iter()
-            .map(|a| (a.agent, a.command.seq))
-            .collect()
-    });
+    let missed = Missed::of(&session, shared.taken_over);
     let pipeline = shared.durability == Durability::Power;
     let refuse = shared.log_failure == LogFailure::Refuse;
     let worker = std::thread::Builder::new()
@@ -180,9 +177,8 @@ struct Worker {
     last_coverage: Instant,
     dirty: bool,
     recording: bool,
-    /// A session taken over from a standby's copy: each agent's last seq in the copy, until
-    /// its first state here says how many it missed.
-    missed: Option<std::collections::HashMap<u32, u64>>,
+    /// A session taken over from a standby's copy, until each agent's first state here.
+    missed: Option<Missed>,
 }
 
 impl Worker {
@@ -453,28 +449,11 @@ impl Worker {
         send(&self.publishers, out)
     }
 
-    /// After a takeover, the states an agent's first state here says the copy missed: its seq
-    /// jumped past the copy's last one.
+    /// After a takeover, counts the states the copy missed.
     fn count_missed(&mut self, state: &State) {
-        let Some(missed) = self.missed.as_mut() else {
-            return;
-        };
-        if let Some(last) = missed.remove(&state.agent) {
-            let lost = state.seq.saturating_sub(last.saturating_add(1));
-            self.shared
-                .counters
-                .states_lost
-                .fetch_add(lost, Ordering::Relaxed);
-            tracing::info!(
-                session = self.session.id(),
-                agent = state.agent,
-                seq = state.seq,
-                copy_had = last,
-                lost,
-                "first state after the takeover"
-            );
-        }
-        if missed.is_empty() {
+        if let Some(m) = self.missed.as_mut()
+            && m.count(self.session.id(), state, &self.shared.counters)
+        {
             self.missed = None;
         }
     }
