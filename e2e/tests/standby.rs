@@ -9,8 +9,8 @@ use crate::common::{Daemon, create, free_port, key, runtime, scratch, state};
 use ergodic_client::{Client, ClientError, peer_config};
 use ergodic_protocol::{Command, ErrorCode, Stats};
 
-/// An owner `cell-a` and its standby `cell-b` (connected to it) in `mode`.
-fn owner_and_standby(name: &str, mode: &str) -> (Daemon, Daemon, String) {
+/// An owner `cell-a` and its standby `cell-b` (connected to it) in `mode`, with `grace_s`.
+fn owner_and_standby(name: &str, mode: &str, grace_s: f64) -> (Daemon, Daemon, String) {
     let (pa, pb) = (free_port(), free_port());
     let prefix = format!("standby{pa}");
     let a = Daemon::start_in(
@@ -27,7 +27,7 @@ fn owner_and_standby(name: &str, mode: &str) -> (Daemon, Daemon, String) {
         pb,
         "node = \"cell-b\"",
         &format!("connect = [\"tcp/127.0.0.1:{pa}\"]"),
-        &format!("[standby]\nfollow = \"cell-a\"\nmode = \"{mode}\"\ngrace_s = 0.5\n"),
+        &format!("[standby]\nfollow = \"cell-a\"\nmode = \"{mode}\"\ngrace_s = {grace_s}\n"),
     );
     (a, b, prefix)
 }
@@ -92,7 +92,7 @@ struct Run {
 
 fn run(name: &str, mode: &str) -> (Run, Daemon, Daemon, String) {
     let rt = runtime();
-    let (mut a, b, prefix) = owner_and_standby(name, mode);
+    let (mut a, b, prefix) = owner_and_standby(name, mode, 0.5);
     let r = rt.block_on(async {
         // The robot and the operator are connected to the standby's host, which lives on.
         let on_a = on_node(&b.endpoint, &prefix, "cell-a").await;
@@ -210,4 +210,53 @@ fn an_async_standby_takes_over_and_counts_the_states_its_copy_missed() {
     }
     assert_eq!(r.standby.standby.taken_over, 1, "{}", b.log_text());
     assert!(r.standby.standby.states_lost <= 30);
+}
+
+#[test]
+fn an_owner_back_within_the_grace_keeps_its_session_and_its_standby_copies_it_again() {
+    let rt = runtime();
+    let (mut a, b, prefix) = owner_and_standby("within-grace", "sync", 8.0);
+    rt.block_on(async {
+        let on_a = on_node(&b.endpoint, &prefix, "cell-a").await;
+        let on_b = on_node(&b.endpoint, &prefix, "cell-b").await;
+        on_a.create(create("arm")).await.unwrap();
+        on_b.create(create("ref")).await.unwrap();
+        let (mut x, mut states, mut commands) = (vec![0.5, 0.5], Vec::new(), Vec::new());
+        let mut step = |cmd: Command, x: &mut Vec<f64>| {
+            states.push(x.clone());
+            x.clone_from(&cmd.next);
+            commands.push(cmd);
+        };
+        for seq in 0..20 {
+            let cmd = step_until_answered(&on_b, "arm", seq, &x).await;
+            step(cmd, &mut x);
+        }
+        // Killed and back at once: well within the 8 s grace, so nothing is taken over.
+        a.kill9();
+        a.restart_with(&[]);
+        for seq in 20..40 {
+            let cmd = step_until_answered(&on_b, "arm", seq, &x).await;
+            step(cmd, &mut x);
+        }
+        let s = stats_when(&on_b, "the standby still follows", |s| {
+            s.standby.follows == "cell-a"
+        })
+        .await;
+        assert_eq!(s.standby.taken_over, 0, "{}", b.log_text());
+        stats_when(&on_a, "the restarted owner's session in step again", |s| {
+            s.standby.in_step == 1
+        })
+        .await;
+        // Now it dies for good: the standby's new copy carries the session on.
+        a.kill9();
+        for seq in 40..60 {
+            let cmd = step_until_answered(&on_b, "arm", seq, &x).await;
+            step(cmd, &mut x);
+        }
+        stats_when(&on_b, "the takeover", |s| s.standby.taken_over == 1).await;
+        for (seq, (x, got)) in states.iter().zip(&commands).enumerate() {
+            let want = on_b.step(state("ref", seq as u64, x)).await.unwrap();
+            assert_eq!(key(got), key(&want), "seq {seq}");
+        }
+    });
 }
