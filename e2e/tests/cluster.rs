@@ -12,25 +12,7 @@ use ergodic_protocol::{Encoding, Envelope, ErrorCode, Message, SessionRef, decod
 
 /// Two daemons `cell-a` and `cell-b` under one prefix, b connected to a.
 fn pair(name: &str) -> (Daemon, Daemon, String) {
-    let (pa, pb) = (free_port(), free_port());
-    let prefix = format!("cluster{pa}");
-    let a = Daemon::start_in(
-        &scratch(&format!("{name}-a")),
-        &prefix,
-        pa,
-        "node = \"cell-a\"",
-        "",
-        "",
-    );
-    let b = Daemon::start_in(
-        &scratch(&format!("{name}-b")),
-        &prefix,
-        pb,
-        "node = \"cell-b\"",
-        &format!("connect = [\"tcp/127.0.0.1:{pa}\"]"),
-        "",
-    );
-    (a, b, prefix)
+    crate::common::pair(name, "cluster", "")
 }
 
 /// A client connected to `endpoint` only, once `nodes` daemons have their names up and a

@@ -7,6 +7,7 @@
 
 mod net;
 
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use net::{Lab, Proc, run};
@@ -42,6 +43,39 @@ fn commands(path: &std::path::Path) -> Vec<serde_json::Value> {
             v
         })
         .collect()
+}
+
+/// `ergodic drive` on host r1: `steps` states of session `id` from seq `first` (paced at
+/// 100 Hz with `rate`), each command written to a file; the process and the file.
+fn drive(lab: &Lab, id: &str, (first, steps): (u64, u64), rate: bool) -> (Proc, PathBuf) {
+    let out = lab.dir.join(format!("{id}-{first}.jsonl"));
+    let mut c = lab.ergodic("r1", &["drive", "--session", id, "--timeout", "30"]);
+    c.args([
+        "--steps",
+        &steps.to_string(),
+        "--first-seq",
+        &first.to_string(),
+    ])
+    .arg("--commands")
+    .arg(&out);
+    if rate {
+        c.args(["--rate", "100"]);
+    }
+    (
+        Proc::spawn(c, &lab.dir.join(format!("drive-{id}-{first}.log"))),
+        out,
+    )
+}
+
+/// The commands in `out` are `reference`'s bit for bit, `steps` of them, seqs `first..` in
+/// order: none lost or applied twice.
+fn same_commands(out: &Path, reference: &Path, (first, steps): (u64, u64), what: &str) {
+    let (got, want) = (commands(out), commands(reference));
+    assert_eq!(got.len() as u64, steps, "{what}");
+    for (i, (g, w)) in got.iter().zip(&want).enumerate() {
+        assert_eq!(g["seq"], first + i as u64, "{what}: step {i}");
+        assert_eq!(g, w, "{what}: step {i}");
+    }
 }
 
 #[test]
@@ -136,25 +170,6 @@ fn faults_between_hosts_lose_no_command_and_apply_none_twice() {
         run(&mut lab.ergodic("r1", &["session", "create", id, "examples/gmm-2d.toml"]));
     }
     let steps = 500u64;
-    let drive = |id: &str, first: u64, rate: bool| {
-        let out = lab.dir.join(format!("{id}-{first}.jsonl"));
-        let mut c = lab.ergodic("r1", &["drive", "--session", id, "--timeout", "30"]);
-        c.args([
-            "--steps",
-            &steps.to_string(),
-            "--first-seq",
-            &first.to_string(),
-        ])
-        .arg("--commands")
-        .arg(&out);
-        if rate {
-            c.args(["--rate", "100"]);
-        }
-        (
-            Proc::spawn(c, &lab.dir.join(format!("drive-{id}-{first}.log"))),
-            out,
-        )
-    };
     let faults = [
         "a robot's link down for 2 s",
         "the router restarted",
@@ -165,7 +180,7 @@ fn faults_between_hosts_lose_no_command_and_apply_none_twice() {
     println!("|---|---|---|");
     for (k, fault) in faults.iter().enumerate() {
         let first = 1000 * k as u64;
-        let (p, out) = drive("arm", first, true);
+        let (p, out) = drive(&lab, "arm", (first, steps), true);
         std::thread::sleep(Duration::from_millis(1500));
         match k {
             0 => {
@@ -200,15 +215,10 @@ fn faults_between_hosts_lose_no_command_and_apply_none_twice() {
 
         // The same states, uninterrupted, on a session created alike: the same commands bit
         // for bit, every seq once and in order, so none was lost or applied twice.
-        let (p, reference) = drive("ref", first, false);
+        let (p, reference) = drive(&lab, "ref", (first, steps), false);
         let (status, log) = p.finish(Duration::from_secs(60));
         assert!(status.success(), "{log}");
-        let (got, want) = (commands(&out), commands(&reference));
-        assert_eq!(got.len() as u64, steps, "{fault}");
-        for (i, (g, w)) in got.iter().zip(&want).enumerate() {
-            assert_eq!(g["seq"], first + i as u64, "{fault}: step {i}");
-            assert_eq!(g, w, "{fault}: step {i}");
-        }
+        same_commands(&out, &reference, (first, steps), fault);
     }
     // Every state applied once: as many steps as the reference's.
     let info = |id: &str| -> serde_json::Value {
@@ -261,21 +271,7 @@ fn a_sync_standby_takes_over_when_its_owners_host_dies_and_the_commands_go_on_bi
         ));
     }
     let steps = 600u64;
-    let drive = |id: &str, rate: bool| {
-        let out = lab.dir.join(format!("{id}.jsonl"));
-        let mut c = lab.ergodic("r1", &["drive", "--session", id, "--timeout", "30"]);
-        c.args(["--steps", &steps.to_string()])
-            .arg("--commands")
-            .arg(&out);
-        if rate {
-            c.args(["--rate", "100"]);
-        }
-        (
-            Proc::spawn(c, &lab.dir.join(format!("drive-{id}.log"))),
-            out,
-        )
-    };
-    let (p, out) = drive("arm", true);
+    let (p, out) = drive(&lab, "arm", (0, steps), true);
     std::thread::sleep(Duration::from_millis(2000));
     lab.kill_host("da");
     let (status, log) = p.finish(Duration::from_secs(90));
@@ -302,15 +298,10 @@ fn a_sync_standby_takes_over_when_its_owners_host_dies_and_the_commands_go_on_bi
     );
     // The same states on a session created alike, uninterrupted: the same commands bit for
     // bit, every seq once and in order.
-    let (p, reference) = drive("ref", false);
+    let (p, reference) = drive(&lab, "ref", (0, steps), false);
     let (status, log) = p.finish(Duration::from_secs(60));
     assert!(status.success(), "{log}");
-    let (got, want) = (commands(&out), commands(&reference));
-    assert_eq!(got.len() as u64, steps);
-    for (i, (g, w)) in got.iter().zip(&want).enumerate() {
-        assert_eq!(g["seq"], i as u64, "step {i}");
-        assert_eq!(g, w, "step {i}");
-    }
+    same_commands(&out, &reference, (0, steps), "after the takeover");
     let info: serde_json::Value =
         serde_json::from_str(&run(&mut lab.ergodic("r1", &["session", "info", "arm"]))).unwrap();
     assert_eq!(info["steps"], steps);

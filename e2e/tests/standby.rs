@@ -5,31 +5,15 @@
 
 use std::time::{Duration, Instant};
 
-use crate::common::{Daemon, create, free_port, key, runtime, scratch, state};
+use crate::common::{Daemon, create, key, pair, runtime, state};
 use ergodic_client::{Client, ClientError, peer_config};
 use ergodic_protocol::{Command, ErrorCode, Stats};
 
 /// An owner `cell-a` and its standby `cell-b` (connected to it) in `mode`, with `grace_s`.
 fn owner_and_standby(name: &str, mode: &str, grace_s: f64) -> (Daemon, Daemon, String) {
-    let (pa, pb) = (free_port(), free_port());
-    let prefix = format!("standby{pa}");
-    let a = Daemon::start_in(
-        &scratch(&format!("{name}-a")),
-        &prefix,
-        pa,
-        "node = \"cell-a\"",
-        "",
-        "",
-    );
-    let b = Daemon::start_in(
-        &scratch(&format!("{name}-b")),
-        &prefix,
-        pb,
-        "node = \"cell-b\"",
-        &format!("connect = [\"tcp/127.0.0.1:{pa}\"]"),
-        &format!("[standby]\nfollow = \"cell-a\"\nmode = \"{mode}\"\ngrace_s = {grace_s}\n"),
-    );
-    (a, b, prefix)
+    let standby =
+        format!("[standby]\nfollow = \"cell-a\"\nmode = \"{mode}\"\ngrace_s = {grace_s}\n");
+    pair(name, "standby", &standby)
 }
 
 async fn on_node(endpoint: &str, prefix: &str, node: &str) -> Client {

@@ -262,6 +262,30 @@ pub fn key(c: &ergodic_protocol::Command) -> (u64, Vec<u64>, Vec<u64>, u64) {
     )
 }
 
+/// Two daemons `cell-a` and `cell-b` under one prefix (`<prefix><a's port>`), b connected to
+/// a, with `b_tables` (TOML tables) at the end of b's config; and the prefix.
+pub fn pair(name: &str, prefix: &str, b_tables: &str) -> (Daemon, Daemon, String) {
+    let (pa, pb) = (free_port(), free_port());
+    let prefix = format!("{prefix}{pa}");
+    let a = Daemon::start_in(
+        &scratch(&format!("{name}-a")),
+        &prefix,
+        pa,
+        "node = \"cell-a\"",
+        "",
+        "",
+    );
+    let b = Daemon::start_in(
+        &scratch(&format!("{name}-b")),
+        &prefix,
+        pb,
+        "node = \"cell-b\"",
+        &format!("connect = [\"tcp/127.0.0.1:{pa}\"]"),
+        b_tables,
+    );
+    (a, b, prefix)
+}
+
 /// A multi-thread runtime for the async client.
 pub fn runtime() -> tokio::runtime::Runtime {
     tokio::runtime::Builder::new_multi_thread()
