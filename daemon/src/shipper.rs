@@ -7,14 +7,17 @@
 //! (it just appeared, the session is new, a record was lost on the way) gets a whole copy,
 //! read from its directory. In `sync` mode a session's commands wait for the standby's answer
 //! once its copy is up to date ([`LogState::sync`]); a batch unanswered within
-//! [`ACK_TIMEOUT`] puts every session out of step (commands go on at once) until a new copy
-//! is answered. Nothing here is on a step's thread.
+//! [`ACK_TIMEOUT`] (plus a second per 10 MB it carries) puts every session out of step
+//! (commands go on at once) until a new copy is answered; the shipper tries again after
+//! [`RETRY`], doubling up to [`RETRY_MAX`] while the standby does not answer. A copy the
+//! standby refuses is offered again after [`REFUSED_AGAIN`]. Nothing here is on a step's
+//! thread.
 
 use std::collections::HashMap;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError, sync_channel};
 use std::sync::{Arc, Mutex, MutexGuard};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use ergodic_protocol::{Keys, StandbyStats};
 use zenoh::Wait;
@@ -31,8 +34,19 @@ pub(crate) const ACK_TIMEOUT: Duration = Duration::from_millis(500);
 /// gets a whole copy).
 const QUEUE: usize = 16_384;
 
-/// How long the shipper waits after a failed batch before it tries again.
+/// How long the shipper waits after a failed batch before it tries again (doubled after each
+/// failure in a row, up to [`RETRY_MAX`]).
 const RETRY: Duration = Duration::from_millis(200);
+
+/// The longest wait between two batches the standby does not answer.
+const RETRY_MAX: Duration = Duration::from_secs(5);
+
+/// How long a session whose copy the standby refused (it holds as many as it may) waits
+/// before it is offered again.
+const REFUSED_AGAIN: Duration = Duration::from_secs(5);
+
+/// How long a batch may take to send on top of [`ACK_TIMEOUT`]: a second per this many bytes.
+const BYTES_PER_SECOND: usize = 10_000_000;
 
 /// What the writers and snapshotters hand the shipper.
 enum ToShip {
@@ -62,6 +76,8 @@ struct Shipped {
     dir: SessionDir,
     log: Arc<LogState>,
     copy: Copy,
+    /// A copy refused by the standby is not offered again before this.
+    not_before: Option<Instant>,
 }
 
 /// The standby, as its token says.
@@ -130,6 +146,7 @@ impl Ship {
                 dir,
                 log,
                 copy: Copy::Needed,
+                not_before: None,
             },
         );
     }
@@ -229,7 +246,7 @@ impl Ship {
                     keys,
                     owner,
                     arch: arch(),
-                    failing: false,
+                    failing: 0,
                 };
                 while let Some(ship) = ship.upgrade() {
                     if ship.stopped.load(Ordering::Acquire) || !s.round(&ship, &rx) {
@@ -247,8 +264,8 @@ struct Shipper {
     keys: Keys,
     owner: String,
     arch: String,
-    /// The last batch failed (warned once per episode).
-    failing: bool,
+    /// Batches failed in a row (the first of them is warned of).
+    failing: u32,
 }
 
 impl Shipper {
@@ -289,7 +306,7 @@ impl Shipper {
                     s.copy = Copy::Needed;
                     out_of_step(&s.log);
                 }
-                if s.copy == Copy::Needed {
+                if s.copy == Copy::Needed && s.not_before.is_none_or(|t| Instant::now() >= t) {
                     match s.dir.copy_out() {
                         Ok(copy) => {
                             s.copy = Copy::Sent;
@@ -345,8 +362,8 @@ impl Shipper {
         match self.send(&standby.node, &batch) {
             Ok(answers) => {
                 ship.batches.fetch_add(1, Ordering::Relaxed);
-                if self.failing {
-                    self.failing = false;
+                if self.failing > 0 {
+                    self.failing = 0;
                     tracing::info!(standby = standby.node, "the standby answers again");
                 }
                 let mut sessions = lock(&ship.sessions);
@@ -357,6 +374,7 @@ impl Shipper {
                     match next {
                         Some(n) => {
                             s.copy = Copy::At(n);
+                            s.not_before = None;
                             s.log.replicated.fetch_max(n, Ordering::AcqRel);
                             s.log
                                 .sync
@@ -364,6 +382,9 @@ impl Shipper {
                             s.log.wake();
                         }
                         None => {
+                            if s.copy == Copy::Sent {
+                                s.not_before = Some(Instant::now() + REFUSED_AGAIN);
+                            }
                             s.copy = Copy::Needed;
                             out_of_step(&s.log);
                         }
@@ -372,8 +393,8 @@ impl Shipper {
             }
             Err(why) => {
                 ship.failures.fetch_add(1, Ordering::Relaxed);
-                if !self.failing {
-                    self.failing = true;
+                self.failing += 1;
+                if self.failing == 1 {
                     tracing::warn!(
                         standby = standby.node,
                         "the standby did not take a batch: {why}; its copies are sent again once it answers (commands do not wait for it meanwhile)"
@@ -383,23 +404,28 @@ impl Shipper {
                     s.copy = Copy::Needed;
                     out_of_step(&s.log);
                 }
-                std::thread::sleep(RETRY);
+                let doubled = RETRY.saturating_mul(1 << (self.failing - 1).min(5));
+                std::thread::sleep(doubled.min(RETRY_MAX));
             }
         }
         true
     }
 
-    /// Sends a batch and waits for the standby's answer, up to [`ACK_TIMEOUT`].
+    /// Sends a batch and waits for the standby's answer, up to [`ACK_TIMEOUT`] and a second
+    /// per [`BYTES_PER_SECOND`] it carries.
     fn send(&self, standby: &str, batch: &Batch) -> Result<Vec<(String, Option<u64>)>, String> {
+        let bytes = encode(batch);
+        let timeout =
+            ACK_TIMEOUT + Duration::from_secs_f64(bytes.len() as f64 / BYTES_PER_SECOND as f64);
         let replies = self
             .zenoh
             .get(self.keys.replica(standby))
-            .payload(encode(batch))
-            .timeout(ACK_TIMEOUT)
+            .payload(bytes)
+            .timeout(timeout)
             .wait()
             .map_err(|e| e.to_string())?;
         let reply = replies
-            .recv_timeout(ACK_TIMEOUT + Duration::from_millis(100))
+            .recv_timeout(timeout + Duration::from_millis(100))
             .map_err(|e| e.to_string())?
             .ok_or("no answer in time")?;
         let sample = reply
