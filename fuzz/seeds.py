@@ -174,6 +174,14 @@ def main():
     moving = (u32(3) + u64(4) + u64(5) + u32(1) + u64(14) + u64(7) + point
               + vec_f64([0.1, -0.2]) + vec_f64([0.25, 0.5]))
     put("wal_records", "moving", u8(0) + u8(0) + log + framed(moving))
+    # A standby's copy (fuzz_targets/standby_copy.rs): a control byte, create.json, what.bin and
+    # snapshot.bin by u16 lengths, then the records from the snapshot's index (3) on; and one
+    # with no snapshot, its records from 0.
+    c = create.encode()
+    put("standby_copy", "snapshot", u8(0) + u16(len(c)) + c + u16(len(what)) + what
+        + u16(len(snap_v2)) + snap_v2 + framed(reset(3)) + framed(observed(4)))
+    put("standby_copy", "no-snapshot", u8(0) + u16(len(c)) + c + u16(len(what)) + what
+        + u16(0) + log)
     fixtures = ROOT / "protocol" / "src" / "ros" / "cdr_fixtures.txt"
     for line in fixtures.read_text().splitlines():
         if line.strip() and not line.startswith("#"):

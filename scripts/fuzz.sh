@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # Fuzzes every reader of outside input for a bounded time (fuzz/: the protocol's decoder in both
 # encodings, the ROS 2 face's CDR, the spec in TOML and JSON, the samples CSV, the daemon's log
-# and session files),
+# and session files, a standby's copy of a session),
 # and exits non-zero if any target crashed, panicked, leaked past the memory limit or hung.
 #
 #   scripts/fuzz.sh            every target for FUZZ_SECONDS (default 30) each

@@ -226,8 +226,8 @@ impl Ship {
         into.failures = self.failures.load(Ordering::Relaxed);
     }
 
-    /// Starts the shipper's thread, sending as node `owner` on `zenoh`; it ends when the
-    /// daemon drops its last handle on the shipper.
+    /// Starts the shipper's thread, sending as node `owner` on `zenoh`; it ends at
+    /// [`Ship::stop`].
     pub(crate) fn start(
         self: &Arc<Self>,
         zenoh: zenoh::Session,

@@ -15,6 +15,23 @@ fn pair(name: &str) -> (Daemon, Daemon, String) {
     crate::common::pair(name, "cluster", "")
 }
 
+/// Two daemons both named `node`, started at once, b connected to a.
+fn pair_named(name: &str, node: &str) -> (Daemon, Daemon, String) {
+    let (pa, pb) = (free_port(), free_port());
+    let prefix = format!("cluster{pa}");
+    let top = format!("node = \"{node}\"");
+    let a = Daemon::start_in(&scratch(&format!("{name}-a")), &prefix, pa, &top, "", "");
+    let b = Daemon::start_in(
+        &scratch(&format!("{name}-b")),
+        &prefix,
+        pb,
+        &top,
+        &format!("connect = [\"tcp/127.0.0.1:{pa}\"]"),
+        "",
+    );
+    (a, b, prefix)
+}
+
 /// A client connected to `endpoint` only, once `nodes` daemons have their names up and a
 /// moment has passed for the daemons to see each other's.
 async fn client_of(endpoint: &str, prefix: &str, nodes: usize) -> Client {
@@ -262,6 +279,46 @@ fn a_second_daemon_under_a_taken_node_name_refuses_to_start() {
     let log = b.log_text();
     assert!(log.contains("node name \"same\" is taken"), "{log}");
     drop(a);
+}
+
+#[test]
+fn of_two_daemons_starting_at_once_under_one_name_exactly_one_stays() {
+    let (mut a, mut b, prefix) = pair_named("twins", "twin");
+    // The one with the larger Zenoh id gives way, after waiting out the name in case the
+    // other is its own previous run (15 s).
+    let t = std::time::Instant::now();
+    let gone = loop {
+        match (a.child.try_wait().unwrap(), b.child.try_wait().unwrap()) {
+            (Some(s), None) => break (s, &a, &b),
+            (None, Some(s)) => break (s, &b, &a),
+            (None, None) => {}
+            both => panic!("both exited: {both:?}\n{}\n{}", a.log_text(), b.log_text()),
+        }
+        assert!(
+            t.elapsed() < Duration::from_secs(40),
+            "both still run:\n{}\n{}",
+            a.log_text(),
+            b.log_text()
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let (status, loser, winner) = gone;
+    assert!(!status.success());
+    assert!(
+        loser.log_text().contains("node name \"twin\" is taken"),
+        "{}",
+        loser.log_text()
+    );
+    // The other serves under the name, alone.
+    let rt = runtime();
+    rt.block_on(async {
+        let c = client_of(&winner.endpoint, &prefix, 1).await;
+        assert_eq!(c.nodes().await.unwrap(), vec!["twin".to_string()]);
+    });
+    std::thread::sleep(Duration::from_millis(500));
+    assert!(a.child.try_wait().unwrap().is_none() || b.child.try_wait().unwrap().is_none());
+    a.kill9();
+    b.kill9();
 }
 
 #[test]
