@@ -242,14 +242,13 @@ impl Ship {
             .name("shipper".into())
             .spawn(move || {
                 let mut s = Shipper {
-                    zenoh,
-                    keys,
                     owner,
                     arch: arch(),
                     failing: 0,
                 };
+                let mut send = |standby: &str, batch: &Batch| send(&zenoh, &keys, standby, batch);
                 while let Some(ship) = ship.upgrade() {
-                    if ship.stopped.load(Ordering::Acquire) || !s.round(&ship, &rx) {
+                    if ship.stopped.load(Ordering::Acquire) || !s.round(&ship, &rx, &mut send) {
                         return;
                     }
                 }
@@ -258,10 +257,12 @@ impl Ship {
     }
 }
 
+/// A standby's answers to a batch: the record each session's copy needs next (`None`: the
+/// whole copy), or why it took nothing.
+type Answers = Result<Vec<(String, Option<u64>)>, String>;
+
 /// The shipper thread's own state.
 struct Shipper {
-    zenoh: zenoh::Session,
-    keys: Keys,
     owner: String,
     arch: String,
     /// Batches failed in a row (the first of them is warned of).
@@ -269,9 +270,14 @@ struct Shipper {
 }
 
 impl Shipper {
-    /// Takes what is queued (waiting up to 100 ms for it), sends it as one batch and applies
-    /// the answer. False once the queue is closed.
-    fn round(&mut self, ship: &Ship, rx: &Receiver<ToShip>) -> bool {
+    /// Takes what is queued (waiting up to 100 ms for it), sends it as one batch with `send`
+    /// and applies the answer. False once the queue is closed.
+    fn round(
+        &mut self,
+        ship: &Ship,
+        rx: &Receiver<ToShip>,
+        send: &mut dyn FnMut(&str, &Batch) -> Answers,
+    ) -> bool {
         let mut msgs = Vec::new();
         match rx.recv_timeout(Duration::from_millis(100)) {
             Ok(m) => msgs.push(m),
@@ -359,7 +365,7 @@ impl Shipper {
             arch: self.arch.clone(),
             items,
         };
-        match self.send(&standby.node, &batch) {
+        match send(&standby.node, &batch) {
             Ok(answers) => {
                 ship.batches.fetch_add(1, Ordering::Relaxed);
                 if self.failing > 0 {
@@ -410,32 +416,31 @@ impl Shipper {
         }
         true
     }
+}
 
-    /// Sends a batch and waits for the standby's answer, up to [`ACK_TIMEOUT`] and a second
-    /// per [`BYTES_PER_SECOND`] it carries.
-    fn send(&self, standby: &str, batch: &Batch) -> Result<Vec<(String, Option<u64>)>, String> {
-        let bytes = encode(batch);
-        let timeout =
-            ACK_TIMEOUT + Duration::from_secs_f64(bytes.len() as f64 / BYTES_PER_SECOND as f64);
-        let replies = self
-            .zenoh
-            .get(self.keys.replica(standby))
-            .payload(bytes)
-            .timeout(timeout)
-            .wait()
-            .map_err(|e| e.to_string())?;
-        let reply = replies
-            .recv_timeout(timeout + Duration::from_millis(100))
-            .map_err(|e| e.to_string())?
-            .ok_or("no answer in time")?;
-        let sample = reply
-            .result()
-            .map_err(|e| format!("{:?}", e.payload().to_bytes()))?;
-        match decode::<Ack>(&sample.payload().to_bytes()) {
-            Ok(Ack::Taken(answers)) => Ok(answers),
-            Ok(Ack::Refused(why)) => Err(format!("refused: {why}")),
-            Err(e) => Err(format!("an answer that does not decode: {e}")),
-        }
+/// Sends a batch to `standby` over Zenoh and waits for its answer, up to [`ACK_TIMEOUT`] and
+/// a second per [`BYTES_PER_SECOND`] it carries.
+fn send(zenoh: &zenoh::Session, keys: &Keys, standby: &str, batch: &Batch) -> Answers {
+    let bytes = encode(batch);
+    let timeout =
+        ACK_TIMEOUT + Duration::from_secs_f64(bytes.len() as f64 / BYTES_PER_SECOND as f64);
+    let replies = zenoh
+        .get(keys.replica(standby))
+        .payload(bytes)
+        .timeout(timeout)
+        .wait()
+        .map_err(|e| e.to_string())?;
+    let reply = replies
+        .recv_timeout(timeout + Duration::from_millis(100))
+        .map_err(|e| e.to_string())?
+        .ok_or("no answer in time")?;
+    let sample = reply
+        .result()
+        .map_err(|e| format!("{:?}", e.payload().to_bytes()))?;
+    match decode::<Ack>(&sample.payload().to_bytes()) {
+        Ok(Ack::Taken(answers)) => Ok(answers),
+        Ok(Ack::Refused(why)) => Err(format!("refused: {why}")),
+        Err(e) => Err(format!("an answer that does not decode: {e}")),
     }
 }
 
@@ -445,3 +450,6 @@ fn out_of_step(log: &LogState) {
         log.wake();
     }
 }
+
+#[cfg(test)]
+mod tests;

@@ -1,0 +1,182 @@
+//! The shipper against a real standby's copies (`Follow`, in a temp directory) in place of
+//! Zenoh: a session copied whole, its records shipped as committed, a lost record healed by a
+//! new copy, a standby going away, a deletion; and the sync flag a command waits on.
+
+use std::fs;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use ergodic_engine::tt::TensorTrain;
+use ergodic_protocol::CreateSession;
+
+use super::*;
+use crate::config::Standby;
+use crate::follow::Follow;
+use crate::store::{TrainData, WalRecord, WhatFile, frame};
+
+fn tmpdir(name: &str) -> PathBuf {
+    let p = std::env::temp_dir().join(format!("ergodicd-shipper-{name}-{}", std::process::id()));
+    let _ = fs::remove_dir_all(&p);
+    fs::create_dir_all(&p).unwrap();
+    p
+}
+
+fn frames(range: std::ops::Range<u64>) -> Vec<u8> {
+    let mut out = Vec::new();
+    for index in range {
+        let mut b = Vec::new();
+        frame(&WalRecord::Reset { index, daemon_ns: 1 }, &mut b);
+        out.extend(b);
+    }
+    out
+}
+
+/// The owner's session `s`, its log holding records 0..3.
+fn owner_session(root: &Path) -> SessionDir {
+    let dir = SessionDir::at(root.join("owner/s"));
+    let req: CreateSession = serde_json::from_str(
+        r#"{"session": "s", "orientation": null, "spec": {"domain": {"lower": [0, 0],
+            "upper": [1, 1]}, "basis": {"k": 4}, "reference": {"kind": "uniform"},
+            "controller": {"u_max": 0.5, "dt": 0.1, "x0": [0.5, 0.5]}}}"#,
+    )
+    .unwrap();
+    let what = WhatFile {
+        what: TrainData::of(&TensorTrain::zeros(&[4, 4]).unwrap()),
+        preprocess_us: 1,
+        recording: None,
+    };
+    dir.create(&req, &what).unwrap();
+    fs::write(dir.path().join("wal-00000000000000000000.log"), frames(0..3)).unwrap();
+    dir
+}
+
+/// Appends records to the owner's log, as its writer would.
+fn commit(dir: &SessionDir, range: std::ops::Range<u64>) {
+    let mut f = fs::OpenOptions::new()
+        .append(true)
+        .open(dir.path().join("wal-00000000000000000000.log"))
+        .unwrap();
+    f.write_all(&frames(range)).unwrap();
+}
+
+#[test]
+fn records_reach_the_standby_a_lost_one_is_healed_by_a_copy_and_sync_follows_the_copy() {
+    let root = tmpdir("ship");
+    let dir = owner_session(&root);
+    let log = Arc::new(LogState::new(3));
+    let ship = Ship::new();
+    let rx = lock(&ship.rx).take().unwrap();
+    ship.open("s", dir.clone(), log.clone());
+    let follow = Follow::new(
+        Standby {
+            follow: "owner".into(),
+            mode: StandbyMode::Sync,
+            grace: Duration::from_secs(1),
+        },
+        &root.join("standby"),
+    );
+    let mut send = |_: &str, b: &Batch| match follow.apply(b.clone(), 8, false) {
+        Ack::Taken(a) => Ok(a),
+        Ack::Refused(why) => Err(why),
+    };
+    let mut s = Shipper {
+        owner: "owner".into(),
+        arch: arch(),
+        failing: 0,
+    };
+    let copy = SessionDir::at(root.join("standby/follow/owner/s"));
+    let held = |c: &SessionDir| c.read_wal().map_or(0, |r| r.len());
+
+    // No standby: nothing is shipped, and a writer hands nothing over.
+    assert!(s.round(&ship, &rx, &mut send));
+    assert!(!ship.active() && !copy.path().exists());
+
+    // A standby appears: the session is copied whole, and its commands now wait for it.
+    ship.follower("sb", "sync", true);
+    assert!(s.round(&ship, &rx, &mut send));
+    assert!(ship.active());
+    assert_eq!(held(&copy), 3);
+    assert_eq!(log.replicated.load(Ordering::Acquire), 3);
+    assert!(log.sync.load(Ordering::Acquire));
+
+    // Records shipped as they are committed.
+    commit(&dir, 3..5);
+    ship.records(&"s".into(), 3, frames(3..5), &log);
+    assert!(s.round(&ship, &rx, &mut send));
+    assert_eq!(held(&copy), 5);
+    assert_eq!(log.replicated.load(Ordering::Acquire), 5);
+
+    // Records 5 and 6 never reach the shipper: 7 is a gap, out of step until a new copy
+    // (read from the owner's log, which has them all) is answered.
+    commit(&dir, 5..8);
+    ship.records(&"s".into(), 7, frames(7..8), &log);
+    assert!(s.round(&ship, &rx, &mut send));
+    assert!(!log.sync.load(Ordering::Acquire), "out of step after the gap");
+    assert_eq!(held(&copy), 5);
+    assert!(s.round(&ship, &rx, &mut send));
+    assert_eq!(held(&copy), 8);
+    assert_eq!(log.replicated.load(Ordering::Acquire), 8);
+    assert!(log.sync.load(Ordering::Acquire));
+    let mut stats = StandbyStats::default();
+    ship.stats(&mut stats);
+    assert_eq!(
+        (stats.followed_by.as_str(), stats.in_step, stats.copies),
+        ("sb", 1, 2)
+    );
+
+    // A standby that does not answer: out of step, and copied again once it does.
+    let mut silent = |_: &str, _: &Batch| -> Answers { Err("no answer in time".into()) };
+    commit(&dir, 8..9);
+    ship.records(&"s".into(), 8, frames(8..9), &log);
+    assert!(s.round(&ship, &rx, &mut silent));
+    assert!(!log.sync.load(Ordering::Acquire));
+    assert!(s.round(&ship, &rx, &mut send));
+    assert_eq!(held(&copy), 9);
+    assert!(log.sync.load(Ordering::Acquire));
+
+    // The standby goes: commands stop waiting at once.
+    ship.follower("sb", "sync", false);
+    assert!(s.round(&ship, &rx, &mut send));
+    assert!(!ship.active() && !log.sync.load(Ordering::Acquire));
+
+    // Back, then the session is deleted: its copy goes too.
+    ship.follower("sb", "sync", true);
+    assert!(s.round(&ship, &rx, &mut send));
+    assert!(copy.path().exists());
+    ship.close("s", true);
+    assert!(s.round(&ship, &rx, &mut send));
+    assert!(!copy.path().exists());
+    fs::remove_dir_all(&root).unwrap();
+}
+
+#[test]
+fn an_async_standby_never_makes_a_command_wait() {
+    let root = tmpdir("async");
+    let dir = owner_session(&root);
+    let log = Arc::new(LogState::new(3));
+    let ship = Ship::new();
+    let rx = lock(&ship.rx).take().unwrap();
+    ship.open("s", dir, log.clone());
+    let follow = Follow::new(
+        Standby {
+            follow: "owner".into(),
+            mode: StandbyMode::Async,
+            grace: Duration::from_secs(1),
+        },
+        &root.join("standby"),
+    );
+    let mut send = |_: &str, b: &Batch| match follow.apply(b.clone(), 8, false) {
+        Ack::Taken(a) => Ok(a),
+        Ack::Refused(why) => Err(why),
+    };
+    let mut s = Shipper {
+        owner: "owner".into(),
+        arch: arch(),
+        failing: 0,
+    };
+    ship.follower("sb", "async", true);
+    assert!(s.round(&ship, &rx, &mut send));
+    assert_eq!(log.replicated.load(Ordering::Acquire), 3);
+    assert!(!log.sync.load(Ordering::Acquire));
+    fs::remove_dir_all(&root).unwrap();
+}
