@@ -10,7 +10,7 @@ use nalgebra::UnitQuaternion;
 
 /// `daemon/src/store/`, the daemon's log, snapshot and session-file readers.
 #[path = "../../daemon/src/store/mod.rs"]
-#[allow(dead_code, missing_docs)]
+#[allow(dead_code, missing_docs, unused_imports)]
 pub mod store;
 
 /// `tools/src/specfile.rs`, the command line's spec and samples reader.

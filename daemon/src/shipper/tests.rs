@@ -25,7 +25,13 @@ fn frames(range: std::ops::Range<u64>) -> Vec<u8> {
     let mut out = Vec::new();
     for index in range {
         let mut b = Vec::new();
-        frame(&WalRecord::Reset { index, daemon_ns: 1 }, &mut b);
+        frame(
+            &WalRecord::Reset {
+                index,
+                daemon_ns: 1,
+            },
+            &mut b,
+        );
         out.extend(b);
     }
     out
@@ -46,7 +52,11 @@ fn owner_session(root: &Path) -> SessionDir {
         recording: None,
     };
     dir.create(&req, &what).unwrap();
-    fs::write(dir.path().join("wal-00000000000000000000.log"), frames(0..3)).unwrap();
+    fs::write(
+        dir.path().join("wal-00000000000000000000.log"),
+        frames(0..3),
+    )
+    .unwrap();
     dir
 }
 
@@ -111,7 +121,10 @@ fn records_reach_the_standby_a_lost_one_is_healed_by_a_copy_and_sync_follows_the
     commit(&dir, 5..8);
     ship.records(&"s".into(), 7, frames(7..8), &log);
     assert!(s.round(&ship, &rx, &mut send));
-    assert!(!log.sync.load(Ordering::Acquire), "out of step after the gap");
+    assert!(
+        !log.sync.load(Ordering::Acquire),
+        "out of step after the gap"
+    );
     assert_eq!(held(&copy), 5);
     assert!(s.round(&ship, &rx, &mut send));
     assert_eq!(held(&copy), 8);
