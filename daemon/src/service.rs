@@ -2,8 +2,10 @@
 //! ([`crate::cluster`]), declares one subscriber for every session's states, one queryable
 //! for every session's request/response steps and one for every admin request (and, with the
 //! ROS 2 face on, one for every session's ROS poses) and its own admin queryable, announces
-//! its stored sessions (their tokens), takes its node name on the network, restores the
-//! sessions, declares the liveliness token, serves until told to stop, and shuts down. The
+//! its stored sessions (their tokens; `stored.rs`), takes its node name on the network,
+//! restores the sessions, starts shipping records to a standby that follows it
+//! (`shipper.rs`) and, with `[standby]`, following another daemon (`standby.rs`), declares
+//! the liveliness token, serves until told to stop, and shuts down. The
 //! subscriber and queryables exist before the stored sessions are restored and answer
 //! `unavailable` until they are; the liveliness token is declared once everything is
 //! served. The path of one control step is in docs/ARCHITECTURE.md.

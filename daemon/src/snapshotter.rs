@@ -5,6 +5,7 @@
 //! 0.34-0.42 s for them, `scripts/latency-under-disk-load.sh`).
 
 use std::fs::File;
+use std::sync::Arc;
 use std::sync::mpsc::{Receiver, SyncSender, sync_channel};
 use std::thread::JoinHandle;
 
@@ -12,6 +13,7 @@ use ergodic_protocol::{ErrorCode, ErrorReply};
 use thiserror::Error;
 
 use crate::job::Ack;
+use crate::shipper::Ship;
 use crate::store::{SessionDir, SnapshotFile, StoreError};
 
 /// Snapshots the snapshotter may hold before the writer skips one (one is taken every
@@ -118,4 +120,21 @@ pub(crate) fn write_snapshot(dir: &SessionDir, job: &SnapshotJob) -> Result<(), 
     dir.write_snapshot(&job.snap)?;
     dir.prune_wal(job.snap.next_index)?;
     Ok(())
+}
+
+/// [`write_snapshot`], then the snapshot handed to the shipper for the standby's copy (which
+/// drops the records it covers), when a standby follows this daemon.
+pub(crate) fn write_and_ship(
+    ship: Arc<Ship>,
+    session: Arc<str>,
+) -> impl Fn(&SessionDir, &SnapshotJob) -> Result<(), SnapshotError> + Send + 'static {
+    move |dir, job| {
+        write_snapshot(dir, job)?;
+        if ship.active()
+            && let Ok(bytes) = job.snap.to_bytes()
+        {
+            ship.snapshot(&session, bytes);
+        }
+        Ok(())
+    }
 }

@@ -24,7 +24,7 @@ use crate::answer::{answer, command_out, orientation_of, refusal};
 use crate::config::{Durability, LogFailure};
 use crate::job::{Arrival, Handle, Job, RosShape, Route, Shared};
 use crate::log_state::{HEAL_RETRY, LogState, PIPELINE, Status};
-use crate::snapshotter::write_snapshot;
+use crate::snapshotter::write_and_ship;
 use crate::stats::{Counters, Stage};
 use crate::store::{WalRecord, frame};
 use crate::wire::{Out, Publishers, send};
@@ -95,8 +95,7 @@ pub(crate) fn spawn(
     let name = session.id().to_string();
     let log = Arc::new(LogState::new(session.next_index()));
     shared.ship.open(&name, files.dir.clone(), log.clone());
-    let (ship, id): (_, Arc<str>) = (shared.ship.clone(), name.as_str().into());
-    let shipped = (ship.clone(), id.clone());
+    let id: Arc<str> = name.as_str().into();
     let writer = start_writer(
         &name,
         files,
@@ -104,17 +103,8 @@ pub(crate) fn spawn(
         log.clone(),
         (shared.durability, shared.log_failure),
         session.next_index(),
-        move |dir: &crate::store::SessionDir, job: &crate::snapshotter::SnapshotJob| {
-            write_snapshot(dir, job)?;
-            // The standby's copy drops the records the snapshot covers.
-            if ship.active()
-                && let Ok(bytes) = job.snap.to_bytes()
-            {
-                ship.snapshot(&id, bytes);
-            }
-            Ok(())
-        },
-        shipped,
+        write_and_ship(shared.ship.clone(), id.clone()),
+        (shared.ship.clone(), id),
     )?;
     let missed = Missed::of(&session, shared.taken_over);
     let pipeline = shared.durability == Durability::Power;
