@@ -13,7 +13,7 @@ use ergodic_protocol::{StandbyStats, check_session};
 
 use crate::config::Standby;
 use crate::replica::{Ack, Batch, Item, arch};
-use crate::store::{CopyError, SessionDir};
+use crate::store::{CopyError, SessionDir, StoreError};
 
 /// What the copies are at.
 #[derive(Debug, Default)]
@@ -116,6 +116,13 @@ impl Follow {
                  commands will be close to, not bit for bit, what it would have sent"
             );
         }
+        if let Some(bad) = batch
+            .items
+            .iter()
+            .find(|i| check_session(i.session()).is_err())
+        {
+            return Ack::Refused(format!("{:?} is not a session id", bad.session()));
+        }
         let mut c = lock(&self.copies);
         if c.taken {
             return Ack::Refused("this daemon took the sessions over".into());
@@ -123,9 +130,6 @@ impl Follow {
         let mut answers = Vec::with_capacity(batch.items.len());
         for item in batch.items {
             let id = item.session().to_string();
-            if check_session(&id).is_err() {
-                return Ack::Refused(format!("{id:?} is not a session id"));
-            }
             let dir = SessionDir::at(self.dir.join(&id));
             let next = c.next.get(&id).copied().flatten();
             let result = match item {
@@ -149,29 +153,25 @@ impl Follow {
                         continue;
                     }
                     std::fs::create_dir_all(&self.dir)
-                        .map_err(|e| CopyError::Bad {
-                            part: "follow",
-                            message: e.to_string(),
+                        .map_err(|error| {
+                            CopyError::Store(StoreError::Io {
+                                path: self.dir.clone(),
+                                error,
+                            })
                         })
                         .and_then(|()| dir.write_copy(&copy))
+                        .map(Some)
                 }
-                Item::Records { first, frames, .. } => match next {
-                    Some(n) => dir.append_copy(n, (first, &frames), sync),
-                    None => Err(CopyError::Gap {
-                        expected: 0,
-                        found: first,
-                    }),
-                },
-                Item::Snapshot { bytes, .. } => match next {
-                    Some(n) => dir.snapshot_copy(n, &bytes),
-                    None => Err(CopyError::Gap {
-                        expected: 0,
-                        found: 0,
-                    }),
-                },
+                // Without an up-to-date copy, records and snapshots wait for the whole copy.
+                Item::Records { first, frames, .. } => next
+                    .map(|n| dir.append_copy(n, (first, &frames), sync))
+                    .transpose(),
+                Item::Snapshot { bytes, .. } => {
+                    next.map(|n| dir.snapshot_copy(n, &bytes)).transpose()
+                }
             };
             let n = match result {
-                Ok(n) => Some(n),
+                Ok(n) => n,
                 Err(CopyError::Gap { .. }) => None,
                 Err(e) => {
                     tracing::warn!(session = id, "the copy is not updated: {e}");
