@@ -309,3 +309,65 @@ fn a_sync_standby_takes_over_when_its_owners_host_dies_and_the_commands_go_on_bi
     let row = list.lines().find(|l| l.starts_with("arm")).unwrap();
     assert!(row.split_whitespace().any(|c| c == "db"), "{row}");
 }
+
+#[test]
+fn an_async_standby_cut_off_before_its_owner_dies_counts_the_states_its_copy_missed() {
+    let test = "an_async_standby_cut_off_before_its_owner_dies_counts_the_states_its_copy_missed";
+    let Some(lab) = Lab::or_skip(test, "lost", &["da", "db", "r1"]) else {
+        return;
+    };
+    let _router = lab.router();
+    let _owner = lab.daemon("da");
+    let standby = lab.daemon_with(
+        "db",
+        "[standby]\nfollow = \"da\"\nmode = \"async\"\ngrace_s = 1.0\n",
+    );
+    standby.wait_for_log("following", Duration::from_secs(30));
+    run(&mut lab.ergodic(
+        "r1",
+        &[
+            "session",
+            "create",
+            "arm",
+            "examples/gmm-2d.toml",
+            "--node",
+            "da",
+        ],
+    ));
+    let steps = 900u64;
+    let (p, _) = drive(&lab, "arm", (0, steps), true);
+    // The standby is cut off for 4 s (longer than the 3 s lease: the router drops it), and
+    // the owner's host dies 3 s into that; the robot's steps meanwhile reach no copy.
+    std::thread::sleep(Duration::from_millis(2000));
+    lab.link("db", false);
+    std::thread::sleep(Duration::from_millis(3000));
+    lab.kill_host("da");
+    std::thread::sleep(Duration::from_millis(1000));
+    lab.link("db", true);
+    let (status, log) = p.finish(Duration::from_secs(90));
+    assert!(
+        status.success(),
+        "the drive failed:\n{log}\n{}",
+        standby.log_text()
+    );
+    let stats: serde_json::Value = serde_json::from_str(&run(
+        &mut lab.ergodic("r1", &["session", "stats", "--node", "db"])
+    ))
+    .unwrap();
+    let lost = stats["standby"]["states_lost"].as_u64().unwrap();
+    let info: serde_json::Value =
+        serde_json::from_str(&run(&mut lab.ergodic("r1", &["session", "info", "arm"]))).unwrap();
+    let applied = info["steps"].as_u64().unwrap();
+    println!(
+        "async standby cut off 3 s before its owner's host died (100 Hz): {lost} states lost, \
+         {applied} of {steps} in the session"
+    );
+    assert_eq!(stats["standby"]["taken_over"], 1, "{}", standby.log_text());
+    assert_eq!(
+        applied + lost,
+        steps,
+        "each state applied once, but the ones counted lost"
+    );
+    // About the 3 s the owner stepped with no copy reaching the standby.
+    assert!(lost > 100, "{lost}: the cut should have cost states");
+}
