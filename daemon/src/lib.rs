@@ -15,7 +15,11 @@
 //!   thread and swapped in between two steps, and logged: a restore computes it again to the
 //!   same bits;
 //! - bad input of any kind gets an error reply where one is possible, is counted, and changes
-//!   no session.
+//!   no session;
+//! - a daemon may follow another's sessions (`[standby]`): it keeps a copy of each and takes
+//!   them over when the other's name has been gone for the grace; in `sync` mode a command is
+//!   sent only once the standby has its record, so the commands after a takeover are bit for
+//!   bit the owner's.
 //!
 //! The session model itself (applying a state, the retry rule) is the `ergodic-session`
 //! crate; the threads of a session and the persistence format are described in
