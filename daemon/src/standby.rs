@@ -140,7 +140,8 @@ async fn owner_up(ctx: &Context, owner: &str) -> Result<bool, zenoh::Error> {
 }
 
 /// Moves every copy into this daemon's sessions and restores it; a session another node
-/// owns (or this one holds already) is left where it is, and said so.
+/// owns (or this one holds already, or beyond `max_sessions`) is left where it is, and said
+/// so.
 async fn take_over(ctx: &Arc<Context>, follow: &Follow) {
     let owner = &follow.config.follow;
     let gone = lock(&follow.down_since).map(|t| t.elapsed());
@@ -152,6 +153,18 @@ async fn take_over(ctx: &Arc<Context>, follow: &Follow) {
                 session = id,
                 other,
                 "not taken over: node {other:?} owns it; the copy stays in {}",
+                path.display()
+            );
+            continue;
+        }
+        let (running, max) = (
+            read(&ctx.registry).sessions.len(),
+            read(&ctx.limits).max_sessions,
+        );
+        if running >= max {
+            tracing::error!(
+                session = id,
+                "not taken over: this daemon runs {running} sessions, its [limits]                  max_sessions; the copy stays in {}",
                 path.display()
             );
             continue;
