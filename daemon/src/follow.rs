@@ -127,6 +127,9 @@ impl Follow {
         if c.taken {
             return Ack::Refused("this daemon took the sessions over".into());
         }
+        if let Some(list) = &batch.sessions {
+            self.keep_only(&mut c, list);
+        }
         let mut answers = Vec::with_capacity(batch.items.len());
         for item in batch.items {
             let id = item.session().to_string();
@@ -184,6 +187,34 @@ impl Follow {
             answers.push((id, n));
         }
         Ack::Taken(answers)
+    }
+
+    /// Drops the copies of sessions the owner no longer has (deleted while it could not tell
+    /// this standby).
+    fn keep_only(&self, c: &mut Copies, list: &[String]) {
+        for (id, path) in copy_dirs(&self.dir) {
+            if !list.contains(&id) {
+                c.next.remove(&id);
+                match std::fs::remove_dir_all(&path) {
+                    Ok(()) => {
+                        tracing::info!(session = id, "copy dropped: the owner has no such session")
+                    }
+                    Err(e) => {
+                        tracing::warn!(session = id, "dropping the copy of a deleted session: {e}")
+                    }
+                }
+            }
+        }
+    }
+
+    /// Follows on after a takeover given up: the copies are taken again (and asked for whole,
+    /// as at start).
+    pub(crate) fn untake(&self) {
+        let mut c = lock(&self.copies);
+        c.taken = false;
+        for (id, _) in copy_dirs(&self.dir) {
+            c.next.insert(id, None);
+        }
     }
 
     /// Marks the copies taken over (no batch is taken after this) and hands their

@@ -17,6 +17,9 @@ pub(crate) struct Batch {
     pub(crate) owner: String,
     /// The owner's arithmetic ([`arch`]): a standby with other kernels computes other bits.
     pub(crate) arch: String,
+    /// Every session the owner has, when it sends the list (after its standby appeared,
+    /// changed or failed to answer): the standby drops the copies of any other.
+    pub(crate) sessions: Option<Vec<String>>,
     /// In order.
     pub(crate) items: Vec<Item>,
 }
@@ -128,6 +131,7 @@ mod tests {
         let b = Batch {
             owner: "a".into(),
             arch: arch(),
+            sessions: Some(vec!["s".into()]),
             items: vec![
                 Item::Records {
                     session: "s".into(),

@@ -355,9 +355,10 @@ async fn ship_to_standby(ctx: &Arc<Context>) -> Result<zenoh::pubsub::Subscriber
         .declare_subscriber(ctx.keys.standby_tokens(&me))
         .history(true)
         .callback(move |s| {
-            if let Some((standby, mode)) = c.keys.standby_token_of(&me, s.key_expr().as_str()) {
+            if let Some((standby, mode, zid)) = c.keys.standby_token_of(&me, s.key_expr().as_str())
+            {
                 let up = s.kind() == zenoh::sample::SampleKind::Put;
-                c.ship.follower(standby, mode, up);
+                c.ship.follower(standby, mode, zid, up);
             }
         })
         .await

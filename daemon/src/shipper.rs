@@ -1,6 +1,9 @@
 //! The owner's side of a standby: one thread that sends the daemon's log records, snapshots
 //! and deletions to the daemon that follows it (its token `<prefix>/node/<me>/standby/<it>/
-//! <mode>`), in batches on `<prefix>/node/<it>/replica`, one batch in flight at a time.
+//! <mode>/<zid>`), in batches on `<prefix>/node/<it>/replica`, one batch in flight at a time:
+//! records and snapshots first, then the whole copies due, at most 8 (or 16 MiB) a batch.
+//! After the standby appears, changes or fails to answer, the first batch lists every
+//! session, so that it drops the copies of sessions deleted meanwhile.
 //!
 //! A session's writer hands over the records of each commit (only while a standby is there),
 //! its snapshotter each snapshot written. A session the standby has no up-to-date copy of
@@ -45,19 +48,27 @@ const RETRY_MAX: Duration = Duration::from_secs(5);
 /// before it is offered again.
 const REFUSED_AGAIN: Duration = Duration::from_secs(5);
 
-/// How long a batch may take to send on top of [`ACK_TIMEOUT`]: a second per this many bytes.
+/// How long a batch may take to send on top of [`ACK_TIMEOUT`]: a second per this many bytes,
+/// and [`COPY_TIME`] per whole copy (the standby's fsyncs of its files).
 const BYTES_PER_SECOND: usize = 10_000_000;
+const COPY_TIME: Duration = Duration::from_millis(100);
 
-/// What the writers and snapshotters hand the shipper.
+/// What the writers and snapshotters hand the shipper. Each carries its session's log
+/// state, so that what an earlier session of the same id left queued is told apart.
 enum ToShip {
     /// Records `first..` of a session, framed, as committed.
     Records {
         session: Arc<str>,
+        log: Arc<LogState>,
         first: u64,
         frames: Vec<u8>,
     },
     /// A snapshot written.
-    Snapshot { session: Arc<str>, bytes: Vec<u8> },
+    Snapshot {
+        session: Arc<str>,
+        log: Arc<LogState>,
+        bytes: Vec<u8>,
+    },
 }
 
 /// Where a session's copy on the standby is.
@@ -80,11 +91,12 @@ struct Shipped {
     not_before: Option<Instant>,
 }
 
-/// The standby, as its token says.
+/// The standby, as its token says (`zid`: which run of it).
 #[derive(Debug, Clone, PartialEq, Eq)]
 struct Follower {
     node: String,
     mode: StandbyMode,
+    zid: String,
 }
 
 /// What the daemon's parts share with the shipper.
@@ -160,9 +172,16 @@ impl Ship {
     }
 
     /// A writer's commit; if the queue is full the session's copy is sent again instead.
-    pub(crate) fn records(&self, session: &Arc<str>, first: u64, frames: Vec<u8>, log: &LogState) {
+    pub(crate) fn records(
+        &self,
+        session: &Arc<str>,
+        first: u64,
+        frames: Vec<u8>,
+        log: &Arc<LogState>,
+    ) {
         let m = ToShip::Records {
             session: session.clone(),
+            log: log.clone(),
             first,
             frames,
         };
@@ -172,21 +191,23 @@ impl Ship {
     }
 
     /// A snapshot written (dropped if the queue is full: the records go on all the same).
-    pub(crate) fn snapshot(&self, session: &Arc<str>, bytes: Vec<u8>) {
+    pub(crate) fn snapshot(&self, session: &Arc<str>, bytes: Vec<u8>, log: &Arc<LogState>) {
         let _ = self.tx.try_send(ToShip::Snapshot {
             session: session.clone(),
+            log: log.clone(),
             bytes,
         });
     }
 
-    /// A standby token appeared or went.
-    pub(crate) fn follower(&self, node: &str, mode: &str, up: bool) {
+    /// A standby token (of run `zid`) appeared or went.
+    pub(crate) fn follower(&self, node: &str, mode: &str, zid: &str, up: bool) {
         let Some(mode) = StandbyMode::of(mode) else {
             return;
         };
         let f = Follower {
             node: node.to_string(),
             mode,
+            zid: zid.to_string(),
         };
         let mut all = lock(&self.followers);
         all.retain(|g| *g != f);
@@ -197,7 +218,7 @@ impl Ship {
                 "a standby follows this daemon"
             );
             all.push(f);
-            all.sort_by(|a, b| a.node.cmp(&b.node));
+            all.sort_by(|a, b| (&a.node, &a.zid).cmp(&(&b.node, &b.zid)));
             if all.len() > 1 {
                 tracing::warn!(standbys = ?all.iter().map(|f| &f.node).collect::<Vec<_>>(), "more than one daemon follows this one: only the first by name gets the records");
             }
@@ -206,7 +227,8 @@ impl Ship {
         }
     }
 
-    /// The standby that gets the records: the first by name.
+    /// The standby that gets the records: the first by name (and Zenoh id, for two runs of
+    /// one standby while the older one's token lingers).
     fn standby(&self) -> Option<Follower> {
         lock(&self.followers).first().cloned()
     }
@@ -241,11 +263,7 @@ impl Ship {
         std::thread::Builder::new()
             .name("shipper".into())
             .spawn(move || {
-                let mut s = Shipper {
-                    owner,
-                    arch: arch(),
-                    failing: 0,
-                };
+                let mut s = Shipper::new(owner);
                 let mut send = |standby: &str, batch: &Batch| send(&zenoh, &keys, standby, batch);
                 while let Some(ship) = ship.upgrade() {
                     if ship.stopped.load(Ordering::Acquire) || !s.round(&ship, &rx, &mut send) {
@@ -267,11 +285,34 @@ struct Shipper {
     arch: String,
     /// Batches failed in a row (the first of them is warned of).
     failing: u32,
+    /// The standby the last batch went to; another one gets every copy anew.
+    last: Option<String>,
+    /// The next batch carries the list of this daemon's sessions, so that the standby drops
+    /// the copies of sessions deleted while it could not be told (set when a standby
+    /// appears, changes or fails to answer).
+    resync: bool,
 }
 
+/// Whole copies one batch carries at most, by count and by bytes (at least one copy): a
+/// batch stays within what the standby answers in time, and the next round sends the rest.
+const COPIES_PER_BATCH: usize = 8;
+const COPY_BYTES_PER_BATCH: usize = 16 << 20;
+
 impl Shipper {
-    /// Takes what is queued (waiting up to 100 ms for it), sends it as one batch with `send`
-    /// and applies the answer. False once the queue is closed.
+    /// A shipper sending as node `owner`.
+    fn new(owner: String) -> Self {
+        Self {
+            owner,
+            arch: arch(),
+            failing: 0,
+            last: None,
+            resync: true,
+        }
+    }
+
+    /// Takes what is queued (waiting up to 100 ms for it) and sends it with `send`: first the
+    /// records and snapshots (what a sync command waits for), then the whole copies due, in
+    /// a batch of their own. False once the queue is closed.
     fn round(
         &mut self,
         ship: &Ship,
@@ -291,83 +332,160 @@ impl Shipper {
         }
         let Some(standby) = ship.standby() else {
             ship.active.store(false, Ordering::Release);
-            let mut sessions = lock(&ship.sessions);
-            for s in sessions.values_mut() {
-                s.copy = Copy::Needed;
-                out_of_step(&s.log);
-            }
-            lock(&ship.deleted).clear();
+            self.reset(ship);
             return true;
         };
         ship.active.store(true, Ordering::Release);
-        let mut items = Vec::new();
-        {
-            let mut sessions = lock(&ship.sessions);
-            for session in lock(&ship.deleted).drain(..) {
-                items.push(Item::Delete { session });
-            }
-            // Whole copies first: records queued behind them that the copy holds are skipped.
-            for (id, s) in sessions.iter_mut() {
-                if s.log.unshipped.swap(false, Ordering::AcqRel) {
-                    s.copy = Copy::Needed;
-                    out_of_step(&s.log);
-                }
-                if s.copy == Copy::Needed && s.not_before.is_none_or(|t| Instant::now() >= t) {
-                    match s.dir.copy_out() {
-                        Ok(copy) => {
-                            s.copy = Copy::Sent;
-                            ship.copies.fetch_add(1, Ordering::Relaxed);
-                            items.push(Item::Copy {
-                                session: id.to_string(),
-                                copy,
-                            });
-                        }
-                        // A snapshot pruned the log meanwhile: tried again next round.
-                        Err(e) => tracing::debug!(session = %id, "copy for the standby: {e}"),
-                    }
-                }
-            }
-            for m in msgs {
-                let (session, item) = match m {
-                    ToShip::Records {
-                        session,
-                        first,
-                        frames,
-                    } => {
-                        let item = Item::Records {
-                            session: session.to_string(),
-                            first,
-                            frames,
-                        };
-                        (session, item)
-                    }
-                    ToShip::Snapshot { session, bytes } => {
-                        let item = Item::Snapshot {
-                            session: session.to_string(),
-                            bytes,
-                        };
-                        (session, item)
-                    }
-                };
-                if sessions
-                    .get(&session)
-                    .is_some_and(|s| s.copy != Copy::Needed)
-                {
-                    items.push(item);
-                }
-            }
+        if self.last.as_deref() != Some(standby.node.as_str()) {
+            self.reset(ship);
+            self.last = Some(standby.node.clone());
         }
-        if items.is_empty() {
+        let (items, list) = self.records(ship, msgs);
+        if (!items.is_empty() || list.is_some())
+            && !self.exchange(ship, &standby, items, list, send)
+        {
             return true;
         }
+        let copies = self.copies(ship);
+        if !copies.is_empty() {
+            self.exchange(ship, &standby, copies, None, send);
+        }
+        true
+    }
+
+    /// Every session needs a whole copy, and the next batch the list of sessions.
+    fn reset(&mut self, ship: &Ship) {
+        for s in lock(&ship.sessions).values_mut() {
+            s.copy = Copy::Needed;
+            out_of_step(&s.log);
+        }
+        lock(&ship.deleted).clear();
+        self.resync = true;
+    }
+
+    /// The deletions, records and snapshots to send, for sessions whose copy is up to date
+    /// or on its way (of the same session: one deleted and made again under its id meanwhile
+    /// is another); and the list of sessions, when a resync is due.
+    fn records(&self, ship: &Ship, msgs: Vec<ToShip>) -> (Vec<Item>, Option<Vec<String>>) {
+        let sessions = lock(&ship.sessions);
+        let mut items: Vec<Item> = lock(&ship.deleted)
+            .drain(..)
+            .map(|session| Item::Delete { session })
+            .collect();
+        for m in msgs {
+            let (session, log, item) = match m {
+                ToShip::Records {
+                    session,
+                    log,
+                    first,
+                    frames,
+                } => {
+                    let item = Item::Records {
+                        session: session.to_string(),
+                        first,
+                        frames,
+                    };
+                    (session, log, item)
+                }
+                ToShip::Snapshot {
+                    session,
+                    log,
+                    bytes,
+                } => {
+                    let item = Item::Snapshot {
+                        session: session.to_string(),
+                        bytes,
+                    };
+                    (session, log, item)
+                }
+            };
+            if sessions
+                .get(&session)
+                .is_some_and(|s| s.copy != Copy::Needed && Arc::ptr_eq(&s.log, &log))
+            {
+                items.push(item);
+            }
+        }
+        let list = self
+            .resync
+            .then(|| sessions.keys().map(|k| k.to_string()).collect());
+        (items, list)
+    }
+
+    /// Whole copies of the sessions that need one, up to a batch's worth, read from their
+    /// directories outside the lock (a copy that a snapshot's pruning raced is read again
+    /// next round).
+    fn copies(&self, ship: &Ship) -> Vec<Item> {
+        let due: Vec<(Arc<str>, SessionDir, Arc<LogState>)> = {
+            let mut sessions = lock(&ship.sessions);
+            let now = Instant::now();
+            sessions
+                .iter_mut()
+                .filter_map(|(id, s)| {
+                    if s.log.unshipped.swap(false, Ordering::AcqRel) {
+                        s.copy = Copy::Needed;
+                        out_of_step(&s.log);
+                    }
+                    (s.copy == Copy::Needed && s.not_before.is_none_or(|t| now >= t))
+                        .then(|| (id.clone(), s.dir.clone(), s.log.clone()))
+                })
+                .collect()
+        };
+        let (mut items, mut bytes) = (Vec::new(), 0);
+        for (id, dir, log) in due {
+            if items.len() >= COPIES_PER_BATCH
+                || (bytes >= COPY_BYTES_PER_BATCH && !items.is_empty())
+            {
+                break;
+            }
+            match dir.copy_out() {
+                Ok(copy) => {
+                    let mut sessions = lock(&ship.sessions);
+                    let Some(s) = sessions
+                        .get_mut(&id)
+                        .filter(|s| Arc::ptr_eq(&s.log, &log) && s.copy == Copy::Needed)
+                    else {
+                        continue;
+                    };
+                    s.copy = Copy::Sent;
+                    ship.copies.fetch_add(1, Ordering::Relaxed);
+                    bytes += copy.create.len()
+                        + copy.what.len()
+                        + copy.snapshot.as_ref().map_or(0, Vec::len)
+                        + copy.frames.len();
+                    items.push(Item::Copy {
+                        session: id.to_string(),
+                        copy,
+                    });
+                }
+                Err(e) => tracing::debug!(session = %id, "copy for the standby: {e}"),
+            }
+        }
+        items
+    }
+
+    /// Sends one batch and applies the answer; false if it failed (every session is then
+    /// out of step and needs a whole copy, and the shipper waits before it tries again).
+    fn exchange(
+        &mut self,
+        ship: &Ship,
+        standby: &Follower,
+        items: Vec<Item>,
+        sessions: Option<Vec<String>>,
+        send: &mut dyn FnMut(&str, &Batch) -> Answers,
+    ) -> bool {
         let batch = Batch {
             owner: self.owner.clone(),
             arch: self.arch.clone(),
+            sessions,
             items,
         };
         match send(&standby.node, &batch) {
             Ok(answers) => {
                 ship.batches.fetch_add(1, Ordering::Relaxed);
+                if batch.sessions.is_some() {
+                    self.resync = false;
+                }
                 if self.failing > 0 {
                     self.failing = 0;
                     tracing::info!(standby = standby.node, "the standby answers again");
@@ -396,6 +514,7 @@ impl Shipper {
                         }
                     }
                 }
+                true
             }
             Err(why) => {
                 ship.failures.fetch_add(1, Ordering::Relaxed);
@@ -406,15 +525,12 @@ impl Shipper {
                         "the standby did not take a batch: {why}; its copies are sent again once it answers (commands do not wait for it meanwhile)"
                     );
                 }
-                for s in lock(&ship.sessions).values_mut() {
-                    s.copy = Copy::Needed;
-                    out_of_step(&s.log);
-                }
+                self.reset(ship);
                 let doubled = RETRY.saturating_mul(1 << (self.failing - 1).min(5));
                 std::thread::sleep(doubled.min(RETRY_MAX));
+                false
             }
         }
-        true
     }
 }
 
@@ -422,8 +538,14 @@ impl Shipper {
 /// a second per [`BYTES_PER_SECOND`] it carries.
 fn send(zenoh: &zenoh::Session, keys: &Keys, standby: &str, batch: &Batch) -> Answers {
     let bytes = encode(batch);
-    let timeout =
-        ACK_TIMEOUT + Duration::from_secs_f64(bytes.len() as f64 / BYTES_PER_SECOND as f64);
+    let copies = batch
+        .items
+        .iter()
+        .filter(|i| matches!(i, Item::Copy { .. }))
+        .count() as u32;
+    let timeout = ACK_TIMEOUT
+        + COPY_TIME * copies
+        + Duration::from_secs_f64(bytes.len() as f64 / BYTES_PER_SECOND as f64);
     let replies = zenoh
         .get(keys.replica(standby))
         .payload(bytes)

@@ -13,6 +13,7 @@ use ergodic_protocol::{ErrorCode, ErrorReply};
 use thiserror::Error;
 
 use crate::job::Ack;
+use crate::log_state::LogState;
 use crate::shipper::Ship;
 use crate::store::{SessionDir, SnapshotFile, StoreError};
 
@@ -127,13 +128,14 @@ pub(crate) fn write_snapshot(dir: &SessionDir, job: &SnapshotJob) -> Result<(), 
 pub(crate) fn write_and_ship(
     ship: Arc<Ship>,
     session: Arc<str>,
+    log: Arc<LogState>,
 ) -> impl Fn(&SessionDir, &SnapshotJob) -> Result<(), SnapshotError> + Send + 'static {
     move |dir, job| {
         write_snapshot(dir, job)?;
         if ship.active()
             && let Ok(bytes) = job.snap.to_bytes()
         {
-            ship.snapshot(&session, bytes);
+            ship.snapshot(&session, bytes, &log);
         }
         Ok(())
     }

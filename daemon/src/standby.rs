@@ -15,10 +15,10 @@ use zenoh::Wait;
 use crate::context::Context;
 use crate::error::DaemonError;
 use crate::follow::{Follow, lock};
-use crate::registry::read;
+use crate::registry::{read, write};
 use crate::replica::{Ack, Batch, decode, encode};
 use crate::store::sessions_dir;
-use crate::stored::restore_one;
+use crate::stored::{restore_one, session_token};
 
 /// Batches the standby's queue holds before the owner's further batches wait in Zenoh.
 const QUEUE: usize = 64;
@@ -88,6 +88,7 @@ pub(crate) async fn start(ctx: &Arc<Context>) -> Result<Option<Following>, Daemo
             &owner,
             ctx.cluster.node(),
             follow.config.mode.name(),
+            &ctx.zenoh.zid().to_string(),
         ))
         .await
         .map_err(DaemonError::Zenoh)?;
@@ -106,14 +107,17 @@ pub(crate) async fn start(ctx: &Arc<Context>) -> Result<Option<Following>, Daemo
             }
             match owner_up(&c, &owner).await {
                 Ok(false) => {}
-                _ => {
+                Ok(true) => {
                     follow.owner_token(true);
                     continue;
                 }
+                // Asked again at the next tick.
+                Err(_) => continue,
             }
-            drop(token);
-            take_over(&c, &follow).await;
-            return;
+            if take_over(&c, &follow).await {
+                drop(token);
+                return;
+            }
         }
     });
     Ok(Some(Following {
@@ -139,46 +143,70 @@ async fn owner_up(ctx: &Context, owner: &str) -> Result<bool, zenoh::Error> {
     Ok(false)
 }
 
-/// Moves every copy into this daemon's sessions and restores it; a session another node
-/// owns (or this one holds already, or beyond `max_sessions`) is left where it is, and said
-/// so.
-async fn take_over(ctx: &Arc<Context>, follow: &Follow) {
+/// Takes the copies over: claims each session's id first (its token, as a restarting owner
+/// announces its stored sessions, so that an owner coming back now finds them owned), waits
+/// the claim window, and gives up if the owner is back or another node claimed one of them
+/// meanwhile (it keeps its sessions; this daemon follows it on). Then moves each copy into
+/// this daemon's sessions and restores it. A session another node owns, or this one holds
+/// already, or beyond `max_sessions`, is left where it is, and said so. True once taken.
+async fn take_over(ctx: &Arc<Context>, follow: &Follow) -> bool {
     let owner = &follow.config.follow;
     let gone = lock(&follow.down_since).map(|t| t.elapsed());
     let started = Instant::now();
-    let mut taken = 0;
+    let max = read(&ctx.limits).max_sessions;
+    let mut claimed = Vec::new();
     for (id, path) in follow.take() {
-        if let Some(other) = ctx.cluster.owners(&id).first() {
+        let refusal = if let Some(other) = ctx.cluster.owners(&id).first() {
+            Some(format!("node {other:?} owns it"))
+        } else if read(&ctx.registry).sessions.len() + claimed.len() >= max {
+            Some(format!(
+                "this daemon would run more than its [limits] max_sessions ({max})"
+            ))
+        } else if sessions_dir(&ctx.state_dir).join(&id).exists() || read(&ctx.registry).holds(&id)
+        {
+            Some("this daemon has a session of that id".to_string())
+        } else {
+            None
+        };
+        if let Some(why) = refusal {
             tracing::error!(
                 session = id,
-                other,
-                "not taken over: node {other:?} owns it; the copy stays in {}",
+                "not taken over: {why}; the copy stays in {}",
                 path.display()
             );
             continue;
         }
-        let (running, max) = (
-            read(&ctx.registry).sessions.len(),
-            read(&ctx.limits).max_sessions,
+        match session_token(ctx, &id).await {
+            Ok(t) => {
+                write(&ctx.registry).tokens.insert(id.clone(), t);
+                claimed.push((id, path));
+            }
+            Err(e) => tracing::error!(session = id, "not taken over: {e}"),
+        }
+    }
+    tokio::time::sleep(ctx.claim_window).await;
+    let back = owner_up(ctx, owner).await.unwrap_or(true);
+    if back
+        || claimed
+            .iter()
+            .any(|(id, _)| !ctx.cluster.owners(id).is_empty())
+    {
+        for (id, _) in &claimed {
+            write(&ctx.registry).tokens.remove(id);
+        }
+        follow.untake();
+        tracing::warn!(
+            owner,
+            "the owner came back (or another daemon claimed its sessions) during the takeover: \
+             it keeps them, and this daemon goes on following it"
         );
-        if running >= max {
-            tracing::error!(
-                session = id,
-                "not taken over: this daemon runs {running} sessions, its [limits]                  max_sessions; the copy stays in {}",
-                path.display()
-            );
-            continue;
-        }
+        return false;
+    }
+    let mut taken = 0;
+    for (id, path) in claimed {
         let to = sessions_dir(&ctx.state_dir).join(&id);
-        if to.exists() || read(&ctx.registry).holds(&id) {
-            tracing::error!(
-                session = id,
-                "not taken over: this daemon has a session of that id; the copy stays in {}",
-                path.display()
-            );
-            continue;
-        }
         if let Err(e) = std::fs::rename(&path, &to) {
+            write(&ctx.registry).tokens.remove(&id);
             tracing::error!(session = id, "not taken over: {e}");
             continue;
         }
@@ -196,4 +224,5 @@ async fn take_over(ctx: &Arc<Context>, follow: &Follow) {
         restore_ms = started.elapsed().as_millis() as u64,
         "took over the sessions of the daemon this one followed; it follows nobody now"
     );
+    true
 }

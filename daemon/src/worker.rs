@@ -103,9 +103,10 @@ pub(crate) fn spawn(
         log.clone(),
         (shared.durability, shared.log_failure),
         session.next_index(),
-        write_and_ship(shared.ship.clone(), id.clone()),
+        write_and_ship(shared.ship.clone(), id.clone(), log.clone()),
         (shared.ship.clone(), id),
-    )?;
+    )
+    .inspect_err(|_| shared.ship.close(&name, false))?;
     let missed = Missed::of(&session, shared.taken_over);
     let pipeline = shared.durability == Durability::Power;
     let refuse = shared.log_failure == LogFailure::Refuse;

@@ -394,7 +394,10 @@ fn under_the_shipped_access_control_a_standby_follows_and_no_robot_reaches_its_k
         );
         let _rogue = z
             .liveliness()
-            .declare_token(format!("{}/node/cell-a/standby/a-rogue/async", a.prefix))
+            .declare_token(format!(
+                "{}/node/cell-a/standby/a-rogue/async/abcd",
+                a.prefix
+            ))
             .await
             .unwrap();
         tokio::time::sleep(Duration::from_millis(800)).await;

@@ -8,8 +8,8 @@
 //! - `<prefix>/nodes/<node>/<zid>`: each daemon's name on the network (liveliness).
 //! - `<prefix>/sessions/<session>/<node>`: who owns a session (liveliness).
 //! - `<prefix>/node/<node>/admin/<op>`: the admin queryables of one daemon.
-//! - `<prefix>/node/<owner>/standby/<standby>/<mode>`: a daemon following `owner`'s sessions
-//!   (liveliness; `mode` is `sync` or `async`).
+//! - `<prefix>/node/<owner>/standby/<standby>/<mode>/<zid>`: a daemon following `owner`'s
+//!   sessions (liveliness; `mode` is `sync` or `async`, `zid` its Zenoh id).
 //! - `<prefix>/node/<standby>/replica`: queryable, the owner's log records in, the standby's
 //!   acknowledgement out (daemon to daemon; the payload is the daemon's own, not protocol).
 
@@ -231,26 +231,36 @@ impl Keys {
         (is_chunk(node) && !zid.is_empty() && !zid.contains('/')).then_some((node, zid))
     }
 
-    /// `<prefix>/node/<owner>/standby/<standby>/<mode>`: `standby` follows `owner`'s sessions
-    /// in `mode` (held while it does).
-    pub fn standby_token(&self, owner: &str, standby: &str, mode: &str) -> String {
-        format!("{}/node/{owner}/standby/{standby}/{mode}", self.prefix)
+    /// `<prefix>/node/<owner>/standby/<standby>/<mode>/<zid>`: `standby` (the run with Zenoh
+    /// id `zid`, which tells a restarted standby from its previous run) follows `owner`'s
+    /// sessions in `mode` (held while it does).
+    pub fn standby_token(&self, owner: &str, standby: &str, mode: &str, zid: &str) -> String {
+        format!(
+            "{}/node/{owner}/standby/{standby}/{mode}/{zid}",
+            self.prefix
+        )
     }
 
-    /// `<prefix>/node/<owner>/standby/*/*`: every daemon that follows `owner`.
+    /// `<prefix>/node/<owner>/standby/*/*/*`: every daemon that follows `owner`.
     pub fn standby_tokens(&self, owner: &str) -> String {
-        format!("{}/node/{owner}/standby/*/*", self.prefix)
+        format!("{}/node/{owner}/standby/*/*/*", self.prefix)
     }
 
-    /// `(standby, mode)` of a standby token of `owner`.
-    pub fn standby_token_of<'a>(&self, owner: &str, key: &'a str) -> Option<(&'a str, &'a str)> {
+    /// `(standby, mode, zid)` of a standby token of `owner`.
+    pub fn standby_token_of<'a>(
+        &self,
+        owner: &str,
+        key: &'a str,
+    ) -> Option<(&'a str, &'a str, &'a str)> {
         let rest = key
             .strip_prefix(&self.prefix)?
             .strip_prefix("/node/")?
             .strip_prefix(owner)?
             .strip_prefix("/standby/")?;
-        let (standby, mode) = rest.split_once('/')?;
-        (is_chunk(standby) && is_chunk(mode)).then_some((standby, mode))
+        let mut parts = rest.split('/');
+        let (standby, mode, zid) = (parts.next()?, parts.next()?, parts.next()?);
+        (parts.next().is_none() && is_chunk(standby) && is_chunk(mode) && is_chunk(zid))
+            .then_some((standby, mode, zid))
     }
 
     /// `<prefix>/node/<standby>/replica`: where an owner sends its records to its standby.
@@ -348,14 +358,18 @@ mod tests {
             assert!(check_session(id).is_err(), "{id}");
             assert!(check_node(id).is_ok(), "{id} is a fine node name");
         }
-        let t = k.standby_token("cell-a", "cell-b", "sync");
-        assert_eq!(t, "lab/node/cell-a/standby/cell-b/sync");
-        assert_eq!(k.standby_token_of("cell-a", &t), Some(("cell-b", "sync")));
+        let t = k.standby_token("cell-a", "cell-b", "sync", "1f2e");
+        assert_eq!(t, "lab/node/cell-a/standby/cell-b/sync/1f2e");
+        assert_eq!(
+            k.standby_token_of("cell-a", &t),
+            Some(("cell-b", "sync", "1f2e"))
+        );
         assert_eq!(k.standby_token_of("cell", &t), None);
         assert_eq!(
-            k.standby_token_of("cell-a", "lab/node/cell-a/standby/b"),
+            k.standby_token_of("cell-a", "lab/node/cell-a/standby/b/sync"),
             None
         );
+        assert_eq!(k.standby_token_of("cell-a", &format!("{t}/x")), None);
         assert_eq!(k.replica("cell-b"), "lab/node/cell-b/replica");
         assert_eq!(k.node_admin_op_of("cell-b", &k.replica("cell-b")), None);
         assert!(check_node("").is_err() && check_node("a/b").is_err());

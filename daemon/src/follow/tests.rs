@@ -73,6 +73,7 @@ fn batch(items: Vec<Item>) -> Batch {
     Batch {
         owner: "owner".into(),
         arch: arch(),
+        sessions: None,
         items,
     }
 }
@@ -173,6 +174,10 @@ fn a_copy_then_records_and_snapshots_keep_the_copy_up_to_date_and_a_gap_asks_for
     let ack = f.apply(batch(vec![snapshot(&at7.to_bytes().unwrap())]), 8, false);
     assert_eq!(ack, Ack::Taken(vec![("s".into(), Some(7))]));
     assert!(held(&copy).is_empty());
+    // The snapshot at 4 again, late (a whole copy overtook it): ignored.
+    let ack = f.apply(batch(vec![snapshot(&bytes)]), 8, false);
+    assert_eq!(ack, Ack::Taken(vec![("s".into(), Some(7))]));
+    assert_eq!(copy.read_snapshot().unwrap().unwrap().next_index, 7);
     let ack = f.apply(batch(vec![records("s", 7..9)]), 8, false);
     assert_eq!(ack, Ack::Taken(vec![("s".into(), Some(9))]));
     assert_eq!(held(&copy), vec![7, 8]);

@@ -39,12 +39,17 @@ fn frames(range: std::ops::Range<u64>) -> Vec<u8> {
 
 /// The owner's session `s`, its log holding records 0..3.
 fn owner_session(root: &Path) -> SessionDir {
-    let dir = SessionDir::at(root.join("owner/s"));
-    let req: CreateSession = serde_json::from_str(
-        r#"{"session": "s", "orientation": null, "spec": {"domain": {"lower": [0, 0],
-            "upper": [1, 1]}, "basis": {"k": 4}, "reference": {"kind": "uniform"},
-            "controller": {"u_max": 0.5, "dt": 0.1, "x0": [0.5, 0.5]}}}"#,
-    )
+    owner_session_named(root, "s")
+}
+
+/// The owner's session `id`, its log holding records 0..3.
+fn owner_session_named(root: &Path, id: &str) -> SessionDir {
+    let dir = SessionDir::at(root.join("owner").join(id));
+    let req: CreateSession = serde_json::from_str(&format!(
+        r#"{{"session": "{id}", "orientation": null, "spec": {{"domain": {{"lower": [0, 0],
+            "upper": [1, 1]}}, "basis": {{"k": 4}}, "reference": {{"kind": "uniform"}},
+            "controller": {{"u_max": 0.5, "dt": 0.1, "x0": [0.5, 0.5]}}}}}}"#
+    ))
     .unwrap();
     let what = WhatFile {
         what: TrainData::of(&TensorTrain::zeros(&[4, 4]).unwrap()),
@@ -89,11 +94,7 @@ fn records_reach_the_standby_a_lost_one_is_healed_by_a_copy_and_sync_follows_the
         Ack::Taken(a) => Ok(a),
         Ack::Refused(why) => Err(why),
     };
-    let mut s = Shipper {
-        owner: "owner".into(),
-        arch: arch(),
-        failing: 0,
-    };
+    let mut s = Shipper::new("owner".into());
     let copy = SessionDir::at(root.join("standby/follow/owner/s"));
     let held = |c: &SessionDir| c.read_wal().map_or(0, |r| r.len());
 
@@ -102,7 +103,7 @@ fn records_reach_the_standby_a_lost_one_is_healed_by_a_copy_and_sync_follows_the
     assert!(!ship.active() && !copy.path().exists());
 
     // A standby appears: the session is copied whole, and its commands now wait for it.
-    ship.follower("sb", "sync", true);
+    ship.follower("sb", "sync", "z1", true);
     assert!(s.round(&ship, &rx, &mut send));
     assert!(ship.active());
     assert_eq!(held(&copy), 3);
@@ -116,16 +117,10 @@ fn records_reach_the_standby_a_lost_one_is_healed_by_a_copy_and_sync_follows_the
     assert_eq!(held(&copy), 5);
     assert_eq!(log.replicated.load(Ordering::Acquire), 5);
 
-    // Records 5 and 6 never reach the shipper: 7 is a gap, out of step until a new copy
-    // (read from the owner's log, which has them all) is answered.
+    // Records 5 and 6 never reach the shipper: 7 is a gap. The standby asks for the whole
+    // copy, which the same round sends (read from the owner's log, which has them all).
     commit(&dir, 5..8);
     ship.records(&"s".into(), 7, frames(7..8), &log);
-    assert!(s.round(&ship, &rx, &mut send));
-    assert!(
-        !log.sync.load(Ordering::Acquire),
-        "out of step after the gap"
-    );
-    assert_eq!(held(&copy), 5);
     assert!(s.round(&ship, &rx, &mut send));
     assert_eq!(held(&copy), 8);
     assert_eq!(log.replicated.load(Ordering::Acquire), 8);
@@ -148,12 +143,27 @@ fn records_reach_the_standby_a_lost_one_is_healed_by_a_copy_and_sync_follows_the
     assert!(log.sync.load(Ordering::Acquire));
 
     // The standby goes: commands stop waiting at once.
-    ship.follower("sb", "sync", false);
+    ship.follower("sb", "sync", "z1", false);
     assert!(s.round(&ship, &rx, &mut send));
     assert!(!ship.active() && !log.sync.load(Ordering::Acquire));
 
+    // Deleted while the standby is gone, another session made: back, the standby is told
+    // which sessions there are, and drops the deleted one's copy.
+    let other = owner_session_named(&root, "t");
+    let other_log = Arc::new(LogState::new(3));
+    ship.close("s", true);
+    ship.open("t", other, other_log.clone());
+    assert!(copy.path().exists(), "the standby was not told");
+    ship.follower("sb", "sync", "z2", true);
+    assert!(s.round(&ship, &rx, &mut send));
+    assert!(!copy.path().exists(), "the deleted session's copy stays");
+    assert!(root.join("standby/follow/owner/t").exists());
+    assert_eq!(other_log.replicated.load(Ordering::Acquire), 3);
+    ship.open("s", dir.clone(), log.clone());
+    assert!(s.round(&ship, &rx, &mut send));
+
     // Back, then the session is deleted: its copy goes too.
-    ship.follower("sb", "sync", true);
+    ship.follower("sb", "sync", "z1", true);
     assert!(s.round(&ship, &rx, &mut send));
     assert!(copy.path().exists());
     ship.close("s", true);
@@ -182,12 +192,8 @@ fn an_async_standby_never_makes_a_command_wait() {
         Ack::Taken(a) => Ok(a),
         Ack::Refused(why) => Err(why),
     };
-    let mut s = Shipper {
-        owner: "owner".into(),
-        arch: arch(),
-        failing: 0,
-    };
-    ship.follower("sb", "async", true);
+    let mut s = Shipper::new("owner".into());
+    ship.follower("sb", "async", "z1", true);
     assert!(s.round(&ship, &rx, &mut send));
     assert_eq!(log.replicated.load(Ordering::Acquire), 3);
     assert!(!log.sync.load(Ordering::Acquire));

@@ -79,7 +79,9 @@ fn check_frames(bytes: &[u8], first: u64) -> Result<u64, CopyError> {
                 format!("record {} where {next} belongs", rec.index()),
             ));
         }
-        next += 1;
+        next = next
+            .checked_add(1)
+            .ok_or_else(|| bad("records", "a record index past u64::MAX"))?;
         at += used;
     }
     Ok(next)
@@ -122,7 +124,7 @@ impl SessionDir {
                 let index = rec.index();
                 if index == next {
                     frames.extend_from_slice(&bytes[at..at + used]);
-                    next += 1;
+                    next = index.saturating_add(1);
                 } else if index > next {
                     return Err(CopyError::Gap {
                         expected: next,
@@ -190,11 +192,20 @@ impl SessionDir {
         let p = tmp.path().to_path_buf();
         wal.write_all(&copy.frames).map_err(io_err(&p))?;
         wal.sync_data().map_err(io_err(&p))?;
+        // The old copy is moved aside before the new one takes its place: a crash in between
+        // leaves it whole under `.<id>.old` (not a copy: the owner sends it again).
+        let old = parent.join(format!(".{name}.old"));
+        if old.exists() {
+            fs::remove_dir_all(&old).map_err(io_err(&old))?;
+        }
         if self.path().exists() {
-            fs::remove_dir_all(self.path()).map_err(io_err(self.path()))?;
+            fs::rename(self.path(), &old).map_err(io_err(self.path()))?;
         }
         fs::rename(tmp.path(), self.path()).map_err(io_err(self.path()))?;
         sync_dir(parent)?;
+        if old.exists() {
+            fs::remove_dir_all(&old).map_err(io_err(&old))?;
+        }
         Ok(next)
     }
 
@@ -235,10 +246,20 @@ impl SessionDir {
 
     /// Replaces a copy's snapshot with the owner's, `bytes`, for a copy that needs `next`:
     /// the records it covers are dropped, and the copy needs the later of `next` and the
-    /// snapshot's index. A new log file starts there.
+    /// snapshot's index. A new log file starts there. A snapshot older than the copy's is
+    /// ignored.
     pub fn snapshot_copy(&self, next: u64, bytes: &[u8]) -> Result<u64, CopyError> {
         let snap = SnapshotFile::from_bytes(bytes).map_err(|e| bad("snapshot.bin", e))?;
         let at = snap.next_index;
+        // One older than the copy's own (a whole copy overtook it) changes nothing.
+        if self
+            .read_snapshot()
+            .ok()
+            .flatten()
+            .is_some_and(|held| held.next_index > at)
+        {
+            return Ok(next);
+        }
         write_atomic(&self.path().join("snapshot.bin"), bytes)?;
         let next = next.max(at);
         let files = self.wal_files()?;
