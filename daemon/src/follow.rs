@@ -243,4 +243,6 @@ fn copy_dirs(dir: &Path) -> Vec<(String, PathBuf)> {
 }
 
 #[cfg(test)]
+pub(crate) mod fixtures;
+#[cfg(test)]
 mod tests;

@@ -2,71 +2,17 @@
 //! refuses, and what a takeover finds.
 
 use std::fs;
-use std::path::PathBuf;
 use std::time::Duration;
 
 use ergodic_engine::tt::TensorTrain;
-use ergodic_protocol::CreateSession;
 
+use super::fixtures::{frames, owner_session, standby, tmpdir};
 use super::*;
 use crate::config::StandbyMode;
-use crate::store::{SnapshotFile, TrainData, WalRecord, WhatFile, frame};
-
-fn tmpdir(name: &str) -> PathBuf {
-    let p = std::env::temp_dir().join(format!("ergodicd-standby-{name}-{}", std::process::id()));
-    let _ = fs::remove_dir_all(&p);
-    fs::create_dir_all(&p).unwrap();
-    p
-}
-
-fn frames(range: std::ops::Range<u64>) -> Vec<u8> {
-    let mut out = Vec::new();
-    for index in range {
-        let mut b = Vec::new();
-        frame(
-            &WalRecord::Reset {
-                index,
-                daemon_ns: 1,
-            },
-            &mut b,
-        );
-        out.extend(b);
-    }
-    out
-}
-
-/// An owner's session directory with records 0..3.
-fn owner_session(root: &Path, id: &str) -> SessionDir {
-    let dir = SessionDir::at(root.join("owner").join(id));
-    let req: CreateSession = serde_json::from_str(&format!(
-        r#"{{"session": "{id}", "orientation": null, "spec": {{"domain": {{"lower": [0, 0],
-            "upper": [1, 1]}}, "basis": {{"k": 4}}, "reference": {{"kind": "uniform"}},
-            "controller": {{"u_max": 0.5, "dt": 0.1, "x0": [0.5, 0.5]}}}}}}"#
-    ))
-    .unwrap();
-    let what = WhatFile {
-        what: TrainData::of(&TensorTrain::zeros(&[4, 4]).unwrap()),
-        preprocess_us: 1,
-        recording: None,
-    };
-    dir.create(&req, &what).unwrap();
-    fs::write(
-        dir.path().join("wal-00000000000000000000.log"),
-        frames(0..3),
-    )
-    .unwrap();
-    dir
-}
+use crate::store::{SnapshotFile, TrainData};
 
 fn follow(root: &Path) -> Follow {
-    Follow::new(
-        Standby {
-            follow: "owner".into(),
-            mode: StandbyMode::Sync,
-            grace: Duration::from_millis(10),
-        },
-        root,
-    )
+    standby(root, StandbyMode::Sync, Duration::from_millis(10))
 }
 
 fn batch(items: Vec<Item>) -> Batch {
@@ -88,7 +34,7 @@ fn records(session: &str, range: std::ops::Range<u64>) -> Item {
 
 #[test]
 fn a_copy_then_records_and_snapshots_keep_the_copy_up_to_date_and_a_gap_asks_for_a_copy() {
-    let root = tmpdir("records");
+    let root = tmpdir("standby", "records");
     let src = owner_session(&root, "s");
     let f = follow(&root);
     // Records before any copy: the standby asks for the copy.
@@ -189,7 +135,7 @@ fn a_copy_then_records_and_snapshots_keep_the_copy_up_to_date_and_a_gap_asks_for
 
 #[test]
 fn batches_from_another_owner_bad_ids_and_copies_over_the_limit_are_refused() {
-    let root = tmpdir("refused");
+    let root = tmpdir("standby", "refused");
     let f = follow(&root);
     let mut other = batch(vec![records("s", 0..1)]);
     other.owner = "someone-else".into();
@@ -268,7 +214,7 @@ fn batches_from_another_owner_bad_ids_and_copies_over_the_limit_are_refused() {
 
 #[test]
 fn copies_found_at_start_are_kept_for_a_takeover_and_asked_for_again() {
-    let root = tmpdir("restart");
+    let root = tmpdir("standby", "restart");
     let copy = owner_session(&root, "s").copy_out().unwrap();
     let f = follow(&root);
     f.apply(

@@ -4,66 +4,9 @@
 
 use std::fs;
 use std::io::Write;
-use std::path::{Path, PathBuf};
-
-use ergodic_engine::tt::TensorTrain;
-use ergodic_protocol::CreateSession;
 
 use super::*;
-use crate::config::Standby;
-use crate::follow::Follow;
-use crate::store::{TrainData, WalRecord, WhatFile, frame};
-
-fn tmpdir(name: &str) -> PathBuf {
-    let p = std::env::temp_dir().join(format!("ergodicd-shipper-{name}-{}", std::process::id()));
-    let _ = fs::remove_dir_all(&p);
-    fs::create_dir_all(&p).unwrap();
-    p
-}
-
-fn frames(range: std::ops::Range<u64>) -> Vec<u8> {
-    let mut out = Vec::new();
-    for index in range {
-        let mut b = Vec::new();
-        frame(
-            &WalRecord::Reset {
-                index,
-                daemon_ns: 1,
-            },
-            &mut b,
-        );
-        out.extend(b);
-    }
-    out
-}
-
-/// The owner's session `s`, its log holding records 0..3.
-fn owner_session(root: &Path) -> SessionDir {
-    owner_session_named(root, "s")
-}
-
-/// The owner's session `id`, its log holding records 0..3.
-fn owner_session_named(root: &Path, id: &str) -> SessionDir {
-    let dir = SessionDir::at(root.join("owner").join(id));
-    let req: CreateSession = serde_json::from_str(&format!(
-        r#"{{"session": "{id}", "orientation": null, "spec": {{"domain": {{"lower": [0, 0],
-            "upper": [1, 1]}}, "basis": {{"k": 4}}, "reference": {{"kind": "uniform"}},
-            "controller": {{"u_max": 0.5, "dt": 0.1, "x0": [0.5, 0.5]}}}}}}"#
-    ))
-    .unwrap();
-    let what = WhatFile {
-        what: TrainData::of(&TensorTrain::zeros(&[4, 4]).unwrap()),
-        preprocess_us: 1,
-        recording: None,
-    };
-    dir.create(&req, &what).unwrap();
-    fs::write(
-        dir.path().join("wal-00000000000000000000.log"),
-        frames(0..3),
-    )
-    .unwrap();
-    dir
-}
+use crate::follow::fixtures::{frames, owner_session, standby, tmpdir};
 
 /// Appends records to the owner's log, as its writer would.
 fn commit(dir: &SessionDir, range: std::ops::Range<u64>) {
@@ -76,19 +19,16 @@ fn commit(dir: &SessionDir, range: std::ops::Range<u64>) {
 
 #[test]
 fn records_reach_the_standby_a_lost_one_is_healed_by_a_copy_and_sync_follows_the_copy() {
-    let root = tmpdir("ship");
-    let dir = owner_session(&root);
+    let root = tmpdir("shipper", "ship");
+    let dir = owner_session(&root, "s");
     let log = Arc::new(LogState::new(3));
     let ship = Ship::new();
     let rx = lock(&ship.rx).take().unwrap();
     ship.open("s", dir.clone(), log.clone());
-    let follow = Follow::new(
-        Standby {
-            follow: "owner".into(),
-            mode: StandbyMode::Sync,
-            grace: Duration::from_secs(1),
-        },
+    let follow = standby(
         &root.join("standby"),
+        StandbyMode::Sync,
+        Duration::from_secs(1),
     );
     let mut send = |_: &str, b: &Batch| match follow.apply(b.clone(), 8, false) {
         Ack::Taken(a) => Ok(a),
@@ -149,7 +89,7 @@ fn records_reach_the_standby_a_lost_one_is_healed_by_a_copy_and_sync_follows_the
 
     // Deleted while the standby is gone, another session made: back, the standby is told
     // which sessions there are, and drops the deleted one's copy.
-    let other = owner_session_named(&root, "t");
+    let other = owner_session(&root, "t");
     let other_log = Arc::new(LogState::new(3));
     ship.close("s", true);
     ship.open("t", other, other_log.clone());
@@ -174,19 +114,16 @@ fn records_reach_the_standby_a_lost_one_is_healed_by_a_copy_and_sync_follows_the
 
 #[test]
 fn an_async_standby_never_makes_a_command_wait() {
-    let root = tmpdir("async");
-    let dir = owner_session(&root);
+    let root = tmpdir("shipper", "async");
+    let dir = owner_session(&root, "s");
     let log = Arc::new(LogState::new(3));
     let ship = Ship::new();
     let rx = lock(&ship.rx).take().unwrap();
     ship.open("s", dir, log.clone());
-    let follow = Follow::new(
-        Standby {
-            follow: "owner".into(),
-            mode: StandbyMode::Async,
-            grace: Duration::from_secs(1),
-        },
+    let follow = standby(
         &root.join("standby"),
+        StandbyMode::Async,
+        Duration::from_secs(1),
     );
     let mut send = |_: &str, b: &Batch| match follow.apply(b.clone(), 8, false) {
         Ack::Taken(a) => Ok(a),
