@@ -33,6 +33,8 @@ pub(crate) struct Follow {
     pub(crate) copies: Mutex<Copies>,
     /// Since when the owner's name has been gone (`None` while it is up).
     pub(crate) down_since: Mutex<Option<Instant>>,
+    /// This daemon's arithmetic ([`arch`]), to compare the owner's with.
+    ours: String,
     other_arch: AtomicBool,
     pub(crate) taken_over: AtomicU64,
 }
@@ -55,6 +57,7 @@ impl Follow {
             dir,
             copies: Mutex::new(copies),
             down_since: Mutex::new(Some(Instant::now())),
+            ours: arch(),
             other_arch: AtomicBool::new(false),
             taken_over: AtomicU64::new(0),
         }
@@ -107,11 +110,11 @@ impl Follow {
                 self.config.follow, batch.owner
             ));
         }
-        if batch.arch != arch() && !self.other_arch.swap(true, Ordering::Relaxed) {
+        if batch.arch != self.ours && !self.other_arch.swap(true, Ordering::Relaxed) {
             tracing::warn!(
                 owner = batch.owner,
                 theirs = batch.arch,
-                ours = arch(),
+                ours = self.ours,
                 "the owner computes with other vector kernels: after a takeover its sessions' \
                  commands will be close to, not bit for bit, what it would have sent"
             );

@@ -243,6 +243,18 @@ fn logged_ms(log: &str, line: &str, key: &str) -> u64 {
         .unwrap()
 }
 
+/// The router, daemon `da` and its standby `db` in `mode` (grace 1 s), once `db` follows.
+fn owner_and_standby(lab: &Lab, mode: &str) -> (Proc, Proc, Proc) {
+    let router = lab.router();
+    let owner = lab.daemon("da");
+    let standby = lab.daemon_with(
+        "db",
+        &format!("[standby]\nfollow = \"da\"\nmode = \"{mode}\"\ngrace_s = 1.0\n"),
+    );
+    standby.wait_for_log("following", Duration::from_secs(30));
+    (router, owner, standby)
+}
+
 #[test]
 fn a_sync_standby_takes_over_when_its_owners_host_dies_and_the_commands_go_on_bit_for_bit() {
     let test =
@@ -250,13 +262,7 @@ fn a_sync_standby_takes_over_when_its_owners_host_dies_and_the_commands_go_on_bi
     let Some(lab) = Lab::or_skip(test, "standby", &["da", "db", "r1"]) else {
         return;
     };
-    let _router = lab.router();
-    let _owner = lab.daemon("da");
-    let standby = lab.daemon_with(
-        "db",
-        "[standby]\nfollow = \"da\"\nmode = \"sync\"\ngrace_s = 1.0\n",
-    );
-    standby.wait_for_log("following", Duration::from_secs(30));
+    let (_router, _owner, standby) = owner_and_standby(&lab, "sync");
     for (id, node) in [("arm", "da"), ("ref", "db")] {
         run(&mut lab.ergodic(
             "r1",
@@ -316,13 +322,7 @@ fn an_async_standby_cut_off_before_its_owner_dies_counts_the_states_its_copy_mis
     let Some(lab) = Lab::or_skip(test, "lost", &["da", "db", "r1"]) else {
         return;
     };
-    let _router = lab.router();
-    let _owner = lab.daemon("da");
-    let standby = lab.daemon_with(
-        "db",
-        "[standby]\nfollow = \"da\"\nmode = \"async\"\ngrace_s = 1.0\n",
-    );
-    standby.wait_for_log("following", Duration::from_secs(30));
+    let (_router, _owner, standby) = owner_and_standby(&lab, "async");
     run(&mut lab.ergodic(
         "r1",
         &[

@@ -9,6 +9,7 @@ use std::path::PathBuf;
 use std::sync::OnceLock;
 
 use ergodic_fuzz::store::{SessionCopy, SessionDir, SnapshotFile};
+use ergodic_fuzz::take;
 use libfuzzer_sys::fuzz_target;
 
 fn root() -> &'static PathBuf {
@@ -18,16 +19,6 @@ fn root() -> &'static PathBuf {
         std::fs::create_dir_all(&p).expect("temp dir");
         p
     })
-}
-
-fn take<'a>(data: &mut &'a [u8]) -> &'a [u8] {
-    let n = data
-        .get(..2)
-        .map_or(0, |b| usize::from(u16::from_le_bytes([b[0], b[1]])));
-    let rest = data.get(2..).unwrap_or(&[]);
-    let (head, tail) = rest.split_at(n.min(rest.len()));
-    *data = tail;
-    head
 }
 
 fuzz_target!(|data: &[u8]| {
@@ -55,7 +46,9 @@ fuzz_target!(|data: &[u8]| {
     let dir = SessionDir::at(root().join("s"));
     if let Ok(next) = dir.write_copy(&copy) {
         dir.load().expect("a copy taken loads");
-        let snap = dir.read_snapshot().expect("a copy taken has a readable snapshot");
+        let snap = dir
+            .read_snapshot()
+            .expect("a copy taken has a readable snapshot");
         assert_eq!(snap.map_or(0, |s| s.next_index), first);
         let records = dir.read_wal().expect("a copy taken has a readable log");
         assert_eq!(first + records.len() as u64, next);

@@ -7,6 +7,7 @@ use std::path::PathBuf;
 use std::sync::OnceLock;
 
 use ergodic_fuzz::store::SessionDir;
+use ergodic_fuzz::take;
 use libfuzzer_sys::fuzz_target;
 
 fn dir() -> &'static PathBuf {
@@ -16,16 +17,6 @@ fn dir() -> &'static PathBuf {
         std::fs::create_dir_all(&p).expect("temp dir");
         p
     })
-}
-
-fn take<'a>(data: &mut &'a [u8]) -> &'a [u8] {
-    let n = data
-        .get(..2)
-        .map_or(0, |b| usize::from(u16::from_le_bytes([b[0], b[1]])));
-    let rest = data.get(2..).unwrap_or(&[]);
-    let (head, tail) = rest.split_at(n.min(rest.len()));
-    *data = tail;
-    head
 }
 
 fuzz_target!(|data: &[u8]| {

@@ -18,6 +18,18 @@ pub mod store;
 #[allow(dead_code, missing_docs)]
 pub mod specfile;
 
+/// The next part of `data`: a little-endian u16 length, then that many bytes (fewer if the
+/// input ends first); `data` moves past it.
+pub fn take<'a>(data: &mut &'a [u8]) -> &'a [u8] {
+    let n = data
+        .get(..2)
+        .map_or(0, |b| usize::from(u16::from_le_bytes([b[0], b[1]])));
+    let rest = data.get(2..).unwrap_or(&[]);
+    let (head, tail) = rest.split_at(n.min(rest.len()));
+    *data = tail;
+    head
+}
+
 /// Decodes `data` as the daemon does a request, then runs every check the daemon runs next.
 /// Panics (a finding) if a decoded message does not re-encode to a fixed point.
 pub fn decode_and_check(data: &[u8], encoding: Encoding) {
