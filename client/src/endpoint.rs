@@ -21,13 +21,19 @@ pub enum EndpointError {
     /// A protocol this build of Zenoh does not have.
     #[error("protocol {0:?} is not built in: use tcp, tls, quic or unixsock-stream")]
     UnknownProtocol(String),
+    /// TLS or QUIC in a build without the `tls` feature.
+    #[error(
+        "protocol {0:?} is not in this build: it was built without the `tls` feature (rebuild with `--features tls`, or use tcp or unixsock-stream)"
+    )]
+    NotBuilt(String),
 }
 
 /// Checks a Zenoh endpoint as this workspace's Zenoh is built: `<protocol>/<address>`, with a
-/// port for TCP, TLS and QUIC.
+/// port for TCP, TLS and QUIC (TLS and QUIC only with the `tls` feature).
 pub fn check_endpoint(e: &str) -> Result<(), EndpointError> {
     let (proto, addr) = e.split_once('/').ok_or(EndpointError::NoProtocol)?;
     match proto {
+        "tls" | "quic" if !cfg!(feature = "tls") => Err(EndpointError::NotBuilt(proto.to_string())),
         "tcp" | "tls" | "quic" => {
             let addr = addr.split('#').next().unwrap_or(addr);
             let (_, port) = addr.rsplit_once(':').ok_or(EndpointError::NoPort)?;
@@ -52,10 +58,17 @@ mod tests {
 
     #[test]
     fn endpoints_are_refused_with_the_reason() {
+        let tls = |p: &str| {
+            if cfg!(feature = "tls") {
+                Ok(())
+            } else {
+                Err(EndpointError::NotBuilt(p.into()))
+            }
+        };
         for (e, want) in [
             ("tcp/127.0.0.1:7447", Ok(())),
-            ("tls/host:1#iface=lo", Ok(())),
-            ("quic/10.0.0.1:7447", Ok(())),
+            ("tls/host:1#iface=lo", tls("tls")),
+            ("quic/10.0.0.1:7447", tls("quic")),
             ("unixsock-stream/tmp/z.sock", Ok(())),
             ("127.0.0.1:7447", Err(EndpointError::NoProtocol)),
             ("tcp/127.0.0.1", Err(EndpointError::NoPort)),

@@ -208,6 +208,25 @@ mod tests {
     }
 
     #[test]
+    fn quic_is_taken_with_the_tls_feature_and_refused_by_name_without_it() {
+        let got = settings(
+            "mode = \"client\"\nconnect = [\"tcp/10.0.0.1:7447\", \"quic/10.0.0.1:7447\"]",
+            Path::new("."),
+        );
+        if cfg!(feature = "tls") {
+            assert!(got.is_ok(), "{got:?}");
+        } else {
+            match got {
+                Err(ConfigError::Value { key, why, .. }) => {
+                    assert_eq!(key, "zenoh.connect[1]");
+                    assert!(why.contains("`tls` feature"), "{why}");
+                }
+                other => panic!("{other:?}"),
+            }
+        }
+    }
+
+    #[test]
     fn a_missing_file_in_the_zenoh_config_is_named_with_its_key_and_resolved_path() {
         let dir = scratch("missing");
         std::fs::write(
