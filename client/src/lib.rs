@@ -201,10 +201,13 @@ impl Client {
         self.encoding
     }
 
-    /// Waits until the daemon's liveliness token is visible, up to `timeout`.
+    /// Waits until a daemon is ready, up to `timeout`: until the liveliness token shows (a
+    /// daemon declares it once its sessions are restored); with [`Client::with_node`], until
+    /// that daemon answers too, since the token names no daemon and the chosen one may still
+    /// be restoring (answering `unavailable`) while another is up.
     pub async fn wait_for_daemon(&self, timeout: Duration) -> Result<(), ClientError> {
         let key = self.keys.liveliness();
-        let deadline = std::time::Instant::now() + timeout;
+        let deadline = tokio::time::Instant::now() + timeout;
         loop {
             let replies = self
                 .session
@@ -214,12 +217,41 @@ impl Client {
                 .await
                 .map_err(zerr)?;
             if replies.recv_async().await.is_ok() {
-                return Ok(());
+                break;
             }
-            if std::time::Instant::now() >= deadline {
+            if tokio::time::Instant::now() >= deadline {
                 return Err(ClientError::NoReply { key, timeout });
             }
             tokio::time::sleep(Duration::from_millis(100)).await;
+        }
+        let Some(node) = &self.node else {
+            return Ok(());
+        };
+        let key = self.keys.node_admin(node, AdminOp::Stats);
+        loop {
+            let left = deadline.saturating_duration_since(tokio::time::Instant::now());
+            let ask = self.ask(
+                &key,
+                Message::GetStats,
+                false,
+                left.min(Duration::from_secs(1)),
+            );
+            match ask.await {
+                Ok(_) => return Ok(()),
+                Err(
+                    ClientError::NoReply { .. }
+                    | ClientError::Refused {
+                        code: ergodic_protocol::ErrorCode::Unavailable,
+                        ..
+                    },
+                ) if tokio::time::Instant::now() < deadline => {
+                    tokio::time::sleep(Duration::from_millis(100)).await;
+                }
+                Err(ClientError::NoReply { .. }) => {
+                    return Err(ClientError::NoReply { key, timeout });
+                }
+                Err(e) => return Err(e),
+            }
         }
     }
 
@@ -227,24 +259,25 @@ impl Client {
     /// no queryable (the daemon is starting, or its declarations have not reached this peer
     /// yet) is sent again every 50 ms until the timeout.
     pub async fn query(&self, key: &str, message: Message) -> Result<Message, ClientError> {
-        let mut replies = self.ask(key, message, false).await?;
+        let mut replies = self.ask(key, message, false, self.timeout).await?;
         Ok(replies.remove(0))
     }
 
     /// Sends `message` to every queryable on `key` and decodes the first reply, or (`all`)
-    /// every reply that comes before the timeout; at least one, or an error. An error reply
+    /// every reply that comes within `timeout`; at least one, or an error. An error reply
     /// from any daemon is the answer.
     async fn ask(
         &self,
         key: &str,
         message: Message,
         all: bool,
+        timeout: Duration,
     ) -> Result<Vec<Message>, ClientError> {
         let bytes = encode(&Envelope::new(message), self.encoding)?;
-        let deadline = tokio::time::Instant::now() + self.timeout;
+        let deadline = tokio::time::Instant::now() + timeout;
         let no_reply = || ClientError::NoReply {
             key: key.to_string(),
-            timeout: self.timeout,
+            timeout,
         };
         loop {
             let left = deadline.saturating_duration_since(tokio::time::Instant::now());
@@ -376,7 +409,9 @@ impl Client {
             None => self.nodes().await?,
         };
         if nodes.is_empty() {
-            return self.ask(&self.keys.admin(op), message, true).await;
+            return self
+                .ask(&self.keys.admin(op), message, true, self.timeout)
+                .await;
         }
         let mut all = Vec::with_capacity(nodes.len());
         for node in nodes {

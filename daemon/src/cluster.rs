@@ -6,7 +6,7 @@
 //! create, the node with the fewest sessions, ties by name. Every daemon applies the same
 //! rule to the same tokens, so exactly one answers once the tokens have spread.
 
-use std::collections::{BTreeMap, BTreeSet, HashMap};
+use std::collections::{BTreeMap, HashMap};
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
@@ -16,8 +16,10 @@ struct View {
     /// Live nodes other than this one, with how many tokens each holds under its name (one,
     /// unless two daemons claim one name).
     nodes: BTreeMap<String, usize>,
-    /// Owners of each session other than this node.
-    owners: HashMap<String, BTreeSet<String>>,
+    /// Owners of each session other than this node, with how many tokens each holds for it:
+    /// a node restarting at once declares its sessions' tokens again before the network has
+    /// taken its old ones away, so one node's token may be there twice for a moment.
+    owners: HashMap<String, BTreeMap<String, usize>>,
     /// The last other node seen to own each session, and when its token went (if it did):
     /// while the session is unowned and that node is down, gone with it, the session is that
     /// node's, waiting for it to come back.
@@ -141,10 +143,14 @@ impl Cluster {
             v.forget_deleted();
         }
         let owners = v.owners.entry(session.to_string()).or_default();
+        let n = owners.entry(node.to_string()).or_insert(0);
         match change {
-            Change::Up => owners.insert(node.to_string()),
-            Change::Down => owners.remove(node),
-        };
+            Change::Up => *n += 1,
+            Change::Down => *n = n.saturating_sub(1),
+        }
+        if *n == 0 {
+            owners.remove(node);
+        }
         if owners.is_empty() {
             v.owners.remove(session);
         }
@@ -155,7 +161,7 @@ impl Cluster {
         self.view()
             .owners
             .get(session)
-            .map(|o| o.iter().cloned().collect())
+            .map(|o| o.keys().cloned().collect())
             .unwrap_or_default()
     }
 
@@ -198,7 +204,7 @@ impl Cluster {
         }
         // Counted from the owners on each create (rare), rather than kept beside them.
         v.nodes.keys().all(|other| {
-            let theirs = v.owners.values().filter(|o| o.contains(other)).count();
+            let theirs = v.owners.values().filter(|o| o.contains_key(other)).count();
             (mine, self.node.as_str()) < (theirs, other.as_str())
         })
     }
@@ -277,6 +283,23 @@ mod tests {
         a.session_token("s", "c", Change::Up);
         assert!(a.takes_create("t", 1), "c holds 1 and a 1: a by name");
         assert!(!a.takes_create("t", 2));
+    }
+
+    #[test]
+    fn a_node_back_before_its_old_tokens_went_still_owns_its_sessions() {
+        // The order seen in a full e2e run: b killed and restarted at once, its old session
+        // token's removal reaching a after the new one's declaration.
+        let a = Cluster::new("a");
+        a.node_token("b", Change::Up);
+        a.session_token("s", "b", Change::Up);
+        a.node_token("b", Change::Down);
+        a.session_token("s", "b", Change::Up);
+        a.session_token("s", "b", Change::Down);
+        assert_eq!(a.owners("s"), vec!["b".to_string()]);
+        assert!(!a.answers_unowned(Some("s")), "b's to answer");
+        assert!(!a.takes_create("s", 0), "b's id");
+        a.session_token("s", "b", Change::Down);
+        assert!(a.owners("s").is_empty());
     }
 
     #[test]

@@ -321,42 +321,41 @@ fn of_two_daemons_starting_at_once_under_one_name_exactly_one_stays() {
     b.kill9();
 }
 
-#[test]
-fn a_daemon_restoring_its_sessions_answers_for_them_and_the_others_stay_silent() {
-    let rt = runtime();
+const RESTORED: usize = 250;
+
+/// Daemon b with [`RESTORED`] sessions, started alone (creates need no claim window then) so
+/// that its restore lasts long enough to be asked during it, then a, which b connects to;
+/// then b killed and restarted. Returns once b's name is back (its sessions' tokens are
+/// declared before it): b is restoring. With them, a client of a.
+fn restoring_pair(name: &str, rt: &tokio::runtime::Runtime) -> (Daemon, Daemon, String, Client) {
     let (pa, pb) = (free_port(), free_port());
     let prefix = format!("cluster{pa}");
-    // b alone first (creates need no claim window then), many sessions so that its restore
-    // lasts long enough to be asked during it; then a, which b connects to.
     let mut b = Daemon::start_in(
-        &scratch("restoring-b"),
+        &scratch(&format!("{name}-b")),
         &prefix,
         pb,
         "node = \"cell-b\"\n[limits]\nmax_sessions = 300",
         &format!("connect = [\"tcp/127.0.0.1:{pa}\"]"),
         "",
     );
-    let sessions = 250;
     rt.block_on(async {
         let c = b.client(Encoding::Bincode).await;
-        for i in 0..sessions {
+        for i in 0..RESTORED {
             c.create(create(&format!("s{i}"))).await.unwrap();
         }
     });
     let a = Daemon::start_in(
-        &scratch("restoring-a"),
+        &scratch(&format!("{name}-a")),
         &prefix,
         pa,
         "node = \"cell-a\"",
         "",
         "",
     );
-    rt.block_on(async {
+    let c = rt.block_on(async {
         let c = client_of(&a.endpoint, &prefix, 2).await;
         b.kill9();
         b.restart_with(&[]);
-        // From the moment b's name is back (and its claim window over), every request about
-        // its sessions is b's to answer: `unavailable` while it restores, then the session.
         let t = Instant::now();
         for back in [false, true] {
             while c.nodes().await.unwrap().contains(&"cell-b".to_string()) != back {
@@ -364,10 +363,25 @@ fn a_daemon_restoring_its_sessions_answers_for_them_and_the_others_stay_silent()
                 tokio::time::sleep(Duration::from_millis(5)).await;
             }
         }
+        c
+    });
+    (a, b, prefix, c)
+}
+
+#[test]
+fn a_daemon_restoring_its_sessions_answers_for_them_and_the_others_stay_silent() {
+    let rt = runtime();
+    let (a, b, _, c) = restoring_pair("restoring", &rt);
+    rt.block_on(async {
+        // From the moment b's name is back (and its claim window over), every request about
+        // its sessions is b's to answer: `unavailable` while it restores, then the session.
+        // b was killed and restarted at once, so a may see b's old tokens go after its new
+        // ones came.
         tokio::time::sleep(Duration::from_millis(500)).await;
         let c = c.with_timeout(Duration::from_millis(500));
+        let t = Instant::now();
         let (mut unavailable, mut unknown) = (0, 0);
-        for i in (0..sessions).rev() {
+        for i in (0..RESTORED).rev() {
             loop {
                 match c.info(&format!("s{i}")).await {
                     Ok(_) => break,
@@ -392,6 +406,34 @@ fn a_daemon_restoring_its_sessions_answers_for_them_and_the_others_stay_silent()
             unavailable > 0,
             "the restore was over before the first answer: make it longer"
         );
+    });
+    drop(a);
+}
+
+#[test]
+fn a_client_naming_a_restoring_daemon_waits_for_it_though_another_is_up() {
+    let rt = runtime();
+    let (a, b, prefix, _) = restoring_pair("wait-node", &rt);
+    rt.block_on(async {
+        // a's liveliness token is up all along; b's request keys answer `unavailable` until
+        // its sessions are back.
+        let on_b = on_node(&a.endpoint, &prefix, "cell-b").await;
+        let early = on_b.with_timeout(Duration::from_millis(500));
+        match early.info("s0").await {
+            Err(ClientError::Refused {
+                code: ErrorCode::Unavailable,
+                ..
+            }) => {}
+            other => panic!("b is restoring, yet: {other:?}"),
+        }
+        let on_b = early.with_timeout(Duration::from_secs(20));
+        on_b.wait_for_daemon(Duration::from_secs(60))
+            .await
+            .unwrap_or_else(|e| panic!("{e}\n{}", b.log_text()));
+        assert_eq!(on_b.list().await.unwrap().len(), RESTORED);
+        for i in 0..RESTORED {
+            on_b.info(&format!("s{i}")).await.unwrap();
+        }
     });
     drop(a);
 }

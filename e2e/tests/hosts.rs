@@ -283,7 +283,8 @@ fn a_sync_standby_takes_over_when_its_owners_host_dies_and_the_commands_go_on_bi
     let (status, log) = p.finish(Duration::from_secs(90));
     assert!(
         status.success(),
-        "the drive failed:\n{log}\n{}",
+        "the drive failed (the standby's log, then the drive's, last since a long message \
+         keeps its end):\n{}\n--- drive ---\n{log}",
         standby.log_text()
     );
     let (longest, missed) = outage(&log);
@@ -347,7 +348,8 @@ fn an_async_standby_cut_off_before_its_owner_dies_counts_the_states_its_copy_mis
     let (status, log) = p.finish(Duration::from_secs(90));
     assert!(
         status.success(),
-        "the drive failed:\n{log}\n{}",
+        "the drive failed (the standby's log, then the drive's, last since a long message \
+         keeps its end):\n{}\n--- drive ---\n{log}",
         standby.log_text()
     );
     let stats: serde_json::Value = serde_json::from_str(&run(
