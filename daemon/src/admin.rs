@@ -17,7 +17,7 @@ use zenoh::query::Query;
 
 use crate::change_queue::Ask;
 use crate::changes;
-use crate::context::Context;
+use crate::context::{Context, owner_down};
 use crate::job::{Handle, Job};
 use crate::registry::{read, unknown, write};
 use crate::store::{SessionDir, TrainData, WhatFile};
@@ -62,7 +62,8 @@ pub(crate) async fn on_admin(ctx: Arc<Context>, query: Query, addressed: bool) {
             Err(e) => Err(e),
         },
     };
-    let answer = answer.map_err(|e| ctx.unless_owner_down(e, down.as_ref().map(|d| d.0.as_str())));
+    let answer =
+        answer.map_err(|e| owner_down(e, down.as_ref().map(|(s, n)| (s.as_str(), n.as_str()))));
     let message = match answer {
         Ok(m) => m,
         Err(e) => {

@@ -191,17 +191,8 @@ impl Context {
         if e.code != ErrorCode::UnknownSession {
             return e;
         }
-        match session.and_then(|s| Some((s, self.cluster.gone_owner(s)?))) {
-            Some((s, node)) => ErrorReply {
-                code: ErrorCode::Unavailable,
-                message: format!(
-                    "session {s:?} is on node {node:?}, which is down: try again (the session \
-                     is back once that daemon restarts)"
-                ),
-                ..e
-            },
-            None => e,
-        }
+        let down = session.and_then(|s| Some((s, self.cluster.gone_owner(s)?)));
+        owner_down(e, down.as_ref().map(|(s, node)| (*s, node.as_str())))
     }
 
     /// The counters, and how many sessions run.
@@ -334,5 +325,21 @@ impl Context {
             changes,
         )
         .map_err(DaemonError::Thread)
+    }
+}
+
+/// `e` as sent for a session whose owner `down` says is down (`(session, node)`, looked up
+/// by the caller): `unknown_session` becomes `unavailable`, naming that daemon.
+pub(crate) fn owner_down(e: ErrorReply, down: Option<(&str, &str)>) -> ErrorReply {
+    match down {
+        Some((s, node)) if e.code == ErrorCode::UnknownSession => ErrorReply {
+            code: ErrorCode::Unavailable,
+            message: format!(
+                "session {s:?} is on node {node:?}, which is down: try again (the session is \
+                 back once that daemon restarts)"
+            ),
+            ..e
+        },
+        _ => e,
     }
 }
