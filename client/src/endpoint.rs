@@ -19,7 +19,9 @@ pub enum EndpointError {
     #[error("a unixsock-stream endpoint needs a socket path")]
     NoSocketPath,
     /// A protocol this build of Zenoh does not have.
-    #[error("protocol {0:?} is not built in: use tcp, tls, quic or unixsock-stream")]
+    #[error(
+        "protocol {0:?} is not built in: use tcp or unixsock-stream, or tls or quic in a build with the `tls` feature (the default)"
+    )]
     UnknownProtocol(String),
     /// TLS or QUIC in a build without the `tls` feature.
     #[error(
