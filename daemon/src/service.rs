@@ -47,12 +47,28 @@ where
     F: FnOnce(Daemon) -> Fut,
     Fut: Future<Output = ()>,
 {
-    let server = Server::start(config, clock).await?;
+    let server = start(config, clock).await?;
     until(Daemon {
         ctx: server.ctx.clone(),
     })
     .await;
-    server.shutdown(config.shutdown_timeout).await
+    shutdown(server, config.shutdown_timeout).await
+}
+
+/// A future of the daemon's own, boxed in a function that is never inlined, so that the code
+/// polling it is compiled once, in this crate. Polled straight from the generic [`run`], the
+/// whole start and shutdown (every async function they call) were compiled again into each
+/// caller: `ergodicd`'s `main` took 22 s to compile in release, 4 s now.
+type Boxed<'a, T> = std::pin::Pin<Box<dyn Future<Output = Result<T, DaemonError>> + Send + 'a>>;
+
+#[inline(never)]
+fn start(config: &Config, clock: Arc<dyn Clock>) -> Boxed<'_, Server> {
+    Box::pin(Server::start(config, clock))
+}
+
+#[inline(never)]
+fn shutdown(server: Server, timeout: Duration) -> Boxed<'static, ()> {
+    Box::pin(server.shutdown(timeout))
 }
 
 /// A running daemon, as [`run`] lends it: what can be asked of it or changed while it runs.
