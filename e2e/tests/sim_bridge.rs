@@ -46,11 +46,20 @@ fn the_bridge_closes_the_loop_through_the_daemon_in_lockstep_and_in_real_time() 
     let mut lines = text.lines();
     assert_eq!(
         lines.next().unwrap(),
-        "trial,strategy,success,time_s,grasp_dx,grasp_dy,grasp_dz,grasp_rx,grasp_ry,grasp_rz"
+        "trial,strategy,success,time_s,failure,deepest_mm,closest_mm,least_tilt_deg,\
+         grasp_dx,grasp_dy,grasp_dz,grasp_rx,grasp_ry,grasp_rz"
     );
     let row: Vec<&str> = lines.next().unwrap().split(',').collect();
-    assert_eq!(row.len(), 10);
+    assert_eq!(row.len(), 14);
     assert_eq!(row[1], "closed-loop");
+    // 2 s is too short to insert from the start 30 mm above the mouth: a failure, with its
+    // kind in the CSV and the count by kind under the table.
+    assert_eq!(row[2], "false", "{row:?}");
+    assert!(
+        ["missed", "tilted", "aligned", "entered"].contains(&row[4]),
+        "{row:?}"
+    );
+    assert!(stdout.contains("failures: 1 "), "{stdout}");
     // The daemon stepped (over publish/subscribe, the default): the trial log says how long
     // it ran, and nothing was refused.
     assert!(stderr.contains("2.0 s simulated"), "{stderr}");

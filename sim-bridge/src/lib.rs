@@ -26,7 +26,8 @@
 //!
 //! The command:
 //! - [`cli`]: the `sim-bridge trials` flags, validated into a [`cli::Config`].
-//! - [`run`]: one run (reference, session, trials); [`report`]: Table IV, CSVs, diagnoses.
+//! - [`run`]: one run (reference, session, trials); [`report`]: Table IV, CSVs, diagnoses;
+//!   [`failure`]: why a trial failed, sorted by kind.
 //! - [`views`]: the trial in Rerun (arm, peg, hole, paths, reference, depth) and the
 //!   demo's blueprint.
 //!
@@ -37,6 +38,7 @@ pub mod cli;
 pub mod closed_loop;
 pub mod disturbances;
 pub mod dynamics;
+pub mod failure;
 pub mod geometry;
 pub mod grasp;
 pub mod impedance;

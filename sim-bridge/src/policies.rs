@@ -225,6 +225,9 @@ mod tests {
         let ok = run_trial(&config, &r, &TrueGrasp::new(e), 0, oracle).unwrap();
         assert!(ok.time_s.is_some(), "{ok:?}");
         assert_eq!(ok.safety.total(), 0);
+        // A success has no failure kind; its tip went the success depth into the bore.
+        assert_eq!(ok.failure, None);
+        assert!(ok.reach.deepest >= config.success_depth, "{:?}", ok.reach);
         let hold = start_pose(&config.geometry, config.start_height);
         let miss = run_trial(
             &TrialConfig {
@@ -238,5 +241,8 @@ mod tests {
         )
         .unwrap();
         assert!(miss.time_s.is_none());
+        // Held 30 mm above the mouth, the tip never came within 3 mm of it.
+        assert_eq!(miss.failure, Some(crate::failure::Failure::Missed));
+        assert!(miss.reach.closest.is_infinite(), "{:?}", miss.reach);
     }
 }

@@ -8,6 +8,7 @@ use std::path::{Path, PathBuf};
 use ergodic_engine::rng::Rng;
 use nalgebra::Isometry3;
 
+use crate::failure::{self, MAX_TILT_DEG};
 use crate::geometry::{Geometry, insertable, tip_relative_to_hole};
 use crate::grasp::Reference;
 use crate::trial::TrialOutcome;
@@ -36,10 +37,6 @@ fn create(path: &Path) -> Result<File, WriteError> {
     })
 }
 
-/// Largest tilt from which a 20 mm insertion is geometrically possible with the
-/// Siemens clearance, degrees (two-point contact: (D_b - D cos t) / sin t >= 20 mm).
-pub const MAX_TILT_DEG: f64 = 2.5;
-
 /// Prints, for one trial: the reference's mass that is insertable for this grasp and inside
 /// the bore, the share of the time the desired pose was insertable, the closest the actual
 /// tip came to the axis near the mouth, the deepest it went, and the mean command gap.
@@ -58,7 +55,7 @@ pub fn diagnose(g: &Geometry, r: &Reference, e: &Isometry3<f64>, o: &TrialOutcom
         return;
     }
     let n = o.trace.len() as f64;
-    let capture = g.bore_radius - g.peg_radius + g.chamfer;
+    let capture = failure::capture(g);
     let des_ins = o
         .trace
         .iter()
@@ -160,26 +157,47 @@ pub fn table(strategy: &str, trials: usize, rows: &[TrialOutcome]) -> String {
     )
 }
 
-/// Writes one CSV row per trial (`--out`): its outcome and its grasp error.
+/// How the failures among `rows` went, by kind ("failures: N never reached the mouth, ...").
+pub fn failures(rows: &[TrialOutcome]) -> String {
+    let kinds: Vec<failure::Failure> = rows.iter().filter_map(|r| r.failure).collect();
+    format!("failures: {}", failure::summary(&kinds))
+}
+
+/// Writes one CSV row per trial (`--out`): its outcome, why it failed, where the actual tip
+/// went, and its grasp error.
 pub fn write_rows(path: &Path, strategy: &str, rows: &[TrialOutcome]) -> Result<(), WriteError> {
     let mut f = create(path)?;
     write_rows_to(&mut f, strategy, rows)?;
     Ok(())
 }
 
+/// The CSV's header (`--out`).
+pub const ROWS_HEADER: &str = "trial,strategy,success,time_s,failure,deepest_mm,closest_mm,\
+                               least_tilt_deg,grasp_dx,grasp_dy,grasp_dz,grasp_rx,grasp_ry,grasp_rz";
+
+/// A finite value with `digits` decimals, scaled; empty when it is not finite (never there).
+fn finite(v: f64, scale: f64, digits: usize) -> String {
+    if v.is_finite() {
+        format!("{:.*}", digits, v * scale)
+    } else {
+        String::new()
+    }
+}
+
 fn write_rows_to(f: &mut impl Write, strategy: &str, rows: &[TrialOutcome]) -> std::io::Result<()> {
-    writeln!(
-        f,
-        "trial,strategy,success,time_s,grasp_dx,grasp_dy,grasp_dz,grasp_rx,grasp_ry,grasp_rz"
-    )?;
+    writeln!(f, "{ROWS_HEADER}")?;
     for (i, r) in rows.iter().enumerate() {
         let g = r.grasp;
         writeln!(
             f,
-            "{i},{},{},{},{},{},{},{},{},{}",
+            "{i},{},{},{},{},{},{},{},{},{},{},{},{},{}",
             strategy,
             r.time_s.is_some(),
             r.time_s.map_or(String::new(), |t| format!("{t:.3}")),
+            r.failure.map_or("", |k| k.name()),
+            finite(r.reach.deepest, 1e3, 2),
+            finite(r.reach.closest, 1e3, 2),
+            finite(r.reach.least_tilt, 1.0, 2),
             g[0],
             g[1],
             g[2],
@@ -207,6 +225,12 @@ mod tests {
             sim_s: 1.0,
             wall_s: 0.5,
             trace: Vec::new(),
+            reach: crate::failure::Reach {
+                deepest: 0.0081,
+                closest: 0.0002,
+                least_tilt: f64::INFINITY,
+            },
+            failure: time_s.is_none().then_some(crate::failure::Failure::Entered),
         }
     }
 
@@ -240,9 +264,14 @@ mod tests {
         .unwrap();
         assert_eq!(
             String::from_utf8(out).unwrap(),
-            "trial,strategy,success,time_s,grasp_dx,grasp_dy,grasp_dz,grasp_rx,grasp_ry,grasp_rz\n\
-             0,sampling,true,1.235,0.001,-0.002,0,0.5,0,-0.25\n\
-             1,sampling,false,,0.001,-0.002,0,0.5,0,-0.25\n"
+            "trial,strategy,success,time_s,failure,deepest_mm,closest_mm,least_tilt_deg,\
+             grasp_dx,grasp_dy,grasp_dz,grasp_rx,grasp_ry,grasp_rz\n\
+             0,sampling,true,1.235,,8.10,0.20,,0.001,-0.002,0,0.5,0,-0.25\n\
+             1,sampling,false,,entered,8.10,0.20,,0.001,-0.002,0,0.5,0,-0.25\n"
+        );
+        assert_eq!(
+            failures(&[outcome(None), outcome(Some(1.0)), outcome(None)]),
+            "failures: 2 went in and stopped short"
         );
     }
 }

@@ -151,10 +151,13 @@ pub fn run(config: &Config) -> Result<(), RunError> {
             n: i,
             time_s: o.time_s,
         });
+        let result = match (o.time_s, o.failure) {
+            (Some(t), _) => format!("inserted at {t:.2} s"),
+            (None, Some(k)) => format!("fail, {}", k.meaning()),
+            (None, None) => "fail".to_string(),
+        };
         eprintln!(
-            "trial {i}: {} ({:.1} s simulated in {:.1} s, {} refused, {} saturated steps)",
-            o.time_s
-                .map_or("fail".to_string(), |t| format!("inserted at {t:.2} s")),
+            "trial {i}: {result} ({:.1} s simulated in {:.1} s, {} refused, {} saturated steps)",
             o.sim_s,
             o.wall_s,
             o.safety.total(),
@@ -180,6 +183,7 @@ pub fn run(config: &Config) -> Result<(), RunError> {
         .iter()
         .fold((0.0, 0.0), |(s, w), r| (s + r.sim_s, w + r.wall_s));
     println!("{}", report::table(strategy.name(), trials, &rows));
+    println!("{}", report::failures(&rows));
     eprintln!(
         "{:.1} s simulated in {:.1} s of wall time ({:.1}x real time)",
         sim,

@@ -12,6 +12,7 @@ use std::time::{Duration, Instant};
 use nalgebra::{Isometry3, Vector3};
 
 use crate::disturbances::{Delay, Disturbances, Noise};
+use crate::failure::{Failure, Reach};
 use crate::geometry::{Geometry, tip_relative_to_hole};
 use crate::grasp::{self, GraspLimits, Reference};
 use crate::impedance::{Gains, Impedance};
@@ -190,6 +191,10 @@ pub struct TrialOutcome {
     pub wall_s: f64,
     /// The trace, when asked for.
     pub trace: Vec<TraceRow>,
+    /// Where the actual tip went, at every physics step.
+    pub reach: Reach,
+    /// Why it failed (None on success), from `reach`.
+    pub failure: Option<Failure>,
 }
 
 /// Where the actual peg is, and where the desired pose would put it, at one instant.
@@ -275,6 +280,7 @@ pub fn run_trial_watched(
     let mut trace = Vec::new();
     let mut noise = Noise::new(&config.disturbances, seed);
     let mut line = Delay::new(config.disturbances.command_delay_ns);
+    let mut reach = Reach::default();
     for k in 0..steps {
         // `q` is the arm's; the controller reads `q_read`, through the encoders' noise.
         let (q, qd) = scene.joints();
@@ -325,7 +331,9 @@ pub fn run_trial_watched(
         saturated += u64::from(cmd.saturated());
         at_limit += u64::from((0..DOF).any(|i| q[i] < Q_MIN[i] + 0.05 || q[i] > Q_MAX[i] - 0.05));
         scene.step(&noise.torques(&cmd.tau));
-        if g.insertion_depth(&scene.peg_tip().translation.vector)
+        let tip = scene.peg_tip();
+        reach.see(g, &tip);
+        if g.insertion_depth(&tip.translation.vector)
             .is_some_and(|d| d >= config.success_depth)
         {
             time_s = Some(scene.time());
@@ -341,6 +349,8 @@ pub fn run_trial_watched(
         sim_s: scene.time(),
         wall_s: wall.elapsed().as_secs_f64(),
         trace,
+        reach,
+        failure: time_s.is_none().then(|| reach.failure(g)),
     };
     if outcome.safety.total() > 0 {
         tracing::warn!(?outcome.safety, "commands refused by the watchdog; the arm held its last safe pose");
