@@ -6,7 +6,7 @@ use std::path::PathBuf;
 use clap::{Parser, Subcommand, ValueEnum};
 use ergodic_engine::control::SpeedUnits;
 
-use crate::closed_loop::{self, Lead, Transport};
+use crate::closed_loop::{self, Lead, PlungeOrientation, Transport};
 use crate::disturbances::Disturbances;
 use crate::grasp::{self, Approach};
 use crate::leash::Leash;
@@ -207,13 +207,24 @@ enum Cmd {
         /// the surface, and lets go if the arm does not descend (it is on the plate, or jammed).
         #[arg(long, allow_hyphen_values = true)]
         plunge_margin: Option<f64>,
-        /// How long a plunge presses without descending 2 mm before it lets go, s.
-        #[arg(long, default_value_t = Plunge::PATIENCE)]
-        plunge_patience: f64,
-        /// While plunging, hold the hand's orientation instead of turning it toward the one
-        /// the demonstrations held at the observed position (Gaussian mixture regression of
-        /// the reference).
+        /// How long a plunge presses without descending 2 mm before it lets go, s; by default
+        /// 3 with `--plunge-orientation wiggle` (time for the cone to widen to 8 degrees and
+        /// turn thrice), 1 otherwise.
         #[arg(long)]
+        plunge_patience: Option<f64>,
+        /// What the plunge does with the hand's orientation: while the peg does not descend,
+        /// sweep the hand's tilt in a cone widening by 4 degrees a second up to 8, one turn a
+        /// second, about the orientation it had when it last descended (`wiggle`, so a peg
+        /// that entered tilted comes free whatever the grasp); turn it toward the one the
+        /// demonstrations held at the observed position (`demonstrations`, Gaussian mixture
+        /// regression of the reference: the default before, best on demonstrated grasps); hold
+        /// it (`hold`); or let it follow the observed one with no rotational stiffness
+        /// (`yield`).
+        #[arg(long, value_enum, default_value = "wiggle")]
+        plunge_orientation: PlungeOrientation,
+        /// The same as `--plunge-orientation hold` (kept for the commands in
+        /// docs/PEG_IN_HOLE.md).
+        #[arg(long, conflicts_with = "plunge_orientation")]
         no_plunge_align: bool,
         /// Zero-mean Gaussian noise of this standard deviation, rad, on every joint position
         /// the controller reads (the impedance law and the observed pose the policy gets),
@@ -434,6 +445,7 @@ impl Config {
             no_plunge,
             plunge_margin,
             plunge_patience,
+            plunge_orientation,
             no_plunge_align,
             encoder_noise,
             torque_noise,
@@ -461,7 +473,14 @@ impl Config {
         positive("leash-position", leash_position)?;
         positive("leash-orientation", leash_orientation)?;
         positive("prior", prior)?;
-        positive("plunge-patience", plunge_patience)?;
+        if let Some(p) = plunge_patience {
+            positive("plunge-patience", p)?;
+        }
+        let plunge_orientation = if no_plunge_align {
+            PlungeOrientation::Hold
+        } else {
+            plunge_orientation
+        };
         if let Some(m) = plunge_margin
             && !m.is_finite()
         {
@@ -523,7 +542,10 @@ impl Config {
         let plunge = (!no_plunge).then(|| {
             let mut p = Plunge::new(&trial.geometry, &trial.grasp);
             p.margin = plunge_margin.unwrap_or(p.margin);
-            p.patience = plunge_patience;
+            p.patience = plunge_patience.unwrap_or(match plunge_orientation {
+                PlungeOrientation::Wiggle => Plunge::WIGGLE_PATIENCE,
+                _ => Plunge::PATIENCE,
+            });
             p
         });
         Ok(Self {
@@ -545,7 +567,7 @@ impl Config {
                 },
                 transport,
                 plunge,
-                plunge_align: !no_plunge_align,
+                plunge_orientation,
             },
             trial,
             trace,

@@ -13,7 +13,7 @@ use nalgebra::Isometry3;
 
 use crate::grasp::Reference;
 use crate::leash::{Leash, lead};
-use crate::plunge::Plunge;
+use crate::plunge::{Plunge, Turn};
 use crate::trial::{Offer, Pacing, Policy, TrialError};
 
 /// What the closed loop's desired pose is.
@@ -24,6 +24,22 @@ pub enum Lead {
     Desired,
     /// The daemon's `observed + u dt` (0.5 mm ahead at 0.05 m/s).
     Observed,
+}
+
+/// What the plunge does with the hand's orientation while it presses the peg in.
+#[derive(Clone, Copy, PartialEq, Eq, Debug, clap::ValueEnum)]
+pub enum PlungeOrientation {
+    /// Turn it toward the orientation the demonstrations held at the observed position
+    /// (Gaussian mixture regression of the reference).
+    Demonstrations,
+    /// Hold it where it is (within 0.005 rad).
+    Hold,
+    /// Let it follow the observed orientation, with no rotational stiffness against the
+    /// bore's walls, so they straighten a peg that entered tilted.
+    Yield,
+    /// Sweep its tilt in a widening cone while the peg does not descend, about the
+    /// orientation it had when it last did (`plunge::Turn::Wiggle`).
+    Wiggle,
 }
 
 /// How the closed loop talks to the daemon.
@@ -46,8 +62,8 @@ pub struct Settings {
     pub transport: Transport,
     /// Pressing the peg in once the observed pose says it is in the bore; `None`: never.
     pub plunge: Option<Plunge>,
-    /// Turn the hand toward the demonstrations' orientation while plunging.
-    pub plunge_align: bool,
+    /// What the plunge does with the hand's orientation.
+    pub plunge_orientation: PlungeOrientation,
 }
 
 /// How long the lockstep loop waits for a command before it publishes the state again (the
@@ -166,21 +182,19 @@ impl Steering {
         let x_obs = self.reference.to_r6(observed);
         let mut x = lead(self.desired, &x_obs, &cmd.velocity, self.dt, &s.leash);
         if let Some(p) = &mut s.plunge {
-            // The regression is needed only where the plunge may press.
-            let align = (s.plunge_align && p.inside(observed))
-                .then(|| {
-                    self.reference
-                        .orientation_at(&[x_obs[0], x_obs[1], x_obs[2]])
-                })
-                .flatten();
-            x = p.apply(
-                now_ns as f64 * 1e-9,
-                x,
-                observed,
-                &x_obs,
-                &s.leash,
-                align.as_ref(),
-            );
+            let turn = match s.plunge_orientation {
+                PlungeOrientation::Hold => Turn::Hold,
+                PlungeOrientation::Yield => Turn::Yield,
+                PlungeOrientation::Wiggle => Turn::Wiggle,
+                // The regression is needed only where the plunge may press; far from every
+                // demonstration there is none, and the hand holds.
+                PlungeOrientation::Demonstrations if p.inside(observed) => self
+                    .reference
+                    .orientation_at(&[x_obs[0], x_obs[1], x_obs[2]])
+                    .map_or(Turn::Hold, Turn::Toward),
+                PlungeOrientation::Demonstrations => Turn::Hold,
+            };
+            x = p.apply(now_ns as f64 * 1e-9, x, observed, &x_obs, &s.leash, turn);
         }
         let x = self.reference.clamp(&x);
         self.desired = Some(x);
@@ -337,7 +351,7 @@ mod tests {
             leash: Leash::default(),
             transport: Transport::Query,
             plunge,
-            plunge_align: false,
+            plunge_orientation: PlungeOrientation::Hold,
         }
     }
 

@@ -34,7 +34,38 @@ pub struct Plunge {
     pub patience: f64,
     /// The descent that keeps a plunge going, m.
     pub progress: f64,
+    /// The cone of [`Turn::Wiggle`].
+    pub wiggle: Wiggle,
     state: PlungeState,
+}
+
+/// What a plunge does with the hand's orientation while it presses.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Turn {
+    /// Hold it within the inside leash.
+    Hold,
+    /// Turn it toward this orientation (tangent space) within the outside leash.
+    Toward([f64; 3]),
+    /// Let it follow the observed one: no rotational stiffness against the bore's walls,
+    /// so a peg that entered tilted is straightened by them as it is pressed in (a remote
+    /// centre compliance at the nominal tip).
+    Yield,
+    /// Sweep the hand's tilt in a widening cone about the orientation it had when the
+    /// plunge last started or descended ([`Plunge::wiggle`]): a peg jammed at some tilt
+    /// comes free when the sweep passes the orientation the bore needs, whatever the grasp.
+    Wiggle,
+}
+
+/// The cone [`Turn::Wiggle`] sweeps: one turn per `period`, its half-angle growing at
+/// `rate` up to `max` (rad of the hand's tilt).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Wiggle {
+    /// Seconds per turn of the cone.
+    pub period: f64,
+    /// Growth of the cone's half-angle, rad/s.
+    pub rate: f64,
+    /// Largest half-angle, rad.
+    pub max: f64,
 }
 
 /// Where a plunge started pressing, and where the last one was refuted.
@@ -44,11 +75,16 @@ struct PlungeState {
     since: Option<(f64, f64)>,
     /// Observed height at which the last plunge was refuted.
     floor: Option<f64>,
+    /// The orientation (tangent space) the hand had when `since` was last set.
+    centre: [f64; 3],
 }
 
 impl Plunge {
     /// [`Plunge::new`]'s patience, s.
     pub const PATIENCE: f64 = 1.0;
+    /// The patience that suits [`Turn::Wiggle`], s: its cone reaches 8 degrees in 2 s and
+    /// turns thrice (chosen on seeds 0-4 with new grasps: docs/PEG_IN_HOLE.md).
+    pub const WIGGLE_PATIENCE: f64 = 3.0;
 
     /// The plate's surface from `g`, the bound from `limits`, a margin of minus the bound
     /// (a peg pointing straight down starts once its nominal tip is below the surface), a
@@ -66,6 +102,11 @@ impl Plunge {
             },
             patience: Self::PATIENCE,
             progress: 0.002,
+            wiggle: Wiggle {
+                period: 1.0,
+                rate: 4f64.to_radians(),
+                max: 8f64.to_radians(),
+            },
             state: PlungeState::default(),
         }
     }
@@ -86,9 +127,7 @@ impl Plunge {
 
     /// `desired` (from [`crate::leash::lead`]) as the plunge has it at time `t` (s) when `observed` (the
     /// pose, and `x_obs` the same in R^6) is inside and not refuted; unchanged otherwise.
-    /// With `align` (an orientation in the tangent space, where the demonstrations held the
-    /// hand at this position) the plunge turns the hand toward it within the outside
-    /// orientation leash instead of holding the orientation.
+    /// `turn` says what happens to the hand's orientation meanwhile.
     pub fn apply(
         &mut self,
         t: f64,
@@ -96,7 +135,7 @@ impl Plunge {
         observed: &Isometry3<f64>,
         x_obs: &[f64; 6],
         outside: &Leash,
-        align: Option<&[f64; 3]>,
+        turn: Turn,
     ) -> [f64; 6] {
         if !self.inside(observed) {
             self.reset();
@@ -116,16 +155,31 @@ impl Plunge {
                     return desired;
                 }
             }
-            _ => st.since = Some((t, z)),
+            _ => {
+                st.since = Some((t, z));
+                st.centre = [x_obs[3], x_obs[4], x_obs[5]];
+            }
         }
         let mut x = desired;
         pull_within(&mut x, x_obs, 0..2, self.inside.position);
-        match align {
-            Some(o) => {
-                x[3..6].copy_from_slice(o);
+        match turn {
+            Turn::Hold => pull_within(&mut x, x_obs, 3..6, self.inside.orientation),
+            Turn::Toward(o) => {
+                x[3..6].copy_from_slice(&o);
                 pull_within(&mut x, x_obs, 3..6, outside.orientation);
             }
-            None => pull_within(&mut x, x_obs, 3..6, self.inside.orientation),
+            Turn::Yield => x[3..6].copy_from_slice(&x_obs[3..6]),
+            Turn::Wiggle => {
+                let s = st.since.map_or(0.0, |(t0, _)| t - t0);
+                let w = &self.wiggle;
+                // The tangent space holds half the rotation angle (paper eq. 9); dimensions
+                // 3 and 4 turn the hand about the two axes across the peg, 5 about it.
+                let half = 0.5 * (w.rate * s).min(w.max);
+                let phase = std::f64::consts::TAU * s / w.period;
+                x[3] = st.centre[0] + half * phase.cos();
+                x[4] = st.centre[1] + half * phase.sin();
+                x[5] = st.centre[2];
+            }
         }
         x[2] = x_obs[2] - outside.position;
         x
@@ -163,7 +217,7 @@ mod tests {
         let leash = Leash::default();
         let obs = [0.0, 0.0, 0.1, 0.0, 0.0, 0.0];
         let desired = [0.006, 0.008, 0.105, 0.03, 0.0, 0.04];
-        let x = p.apply(0.0, desired, &g.tip_in_hole(0.02), &obs, &leash, None);
+        let x = p.apply(0.0, desired, &g.tip_in_hole(0.02), &obs, &leash, Turn::Hold);
         assert!(
             (x[0].hypot(x[1]) - p.inside.position).abs() < 1e-12,
             "{x:?}"
@@ -173,15 +227,52 @@ mod tests {
         // Aligning, the orientation goes to the one given, or toward it by the outside
         // leash when it is farther.
         let inside = g.tip_in_hole(0.02);
-        let mut aligned = |o: [f64; 3]| p.apply(0.0, desired, &inside, &obs, &leash, Some(&o));
+        let mut aligned =
+            |o: [f64; 3]| p.apply(0.0, desired, &inside, &obs, &leash, Turn::Toward(o));
         let near = [0.01, 0.0, -0.02];
         assert_eq!(&aligned(near)[3..6], &near);
         let x = aligned([0.2, 0.0, 0.0]);
         assert!((x[3] - leash.orientation).abs() < 1e-12 && x[4] == 0.0 && x[5] == 0.0);
+        // Yielding, the orientation is the observed one whatever the lead asked for, and
+        // the position is pressed as when holding.
+        let tilted = [0.0, 0.0, 0.1, 0.02, -0.01, 0.03];
+        let x = p.apply(0.0, desired, &inside, &tilted, &leash, Turn::Yield);
+        assert_eq!(&x[3..6], &tilted[3..6]);
+        assert!((x[2] - (tilted[2] - leash.position)).abs() < 1e-15);
         assert_eq!(
-            p.apply(0.0, desired, &g.tip_in_hole(0.0), &obs, &leash, None),
+            p.apply(0.0, desired, &g.tip_in_hole(0.0), &obs, &leash, Turn::Hold),
             desired
         );
+    }
+
+    #[test]
+    fn a_wiggle_sweeps_a_widening_cone_about_where_the_peg_last_descended() {
+        let g = Geometry::default();
+        let mut p = Plunge::new(&g, &GraspLimits::default());
+        p.patience = 10.0;
+        let leash = Leash::default();
+        let desired = [0.0; 6];
+        let centre = [0.0, 0.0, 0.1, 0.01, -0.02, 0.03];
+        let stuck = g.tip_in_hole(0.01);
+        let mut at = |t: f64, pose: &Isometry3<f64>, obs: &[f64; 6]| {
+            p.apply(t, desired, pose, obs, &leash, Turn::Wiggle)
+        };
+        // At the start the cone is closed; a quarter turn later its half-angle (half of it
+        // in the tangent space) is 4 deg/s x 0.25 s, on the second tangent axis.
+        assert_eq!(&at(0.0, &stuck, &centre)[3..6], &centre[3..6]);
+        let later = [0.0, 0.0, 0.1, 0.05, 0.05, 0.05];
+        let x = at(0.25, &stuck, &later);
+        let half = 0.5 * 1f64.to_radians();
+        assert!((x[3] - centre[3]).abs() < 1e-12, "{x:?}");
+        assert!((x[4] - (centre[4] + half)).abs() < 1e-12, "{x:?}");
+        assert_eq!(x[5], centre[5], "the turn about the peg is held");
+        // After 5 s it is capped at 8 degrees.
+        let x = at(5.0, &stuck, &later);
+        let tilt = (x[3] - centre[3]).hypot(x[4] - centre[4]);
+        assert!((tilt - 0.5 * 8f64.to_radians()).abs() < 1e-12, "{tilt}");
+        // The peg descends 3 mm: the cone closes about the orientation it has now.
+        let x = at(5.1, &g.tip_in_hole(0.013), &later);
+        assert_eq!(&x[3..6], &later[3..6]);
     }
 
     #[test]
@@ -199,13 +290,13 @@ mod tests {
         let rest = g.tip_in_hole(0.005);
         for k in 0..50 {
             assert!(
-                pressed(p.apply(k as f64 * 0.01, desired, &rest, &obs, &leash, None)),
+                pressed(p.apply(k as f64 * 0.01, desired, &rest, &obs, &leash, Turn::Hold)),
                 "{k}"
             );
         }
         for k in 52..200 {
             assert!(
-                !pressed(p.apply(k as f64 * 0.01, desired, &rest, &obs, &leash, None)),
+                !pressed(p.apply(k as f64 * 0.01, desired, &rest, &obs, &leash, Turn::Hold)),
                 "{k}"
             );
         }
@@ -217,17 +308,38 @@ mod tests {
             &g.tip_in_hole(0.006),
             &obs,
             &leash,
-            None
+            Turn::Hold
         )));
         for k in 0..100 {
             let pose = g.tip_in_hole(0.0075 + 0.0005 * k as f64);
             assert!(
-                pressed(p.apply(2.0 + k as f64 * 0.01, desired, &pose, &obs, &leash, None)),
+                pressed(p.apply(
+                    2.0 + k as f64 * 0.01,
+                    desired,
+                    &pose,
+                    &obs,
+                    &leash,
+                    Turn::Hold
+                )),
                 "{k}"
             );
         }
         // Leaving the zone forgets the refutation: back at the old height it presses.
-        p.apply(4.0, desired, &g.tip_in_hole(-0.01), &obs, &leash, None);
-        assert!(pressed(p.apply(4.1, desired, &rest, &obs, &leash, None)));
+        p.apply(
+            4.0,
+            desired,
+            &g.tip_in_hole(-0.01),
+            &obs,
+            &leash,
+            Turn::Hold,
+        );
+        assert!(pressed(p.apply(
+            4.1,
+            desired,
+            &rest,
+            &obs,
+            &leash,
+            Turn::Hold
+        )));
     }
 }

@@ -46,9 +46,11 @@ fn the_defaults_are_the_papers_closed_loop() {
     let cl = &c.closed_loop;
     assert_eq!((cl.lead, cl.transport), (Lead::Desired, Transport::Pubsub));
     assert_eq!(cl.leash, Leash::default());
-    assert!(cl.plunge_align);
+    assert_eq!(cl.plunge_orientation, PlungeOrientation::Wiggle);
     let p = cl.plunge.unwrap();
-    assert_eq!(p, Plunge::new(&c.trial.geometry, &c.trial.grasp));
+    let mut wiggling = Plunge::new(&c.trial.geometry, &c.trial.grasp);
+    wiggling.patience = Plunge::WIGGLE_PATIENCE;
+    assert_eq!(p, wiggling);
     assert_eq!(c.approach, grasp::Approach::default());
     assert_eq!(c.rerun, ergodic_viz::Target::Off);
     // The robustness flags are off: the arm as simulated before them.
@@ -146,7 +148,7 @@ fn the_flags_reach_the_trial_and_the_closed_loop() {
     let cl = &c.closed_loop;
     assert_eq!((cl.lead, cl.transport), (Lead::Observed, Transport::Query));
     assert_eq!(cl.leash.position, 0.02);
-    assert!(!cl.plunge_align);
+    assert_eq!(cl.plunge_orientation, PlungeOrientation::Hold);
     let p = cl.plunge.unwrap();
     assert_eq!((p.margin, p.patience), (-0.004, 2.0));
     assert_eq!(c.approach.lift, 0.03);
@@ -188,4 +190,41 @@ fn a_bad_value_is_refused_naming_its_flag() {
     // The first bad flag in the order of the checks is the one named.
     let e = config(&["--prior", "0", "--trials", "0"]).unwrap_err();
     assert!(matches!(e, ConfigError::NoTrials), "{e}");
+}
+
+#[test]
+fn the_plunge_orientation_is_named_once() {
+    let turn = |args: &[&str]| config(args).unwrap().closed_loop.plunge_orientation;
+    assert_eq!(
+        turn(&["--plunge-orientation", "yield"]),
+        PlungeOrientation::Yield
+    );
+    assert_eq!(
+        turn(&["--plunge-orientation", "hold"]),
+        PlungeOrientation::Hold
+    );
+    assert_eq!(turn(&["--no-plunge-align"]), PlungeOrientation::Hold);
+    // The patience follows the orientation unless it is given.
+    let patience = |args: &[&str]| config(args).unwrap().closed_loop.plunge.unwrap().patience;
+    assert_eq!(patience(&[]), Plunge::WIGGLE_PATIENCE);
+    assert_eq!(
+        patience(&["--plunge-orientation", "demonstrations"]),
+        Plunge::PATIENCE
+    );
+    assert_eq!(patience(&["--no-plunge-align"]), Plunge::PATIENCE);
+    assert_eq!(patience(&["--plunge-patience", "0.5"]), 0.5);
+    let e = config(&["--plunge-patience=0"]).unwrap_err().to_string();
+    assert!(e.contains("plunge-patience"), "{e}");
+    // The old flag and the new one together are refused, not silently merged.
+    let argv = [
+        "sim-bridge",
+        "trials",
+        "--no-plunge-align",
+        "--plunge-orientation",
+        "yield",
+    ];
+    let Err(e) = Cli::try_parse_from(argv) else {
+        panic!("--no-plunge-align with --plunge-orientation was accepted")
+    };
+    assert!(e.to_string().contains("--plunge-orientation"), "{e}");
 }

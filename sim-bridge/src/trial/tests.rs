@@ -133,7 +133,7 @@ fn a_policy_steers_by_the_clock_and_the_encoders_alone_whatever_the_true_grasp()
         leash: Leash::default(),
         transport: closed_loop::Transport::Query,
         plunge: Some(Plunge::new(&config.geometry, &config.grasp)),
-        plunge_align: true,
+        plunge_orientation: closed_loop::PlungeOrientation::Demonstrations,
     };
     let policy = || Recorded {
         inner: Offline {
@@ -220,7 +220,7 @@ fn the_noise_reaches_what_the_policy_sees_and_repeats_with_the_trial_seed() {
             leash: Leash::default(),
             transport: closed_loop::Transport::Query,
             plunge: None,
-            plunge_align: false,
+            plunge_orientation: closed_loop::PlungeOrientation::Hold,
         };
         let mut p = Recorded {
             inner: Offline {
