@@ -35,7 +35,7 @@ pub enum PlungeOrientation {
     /// Hold it where it is (within 0.005 rad).
     Hold,
     /// Let it follow the observed orientation, with no rotational stiffness against the
-    /// bore's walls, so they straighten a peg that entered tilted.
+    /// bore's walls (`plunge::Turn::Yield`).
     Yield,
     /// Sweep its tilt in a widening cone while the peg does not descend, about the
     /// orientation it had when it last did (`plunge::Turn::Wiggle`).

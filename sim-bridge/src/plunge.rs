@@ -47,8 +47,8 @@ pub enum Turn {
     /// Turn it toward this orientation (tangent space) within the outside leash.
     Toward([f64; 3]),
     /// Let it follow the observed one: no rotational stiffness against the bore's walls,
-    /// so a peg that entered tilted is straightened by them as it is pressed in (a remote
-    /// centre compliance at the nominal tip).
+    /// so they may turn the peg as it is pressed in (a remote centre compliance at the
+    /// nominal tip). Measured, it frees few jams: one held in friction needs no moment.
     Yield,
     /// Sweep the hand's tilt in a widening cone about the orientation it had when the
     /// plunge last started or descended ([`Plunge::wiggle`]): a peg jammed at some tilt
