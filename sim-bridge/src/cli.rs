@@ -107,7 +107,7 @@ enum Cmd {
         #[arg(long, default_value_t = 0)]
         seed: u64,
         /// One CSV row per trial: its outcome, why it failed (missed, tilted, aligned,
-        /// entered), where the actual tip went, and its true grasp error
+        /// entered), where the actual tip went, and its true grasp error.
         #[arg(long)]
         out: Option<std::path::PathBuf>,
         /// The daemon's Zenoh endpoint.

@@ -1,5 +1,6 @@
 //! The closed loop's plunge: once the arm's own pose says the peg is in the bore, press it
-//! in on a short leash, and let go when the arm does not descend.
+//! in on a short leash, doing with the hand's orientation what [`Turn`] says (by default a
+//! widening cone of tilt that frees a jammed peg), and let go when the arm does not descend.
 
 use nalgebra::Isometry3;
 
