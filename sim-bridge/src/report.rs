@@ -71,7 +71,7 @@ pub fn diagnose(g: &Geometry, r: &Reference, e: &Isometry3<f64>, o: &TrialOutcom
     let near = o
         .trace
         .iter()
-        .filter(|t| t.depth > -0.003)
+        .filter(|t| t.depth > -failure::MOUTH_BAND)
         .map(|t| t.lateral)
         .fold(f64::INFINITY, f64::min);
     let deepest = o
