@@ -147,9 +147,19 @@ enum Cmd {
         /// daemon's one-step lookahead of the observed pose (`observed`).
         #[arg(long, value_enum, default_value = "desired")]
         lead: Lead,
-        /// With `--lead desired`: how far the desired position may lead the observed one, m.
+        /// With `--lead desired`: how far the desired position may lead the observed one
+        /// vertically (how hard a blocked arm presses: 500 N/m of impedance), m.
         #[arg(long, default_value_t = Leash::default().position)]
         leash_position: f64,
+        /// ... and horizontally, m, bounded apart from the vertical, so that a peg pressed on
+        /// the plate keeps its lateral lead and slides across it.
+        #[arg(long, default_value_t = Leash::LATERAL, conflicts_with = "leash_ball")]
+        leash_lateral: f64,
+        /// Bound the whole position lead by `--leash-position` as one distance instead (the
+        /// leash before `--leash-lateral`: a press at the full bound left almost no lateral
+        /// lead, and a peg on the plate barely slid).
+        #[arg(long)]
+        leash_ball: bool,
         /// ... and the desired orientation, rad (in the tangent space).
         #[arg(long, default_value_t = Leash::default().orientation)]
         leash_orientation: f64,
@@ -208,13 +218,13 @@ enum Cmd {
         #[arg(long, allow_hyphen_values = true)]
         plunge_margin: Option<f64>,
         /// How long a plunge presses without descending 2 mm before it lets go, s; by default
-        /// 3 with `--plunge-orientation wiggle` (time for the cone to widen to 8 degrees and
-        /// turn thrice), 1 otherwise.
+        /// 4 with `--plunge-orientation wiggle` (time for the cone to widen to 14 degrees and
+        /// turn four times), 1 otherwise.
         #[arg(long)]
         plunge_patience: Option<f64>,
         /// What the plunge does with the hand's orientation: while the peg does not descend,
-        /// sweep the hand's tilt in a cone widening by 4 degrees a second up to 8, one turn a
-        /// second, about the orientation it had when it last descended (`wiggle`, so a peg
+        /// sweep the hand's tilt in a cone widening by 4 degrees a second up to `--wiggle-max`,
+        /// one turn a second, about the orientation it had when it last descended (`wiggle`, so a peg
         /// that entered tilted comes free whatever the grasp); turn it toward the one the
         /// demonstrations held at the observed position (`demonstrations`, Gaussian mixture
         /// regression of the reference: the default before, best on demonstrated grasps); hold
@@ -226,6 +236,10 @@ enum Cmd {
         /// docs/PEG_IN_HOLE.md).
         #[arg(long, conflicts_with = "plunge_orientation")]
         no_plunge_align: bool,
+        /// The wiggle's largest tilt of the hand, degrees (above the grasp's 10-degree bound;
+        /// 8 before). More than 0, at most 45.
+        #[arg(long, value_name = "DEG", default_value_t = Plunge::WIGGLE_MAX_DEG)]
+        wiggle_max: f64,
         /// Zero-mean Gaussian noise of this standard deviation, rad, on every joint position
         /// the controller reads (the impedance law and the observed pose the policy gets),
         /// drawn from the trial's seed; 0: none. At most 0.01.
@@ -429,6 +443,8 @@ impl Config {
             realtime,
             lead,
             leash_position,
+            leash_lateral,
+            leash_ball,
             leash_orientation,
             trace,
             demonstrated_grasps,
@@ -447,6 +463,7 @@ impl Config {
             plunge_patience,
             plunge_orientation,
             no_plunge_align,
+            wiggle_max,
             encoder_noise,
             torque_noise,
             command_delay_ms,
@@ -472,10 +489,12 @@ impl Config {
         };
         positive("leash-position", leash_position)?;
         positive("leash-orientation", leash_orientation)?;
+        positive("leash-lateral", leash_lateral)?;
         positive("prior", prior)?;
         if let Some(p) = plunge_patience {
             positive("plunge-patience", p)?;
         }
+        let wiggle_max = within("wiggle-max", wiggle_max, (0.0, 45.0), true, "(0, 45]")?;
         let plunge_orientation = if no_plunge_align {
             PlungeOrientation::Hold
         } else {
@@ -546,6 +565,7 @@ impl Config {
                 PlungeOrientation::Wiggle => Plunge::WIGGLE_PATIENCE,
                 _ => Plunge::PATIENCE,
             });
+            p.wiggle.max = wiggle_max.to_radians();
             p
         });
         Ok(Self {
@@ -563,6 +583,7 @@ impl Config {
                 lead,
                 leash: Leash {
                     position: leash_position,
+                    lateral: (!leash_ball).then_some(leash_lateral),
                     orientation: leash_orientation,
                 },
                 transport,

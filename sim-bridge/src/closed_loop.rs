@@ -20,7 +20,7 @@ use crate::trial::{Offer, Pacing, Policy, TrialError};
 #[derive(Clone, Copy, PartialEq, Eq, Debug, clap::ValueEnum)]
 pub enum Lead {
     /// The ergodic trajectory's own state, moved by the daemon's velocity and kept within a
-    /// leash of the observed pose (1 cm, 0.05 rad).
+    /// leash of the observed pose (1 cm down, 5 mm across, 0.05 rad).
     Desired,
     /// The daemon's `observed + u dt` (0.5 mm ahead at 0.05 m/s).
     Observed,

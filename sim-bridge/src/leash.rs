@@ -2,22 +2,39 @@
 //! [`lead`], the ergodic trajectory's own state moved by the daemon's velocity and kept on
 //! it, so that a blocked arm does not wind the command up.
 
-/// How far the closed loop's desired pose may run ahead of the observed one: `position` m
-/// in the first three dimensions, `orientation` in the tangent space (rad) in the last three.
+/// How far the closed loop's desired pose may run ahead of the observed one: in position
+/// (world x, y, z, m) and in orientation (the tangent space, rad, Euclidean over the three).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Leash {
-    /// Position, m.
+    /// Position, m: the vertical bound when `lateral` is set, else the bound of the whole
+    /// position as one distance (a ball).
     pub position: f64,
+    /// The horizontal bound (world x, y), m, kept apart from the vertical one (a cylinder),
+    /// so that a peg pressed on the plate keeps its lateral lead and the impedance can drag
+    /// it across. `None`: one ball of radius `position`, the leash before, in which a press
+    /// held at the full bound leaves almost no lateral lead and a peg on the plate barely
+    /// slides (docs/PEG_IN_HOLE.md).
+    pub lateral: Option<f64>,
     /// Orientation, rad.
     pub orientation: f64,
 }
 
+impl Leash {
+    /// [`Leash::default`]'s horizontal bound, m: against a peg held on the plate the
+    /// impedance (500 N/m) pulls with at most 2.5 N across, above the plate's dry friction
+    /// under the 5 N press (0.3 x 5 N = 1.5 N), so the peg slides, slowly enough to drop into
+    /// the chamfer (chosen on seeds 0-4: docs/PEG_IN_HOLE.md).
+    pub const LATERAL: f64 = 0.005;
+}
+
 impl Default for Leash {
-    /// 1 cm and 0.05 rad: against a blocked arm the impedance (500 N/m, 160 N m/rad) then
-    /// presses with at most 5 N and 8 N m, enough to slide the peg over the chamfer.
+    /// 1 cm vertically, [`Leash::LATERAL`] horizontally and 0.05 rad: against a blocked arm
+    /// the impedance (500 N/m, 160 N m/rad) then presses with at most 5 N down, 2.5 N across
+    /// and 8 N m, enough to slide the peg over the chamfer and across the plate.
     fn default() -> Self {
         Self {
             position: 0.01,
+            lateral: Some(Self::LATERAL),
             orientation: 0.05,
         }
     }
@@ -38,9 +55,14 @@ pub fn lead(
     for (i, xi) in x.iter_mut().enumerate() {
         *xi += u.get(i).copied().unwrap_or(0.0) * dt;
     }
-    for (range, max) in [(0..3, leash.position), (3..6, leash.orientation)] {
-        pull_within(&mut x, observed, range, max);
+    match leash.lateral {
+        Some(lateral) => {
+            pull_within(&mut x, observed, 0..2, lateral);
+            pull_within(&mut x, observed, 2..3, leash.position);
+        }
+        None => pull_within(&mut x, observed, 0..3, leash.position),
     }
+    pull_within(&mut x, observed, 3..6, leash.orientation);
     x
 }
 
@@ -78,15 +100,50 @@ mod tests {
         assert!((x[0] - 5e-4).abs() < 1e-15 && (x[2] + 5e-4).abs() < 1e-15);
         assert!((x[5] - 1e-3).abs() < 1e-15);
         // A blocked arm (the observed point never moves): after 10 s the desired point has
-        // run ahead by exactly the leash, in the direction of u, not by u * 10 s.
-        let mut d = None;
-        for _ in 0..1000 {
-            d = Some(lead(d, &[0.0; 6], &u, 0.01, &leash));
-        }
-        let d = d.unwrap();
-        let p = (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt();
-        assert!((p - leash.position).abs() < 1e-12, "{d:?}");
-        assert!((d[0] + d[2]).abs() < 1e-12 && d[0] > 0.0);
+        // run ahead by exactly the leash in each of the horizontal and the vertical, not by
+        // u * 10 s.
+        let blocked = |leash: &Leash| {
+            let mut d = None;
+            for _ in 0..1000 {
+                d = Some(lead(d, &[0.0; 6], &u, 0.01, leash));
+            }
+            d.unwrap()
+        };
+        let d = blocked(&leash);
+        assert!((d[0] - Leash::LATERAL).abs() < 1e-12, "{d:?}");
+        assert!(
+            (d[2] + leash.position).abs() < 1e-12 && d[1] == 0.0,
+            "{d:?}"
+        );
         assert!((d[5] - leash.orientation).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_blocked_descent_keeps_the_lateral_lead_in_a_cylinder_and_eats_it_in_a_ball() {
+        // The peg on the plate: the daemon asks down and across, the arm does not descend
+        // but has not moved across either (friction holds it).
+        let u = [0.02, 0.0, -0.2, 0.0, 0.0, 0.0];
+        let run = |lateral| {
+            let leash = Leash {
+                lateral,
+                ..Leash::default()
+            };
+            let mut d = None;
+            for _ in 0..100 {
+                d = Some(lead(d, &[0.0; 6], &u, 0.01, &leash));
+            }
+            d.unwrap()
+        };
+        let c = run(Some(0.004));
+        assert!(
+            (c[0] - 0.004).abs() < 1e-12 && (c[2] + 0.01).abs() < 1e-12,
+            "{c:?}"
+        );
+        // In a ball the lead points along u: across is a tenth of down, and the 1 cm is
+        // mostly spent on the descent the plate blocks.
+        let b = run(None);
+        let n = (b[0] * b[0] + b[2] * b[2]).sqrt();
+        assert!((n - 0.01).abs() < 1e-12, "{b:?}");
+        assert!((b[0] / -b[2] - 0.1).abs() < 1e-9 && b[0] < 0.0011, "{b:?}");
     }
 }

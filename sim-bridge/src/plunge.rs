@@ -83,9 +83,14 @@ struct PlungeState {
 impl Plunge {
     /// [`Plunge::new`]'s patience, s.
     pub const PATIENCE: f64 = 1.0;
-    /// The patience that suits [`Turn::Wiggle`], s: its cone reaches 8 degrees in 2 s and
-    /// turns thrice (chosen on seeds 0-4 with new grasps: docs/PEG_IN_HOLE.md).
-    pub const WIGGLE_PATIENCE: f64 = 3.0;
+    /// The patience that suits [`Turn::Wiggle`], s: its cone reaches
+    /// [`Plunge::WIGGLE_MAX_DEG`] in 3.5 s and turns four times (chosen on seeds 0-4 with new
+    /// grasps: docs/PEG_IN_HOLE.md).
+    pub const WIGGLE_PATIENCE: f64 = 4.0;
+    /// The wiggle's largest tilt, degrees: beyond the grasp's 10-degree rotation bound, since
+    /// the pegs that stayed jammed under an 8-degree cone had entered tilted 9 degrees at the
+    /// median (docs/PEG_IN_HOLE.md).
+    pub const WIGGLE_MAX_DEG: f64 = 14.0;
 
     /// The plate's surface from `g`, the bound from `limits`, a margin of minus the bound
     /// (a peg pointing straight down starts once its nominal tip is below the surface), a
@@ -99,6 +104,7 @@ impl Plunge {
             margin: -limits.position,
             inside: Leash {
                 position: 0.001,
+                lateral: None,
                 orientation: 0.005,
             },
             patience: Self::PATIENCE,
@@ -106,7 +112,7 @@ impl Plunge {
             wiggle: Wiggle {
                 period: 1.0,
                 rate: 4f64.to_radians(),
-                max: 8f64.to_radians(),
+                max: Self::WIGGLE_MAX_DEG.to_radians(),
             },
             state: PlungeState::default(),
         }
@@ -267,10 +273,10 @@ mod tests {
         assert!((x[3] - centre[3]).abs() < 1e-12, "{x:?}");
         assert!((x[4] - (centre[4] + half)).abs() < 1e-12, "{x:?}");
         assert_eq!(x[5], centre[5], "the turn about the peg is held");
-        // After 5 s it is capped at 8 degrees.
+        // After 5 s it is capped at 14 degrees.
         let x = at(5.0, &stuck, &later);
         let tilt = (x[3] - centre[3]).hypot(x[4] - centre[4]);
-        assert!((tilt - 0.5 * 8f64.to_radians()).abs() < 1e-12, "{tilt}");
+        assert!((tilt - 0.5 * 14f64.to_radians()).abs() < 1e-12, "{tilt}");
         // The peg descends 3 mm: the cone closes about the orientation it has now.
         let x = at(5.1, &g.tip_in_hole(0.013), &later);
         assert_eq!(&x[3..6], &later[3..6]);

@@ -46,6 +46,7 @@ fn the_defaults_are_the_papers_closed_loop() {
     let cl = &c.closed_loop;
     assert_eq!((cl.lead, cl.transport), (Lead::Desired, Transport::Pubsub));
     assert_eq!(cl.leash, Leash::default());
+    assert_eq!(cl.leash.lateral, Some(Leash::LATERAL));
     assert_eq!(cl.plunge_orientation, PlungeOrientation::Wiggle);
     let p = cl.plunge.unwrap();
     let mut wiggling = Plunge::new(&c.trial.geometry, &c.trial.grasp);
@@ -126,6 +127,7 @@ fn the_flags_reach_the_trial_and_the_closed_loop() {
         "query",
         "--leash-position",
         "0.02",
+        "--leash-ball",
         "--plunge-margin=-0.004",
         "--plunge-patience",
         "2",
@@ -148,6 +150,9 @@ fn the_flags_reach_the_trial_and_the_closed_loop() {
     let cl = &c.closed_loop;
     assert_eq!((cl.lead, cl.transport), (Lead::Observed, Transport::Query));
     assert_eq!(cl.leash.position, 0.02);
+    assert_eq!(cl.leash.lateral, None);
+    let lateral = |args: &[&str]| config(args).unwrap().closed_loop.leash.lateral;
+    assert_eq!(lateral(&["--leash-lateral", "0.002"]), Some(0.002));
     assert_eq!(cl.plunge_orientation, PlungeOrientation::Hold);
     let p = cl.plunge.unwrap();
     assert_eq!((p.margin, p.patience), (-0.004, 2.0));
@@ -177,6 +182,9 @@ fn a_bad_value_is_refused_naming_its_flag() {
         (&["--max-time", "NaN"], "--max-time"),
         (&["--u-max", "0"], "--u-max"),
         (&["--leash-orientation=-1"], "--leash-orientation"),
+        (&["--leash-lateral", "0"], "--leash-lateral"),
+        (&["--wiggle-max", "0"], "--wiggle-max"),
+        (&["--wiggle-max", "46"], "--wiggle-max"),
         (&["--prior", "inf"], "--prior"),
         (&["--plunge-margin", "NaN"], "--plunge-margin"),
         (&["--rerun-recording-id", "a b"], "--rerun-recording-id"),
@@ -213,6 +221,9 @@ fn the_plunge_orientation_is_named_once() {
     );
     assert_eq!(patience(&["--no-plunge-align"]), Plunge::PATIENCE);
     assert_eq!(patience(&["--plunge-patience", "0.5"]), 0.5);
+    let cone = |args: &[&str]| config(args).unwrap().closed_loop.plunge.unwrap().wiggle.max;
+    assert_eq!(cone(&[]), Plunge::WIGGLE_MAX_DEG.to_radians());
+    assert_eq!(cone(&["--wiggle-max", "8"]), 8f64.to_radians());
     let e = config(&["--plunge-patience=0"]).unwrap_err().to_string();
     assert!(e.contains("plunge-patience"), "{e}");
     // The old flag and the new one together are refused, not silently merged.
@@ -227,4 +238,19 @@ fn the_plunge_orientation_is_named_once() {
         panic!("--no-plunge-align with --plunge-orientation was accepted")
     };
     assert!(e.to_string().contains("--plunge-orientation"), "{e}");
+}
+
+#[test]
+fn the_ball_leash_refuses_a_lateral_bound() {
+    let argv = [
+        "sim-bridge",
+        "trials",
+        "--leash-ball",
+        "--leash-lateral",
+        "0.003",
+    ];
+    let Err(e) = Cli::try_parse_from(argv) else {
+        panic!("--leash-ball with --leash-lateral was accepted")
+    };
+    assert!(e.to_string().contains("--leash-lateral"), "{e}");
 }
