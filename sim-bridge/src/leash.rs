@@ -102,14 +102,11 @@ mod tests {
         // A blocked arm (the observed point never moves): after 10 s the desired point has
         // run ahead by exactly the leash in each of the horizontal and the vertical, not by
         // u * 10 s.
-        let blocked = |leash: &Leash| {
-            let mut d = None;
-            for _ in 0..1000 {
-                d = Some(lead(d, &[0.0; 6], &u, 0.01, leash));
-            }
-            d.unwrap()
-        };
-        let d = blocked(&leash);
+        let mut d = None;
+        for _ in 0..1000 {
+            d = Some(lead(d, &[0.0; 6], &u, 0.01, &leash));
+        }
+        let d = d.unwrap();
         assert!((d[0] - Leash::LATERAL).abs() < 1e-12, "{d:?}");
         assert!(
             (d[2] + leash.position).abs() < 1e-12 && d[1] == 0.0,

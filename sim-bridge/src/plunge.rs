@@ -27,9 +27,10 @@ pub struct Plunge {
     /// How far below the surface the actual tip must be, for every grasp within the
     /// bound, m; negative: how much less than that suffices.
     pub margin: f64,
-    /// The leash once inside: position (lateral), m, and orientation, rad. Vertically the
-    /// desired pose is put the full position leash below the observed one, so the impedance
-    /// keeps pressing the peg in instead of the exploration pulling it out laterally.
+    /// The leash once inside: position (applied across only; `lateral` is not read), m,
+    /// and orientation, rad. Vertically the desired pose is put the full outside leash below
+    /// the observed one, so the impedance keeps pressing the peg in instead of the
+    /// exploration pulling it out laterally.
     pub inside: Leash,
     /// How long a plunge presses without descending `progress` before it lets go, s.
     pub patience: f64,
