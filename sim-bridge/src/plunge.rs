@@ -128,9 +128,28 @@ impl Plunge {
     /// the surface: the actual tip is `observed * error`, whose height is at most the
     /// nominal one plus `grasp_position` times the 1-norm of the rotation's third row.
     pub fn inside(&self, observed: &Isometry3<f64>) -> bool {
+        self.inside_by(observed, 0.0)
+    }
+
+    /// [`Plunge::inside`] with `slack` m more height allowed.
+    fn inside_by(&self, observed: &Isometry3<f64>, slack: f64) -> bool {
         let r = observed.rotation.to_rotation_matrix();
         let reach = self.grasp_position * (0..3).map(|k| r[(2, k)].abs()).sum::<f64>();
-        observed.translation.z + reach < self.surface_z - self.margin
+        observed.translation.z + reach < self.surface_z - self.margin + slack
+    }
+
+    /// How much more height the inside test allows while a wiggle presses: the most the
+    /// cone's own tilt can add to the grasp bound's reach (the bound times sqrt(2) sin of the
+    /// cone's largest tilt). Without it the sweep itself ended the plunge once a turn, at the
+    /// phase where the tilt raised the reach past the threshold, and the cone restarted from
+    /// nothing (a trace in docs/PEG_IN_HOLE.md).
+    fn wiggle_slack(&self, turn: Turn) -> f64 {
+        match (turn, self.state.since) {
+            (Turn::Wiggle, Some(_)) => {
+                self.grasp_position * std::f64::consts::SQRT_2 * self.wiggle.max.sin()
+            }
+            _ => 0.0,
+        }
     }
 
     /// `desired` (from [`crate::leash::lead`]) as the plunge has it at time `t` (s) when `observed` (the
@@ -145,7 +164,7 @@ impl Plunge {
         outside: &Leash,
         turn: Turn,
     ) -> [f64; 6] {
-        if !self.inside(observed) {
+        if !self.inside_by(observed, self.wiggle_slack(turn)) {
             self.reset();
             return desired;
         }
