@@ -220,6 +220,57 @@ mod tests {
     use nalgebra::Vector3;
 
     #[test]
+    fn a_wiggle_under_way_is_not_ended_by_the_reach_its_own_tilt_adds() {
+        let g = Geometry::default();
+        let mut p = Plunge::new(&g, &GraspLimits::default());
+        let (leash, obs, desired) = (Leash::default(), [0.0; 6], [0.0; 6]);
+        // Tilted 10 degrees at 2 mm deep the bound's reach puts the nominal tip above the
+        // threshold (it grows by ~2.4 mm): a plunge would not start there.
+        let tilt =
+            nalgebra::UnitQuaternion::from_axis_angle(&Vector3::x_axis(), 10f64.to_radians());
+        let tilted = g.tip_in_hole(0.002) * tilt;
+        assert!(!p.inside(&tilted));
+        // A wiggle that started straight (pressing: the desired pose is put below the arm)
+        // keeps pressing when its sweep tilts the hand so.
+        let pressing = |x: [f64; 6]| x[2] == obs[2] - leash.position;
+        assert!(pressing(p.apply(
+            0.0,
+            desired,
+            &g.tip_in_hole(0.002),
+            &obs,
+            &leash,
+            Turn::Wiggle
+        )));
+        assert!(pressing(p.apply(
+            0.5,
+            desired,
+            &tilted,
+            &obs,
+            &leash,
+            Turn::Wiggle
+        )));
+        // Clearly out (20 mm above the mouth) it lets go; holding, the tilt alone ends it.
+        let out = g.tip_in_hole(-0.02);
+        assert_eq!(
+            p.apply(0.6, desired, &out, &obs, &leash, Turn::Wiggle),
+            desired
+        );
+        p.reset();
+        assert!(pressing(p.apply(
+            0.0,
+            desired,
+            &g.tip_in_hole(0.002),
+            &obs,
+            &leash,
+            Turn::Hold
+        )));
+        assert_eq!(
+            p.apply(0.5, desired, &tilted, &obs, &leash, Turn::Hold),
+            desired
+        );
+    }
+
+    #[test]
     fn the_plunge_starts_below_the_surface_or_with_a_margin_on_proof() {
         let g = Geometry::default();
         let lim = GraspLimits::default();
