@@ -123,7 +123,7 @@ fn a_short_demo_records_both_processes_and_exits_non_zero_when_nothing_is_insert
 fn the_demo_exits_non_zero_when_the_daemon_dies() {
     let dir = scratch("demo-kill");
     // Ten trials paced by the wall clock last at least the sum of their insertion times (in
-    // lockstep the first alone takes 7.5 simulated seconds), so the daemon is still serving
+    // lockstep the first alone takes 10.8 simulated seconds), so the daemon is still serving
     // when it is killed, however fast the machine.
     let mut demo = Command::new(bin("ergodic"))
         .args(["demo", "--trials", "10", "--realtime", "--out"])

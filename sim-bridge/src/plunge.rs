@@ -233,41 +233,20 @@ mod tests {
         // A wiggle that started straight (pressing: the desired pose is put below the arm)
         // keeps pressing when its sweep tilts the hand so.
         let pressing = |x: [f64; 6]| x[2] == obs[2] - leash.position;
-        assert!(pressing(p.apply(
-            0.0,
-            desired,
-            &g.tip_in_hole(0.002),
-            &obs,
-            &leash,
-            Turn::Wiggle
-        )));
-        assert!(pressing(p.apply(
-            0.5,
-            desired,
-            &tilted,
-            &obs,
-            &leash,
-            Turn::Wiggle
-        )));
+        let at = |p: &mut Plunge, t: f64, pose: &Isometry3<f64>, turn: Turn| {
+            p.apply(t, desired, pose, &obs, &leash, turn)
+        };
+        let straight = g.tip_in_hole(0.002);
+        assert!(pressing(at(&mut p, 0.0, &straight, Turn::Wiggle)));
+        assert!(pressing(at(&mut p, 0.5, &tilted, Turn::Wiggle)));
         // Clearly out (20 mm above the mouth) it lets go; holding, the tilt alone ends it.
-        let out = g.tip_in_hole(-0.02);
         assert_eq!(
-            p.apply(0.6, desired, &out, &obs, &leash, Turn::Wiggle),
+            at(&mut p, 0.6, &g.tip_in_hole(-0.02), Turn::Wiggle),
             desired
         );
         p.reset();
-        assert!(pressing(p.apply(
-            0.0,
-            desired,
-            &g.tip_in_hole(0.002),
-            &obs,
-            &leash,
-            Turn::Hold
-        )));
-        assert_eq!(
-            p.apply(0.5, desired, &tilted, &obs, &leash, Turn::Hold),
-            desired
-        );
+        assert!(pressing(at(&mut p, 0.0, &straight, Turn::Hold)));
+        assert_eq!(at(&mut p, 0.5, &tilted, Turn::Hold), desired);
     }
 
     #[test]
