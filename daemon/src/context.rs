@@ -52,6 +52,8 @@ pub(crate) struct Context {
     pub(crate) recordings: Recordings,
     pub(crate) durability: Durability,
     pub(crate) log_failure: LogFailure,
+    /// States may step on the Zenoh thread that received them (`step_in_callback`).
+    pub(crate) step_in_callback: bool,
     /// The daemon's start, the origin of the sessions' `busy_since`.
     pub(crate) epoch: Instant,
     pub(crate) viz: SinkHandle,
@@ -121,6 +123,7 @@ impl Context {
             recordings,
             durability: config.durability,
             log_failure: config.log_failure,
+            step_in_callback: config.step_in_callback,
             epoch: Instant::now(),
             viz,
             ready: AtomicBool::new(false),
@@ -237,6 +240,18 @@ impl Context {
         session: &str,
         job: Job,
     ) -> Result<(), (ErrorReply, Option<Query>)> {
+        // A state steps here, on the callback's thread, when its worker is idle.
+        let cell = match job {
+            Job::State { .. } => read(&self.registry).cell(session),
+            _ => None,
+        };
+        let job = match cell {
+            Some(c) => match c.try_step(job) {
+                Ok(()) => return Ok(()),
+                Err(job) => job,
+            },
+            None => job,
+        };
         read(&self.registry).enqueue(session, job, &self.counters)
     }
 
@@ -312,6 +327,7 @@ impl Context {
             viz: self.viz.clone(),
             durability: self.durability,
             log_failure: self.log_failure,
+            step_in_callback: self.step_in_callback,
             ship: self.ship.clone(),
             taken_over,
         };

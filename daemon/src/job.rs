@@ -104,6 +104,8 @@ pub(crate) struct Shared {
     pub(crate) durability: Durability,
     /// What the session does while its log cannot be written.
     pub(crate) log_failure: LogFailure,
+    /// States may step on the Zenoh thread that received them (`step_in_callback`).
+    pub(crate) step_in_callback: bool,
     /// The shipper of the daemon's records to its standby.
     pub(crate) ship: Arc<crate::shipper::Ship>,
     /// The session is a standby's copy, taken over: the states its agents missed are counted.
@@ -148,6 +150,8 @@ pub(crate) struct Handle {
     pub(crate) threads: Vec<JoinHandle<()>>,
     /// Its reference changes, applied one at a time.
     pub(crate) changes: crate::change_queue::Changes,
+    /// The worker, for a state's callback to step it while it is idle (None in some tests).
+    pub(crate) cell: Option<Arc<crate::worker::WorkerCell>>,
 }
 
 impl Handle {

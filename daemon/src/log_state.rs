@@ -3,8 +3,8 @@
 //! atomics but the reason); and, with a standby in sync mode, which records the standby has
 //! (the shipper's part: a command waits for both).
 
+use std::sync::Mutex;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::{Mutex, OnceLock};
 use std::time::Duration;
 
 use ergodic_protocol::{ErrorCode, ErrorReply};
@@ -27,8 +27,9 @@ pub(crate) struct LogState {
     pub(crate) why: Mutex<String>,
     /// fdatasyncs of the log (for tests of the group commit).
     pub(crate) syncs: AtomicU64,
-    /// The worker, woken when `logged` or `refused` moves.
-    pub(crate) worker: OnceLock<std::thread::Thread>,
+    /// The thread waiting for the log (the worker's, or the Zenoh thread stepping a state),
+    /// woken when `logged` or `refused` moves.
+    waiter: Mutex<Option<std::thread::Thread>>,
     /// Records below this index are on the standby too (moved by the shipper).
     pub(crate) replicated: AtomicU64,
     /// A command waits for its record to be on the standby (a sync standby is in step).
@@ -57,7 +58,7 @@ impl LogState {
             broken: AtomicBool::new(false),
             why: Mutex::new(String::new()),
             syncs: AtomicU64::new(0),
-            worker: OnceLock::new(),
+            waiter: Mutex::new(None),
             replicated: AtomicU64::new(0),
             sync: AtomicBool::new(false),
             unshipped: AtomicBool::new(false),
@@ -104,9 +105,19 @@ impl LogState {
         }
     }
 
-    /// Wakes the worker (after `logged` or `refused` moved).
+    /// Makes this thread the one [`LogState::wake`] wakes (before it looks at the log again
+    /// and parks).
+    pub(crate) fn wait_here(&self) {
+        if let Ok(mut w) = self.waiter.lock() {
+            *w = Some(std::thread::current());
+        }
+    }
+
+    /// Wakes the thread waiting for the log (after `logged` or `refused` moved).
     pub(crate) fn wake(&self) {
-        if let Some(t) = self.worker.get() {
+        if let Ok(w) = self.waiter.lock()
+            && let Some(t) = w.as_ref()
+        {
             t.unpark();
         }
     }

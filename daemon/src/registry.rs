@@ -5,7 +5,7 @@
 use std::collections::{HashMap, HashSet};
 use std::sync::atomic::Ordering;
 use std::sync::mpsc::TrySendError;
-use std::sync::{RwLock, RwLockReadGuard, RwLockWriteGuard};
+use std::sync::{Arc, RwLock, RwLockReadGuard, RwLockWriteGuard};
 use std::time::Duration;
 
 use ergodic_protocol::{ErrorCode, ErrorReply, SessionSummary};
@@ -13,6 +13,7 @@ use zenoh::query::Query;
 
 use crate::job::{Handle, Job};
 use crate::stats::Counters;
+use crate::worker::WorkerCell;
 
 /// The sessions.
 #[derive(Default)]
@@ -51,6 +52,11 @@ fn query_of(job: Job) -> Option<Query> {
 }
 
 impl Registry {
+    /// `session`'s worker, for a state's callback to step it.
+    pub(crate) fn cell(&self, session: &str) -> Option<Arc<WorkerCell>> {
+        self.sessions.get(session).and_then(|h| h.cell.clone())
+    }
+
     /// Hands `job` to `session`'s worker without waiting. A full queue drops it (counted in
     /// `dropped`, answered `unavailable`); the refusal hands back the job's query, if any.
     // The error hands the query back for the refusal; boxing it would allocate per step.
@@ -64,9 +70,15 @@ impl Registry {
         let Some(h) = self.sessions.get(session) else {
             return Err((unknown(session), query_of(job)));
         };
+        if let Some(c) = &h.cell {
+            c.queue_one();
+        }
         match h.tx.try_send(job) {
             Ok(()) => Ok(()),
             Err(TrySendError::Full(job) | TrySendError::Disconnected(job)) => {
+                if let Some(c) = &h.cell {
+                    c.done_one();
+                }
                 Counters::bump(&counters.dropped);
                 Err((
                     ErrorReply::new(
@@ -155,6 +167,7 @@ mod tests {
             busy_since: Arc::new(AtomicU64::new(0)),
             threads: Vec::new(),
             changes: crate::change_queue::Changes::detached(),
+            cell: None,
         };
         (h, rx)
     }

@@ -30,6 +30,9 @@ pub struct Counters {
     /// States that sessions taken over from a standby's copy missed (see
     /// `StandbyStats::states_lost`).
     pub states_lost: AtomicU64,
+    /// States stepped on the Zenoh thread that received them (`step_in_callback`; not in
+    /// `stats`: the `queue` stage's near-zero times show them there).
+    pub in_callback: AtomicU64,
     /// How long each stage of the control path took.
     pub stages: StageTimers,
 }

@@ -30,9 +30,11 @@ use crate::store::{WalRecord, frame};
 use crate::wire::{Out, Publishers, send};
 use crate::writer::{Files, ToWriter, start_writer};
 
+mod cell;
 mod missed;
 mod session_jobs;
 
+pub(crate) use cell::WorkerCell;
 use missed::Missed;
 
 /// How long the worker sleeps between looks at the log (the writer wakes it sooner).
@@ -61,8 +63,13 @@ struct Timing {
     engine: Duration,
 }
 
-/// Spins a little, then sleeps until the writer wakes this thread (or [`PARK`] passes).
-fn pause(tries: &mut u32) {
+/// Spins a little, then sleeps until the writer wakes this thread (or [`PARK`] passes). The
+/// first pause makes this thread the one the writer wakes; the caller looks at the log again
+/// before each pause, so a record logged meanwhile is not missed.
+fn pause(log: &LogState, tries: &mut u32) {
+    if *tries == 0 {
+        log.wait_here();
+    }
     *tries += 1;
     if *tries < 64 {
         std::thread::yield_now();
@@ -110,30 +117,34 @@ pub(crate) fn spawn(
     let missed = Missed::of(&session, shared.taken_over);
     let pipeline = shared.durability == Durability::Power;
     let refuse = shared.log_failure == LogFailure::Refuse;
-    let worker = std::thread::Builder::new()
-        .name(format!("step-{name}"))
-        .spawn(move || {
-            let w = Worker {
-                session,
-                shared,
-                writer: wtx,
-                dt,
-                publishers,
-                log,
-                pending: VecDeque::with_capacity(PIPELINE + 1),
-                pipeline,
-                refuse,
-                unlogged: 0,
-                last_heal: None,
-                last_snapshot: Instant::now(),
-                last_coverage: Instant::now(),
-                dirty: false,
-                recording,
-                missed,
-            };
-            w.show_session();
-            w.run(rx)
-        })?;
+    let in_callback = shared.step_in_callback;
+    let interval = shared.snapshot_interval;
+    let w = Worker {
+        session,
+        shared,
+        writer: wtx,
+        dt,
+        publishers,
+        log,
+        pending: VecDeque::with_capacity(PIPELINE + 1),
+        pipeline,
+        refuse,
+        unlogged: 0,
+        last_heal: None,
+        last_snapshot: Instant::now(),
+        last_coverage: Instant::now(),
+        dirty: false,
+        recording,
+        missed,
+    };
+    w.show_session();
+    let cell = Arc::new(WorkerCell::new(w, in_callback));
+    let worker = {
+        let cell = cell.clone();
+        std::thread::Builder::new()
+            .name(format!("step-{name}"))
+            .spawn(move || run(&cell, &rx, interval))?
+    };
     Ok(Handle {
         tx,
         dims,
@@ -142,10 +153,68 @@ pub(crate) fn spawn(
         busy_since,
         threads: vec![worker, writer],
         changes,
+        cell: Some(cell),
     })
 }
 
-struct Worker {
+/// The worker's thread: the jobs of its queue, one at a time under the cell's lock (a state's
+/// callback steps it itself while the queue is empty and the lock free), and a snapshot when
+/// the session has been idle for `interval`. Ends when the session stops.
+fn run(cell: &WorkerCell, rx: &Receiver<Job>, interval: Duration) {
+    loop {
+        {
+            let Some(mut guard) = cell.lock() else { return };
+            let Some(w) = guard.as_mut() else { return };
+            // Messages that wait for the log go first; with `power` the next states are
+            // stepped meanwhile, so that their records share the next fsync.
+            let mut tries = 0;
+            while !w.flush() {
+                if w.pipeline
+                    && w.pending.len() < PIPELINE
+                    && let Ok(job) = rx.try_recv()
+                {
+                    let stop = w.run_job(job);
+                    cell.done_one();
+                    if stop {
+                        *guard = None;
+                        return;
+                    }
+                    tries = 0;
+                    continue;
+                }
+                pause(&w.log, &mut tries);
+            }
+        }
+        let job = rx.recv_timeout(interval);
+        let Some(mut guard) = cell.lock() else { return };
+        let Some(w) = guard.as_mut() else { return };
+        match job {
+            Ok(job) => {
+                let stop = w.run_job(job);
+                cell.done_one();
+                if stop {
+                    *guard = None;
+                    return;
+                }
+            }
+            Err(RecvTimeoutError::Timeout) => {
+                if w.log.broken() {
+                    w.log_check(None);
+                } else if w.dirty {
+                    w.snapshot(None);
+                }
+            }
+            Err(RecvTimeoutError::Disconnected) => {
+                w.snapshot(None);
+                *guard = None;
+                return;
+            }
+        }
+    }
+}
+
+/// A session's worker: the session and what its steps need (see the module's header).
+pub(crate) struct Worker {
     session: Session,
     shared: Shared,
     writer: SyncSender<ToWriter>,
@@ -258,7 +327,7 @@ impl Worker {
     fn flush_all(&mut self) {
         let mut tries = 0;
         while !self.flush() {
-            pause(&mut tries);
+            pause(&self.log, &mut tries);
         }
     }
 
@@ -310,44 +379,11 @@ impl Worker {
         self.refuse.then(|| self.log.unavailable(seq))
     }
 
-    fn run(mut self, rx: Receiver<Job>) {
-        let _ = self.log.worker.set(std::thread::current());
-        loop {
-            // Messages that wait for the log go first; with `power` the next states are
-            // stepped meanwhile, so that their records share the next fsync.
-            let mut tries = 0;
-            while !self.flush() {
-                if self.pipeline
-                    && self.pending.len() < PIPELINE
-                    && let Ok(job) = rx.try_recv()
-                {
-                    if self.run_job(job) {
-                        return;
-                    }
-                    tries = 0;
-                    continue;
-                }
-                pause(&mut tries);
-            }
-            let job = match rx.recv_timeout(self.shared.snapshot_interval) {
-                Ok(job) => job,
-                Err(RecvTimeoutError::Timeout) => {
-                    if self.log.broken() {
-                        self.log_check(None);
-                    } else if self.dirty {
-                        self.snapshot(None);
-                    }
-                    continue;
-                }
-                Err(RecvTimeoutError::Disconnected) => {
-                    self.snapshot(None);
-                    return;
-                }
-            };
-            if self.run_job(job) {
-                return;
-            }
-        }
+    /// Whether a state may step on the thread that received it: with `durability =
+    /// "process"` its command waits only for the writer's append, not for an fsync or a
+    /// standby's network round trip, which must not hold one of Zenoh's threads.
+    fn steps_in_callback(&self) -> bool {
+        !self.pipeline && self.pending.is_empty() && !self.shared.ship.active()
     }
 
     /// Handles one job; true when the session stops.

@@ -53,6 +53,10 @@ pub struct RoundTrip {
     /// is sent) or `power` (fdatasync'd first).
     #[arg(long, default_value = "process", value_parser = ["process", "power"])]
     pub durability: String,
+    /// The daemon's `step_in_callback`: `on` (an idle session's state is stepped on the Zenoh
+    /// thread that received it) or `off` (every state goes to the session's own thread).
+    #[arg(long, default_value = "on", value_parser = ["on", "off"])]
+    pub step_in_callback: String,
     /// Where the daemon's state directory goes (default: a new one under the temporary
     /// directory); the disk under it is what `--durability power` waits for.
     #[arg(long)]
@@ -266,7 +270,7 @@ pub fn roundtrip(args: &RoundTrip) -> Result<()> {
     std::fs::write(
         &config,
         format!(
-            "prefix = \"{prefix}\"\nstate_dir = {:?}\nlog_level = \"warn\"\nrerun = \"{}\"\ndurability = \"{}\"\n[zenoh]\nlisten = [\"tcp/127.0.0.1:{dport}\"]\n[limits]\nmax_sessions = {}\n",
+            "prefix = \"{prefix}\"\nstate_dir = {:?}\nlog_level = \"warn\"\nrerun = \"{}\"\ndurability = \"{}\"\nstep_in_callback = {}\n[zenoh]\nlisten = [\"tcp/127.0.0.1:{dport}\"]\n[limits]\nmax_sessions = {}\n",
             state_dir,
             if args.daemon_rerun == "on" {
                 "bench.rrd"
@@ -274,6 +278,7 @@ pub fn roundtrip(args: &RoundTrip) -> Result<()> {
                 "off"
             },
             args.durability,
+            args.step_in_callback == "on",
             args.sessions + args.many + 3
         ),
     )?;
@@ -378,9 +383,10 @@ pub fn roundtrip(args: &RoundTrip) -> Result<()> {
 
     let mut csv = String::from("what,rounds,p50_us,p99_us\n");
     println!(
-        "6D session ({}), durability = \"{}\", {} round trips per column, 1 kHz pacing:\n",
+        "6D session ({}), durability = \"{}\", step_in_callback = {}, {} round trips per column, 1 kHz pacing:\n",
         args.spec.display(),
         args.durability,
+        args.step_in_callback == "on",
         samples[0].len()
     );
     println!(

@@ -30,6 +30,7 @@ struct RawConfig {
     record: Option<bool>,
     durability: Option<String>,
     log_failure: Option<String>,
+    step_in_callback: Option<bool>,
     log_level: Option<String>,
     rerun: Option<String>,
     rerun_recording_id: Option<String>,
@@ -69,6 +70,10 @@ pub struct Config {
     pub durability: Durability,
     /// What a session does while its log cannot be written.
     pub log_failure: LogFailure,
+    /// A state may be stepped on the Zenoh thread that received it while its session's
+    /// worker is idle (with `durability = "process"` and no standby), instead of waking the
+    /// worker's thread.
+    pub step_in_callback: bool,
     /// A tracing filter (`info`, `ergodic_daemon=debug`, ...).
     pub log_level: String,
     /// Where the Rerun views go: off, an `.rrd` file, or a viewer's URL.
@@ -169,6 +174,7 @@ impl Config {
             recording: raw.recording.check()?,
             durability,
             log_failure,
+            step_in_callback: raw.step_in_callback.unwrap_or(true),
             log_level,
             rerun,
             rerun_recording_id: raw.rerun_recording_id,
@@ -305,9 +311,11 @@ mod tests {
         let c = Config::defaults();
         assert_eq!(c.durability, Durability::Process);
         assert_eq!(c.log_failure, LogFailure::Refuse);
+        assert!(c.step_in_callback);
         let c = parse("durability = \"power\"\nlog_failure = \"continue\"").unwrap();
         assert_eq!(c.durability, Durability::Power);
         assert_eq!(c.log_failure, LogFailure::Continue);
+        assert!(!parse("step_in_callback = false").unwrap().step_in_callback);
     }
 
     #[test]

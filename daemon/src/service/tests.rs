@@ -233,3 +233,72 @@ async fn a_restarted_daemon_answers_a_retry_and_goes_on_as_the_session_model_doe
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn states_step_on_zenohs_thread_while_the_worker_is_idle_with_the_commands_of_the_threads_path()
+ {
+    let states: Vec<State> = (0..20)
+        .map(|i| state(i, [0.05 * i as f64, 1.0 - 0.04 * i as f64]))
+        .collect();
+    let req = request();
+    let checked = check_create(&req, &Limits::default()).unwrap();
+    let (what, us) = compute_what(&checked, &Cancel::never()).unwrap();
+    let mut model = Session::new(checked, req, what, us).unwrap();
+    let want: Vec<Command> = states
+        .iter()
+        .map(|st| {
+            let p = model.check(st).unwrap();
+            model
+                .apply(st.agent, st.seq, st.stamp_ns, Some(&st.observation), &p)
+                .unwrap()
+                .clone()
+        })
+        .collect();
+    for in_callback in [true, false] {
+        let dir = tmp(&format!("callback-{in_callback}"));
+        let mut c = config(&dir, "z.sock", &format!("run-callback-{in_callback}"));
+        c.step_in_callback = in_callback;
+        let (cfg, states, want) = (&c, &states, &want);
+        run(
+            &c,
+            Arc::new(FixedClock(AtomicU64::new(5))),
+            |daemon| async move {
+                let z = client(cfg).await;
+                create(&z, &cfg.keys).await;
+                for (i, st) in states.iter().enumerate() {
+                    let got = step(&z, &cfg.keys, st).await;
+                    assert!(same_decisions(&got, &want[i]), "{in_callback}: command {i}");
+                }
+                // Both routes in: the queryable above, the subscription here (the last state
+                // again, a retry: its command again).
+                let commands = z.declare_subscriber(cfg.keys.command("s")).await.unwrap();
+                let retry = ergodic_protocol::encode(
+                    &Envelope::new(Message::State(states[19].clone())),
+                    Encoding::Json,
+                )
+                .unwrap();
+                z.put(cfg.keys.state("s"), retry)
+                    .encoding(mime(Encoding::Json))
+                    .await
+                    .unwrap();
+                let sample = commands.recv_async().await.unwrap();
+                let m = ergodic_protocol::decode(&sample.payload().to_bytes(), Encoding::Json)
+                    .unwrap()
+                    .message;
+                assert!(matches!(m, Message::Command(ref c) if same_decisions(c, &want[19])));
+                let stepped = daemon.ctx.counters.in_callback.load(Ordering::Relaxed);
+                // One at a time, each answered before the next: the worker is idle for nearly
+                // every state (its thread may still hold the lock for a snapshot now and then).
+                if in_callback {
+                    assert!(stepped >= 15, "{stepped} of 21 stepped in the callback");
+                } else {
+                    assert_eq!(stepped, 0);
+                }
+                z.close().await.unwrap();
+            },
+        )
+        .await
+        .unwrap();
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
