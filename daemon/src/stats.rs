@@ -73,7 +73,8 @@ impl Counters {
 pub enum Stage {
     /// The callback: decoding the payload, the key and envelope checks, the queue hand-off.
     Ingress,
-    /// In the session's queue, until its worker picks the state up (the thread wake-up).
+    /// Until the session's worker picks the state up: the thread wake-up, or only the lock
+    /// when the state steps on the callback's thread.
     Queue,
     /// The log's state, the retry rule and the state's validation.
     Check,

@@ -2,10 +2,11 @@
 //! steps the controller while the writer appends the record to the write-ahead log, and
 //! sends the command once the record is in the log (the writer is normally done long before
 //! the step is), so a command a robot has seen is always in the log and the worker never
-//! touches the disk. Snapshots are taken by the worker (a copy of Y(t)) and written by the
-//! snapshotter; recordings are written by the writer. Every queue is bounded. The threads of
-//! a session are described in docs/ARCHITECTURE.md; what happens while the log cannot be
-//! written, in `writer.rs`.
+//! touches the disk. The worker sits in a [`WorkerCell`]: while its thread is idle, the Zenoh
+//! callback that received a state steps it in the thread's place. Snapshots are taken by the
+//! worker (a copy of Y(t)) and written by the snapshotter; recordings are written by the
+//! writer. Every queue is bounded. The threads of a session are described in
+//! docs/ARCHITECTURE.md; what happens while the log cannot be written, in `writer.rs`.
 
 use std::collections::VecDeque;
 use std::sync::Arc;

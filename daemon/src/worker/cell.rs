@@ -1,8 +1,8 @@
 //! A session's worker behind a lock, so that the Zenoh callback that received a state can step
-//! it itself while the worker's thread is idle: no hand-off to the thread, and the command is
-//! published from Zenoh's own thread (measured in docs/BENCHMARKS.md, "The daemon's own
-//! path"). Everything else, and every state that finds a job queued before it, goes through
-//! the queue to the worker's thread, so jobs keep the order they came in.
+//! it itself while the worker's thread is idle: no wake-up of that thread (measured in
+//! docs/BENCHMARKS.md, "Stepping in the callback"). Everything else, and every state that
+//! finds a job queued before it, goes through the queue to the worker's thread, so jobs keep
+//! the order they came in.
 
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Mutex, MutexGuard, TryLockError};

@@ -41,7 +41,7 @@ pub fn between(before: &Stats, after: &Stats) -> Vec<StageTimes> {
 fn meaning(stage: &str) -> &'static str {
     match stage {
         "ingress" => "Zenoh callback: decode, key check, queue hand-off",
-        "queue" => "in the session's queue until its worker runs (thread wake-up)",
+        "queue" => "until its worker runs (thread wake-up; none if stepped in the callback)",
         "check" => "log state, retry rule, validation",
         "log_record" => "frame the log record, hand it to the writer",
         "engine" => "the controller's step (not the daemon's own)",
