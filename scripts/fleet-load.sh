@@ -5,7 +5,9 @@
 # the robot host facing that daemon. Prints each daemon's late steps (a round trip over one
 # period) and the periods without a command, summed over its sessions, and the CPU the
 # processes used. Needs root. Release binaries by default.
-# Usage: [PROTO=tcp] scripts/fleet-load.sh [DAEMONS=4] [SESSIONS=16] [HZ=100] [SECONDS=10] [SPEC] [BIN_DIR]
+# STEP_IN_CALLBACK=false: the daemons' `step_in_callback` off (every state on its session's
+# thread).
+# Usage: [PROTO=tcp] [STEP_IN_CALLBACK=false] scripts/fleet-load.sh [DAEMONS=4] [SESSIONS=16] [HZ=100] [SECONDS=10] [SPEC] [BIN_DIR]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 daemons=${1:-4}
@@ -56,6 +58,7 @@ prefix = "fleet"
 node = "d$i"
 state_dir = "$w/state-d$i"
 log_level = "warn"
+step_in_callback = ${STEP_IN_CALLBACK:-true}
 [limits]
 max_sessions = $((sessions + 4))
 [zenoh]

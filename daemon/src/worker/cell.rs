@@ -2,14 +2,24 @@
 //! it itself while the worker's thread is idle: no wake-up of that thread (measured in
 //! docs/BENCHMARKS.md, "Stepping in the callback"). Everything else, and every state that
 //! finds a job queued before it, goes through the queue to the worker's thread, so jobs keep
-//! the order they came in.
+//! the order they came in. So does a state that comes within [`BACKLOG_GAP`] of the session's
+//! last job: states that come faster than the session steps then meet its bounded queue, which
+//! drops and counts what it cannot hold, instead of backing up in Zenoh's buffers.
 
-use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::{Mutex, MutexGuard, TryLockError};
+use std::time::{Duration, Instant};
 
 use super::Worker;
 use crate::job::Job;
 use crate::stats::Counters;
+
+/// A state whose callback starts within this of the end of its session's last job is taken as
+/// one of a backlog (a flood, or states waiting in the network behind the last step) and goes
+/// to the queue. A robot that waits for its command, or sends at its control rate while the
+/// session keeps up, leaves far longer gaps; a backlog's callbacks follow each other within a
+/// few microseconds.
+pub(crate) const BACKLOG_GAP: Duration = Duration::from_micros(50);
 
 /// What the cell needs of a worker (a trait so that the cell's rule is tested on its own).
 pub(crate) trait Steps {
@@ -39,6 +49,10 @@ pub(crate) struct WorkerCell<W = Worker> {
     queued: AtomicUsize,
     /// Whether states may step in their callbacks at all (`step_in_callback`).
     enabled: bool,
+    /// The origin of `last_end`.
+    epoch: Instant,
+    /// When the session's last job ended, in ns since `epoch` (0: none yet).
+    last_end: AtomicU64,
 }
 
 impl<W: Steps> WorkerCell<W> {
@@ -47,6 +61,8 @@ impl<W: Steps> WorkerCell<W> {
             worker: Mutex::new(Some(worker)),
             queued: AtomicUsize::new(0),
             enabled,
+            epoch: Instant::now(),
+            last_end: AtomicU64::new(0),
         }
     }
 
@@ -55,9 +71,27 @@ impl<W: Steps> WorkerCell<W> {
         self.queued.fetch_add(1, Ordering::SeqCst);
     }
 
-    /// A job the queue took (or refused) is done with.
+    /// A job the queue took is handled, or the queue refused it: one fewer queued, and the
+    /// session was last busy now.
     pub(crate) fn done_one(&self) {
+        self.ended();
         self.queued.fetch_sub(1, Ordering::SeqCst);
+    }
+
+    fn ended(&self) {
+        let ns = self.epoch.elapsed().as_nanos().max(1) as u64;
+        self.last_end.store(ns, Ordering::SeqCst);
+    }
+
+    /// Whether a state whose callback started at `received` follows the last job closely.
+    fn backlogged(&self, received: Instant) -> bool {
+        match self.last_end.load(Ordering::SeqCst) {
+            0 => false,
+            ns => {
+                let end = self.epoch + Duration::from_nanos(ns);
+                received.saturating_duration_since(end) < BACKLOG_GAP
+            }
+        }
     }
 
     /// The worker, for its thread (None once it stopped, or if a step panicked).
@@ -65,12 +99,17 @@ impl<W: Steps> WorkerCell<W> {
         self.worker.lock().ok()
     }
 
-    /// Steps a state here when the worker is idle, nothing is queued before it and the
-    /// session's log allows it; otherwise the job back, for the queue.
+    /// Steps a state here when the worker is idle, nothing is queued before it, the session
+    /// was idle for [`BACKLOG_GAP`] before it came and its log allows it; otherwise the job
+    /// back, for the queue.
     // The job comes back for the queue; boxing it would allocate per step.
     #[allow(clippy::result_large_err)]
     pub(crate) fn try_step(&self, job: Job) -> Result<(), Job> {
-        if !self.enabled || !matches!(job, Job::State { .. }) || self.busy() {
+        let received = match &job {
+            Job::State { arrival, .. } => arrival.received,
+            _ => return Err(job),
+        };
+        if !self.enabled || self.busy() {
             return Err(job);
         }
         let mut guard = match self.worker.try_lock() {
@@ -79,12 +118,13 @@ impl<W: Steps> WorkerCell<W> {
         };
         // Checked again under the lock: the thread takes a job off the queue before it
         // locks, and counts it done only once it has handled it.
-        if self.busy() {
+        if self.busy() || self.backlogged(received) {
             return Err(job);
         }
         match guard.as_mut() {
             Some(w) if w.may_step_here() => {
                 w.step_here(job);
+                self.ended();
                 Ok(())
             }
             _ => Err(job),
@@ -125,8 +165,8 @@ mod tests {
         }
     }
 
-    fn state(seq: u64) -> Job {
-        let now = Instant::now();
+    /// A state whose callback started at `received`.
+    fn state_at(seq: u64, received: Instant) -> Job {
         Job::State {
             state: State {
                 session: "s".into(),
@@ -141,10 +181,15 @@ mod tests {
                 query: None,
             },
             arrival: Arrival {
-                received: now,
-                queued: now,
+                received,
+                queued: received,
             },
         }
+    }
+
+    /// A state that comes well after the last job (by more than the backlog gap).
+    fn state(seq: u64) -> Job {
+        state_at(seq, Instant::now() + 10 * BACKLOG_GAP)
     }
 
     fn cell(allowed: bool, enabled: bool) -> WorkerCell<Fake> {
@@ -180,6 +225,23 @@ mod tests {
         // Once stopped, nothing steps.
         *c.lock().unwrap() = None;
         assert!(c.try_step(state(4)).is_err());
+    }
+
+    #[test]
+    fn a_state_right_behind_the_last_job_goes_to_the_queue_as_one_of_a_backlog() {
+        let c = cell(true, true);
+        let t = Instant::now();
+        // Nothing yet: no backlog.
+        assert!(c.try_step(state_at(0, t)).is_ok());
+        // Its callback started before the step above ended: a flood's next state.
+        assert!(c.try_step(state_at(1, t)).is_err());
+        // The same after a job the thread handled.
+        c.queue_one();
+        let t = Instant::now();
+        c.done_one();
+        assert!(c.try_step(state_at(2, t)).is_err());
+        assert!(c.try_step(state(3)).is_ok());
+        assert_eq!(seqs(&c), [0, 3]);
     }
 
     #[test]
