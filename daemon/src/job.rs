@@ -151,7 +151,20 @@ pub(crate) struct Handle {
     /// Its reference changes, applied one at a time.
     pub(crate) changes: crate::change_queue::Changes,
     /// The worker, for a state's callback to step it while it is idle (None in some tests).
-    pub(crate) cell: Option<Arc<crate::worker::WorkerCell>>,
+    pub(crate) cell: Option<Arc<dyn StepInPlace>>,
+}
+
+/// What the state callbacks and the queue see of a session's worker
+/// (`daemon/src/worker/cell.rs`).
+pub(crate) trait StepInPlace: Send + Sync {
+    /// Steps a state on the calling thread if the worker is idle; otherwise the job back.
+    // The job comes back for the queue; boxing it would allocate per step.
+    #[allow(clippy::result_large_err)]
+    fn try_step(&self, job: Job) -> Result<(), Job>;
+    /// A job is about to go into the worker's queue.
+    fn queue_one(&self);
+    /// A job the queue took is handled, or the queue refused it.
+    fn done_one(&self);
 }
 
 impl Handle {

@@ -11,9 +11,8 @@ use std::time::Duration;
 use ergodic_protocol::{ErrorCode, ErrorReply, SessionSummary};
 use zenoh::query::Query;
 
-use crate::job::{Handle, Job};
+use crate::job::{Handle, Job, StepInPlace};
 use crate::stats::Counters;
-use crate::worker::WorkerCell;
 
 /// The sessions.
 #[derive(Default)]
@@ -53,7 +52,7 @@ fn query_of(job: Job) -> Option<Query> {
 
 impl Registry {
     /// `session`'s worker, for a state's callback to step it.
-    pub(crate) fn cell(&self, session: &str) -> Option<Arc<WorkerCell>> {
+    pub(crate) fn cell(&self, session: &str) -> Option<Arc<dyn StepInPlace>> {
         self.sessions.get(session).and_then(|h| h.cell.clone())
     }
 

@@ -11,7 +11,7 @@
 use std::collections::VecDeque;
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
-use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, sync_channel};
+use std::sync::mpsc::{SyncSender, sync_channel};
 use std::time::{Duration, Instant};
 
 use ergodic_engine::control::Controller;
@@ -23,7 +23,7 @@ use ergodic_viz::Frame;
 
 use crate::answer::{answer, command_out, orientation_of, refusal};
 use crate::config::{Durability, LogFailure};
-use crate::job::{Arrival, Handle, Job, RosShape, Route, Shared};
+use crate::job::{Arrival, Handle, Job, RosShape, Route, Shared, StepInPlace};
 use crate::log_state::{HEAL_RETRY, LogState, PIPELINE, Status};
 use crate::snapshotter::write_and_ship;
 use crate::stats::{Counters, Stage};
@@ -34,8 +34,9 @@ use crate::writer::{Files, ToWriter, start_writer};
 mod cell;
 mod missed;
 mod session_jobs;
+mod steps;
 
-pub(crate) use cell::WorkerCell;
+use cell::WorkerCell;
 use missed::Missed;
 
 /// How long the worker sleeps between looks at the log (the writer wakes it sooner).
@@ -144,7 +145,7 @@ pub(crate) fn spawn(
         let cell = cell.clone();
         std::thread::Builder::new()
             .name(format!("step-{name}"))
-            .spawn(move || run(&cell, &rx, interval))?
+            .spawn(move || cell::run(&cell, &rx, interval))?
     };
     Ok(Handle {
         tx,
@@ -154,68 +155,12 @@ pub(crate) fn spawn(
         busy_since,
         threads: vec![worker, writer],
         changes,
-        cell: Some(cell),
+        cell: Some(cell as Arc<dyn StepInPlace>),
     })
 }
 
-/// The worker's thread: the jobs of its queue, one at a time under the cell's lock (a state's
-/// callback steps it itself while the queue is empty and the lock free), and a snapshot when
-/// the session has been idle for `interval`. Ends when the session stops.
-fn run(cell: &WorkerCell, rx: &Receiver<Job>, interval: Duration) {
-    loop {
-        {
-            let Some(mut guard) = cell.lock() else { return };
-            let Some(w) = guard.as_mut() else { return };
-            // Messages that wait for the log go first; with `power` the next states are
-            // stepped meanwhile, so that their records share the next fsync.
-            let mut tries = 0;
-            while !w.flush() {
-                if w.pipeline
-                    && w.pending.len() < PIPELINE
-                    && let Ok(job) = rx.try_recv()
-                {
-                    let stop = w.run_job(job);
-                    cell.done_one();
-                    if stop {
-                        *guard = None;
-                        return;
-                    }
-                    tries = 0;
-                    continue;
-                }
-                pause(&w.log, &mut tries);
-            }
-        }
-        let job = rx.recv_timeout(interval);
-        let Some(mut guard) = cell.lock() else { return };
-        let Some(w) = guard.as_mut() else { return };
-        match job {
-            Ok(job) => {
-                let stop = w.run_job(job);
-                cell.done_one();
-                if stop {
-                    *guard = None;
-                    return;
-                }
-            }
-            Err(RecvTimeoutError::Timeout) => {
-                if w.log.broken() {
-                    w.log_check(None);
-                } else if w.dirty {
-                    w.snapshot(None);
-                }
-            }
-            Err(RecvTimeoutError::Disconnected) => {
-                w.snapshot(None);
-                *guard = None;
-                return;
-            }
-        }
-    }
-}
-
 /// A session's worker: the session and what its steps need (see the module's header).
-pub(crate) struct Worker {
+struct Worker {
     session: Session,
     shared: Shared,
     writer: SyncSender<ToWriter>,

@@ -4,15 +4,15 @@
 //! finds a job queued before it, goes through the queue to the worker's thread, so jobs keep
 //! the order they came in. So does a state that comes within [`BACKLOG_GAP`] of the session's
 //! last job: states that come faster than the session steps then meet its bounded queue, which
-//! drops and counts what it cannot hold, instead of backing up in Zenoh's buffers.
+//! drops and counts what it cannot hold, instead of backing up in Zenoh's buffers. The
+//! thread's loop is here too ([`run`]); what a worker does is behind [`Steps`].
 
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
+use std::sync::mpsc::{Receiver, RecvTimeoutError};
 use std::sync::{Mutex, MutexGuard, TryLockError};
 use std::time::{Duration, Instant};
 
-use super::Worker;
-use crate::job::Job;
-use crate::stats::Counters;
+use crate::job::{Job, StepInPlace};
 
 /// A state whose callback starts within this of the end of its session's last job is taken as
 /// one of a backlog (a flood, or states waiting in the network behind the last step) and goes
@@ -21,27 +21,26 @@ use crate::stats::Counters;
 /// few microseconds.
 pub(crate) const BACKLOG_GAP: Duration = Duration::from_micros(50);
 
-/// What the cell needs of a worker (a trait so that the cell's rule is tested on its own).
-pub(crate) trait Steps {
+/// What the cell and its thread need of a worker (a trait so that the cell's rule is tested
+/// on its own).
+pub(super) trait Steps {
     /// Whether a state may step on the thread that received it.
     fn may_step_here(&self) -> bool;
     /// Steps a state on this thread (a state never stops the session).
     fn step_here(&mut self, state: Job);
-}
-
-impl Steps for Worker {
-    fn may_step_here(&self) -> bool {
-        self.steps_in_callback()
-    }
-
-    fn step_here(&mut self, state: Job) {
-        Counters::bump(&self.shared.counters.in_callback);
-        self.run_job(state);
-    }
+    /// Handles a job of the queue; true when the session stops.
+    fn handle(&mut self, job: Job) -> bool;
+    /// Sends the messages that wait for the log; while they wait it may take the queue's next
+    /// jobs from `rx` (calling `done` after each). True when one of them stopped the session.
+    fn send_waiting(&mut self, rx: &Receiver<Job>, done: &dyn Fn()) -> bool;
+    /// Nothing came for a while.
+    fn idle(&mut self);
+    /// The queue is gone: the last things to do before the thread ends.
+    fn closing(&mut self);
 }
 
 /// The worker of a running session, shared by its thread and the state callbacks.
-pub(crate) struct WorkerCell<W = Worker> {
+pub(super) struct WorkerCell<W> {
     /// The worker; None once it has stopped.
     worker: Mutex<Option<W>>,
     /// Jobs handed to the thread's queue and not yet handled: a state steps in its callback
@@ -67,13 +66,13 @@ impl<W: Steps> WorkerCell<W> {
     }
 
     /// A job is about to go into the thread's queue.
-    pub(crate) fn queue_one(&self) {
+    pub(super) fn queue_one(&self) {
         self.queued.fetch_add(1, Ordering::SeqCst);
     }
 
     /// A job the queue took is handled, or the queue refused it: one fewer queued, and the
     /// session was last busy now.
-    pub(crate) fn done_one(&self) {
+    pub(super) fn done_one(&self) {
         self.ended();
         self.queued.fetch_sub(1, Ordering::SeqCst);
     }
@@ -104,7 +103,7 @@ impl<W: Steps> WorkerCell<W> {
     /// back, for the queue.
     // The job comes back for the queue; boxing it would allocate per step.
     #[allow(clippy::result_large_err)]
-    pub(crate) fn try_step(&self, job: Job) -> Result<(), Job> {
+    pub(super) fn try_step(&self, job: Job) -> Result<(), Job> {
         let received = match &job {
             Job::State { arrival, .. } => arrival.received,
             _ => return Err(job),
@@ -136,6 +135,54 @@ impl<W: Steps> WorkerCell<W> {
     }
 }
 
+/// The worker's thread: the jobs of its queue, one at a time under the cell's lock, `idle`
+/// after `interval` without one, until the session stops or the queue is gone.
+pub(super) fn run<W: Steps>(cell: &WorkerCell<W>, rx: &Receiver<Job>, interval: Duration) {
+    loop {
+        {
+            let Some(mut guard) = cell.lock() else { return };
+            let Some(w) = guard.as_mut() else { return };
+            if w.send_waiting(rx, &|| cell.done_one()) {
+                *guard = None;
+                return;
+            }
+        }
+        let job = rx.recv_timeout(interval);
+        let Some(mut guard) = cell.lock() else { return };
+        let Some(w) = guard.as_mut() else { return };
+        match job {
+            Ok(job) => {
+                let stop = w.handle(job);
+                cell.done_one();
+                if stop {
+                    *guard = None;
+                    return;
+                }
+            }
+            Err(RecvTimeoutError::Timeout) => w.idle(),
+            Err(RecvTimeoutError::Disconnected) => {
+                w.closing();
+                *guard = None;
+                return;
+            }
+        }
+    }
+}
+
+impl<W: Steps + Send> StepInPlace for WorkerCell<W> {
+    fn try_step(&self, job: Job) -> Result<(), Job> {
+        WorkerCell::try_step(self, job)
+    }
+
+    fn queue_one(&self) {
+        WorkerCell::queue_one(self);
+    }
+
+    fn done_one(&self) {
+        WorkerCell::done_one(self);
+    }
+}
+
 #[cfg(test)]
 mod tests {
     #![allow(clippy::unwrap_used)]
@@ -163,6 +210,19 @@ mod tests {
                 self.seqs.push(state.seq);
             }
         }
+
+        fn handle(&mut self, job: Job) -> bool {
+            self.step_here(job);
+            false
+        }
+
+        fn send_waiting(&mut self, _: &Receiver<Job>, _: &dyn Fn()) -> bool {
+            false
+        }
+
+        fn idle(&mut self) {}
+
+        fn closing(&mut self) {}
     }
 
     /// A state whose callback started at `received`.
