@@ -104,6 +104,24 @@ fn state(seq: u64, x: [f64; 2]) -> State {
     }
 }
 
+/// What a session that never stopped answers `states` with, by the session model itself.
+fn model_commands(states: &[State]) -> Vec<Command> {
+    let req = request();
+    let checked = check_create(&req, &Limits::default()).unwrap();
+    let (what, us) = compute_what(&checked, &Cancel::never()).unwrap();
+    let mut model = Session::new(checked, req, what, us).unwrap();
+    states
+        .iter()
+        .map(|st| {
+            let p = model.check(st).unwrap();
+            model
+                .apply(st.agent, st.seq, st.stamp_ns, Some(&st.observation), &p)
+                .unwrap()
+                .clone()
+        })
+        .collect()
+}
+
 async fn step(z: &zenoh::Session, keys: &Keys, st: &State) -> Command {
     match ask(z, keys.step("s"), Message::State(st.clone())).await {
         Message::Command(c) => c,
@@ -182,21 +200,7 @@ async fn a_restarted_daemon_answers_a_retry_and_goes_on_as_the_session_model_doe
     .enumerate()
     .map(|(i, x)| state(i as u64, x))
     .collect();
-    // What a session that never stopped answers, by the model itself.
-    let req = request();
-    let checked = check_create(&req, &Limits::default()).unwrap();
-    let (what, us) = compute_what(&checked, &Cancel::never()).unwrap();
-    let mut model = Session::new(checked, req, what, us).unwrap();
-    let want: Vec<Command> = states
-        .iter()
-        .map(|st| {
-            let p = model.check(st).unwrap();
-            model
-                .apply(st.agent, st.seq, st.stamp_ns, Some(&st.observation), &p)
-                .unwrap()
-                .clone()
-        })
-        .collect();
+    let want = model_commands(&states);
     let clock: Arc<dyn Clock> = Arc::new(FixedClock(AtomicU64::new(7)));
     let mut got = Vec::new();
     let first = config(&dir, "a.sock", "run-restart");
@@ -240,20 +244,7 @@ async fn states_step_on_zenohs_thread_while_the_worker_is_idle_with_the_commands
     let states: Vec<State> = (0..20)
         .map(|i| state(i, [0.05 * i as f64, 1.0 - 0.04 * i as f64]))
         .collect();
-    let req = request();
-    let checked = check_create(&req, &Limits::default()).unwrap();
-    let (what, us) = compute_what(&checked, &Cancel::never()).unwrap();
-    let mut model = Session::new(checked, req, what, us).unwrap();
-    let want: Vec<Command> = states
-        .iter()
-        .map(|st| {
-            let p = model.check(st).unwrap();
-            model
-                .apply(st.agent, st.seq, st.stamp_ns, Some(&st.observation), &p)
-                .unwrap()
-                .clone()
-        })
-        .collect();
+    let want = model_commands(&states);
     for in_callback in [true, false] {
         let dir = tmp(&format!("callback-{in_callback}"));
         let mut c = config(&dir, "z.sock", &format!("run-callback-{in_callback}"));
