@@ -184,15 +184,17 @@ async fn delete(ctx: &Context, r: SessionRef) -> Result<Message, ErrorReply> {
     };
     let (tx, rx) = oneshot::channel();
     // Blocking send: a delete waits behind the states already queued.
-    let tx2 = h.tx.clone();
+    let (tx2, cell) = (h.tx.clone(), h.cell.clone());
     let job = Job::Stop {
         delete: true,
         done: tx,
     };
-    tokio::task::spawn_blocking(move || tx2.send(job).map_err(|_| ()))
+    let sent = tokio::task::spawn_blocking(move || Handle::send_waiting(&tx2, cell.as_ref(), job))
         .await
-        .map_err(|e| ErrorReply::new(ErrorCode::Internal, e.to_string()))?
-        .map_err(|_| gone(&r.session))?;
+        .map_err(|e| ErrorReply::new(ErrorCode::Internal, e.to_string()))?;
+    if !sent {
+        return Err(gone(&r.session));
+    }
     let res = done(rx, r.clone()).await;
     tokio::task::spawn_blocking(move || h.join()).await.ok();
     // The network learns it is gone once its files are.

@@ -168,10 +168,77 @@ pub(crate) trait StepInPlace: Send + Sync {
 }
 
 impl Handle {
+    /// Hands `job` to the worker's queue, waiting while the queue is full (a stop waits behind
+    /// the states already queued). It counts as queued, so that no state steps in its callback
+    /// ahead of it. False if the worker is gone.
+    pub(crate) fn send_waiting(
+        tx: &SyncSender<Job>,
+        cell: Option<&Arc<dyn StepInPlace>>,
+        job: Job,
+    ) -> bool {
+        if let Some(c) = cell {
+            c.queue_one();
+        }
+        let sent = tx.send(job).is_ok();
+        if let (false, Some(c)) = (sent, cell) {
+            c.done_one();
+        }
+        sent
+    }
+
     /// Waits for the threads to end.
     pub(crate) fn join(self) {
         for t in self.threads {
             let _ = t.join();
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #![allow(clippy::unwrap_used)]
+
+    use std::sync::atomic::{AtomicI64, Ordering};
+    use std::sync::mpsc::sync_channel;
+
+    use super::*;
+
+    /// Counts what is queued for it.
+    #[derive(Default)]
+    struct Count(AtomicI64);
+
+    impl StepInPlace for Count {
+        fn try_step(&self, job: Job) -> Result<(), Job> {
+            Err(job)
+        }
+
+        fn queue_one(&self) {
+            self.0.fetch_add(1, Ordering::SeqCst);
+        }
+
+        fn done_one(&self) {
+            self.0.fetch_sub(1, Ordering::SeqCst);
+        }
+    }
+
+    fn stop() -> Job {
+        Job::Stop {
+            delete: false,
+            done: oneshot::channel().0,
+        }
+    }
+
+    #[test]
+    fn a_stop_counts_as_queued_so_no_state_steps_ahead_of_it_and_not_once_refused() {
+        let count = Arc::new(Count::default());
+        let cell: Arc<dyn StepInPlace> = count.clone();
+        let (tx, rx) = sync_channel(1);
+        assert!(Handle::send_waiting(&tx, Some(&cell), stop()));
+        assert_eq!(count.0.load(Ordering::SeqCst), 1);
+        assert!(matches!(rx.try_recv(), Ok(Job::Stop { .. })));
+        drop(rx);
+        // The worker is gone: refused, and no longer counted.
+        assert!(!Handle::send_waiting(&tx, Some(&cell), stop()));
+        assert_eq!(count.0.load(Ordering::SeqCst), 1);
     }
 }

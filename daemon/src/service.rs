@@ -210,13 +210,11 @@ impl Server {
         let mut waits = Vec::new();
         for (id, h) in handles {
             let (tx, rx) = oneshot::channel();
-            if h.tx
-                .send(Job::Stop {
-                    delete: false,
-                    done: tx,
-                })
-                .is_ok()
-            {
+            let stop = Job::Stop {
+                delete: false,
+                done: tx,
+            };
+            if Handle::send_waiting(&h.tx, h.cell.as_ref(), stop) {
                 waits.push((id, rx, h));
             }
         }

@@ -80,6 +80,10 @@ fn pause(log: &LogState, tries: &mut u32) {
     }
 }
 
+/// A session whose last step took longer than this steps on its own thread: one of Zenoh's
+/// two receiving threads is not held for longer (a 6D step takes about 0.2 ms).
+const MAX_STEP_IN_CALLBACK: Duration = Duration::from_millis(1);
+
 /// Coverage images are refreshed at most this often.
 const COVERAGE_PERIOD: Duration = Duration::from_millis(250);
 
@@ -138,6 +142,7 @@ pub(crate) fn spawn(
         dirty: false,
         recording,
         missed,
+        last_engine: Duration::ZERO,
     };
     w.show_session();
     let cell = Arc::new(WorkerCell::new(w, in_callback));
@@ -185,6 +190,8 @@ struct Worker {
     recording: bool,
     /// A session taken over from a standby's copy, until each agent's first state here.
     missed: Option<Missed>,
+    /// How long the engine's last step took (a slow session's states keep off Zenoh's threads).
+    last_engine: Duration,
 }
 
 impl Worker {
@@ -326,10 +333,16 @@ impl Worker {
     }
 
     /// Whether a state may step on the thread that received it: with `durability =
-    /// "process"` its command waits only for the writer's append, not for an fsync or a
-    /// standby's network round trip, which must not hold one of Zenoh's threads.
+    /// "process"` and a log that works its command waits only for the writer's append, not
+    /// for an fsync or a standby's network round trip, which must not hold one of Zenoh's
+    /// threads; nor may a step slower than [`MAX_STEP_IN_CALLBACK`].
     fn steps_in_callback(&self) -> bool {
-        !self.pipeline && self.pending.is_empty() && !self.shared.ship.active()
+        // A broken log's heal waits for a snapshot's fsync, which its next append queues behind.
+        !self.pipeline
+            && self.pending.is_empty()
+            && !self.shared.ship.active()
+            && !self.log.broken()
+            && self.last_engine <= MAX_STEP_IN_CALLBACK
     }
 
     /// Handles one job; true when the session stops.
@@ -531,6 +544,7 @@ impl Worker {
         timers.record(Stage::Check, checked.duration_since(started));
         timers.record(Stage::LogRecord, logged.duration_since(checked));
         let engine = stepped.duration_since(logged);
+        self.last_engine = engine;
         timers.record(Stage::Engine, engine);
         let us = started.elapsed().as_micros().min(u32::MAX as u128) as u32;
         self.session.set_compute_us(state.agent, us);

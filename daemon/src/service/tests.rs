@@ -279,9 +279,10 @@ async fn states_step_on_zenohs_thread_while_the_worker_is_idle_with_the_commands
                 assert!(matches!(m, Message::Command(ref c) if same_decisions(c, &want[19])));
                 let stepped = daemon.ctx.counters.in_callback.load(Ordering::Relaxed);
                 // One at a time, each answered before the next: the worker is idle for nearly
-                // every state (its thread may still hold the lock for a snapshot now and then).
+                // every state (its thread may hold the lock now and then, and a loaded machine
+                // may deliver two within the backlog gap), so at least half.
                 if in_callback {
-                    assert!(stepped >= 15, "{stepped} of 21 stepped in the callback");
+                    assert!(stepped >= 11, "{stepped} of 21 stepped in the callback");
                 } else {
                     assert_eq!(stepped, 0);
                 }

@@ -7,6 +7,7 @@
 //! drops and counts what it cannot hold, instead of backing up in Zenoh's buffers. The
 //! thread's loop is here too ([`run`]); what a worker does is behind [`Steps`].
 
+use std::panic::{AssertUnwindSafe, catch_unwind};
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError};
 use std::sync::{Mutex, MutexGuard, TryLockError};
@@ -122,8 +123,14 @@ impl<W: Steps> WorkerCell<W> {
         }
         match guard.as_mut() {
             Some(w) if w.may_step_here() => {
-                w.step_here(job);
+                let stepped = catch_unwind(AssertUnwindSafe(|| w.step_here(job)));
                 self.ended();
+                if stepped.is_err() {
+                    // Not unwound into Zenoh's callback (its link would go with it): the session
+                    // stops, as it did when a step panicked on the worker's own thread.
+                    tracing::error!("a step panicked: its session stops");
+                    *guard = None;
+                }
                 Ok(())
             }
             _ => Err(job),
@@ -194,7 +201,7 @@ mod tests {
     use super::*;
     use crate::job::{Arrival, Route};
 
-    /// A worker that counts the states it was given.
+    /// A worker that counts the states it was given (and panics on seq 99).
     struct Fake {
         allowed: bool,
         seqs: Vec<u64>,
@@ -207,6 +214,7 @@ mod tests {
 
         fn step_here(&mut self, job: Job) {
             if let Job::State { state, .. } = job {
+                assert_ne!(state.seq, 99, "a step that panics");
                 self.seqs.push(state.seq);
             }
         }
@@ -285,6 +293,15 @@ mod tests {
         // Once stopped, nothing steps.
         *c.lock().unwrap() = None;
         assert!(c.try_step(state(4)).is_err());
+    }
+
+    #[test]
+    fn a_step_that_panics_stops_its_session_without_unwinding_into_the_callback() {
+        let c = cell(true, true);
+        assert!(c.try_step(state(99)).is_ok());
+        // The lock is not poisoned, and the worker is gone: the thread ends, nothing steps.
+        assert!(c.lock().unwrap().is_none());
+        assert!(c.try_step(state(1)).is_err());
     }
 
     #[test]
