@@ -66,18 +66,6 @@ impl<W: Steps> WorkerCell<W> {
         }
     }
 
-    /// A job is about to go into the thread's queue.
-    pub(super) fn queue_one(&self) {
-        self.queued.fetch_add(1, Ordering::SeqCst);
-    }
-
-    /// A job the queue took is handled, or the queue refused it: one fewer queued, and the
-    /// session was last busy now.
-    pub(super) fn done_one(&self) {
-        self.ended();
-        self.queued.fetch_sub(1, Ordering::SeqCst);
-    }
-
     fn ended(&self) {
         let ns = self.epoch.elapsed().as_nanos().max(1) as u64;
         self.last_end.store(ns, Ordering::SeqCst);
@@ -94,47 +82,10 @@ impl<W: Steps> WorkerCell<W> {
         }
     }
 
-    /// The worker, for its thread (None once it stopped, or if a step panicked).
+    /// The worker, for its thread (inside, None once it stopped); None if a panic on the
+    /// thread poisoned the lock.
     pub(super) fn lock(&self) -> Option<MutexGuard<'_, Option<W>>> {
         self.worker.lock().ok()
-    }
-
-    /// Steps a state here when the worker is idle, nothing is queued before it, the session
-    /// was idle for [`BACKLOG_GAP`] before it came and its log allows it; otherwise the job
-    /// back, for the queue.
-    // The job comes back for the queue; boxing it would allocate per step.
-    #[allow(clippy::result_large_err)]
-    pub(super) fn try_step(&self, job: Job) -> Result<(), Job> {
-        let received = match &job {
-            Job::State { arrival, .. } => arrival.received,
-            _ => return Err(job),
-        };
-        if !self.enabled || self.busy() {
-            return Err(job);
-        }
-        let mut guard = match self.worker.try_lock() {
-            Ok(g) => g,
-            Err(TryLockError::WouldBlock | TryLockError::Poisoned(_)) => return Err(job),
-        };
-        // Checked again under the lock: the thread takes a job off the queue before it
-        // locks, and counts it done only once it has handled it.
-        if self.busy() || self.backlogged(received) {
-            return Err(job);
-        }
-        match guard.as_mut() {
-            Some(w) if w.may_step_here() => {
-                let stepped = catch_unwind(AssertUnwindSafe(|| w.step_here(job)));
-                self.ended();
-                if stepped.is_err() {
-                    // Not unwound into Zenoh's callback (its link would go with it): the session
-                    // stops, as it did when a step panicked on the worker's own thread.
-                    tracing::error!("a step panicked: its session stops");
-                    *guard = None;
-                }
-                Ok(())
-            }
-            _ => Err(job),
-        }
     }
 
     fn busy(&self) -> bool {
@@ -144,7 +95,7 @@ impl<W: Steps> WorkerCell<W> {
 
 /// The worker's thread: the jobs of its queue, one at a time under the cell's lock, `idle`
 /// after `interval` without one, until the session stops or the queue is gone.
-pub(super) fn run<W: Steps>(cell: &WorkerCell<W>, rx: &Receiver<Job>, interval: Duration) {
+pub(super) fn run<W: Steps + Send>(cell: &WorkerCell<W>, rx: &Receiver<Job>, interval: Duration) {
     loop {
         {
             let Some(mut guard) = cell.lock() else { return };
@@ -177,16 +128,52 @@ pub(super) fn run<W: Steps>(cell: &WorkerCell<W>, rx: &Receiver<Job>, interval: 
 }
 
 impl<W: Steps + Send> StepInPlace for WorkerCell<W> {
+    /// Steps a state here when the worker is idle, nothing is queued before it, the session
+    /// was idle for [`BACKLOG_GAP`] before it came and its log allows it; otherwise the job
+    /// back, for the queue.
     fn try_step(&self, job: Job) -> Result<(), Job> {
-        WorkerCell::try_step(self, job)
+        let received = match &job {
+            Job::State { arrival, .. } => arrival.received,
+            _ => return Err(job),
+        };
+        if !self.enabled || self.busy() {
+            return Err(job);
+        }
+        let mut guard = match self.worker.try_lock() {
+            Ok(g) => g,
+            Err(TryLockError::WouldBlock | TryLockError::Poisoned(_)) => return Err(job),
+        };
+        // Checked again under the lock: the thread takes a job off the queue before it
+        // locks, and counts it done only once it has handled it.
+        if self.busy() || self.backlogged(received) {
+            return Err(job);
+        }
+        match guard.as_mut() {
+            Some(w) if w.may_step_here() => {
+                let stepped = catch_unwind(AssertUnwindSafe(|| w.step_here(job)));
+                self.ended();
+                if stepped.is_err() {
+                    // Not unwound into Zenoh's callback (its link would go with it): the session
+                    // stops, as it did when a step panicked on the worker's own thread.
+                    tracing::error!("a step panicked: its session stops");
+                    *guard = None;
+                }
+                Ok(())
+            }
+            _ => Err(job),
+        }
     }
 
+    /// A job is about to go into the thread's queue.
     fn queue_one(&self) {
-        WorkerCell::queue_one(self);
+        self.queued.fetch_add(1, Ordering::SeqCst);
     }
 
+    /// A job the queue took is handled, or the queue refused it: one fewer queued, and the
+    /// session was last busy now.
     fn done_one(&self) {
-        WorkerCell::done_one(self);
+        self.ended();
+        self.queued.fetch_sub(1, Ordering::SeqCst);
     }
 }
 
