@@ -1,7 +1,8 @@
 //! `ergodic bench peers`: the control step of the paper's Table II 6D cases (K = 10, N = 10:
 //! GMMs of 2, 4, 6 spherical components of variance 0.005, and uniform) and Fig. 4's 15D case
 //! (K = 5, N = 10, one centred Gaussian of variance 0.015), in one run, with the TT controller
-//! (the fast W(t) update and the reference one) and, for d <= 7, the dense controller; with
+//! (the fast W(t) update, the reference one and the splitting one) and, for d <= 7, the
+//! dense controller; with
 //! `--ttpy FILE`, beside the authors' library's step on the same cases as measured by
 //! `scripts/ttpy_peer.py`, and the speed-up over it.
 
@@ -210,6 +211,7 @@ struct Row {
     w_cap: usize,
     fast: StepTimes,
     reference: StepTimes,
+    splitting: StepTimes,
     dense: Option<StepTimes>,
 }
 
@@ -217,7 +219,7 @@ struct Row {
 pub fn run(args: &Peers) -> Result<()> {
     // Read the peer's file first: a bad file fails before minutes of measuring.
     let peer = args.ttpy.as_deref().map(read_peer_csv).transpose()?;
-    let per_case = |c: &Case| 2 + u64::from(c.d <= 7);
+    let per_case = |c: &Case| 3 + u64::from(c.d <= 7);
     let pb = progress::bar(CASES.iter().map(per_case).sum(), "bench peers");
     let mut rows = Vec::new();
     for case in &CASES {
@@ -239,7 +241,11 @@ pub fn run(args: &Peers) -> Result<()> {
             let (a, m, p, x) = (t.mean, t.median, t.p99, t.max);
             csv.push_str(&format!("{head},{who},{steps},{a:e},{m:e},{p:e},{x:e}\n"));
         };
-        for (who, t) in [("tt-fast", &row.fast), ("tt-reference", &row.reference)] {
+        for (who, t) in [
+            ("tt-fast", &row.fast),
+            ("tt-reference", &row.reference),
+            ("tt-splitting", &row.splitting),
+        ] {
             line(who, args.steps, &PeerStep::from(t));
         }
         if let Some(t) = &row.dense {
@@ -274,13 +280,18 @@ fn measure(case: &Case, args: &Peers, done: &dyn Fn()) -> Result<Row> {
     let mut fast = TtController::new(motion.clone(), &basis, what.clone(), &fast_opts)?;
     let fast_t = time_steps(&mut fast, &x0, args.warmup, args.steps)?;
     done();
-    let ref_opts = TtControllerOptions {
-        update: WUpdate::Reference,
-        ..paper_options()
+    let other = |update: WUpdate| -> Result<StepTimes> {
+        let opts = TtControllerOptions {
+            update,
+            ..paper_options()
+        };
+        let mut c = TtController::new(motion.clone(), &basis, what.clone(), &opts)?;
+        let t = time_steps(&mut c, &x0, args.warmup, args.steps)?;
+        done();
+        Ok(t)
     };
-    let mut reference = TtController::new(motion.clone(), &basis, what.clone(), &ref_opts)?;
-    let ref_t = time_steps(&mut reference, &x0, args.warmup, args.steps)?;
-    done();
+    let ref_t = other(WUpdate::Reference)?;
+    let split_t = other(WUpdate::Splitting)?;
     let dense = if case.d <= 7 {
         let mut dense = DenseController::new(motion, &basis, what.to_full(), 8 << 30)?;
         let t = time_steps(&mut dense, &x0, args.warmup.min(20), args.dense_steps)?;
@@ -294,6 +305,7 @@ fn measure(case: &Case, args: &Peers, done: &dyn Fn()) -> Result<Row> {
         w_cap: fast.w_max_rank(),
         fast: fast_t,
         reference: ref_t,
+        splitting: split_t,
         dense,
     })
 }
@@ -304,19 +316,19 @@ fn speedup(theirs: f64, ours: f64) -> String {
 }
 
 fn print_table(rows: &[Row], peer: Option<&BTreeMap<String, PeerStep>>) {
-    let mut head = "| case | d, K, N | W-hat ranks | W(t) cap | TT, fast update (median / p99 / max) | TT, reference update (median / p99 / max) | dense (median / p99 / max) |".to_string();
-    let mut rule = "|---|---|---|---|---|---|---|".to_string();
+    let mut head = "| case | d, K, N | W-hat ranks | W(t) cap | TT, fast update (median / p99 / max) | TT, reference update (median / p99 / max) | TT, splitting update (median / p99 / max) | dense (median / p99 / max) |".to_string();
+    let mut rule = "|---|---|---|---|---|---|---|---|".to_string();
     if peer.is_some() {
         head.push_str(
-            " ttpy (median / p99 / max) | ttpy / TT fast (median) | ttpy / TT reference (median) |",
+            " ttpy (median / p99 / max) | ttpy / TT fast (median) | ttpy / TT reference (median) | ttpy / TT splitting (median) |",
         );
-        rule.push_str("---|---|---|");
+        rule.push_str("---|---|---|---|");
     }
     println!("{head}\n{rule}");
     for (case, row) in CASES.iter().zip(rows) {
         let dense = row.dense.as_ref().map_or("-".to_string(), fmt_times);
         let mut line = format!(
-            "| {} | {}, {}, {NODES} | {:?} | {} | {} | {} | {dense} |",
+            "| {} | {}, {}, {NODES} | {:?} | {} | {} | {} | {} | {dense} |",
             case.name,
             case.d,
             case.k,
@@ -324,38 +336,48 @@ fn print_table(rows: &[Row], peer: Option<&BTreeMap<String, PeerStep>>) {
             row.w_cap,
             fmt_times(&row.fast),
             fmt_times(&row.reference),
+            fmt_times(&row.splitting),
         );
         if let Some(peer) = peer {
             match peer.get(case.name) {
                 Some(p) => line.push_str(&format!(
-                    " {} / {} / {} | {} | {} |",
+                    " {} / {} / {} | {} | {} | {} |",
                     fmt_s(p.median),
                     fmt_s(p.p99),
                     fmt_s(p.max),
                     speedup(p.median, row.fast.median),
-                    speedup(p.median, row.reference.median)
+                    speedup(p.median, row.reference.median),
+                    speedup(p.median, row.splitting.median)
                 )),
-                None => line.push_str(" - | - | - |"),
+                None => line.push_str(" - | - | - | - |"),
             }
         }
         println!("{line}");
     }
     if let Some(peer) = peer {
-        // The targets: the smallest speed-up over the 6D cases, and the 15D one.
-        let worst = |dims: usize| {
+        // The targets: the smallest speed-up over the 6D cases, and the 15D one, for the
+        // default update and the splitting one.
+        let worst = |dims: usize, ours: &dyn Fn(&Row) -> f64| {
             CASES
                 .iter()
                 .zip(rows)
                 .filter(|(c, _)| c.d == dims)
-                .filter_map(|(c, r)| peer.get(c.name).map(|p| p.median / r.fast.median))
+                .filter_map(|(c, r)| peer.get(c.name).map(|p| p.median / ours(r)))
                 .reduce(f64::min)
         };
+        let updates: [(&str, &dyn Fn(&Row) -> f64); 2] = [
+            ("fast", &|r| r.fast.median),
+            ("splitting", &|r| r.splitting.median),
+        ];
+        println!();
         for (dims, target) in [(6, 100.0), (15, 50.0)] {
-            if let Some(s) = worst(dims) {
-                let met = if s >= target { "met" } else { "missed" };
-                println!(
-                    "\n{dims}D: the fast TT step is at least {s:.0}x faster than ttpy's (median); target >= {target:.0}x: {met}"
-                );
+            for (name, ours) in updates {
+                if let Some(s) = worst(dims, ours) {
+                    let met = if s >= target { "met" } else { "missed" };
+                    println!(
+                        "{dims}D: the {name} TT step is at least {s:.0}x faster than ttpy's (median); target >= {target:.0}x: {met}"
+                    );
+                }
             }
         }
     }

@@ -115,7 +115,7 @@ fn a_short_run_prints_every_case_beside_ttpy_and_writes_its_csv() {
     let o = peers(&csv, &out);
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    assert!(stdout.contains("ttpy / TT fast (median)"), "{stdout}");
+    assert!(stdout.contains("ttpy / TT splitting (median)"), "{stdout}");
     for case in ["6d-gmm2", "6d-gmm4", "6d-gmm6", "6d-uniform", "15d-gauss"] {
         let line = stdout
             .lines()
@@ -127,12 +127,14 @@ fn a_short_run_prints_every_case_beside_ttpy_and_writes_its_csv() {
             case == "6d-gmm2",
             "{line}"
         );
-        assert_eq!(line.ends_with(" - | - | - |"), !given, "{line}");
+        assert_eq!(line.ends_with(" - | - | - | - |"), !given, "{line}");
     }
-    assert!(
-        stdout.contains("6D: the fast TT step is at least"),
-        "{stdout}"
-    );
+    for update in ["fast", "splitting"] {
+        assert!(
+            stdout.contains(&format!("6D: the {update} TT step is at least")),
+            "{stdout}"
+        );
+    }
     assert!(stdout.contains("target >= 50x"), "{stdout}");
     let text = std::fs::read_to_string(&out).unwrap();
     let mut lines = text.lines();
@@ -144,6 +146,7 @@ fn a_short_run_prints_every_case_beside_ttpy_and_writes_its_csv() {
     let count = |who: &str| rows.iter().filter(|r| r[6] == who).count();
     assert_eq!(count("tt-fast"), 5);
     assert_eq!(count("tt-reference"), 5);
+    assert_eq!(count("tt-splitting"), 5);
     assert_eq!(count("dense"), 4, "no dense controller in 15D");
     assert_eq!(count("ttpy"), 2);
     for r in &rows {
