@@ -11,7 +11,7 @@
 use std::collections::VecDeque;
 use std::sync::Arc;
 use std::sync::atomic::Ordering;
-use std::sync::mpsc::{SyncSender, sync_channel};
+use std::sync::mpsc::sync_channel;
 use std::time::{Duration, Instant};
 
 use ergodic_engine::control::Controller;
@@ -29,7 +29,7 @@ use crate::snapshotter::write_and_ship;
 use crate::stats::{Counters, Stage};
 use crate::store::{WalRecord, frame};
 use crate::wire::{Out, Publishers, send};
-use crate::writer::{Files, ToWriter, start_writer};
+use crate::writer::{Files, ToLog, ToWriter, start_writer};
 
 mod cell;
 mod missed;
@@ -98,7 +98,6 @@ pub(crate) fn spawn(
     changes: crate::change_queue::Changes,
 ) -> std::io::Result<Handle> {
     let (tx, rx) = sync_channel(queue_depth);
-    let (wtx, wrx) = sync_channel(1024);
     let dims = session.request().spec.domain.lower.len() as u32;
     let steps = shared.steps.clone();
     let busy_since = shared.busy_since.clone();
@@ -109,10 +108,11 @@ pub(crate) fn spawn(
     let log = Arc::new(LogState::new(session.next_index()));
     shared.ship.open(&name, files.dir.clone(), log.clone());
     let id: Arc<str> = name.as_str().into();
+    let (to_log, wrx) = ToLog::channel(1024);
     let writer = start_writer(
         &name,
         files,
-        wrx,
+        (&to_log, wrx),
         log.clone(),
         (shared.durability, shared.log_failure),
         session.next_index(),
@@ -128,7 +128,8 @@ pub(crate) fn spawn(
     let w = Worker {
         session,
         shared,
-        writer: wtx,
+        writer: to_log,
+        frame_buf: Vec::new(),
         dt,
         publishers,
         log,
@@ -168,7 +169,9 @@ pub(crate) fn spawn(
 struct Worker {
     session: Session,
     shared: Shared,
-    writer: SyncSender<ToWriter>,
+    writer: ToLog,
+    /// A log record's bytes, kept for the next when it was written here.
+    frame_buf: Vec<u8>,
     /// The session's step, for the ROS 2 face's twist.
     dt: f64,
     publishers: Publishers,
@@ -490,10 +493,11 @@ impl Worker {
             }
         };
         let checked = Instant::now();
-        // The record goes to the writer first, so the log write overlaps the step.
+        // The record is written here or goes to the writer before the step (so that its write
+        // overlaps the step), and the command waits for it.
         let index = self.session.next_index();
         let daemon_ns = self.shared.clock.now_ns();
-        let mut buf = Vec::new();
+        let mut buf = std::mem::take(&mut self.frame_buf);
         let record = match &state.velocity {
             None => WalRecord::Observed {
                 index,
@@ -516,11 +520,15 @@ impl Worker {
             },
         };
         frame(&record, &mut buf);
-        self.send(ToWriter::Append {
-            index,
-            frame: buf,
-            ack: None,
-        });
+        if self.writer.append_here(index, &buf) {
+            self.frame_buf = buf;
+        } else {
+            self.send(ToWriter::Append {
+                index,
+                frame: buf,
+                ack: None,
+            });
+        }
         self.dirty = true;
         let logged = Instant::now();
         let mut cmd = match self.session.apply_moving(

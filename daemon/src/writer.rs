@@ -3,7 +3,10 @@
 //! writes the recording. The threads of a session are described in docs/ARCHITECTURE.md.
 //!
 //! **Durability.** With `durability = "process"` a record counts as logged once it is in
-//! the kernel (it survives `kill -9`, not a power cut). With `"power"` the writer group-
+//! the kernel (it survives `kill -9`, not a power cut). Then a record the writer has nothing
+//! queued before is written by the thread that steps the session, under the writer's lock
+//! ([`ToLog::append_here`]): a write to the kernel (1-2 us) instead of waking the writer
+//! (4-5 us at p50 on the project's VM, 17 us at p90), and the order of the log is kept. With `"power"` the writer group-
 //! commits: it writes every append already queued, one fdatasync, then marks them all logged;
 //! meanwhile the worker steps the states that arrive (their commands wait in order behind
 //! the ones being synced), so states arriving during an fsync share the next one. A new log
@@ -26,9 +29,9 @@
 
 use std::fs::File;
 use std::io::Write;
-use std::sync::Arc;
-use std::sync::atomic::Ordering;
-use std::sync::mpsc::{Receiver, SyncSender, TrySendError, sync_channel};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::mpsc::{Receiver, SendError, SyncSender, TrySendError, sync_channel};
+use std::sync::{Arc, Mutex, OnceLock};
 use std::thread::JoinHandle;
 
 use ergodic_protocol::{ErrorCode, ErrorReply};
@@ -92,14 +95,68 @@ pub(crate) struct Files {
     pub(crate) recording: Option<Recorder>,
 }
 
+/// A session's way to its writer: the queue of what it asks, and the writer itself for an
+/// append written by the sending thread.
+pub(crate) struct ToLog {
+    tx: SyncSender<ToWriter>,
+    core: Arc<Core>,
+}
+
+/// The writer's state (once started), and how many messages it has not finished with.
+struct Core {
+    writer: OnceLock<Mutex<Writer>>,
+    /// Messages sent and not yet handled: an append written here must not overtake them.
+    queued: AtomicUsize,
+}
+
+impl ToLog {
+    /// A queue of `capacity` messages to a writer, and its far end for [`start_writer`].
+    pub(crate) fn channel(capacity: usize) -> (Self, Receiver<ToWriter>) {
+        let (tx, rx) = sync_channel(capacity);
+        let core = Arc::new(Core {
+            writer: OnceLock::new(),
+            queued: AtomicUsize::new(0),
+        });
+        (Self { tx, core }, rx)
+    }
+
+    /// Queues a message for the writer thread.
+    pub(crate) fn send(&self, w: ToWriter) -> Result<(), SendError<ToWriter>> {
+        self.core.queued.fetch_add(1, Ordering::AcqRel);
+        self.tx.send(w).inspect_err(|_| {
+            self.core.queued.fetch_sub(1, Ordering::AcqRel);
+        })
+    }
+
+    /// Writes record `index` on this thread, as the writer would, when nothing is queued
+    /// before it (`durability = "process"` only); false: send it instead. The session's
+    /// messages come from one thread at a time, so nothing is queued while this runs. The
+    /// waiting thread is not woken: it is this one.
+    pub(crate) fn append_here(&self, index: u64, frame: &[u8]) -> bool {
+        if self.core.queued.load(Ordering::Acquire) != 0 {
+            return false;
+        }
+        let Some(Ok(mut w)) = self.core.writer.get().map(Mutex::lock) else {
+            return false;
+        };
+        // With `power` the writer's group commit batches appends for one fdatasync; a
+        // stopped writer has no snapshotter.
+        if w.power || w.snapshots.is_none() {
+            return false;
+        }
+        w.append(index, frame, None, false);
+        true
+    }
+}
+
 /// Starts the session's snapshotter, with `write` to write a snapshot (tests hold it back to
 /// show that appends do not wait for it), and its writer, which owns the snapshotter and
-/// waits for it when it stops; the writer's handle. `start` is the open log file's first
-/// index.
+/// waits for it when it stops; the writer's thread, which takes `to_log`'s messages from
+/// `rx` (its [`ToLog::channel`]). `start` is the open log file's first index.
 pub(crate) fn start_writer<W>(
     name: &str,
     files: Files,
-    rx: Receiver<ToWriter>,
+    (to_log, rx): (&ToLog, Receiver<ToWriter>),
     log: Arc<LogState>,
     (durability, log_failure): (Durability, LogFailure),
     start: u64,
@@ -116,7 +173,7 @@ where
         log,
         power: durability == Durability::Power,
         refuse: log_failure == LogFailure::Refuse,
-        snapshots,
+        snapshots: Some(snapshots),
         start: Some(start),
         good_len: len,
         written: len,
@@ -128,9 +185,15 @@ where
         outbox: Vec::new(),
         outbox_first: 0,
     };
+    if to_log.core.writer.set(Mutex::new(writer)).is_err() {
+        return Err(std::io::Error::other(
+            "the session's writer was started twice",
+        ));
+    }
+    let core = to_log.core.clone();
     std::thread::Builder::new()
         .name(format!("wal-{name}"))
-        .spawn(move || writer.run(rx, snapshotter))
+        .spawn(move || run(&core, rx, snapshotter))
 }
 
 /// The writer's side of the log.
@@ -141,7 +204,8 @@ struct Writer {
     power: bool,
     /// A reset that cannot be logged is refused (`log_failure = "refuse"`).
     refuse: bool,
-    snapshots: SyncSender<SnapshotJob>,
+    /// The snapshotter's queue; None once stopped.
+    snapshots: Option<SyncSender<SnapshotJob>>,
     /// The open log file's first index; None once a failed snapshot removed that file.
     start: Option<u64>,
     /// Bytes of the open file that hold logged records (a failure cuts it back to this).
@@ -164,75 +228,96 @@ struct Writer {
     outbox_first: u64,
 }
 
-impl Writer {
-    fn run(mut self, rx: Receiver<ToWriter>, snapshotter: JoinHandle<()>) {
-        let mut next = None;
-        loop {
-            let w = match next.take() {
-                Some(w) => w,
-                None => match rx.recv() {
-                    Ok(w) => w,
-                    Err(_) => break,
-                },
-            };
-            match w {
-                ToWriter::Append { index, frame, ack } => {
-                    self.append(index, &frame, ack);
-                    // Group commit: every append already queued shares this one's fsync.
-                    loop {
-                        match rx.try_recv() {
-                            Ok(ToWriter::Append { index, frame, ack }) => {
-                                self.append(index, &frame, ack)
-                            }
-                            Ok(other) => {
-                                next = Some(other);
-                                break;
-                            }
-                            Err(_) => break,
+/// The writer's thread: each message under the writer's lock, counted done once handled.
+fn run(core: &Core, rx: Receiver<ToWriter>, snapshotter: JoinHandle<()>) {
+    let mut snapshotter = Some(snapshotter);
+    let mut next = None;
+    loop {
+        let w = match next.take() {
+            Some(w) => w,
+            None => match rx.recv() {
+                Ok(w) => w,
+                Err(_) => break,
+            },
+        };
+        // Poisoned only by a panic while writing, which ended that thread's session.
+        let Some(Ok(mut writer)) = core.writer.get().map(Mutex::lock) else {
+            return;
+        };
+        let mut handled = 1;
+        match w {
+            ToWriter::Append { index, frame, ack } => {
+                writer.append(index, &frame, ack, true);
+                // Group commit: every append already queued shares this one's fsync.
+                loop {
+                    match rx.try_recv() {
+                        Ok(ToWriter::Append { index, frame, ack }) => {
+                            writer.append(index, &frame, ack, true);
+                            handled += 1;
                         }
+                        Ok(other) => {
+                            next = Some(other);
+                            break;
+                        }
+                        Err(_) => break,
                     }
-                    self.commit();
                 }
-                ToWriter::Record(index, line) => {
-                    if let Some(rec) = self.files.recording.as_mut() {
-                        rec.record(index, &line);
-                    }
-                }
-                ToWriter::Snapshot { snap, ack } => self.snapshot(snap, ack),
-                ToWriter::Stop { delete, ack } => {
-                    self.ship.close(&self.id, delete);
-                    let Writer {
-                        mut files,
-                        snapshots,
-                        ..
-                    } = self;
-                    // The pending snapshots first: a deletion must not race their writes, and a
-                    // final snapshot must be on disk before the stop is acknowledged.
-                    snapshotter::finish(snapshots, snapshotter);
-                    if let Some(rec) = files.recording.take() {
-                        rec.finish();
-                    }
-                    let r = if delete {
-                        files
-                            .dir
-                            .remove()
-                            .map_err(|e| ErrorReply::new(ErrorCode::Internal, e.to_string()))
-                    } else {
-                        files
-                            .wal
-                            .sync_data()
-                            .map_err(|e| ErrorReply::new(ErrorCode::Internal, e.to_string()))
-                    };
-                    let _ = ack.send(r);
-                    return;
+                writer.commit(true);
+            }
+            ToWriter::Record(index, line) => {
+                if let Some(rec) = writer.files.recording.as_mut() {
+                    rec.record(index, &line);
                 }
             }
+            ToWriter::Snapshot { snap, ack } => writer.snapshot(snap, ack),
+            ToWriter::Stop { delete, ack } => {
+                if let Some(s) = snapshotter.take() {
+                    writer.stop(delete, ack, s);
+                }
+                return;
+            }
         }
-        snapshotter::finish(self.snapshots, snapshotter);
+        drop(writer);
+        core.queued.fetch_sub(handled, Ordering::AcqRel);
+    }
+    if let (Some(Ok(mut writer)), Some(s)) =
+        (core.writer.get().map(Mutex::lock), snapshotter.take())
+        && let Some(snapshots) = writer.snapshots.take()
+    {
+        snapshotter::finish(snapshots, s);
+    }
+}
+
+impl Writer {
+    /// Stops, once the snapshots queued are written: the recording closed, the log synced
+    /// (or the session's files deleted), then `ack`.
+    fn stop(&mut self, delete: bool, ack: Ack, snapshotter: JoinHandle<()>) {
+        self.ship.close(&self.id, delete);
+        // The pending snapshots first: a deletion must not race their writes, and a final
+        // snapshot must be on disk before the stop is acknowledged.
+        if let Some(snapshots) = self.snapshots.take() {
+            snapshotter::finish(snapshots, snapshotter);
+        }
+        if let Some(rec) = self.files.recording.take() {
+            rec.finish();
+        }
+        let r = if delete {
+            self.files
+                .dir
+                .remove()
+                .map_err(|e| ErrorReply::new(ErrorCode::Internal, e.to_string()))
+        } else {
+            self.files
+                .wal
+                .sync_data()
+                .map_err(|e| ErrorReply::new(ErrorCode::Internal, e.to_string()))
+        };
+        let _ = ack.send(r);
     }
 
-    /// Writes a record; it is logged at the next commit (at once in process mode).
-    fn append(&mut self, index: u64, frame: &[u8], ack: Option<Ack>) {
+    /// Writes a record; it is logged at the next commit (at once in process mode, waking the
+    /// waiting thread if `wake`).
+    fn append(&mut self, index: u64, frame: &[u8], ack: Option<Ack>, wake: bool) {
         if self.log.broken() {
             // The log has a hole: nothing more goes into this file.
             refuse(&self.log, self.refuse, index, ack);
@@ -250,7 +335,7 @@ impl Writer {
                 }
                 if !self.power {
                     // Once in the kernel the record survives kill -9 of the daemon.
-                    self.commit();
+                    self.commit(wake);
                 }
             }
             Err(e) => {
@@ -261,8 +346,8 @@ impl Writer {
     }
 
     /// Marks the records written since the last commit logged (with `power`, after one
-    /// fdatasync for all of them).
-    fn commit(&mut self) {
+    /// fdatasync for all of them), then wakes the waiting thread if `wake`.
+    fn commit(&mut self, wake: bool) {
         let Some(&(last, _)) = self.group.last() else {
             return;
         };
@@ -285,7 +370,9 @@ impl Writer {
                 let _ = ack.send(Ok(()));
             }
         }
-        self.log.wake();
+        if wake {
+            self.log.wake();
+        }
     }
 
     /// The log cannot be written: the records since the last commit are refused and cut
@@ -351,7 +438,11 @@ impl Writer {
         };
         // A heal's ack is the writer's to send, once appends go on.
         let (ack, held) = if heal { (None, ack) } else { (ack, None) };
-        let handed = hand_over(&mut self.files, &self.snapshots, wal, snap, ack, done);
+        let Some(snapshots) = self.snapshots.as_ref() else {
+            // Stopped: nothing is asked of a stopped writer.
+            return;
+        };
+        let handed = hand_over(&mut self.files, snapshots, wal, snap, ack, done);
         if self.start.replace(start) != Some(start) {
             self.good_len = 0;
             self.written = 0;

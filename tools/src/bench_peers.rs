@@ -357,18 +357,17 @@ fn print_table(rows: &[Row], peer: Option<&BTreeMap<String, PeerStep>>) {
     if let Some(peer) = peer {
         // The targets: the smallest speed-up over the 6D cases, and the 15D one, for the
         // default update and the splitting one.
-        let worst = |dims: usize, ours: &dyn Fn(&Row) -> f64| {
+        let worst = |dims: usize, ours: fn(&Row) -> &StepTimes| {
             CASES
                 .iter()
                 .zip(rows)
                 .filter(|(c, _)| c.d == dims)
-                .filter_map(|(c, r)| peer.get(c.name).map(|p| p.median / ours(r)))
+                .filter_map(|(c, r)| peer.get(c.name).map(|p| p.median / ours(r).median))
                 .reduce(f64::min)
         };
-        let updates: [(&str, &dyn Fn(&Row) -> f64); 2] = [
-            ("fast", &|r| r.fast.median),
-            ("splitting", &|r| r.splitting.median),
-        ];
+        let fast: fn(&Row) -> &StepTimes = |r| &r.fast;
+        let splitting: fn(&Row) -> &StepTimes = |r| &r.splitting;
+        let updates = [("fast", fast), ("splitting", splitting)];
         println!();
         for (dims, target) in [(6, 100.0), (15, 50.0)] {
             for (name, ours) in updates {

@@ -74,13 +74,13 @@ fn appends_are_logged_while_a_snapshot_is_still_being_written() {
         go_rx.lock().unwrap().recv().unwrap();
         write_snapshot(d, j)
     };
-    let (tx, rx) = sync_channel(16);
+    let (tx, rx) = ToLog::channel(16);
     let log = Arc::new(LogState::new(0));
     let logged = &log.logged;
     let writer = start_writer(
         "test",
         files,
-        rx,
+        (&tx, rx),
         log.clone(),
         PROCESS,
         0,
@@ -145,7 +145,7 @@ fn reset_ack(index: u64) -> (ToWriter, oneshot::Receiver<Result<(), ErrorReply>>
     )
 }
 
-fn stop(tx: &SyncSender<ToWriter>, writer: JoinHandle<()>, delete: bool) {
+fn stop(tx: &ToLog, writer: JoinHandle<()>, delete: bool) {
     let (ack, acked) = oneshot::channel();
     tx.send(ToWriter::Stop { delete, ack }).unwrap();
     let _ = acked.blocking_recv().unwrap();
@@ -161,7 +161,7 @@ fn power_group_commits_what_is_queued_with_one_fsync() {
         recording: None,
     };
     // Forty appends queued before the writer runs: it writes them all, syncs once.
-    let (tx, rx) = sync_channel(64);
+    let (tx, rx) = ToLog::channel(64);
     for i in 0..40 {
         tx.send(append(i)).unwrap();
     }
@@ -170,7 +170,7 @@ fn power_group_commits_what_is_queued_with_one_fsync() {
     let writer = start_writer(
         "group",
         files,
-        rx,
+        (&tx, rx),
         log.clone(),
         policy,
         0,
@@ -197,12 +197,12 @@ fn process_mode_does_not_sync() {
         wal: dir.open_wal(0).unwrap(),
         recording: None,
     };
-    let (tx, rx) = sync_channel(64);
+    let (tx, rx) = ToLog::channel(64);
     let log = Arc::new(LogState::new(0));
     let writer = start_writer(
         "nosync",
         files,
-        rx,
+        (&tx, rx),
         log.clone(),
         PROCESS,
         0,
@@ -215,6 +215,127 @@ fn process_mode_does_not_sync() {
     assert!(wait_for(&log.logged, 5));
     assert_eq!(log.syncs.load(Ordering::Relaxed), 0);
     stop(&tx, writer.unwrap(), true);
+}
+
+/// The bytes of record `index`'s frame (a reset's).
+fn framed(index: u64) -> Vec<u8> {
+    match append(index) {
+        ToWriter::Append { frame, .. } => frame,
+        _ => unreachable!(),
+    }
+}
+
+/// Waits until the writer has handled everything sent to it.
+fn drained(tx: &ToLog) -> bool {
+    let start = Instant::now();
+    while tx.core.queued.load(Ordering::Acquire) != 0 {
+        if start.elapsed() > Duration::from_secs(10) {
+            return false;
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    true
+}
+
+#[test]
+fn in_process_mode_a_record_with_nothing_queued_before_it_is_written_by_the_sender() {
+    let dir = tmp("here");
+    let files = Files {
+        dir: dir.clone(),
+        wal: dir.open_wal(0).unwrap(),
+        recording: None,
+    };
+    let (tx, rx) = ToLog::channel(16);
+    let log = Arc::new(LogState::new(0));
+    let writer = start_writer(
+        "here",
+        files,
+        (&tx, rx),
+        log.clone(),
+        PROCESS,
+        0,
+        write_snapshot,
+        no_standby(),
+    )
+    .unwrap();
+    // Logged when the call returns: written on this thread, nobody woken.
+    assert!(tx.append_here(0, &framed(0)));
+    assert_eq!(log.status(0), Status::Logged);
+    // A message the writer has not handled yet: the next record must not overtake it. The
+    // test holds the writer's lock, so the writer thread waits with record 1 in hand.
+    let held = tx.core.writer.get().unwrap().lock().unwrap();
+    tx.send(append(1)).unwrap();
+    assert!(!tx.append_here(2, &framed(2)));
+    assert_eq!(log.status(1), Status::Waiting);
+    drop(held);
+    assert!(wait_for(&log.logged, 2));
+    assert!(drained(&tx));
+    assert!(tx.append_here(2, &framed(2)));
+    assert_eq!(log.status(2), Status::Logged);
+    let indices: Vec<u64> = dir.read_wal().unwrap().iter().map(|r| r.index()).collect();
+    assert_eq!(indices, vec![0, 1, 2]);
+    assert_eq!(log.syncs.load(Ordering::Relaxed), 0);
+    stop(&tx, writer, false);
+    // A stopped writer writes nothing more.
+    assert!(!tx.append_here(3, &framed(3)));
+    assert_eq!(dir.read_wal().unwrap().len(), 3);
+    std::fs::remove_dir_all(dir.path()).unwrap();
+}
+
+#[test]
+fn with_power_durability_every_record_goes_to_the_writer_for_its_group_commit() {
+    let dir = tmp("here-power");
+    let files = Files {
+        dir: dir.clone(),
+        wal: dir.open_wal(0).unwrap(),
+        recording: None,
+    };
+    let (tx, rx) = ToLog::channel(16);
+    let log = Arc::new(LogState::new(0));
+    let policy = (Durability::Power, LogFailure::Refuse);
+    let writer = start_writer(
+        "power",
+        files,
+        (&tx, rx),
+        log.clone(),
+        policy,
+        0,
+        write_snapshot,
+        no_standby(),
+    )
+    .unwrap();
+    assert!(drained(&tx));
+    assert!(!tx.append_here(0, &framed(0)));
+    assert_eq!(log.status(0), Status::Waiting);
+    assert!(dir.read_wal().unwrap().is_empty());
+    stop(&tx, writer, true);
+}
+
+#[test]
+fn a_record_written_by_the_sender_on_a_full_disk_is_refused_and_breaks_the_log() {
+    let dir = tmp("here-full");
+    let (tx, rx) = ToLog::channel(16);
+    let log = Arc::new(LogState::new(0));
+    let writer = start_writer(
+        "full",
+        full_disk(&dir),
+        (&tx, rx),
+        log.clone(),
+        PROCESS,
+        0,
+        write_snapshot,
+        no_standby(),
+    )
+    .unwrap();
+    // Handled here, as the writer would: refused, the log broken, the reason kept.
+    assert!(tx.append_here(0, &framed(0)));
+    assert_eq!(log.status(0), Status::Refused);
+    assert!(log.broken());
+    assert!(log.unavailable(Some(0)).message.contains("No space left"));
+    // Broken: the next is refused without a write, on this thread too.
+    assert!(tx.append_here(1, &framed(1)));
+    assert_eq!(log.status(1), Status::Refused);
+    stop(&tx, writer, true);
 }
 
 /// A log file on /dev/full: every write fails with ENOSPC, like a full disk.
@@ -235,7 +356,7 @@ fn a_failed_append_is_refused_until_a_snapshot_heals_the_log() {
     for power in [false, true] {
         let dir = tmp(&format!("full-{power}"));
         let files = full_disk(&dir);
-        let (tx, rx) = sync_channel(64);
+        let (tx, rx) = ToLog::channel(64);
         let log = Arc::new(LogState::new(0));
         let durability = if power {
             Durability::Power
@@ -256,7 +377,7 @@ fn a_failed_append_is_refused_until_a_snapshot_heals_the_log() {
         let writer = start_writer(
             "full",
             files,
-            rx,
+            (&tx, rx),
             log.clone(),
             policy,
             0,
@@ -342,7 +463,7 @@ fn a_failed_write_is_cut_back_to_the_last_logged_record() {
         log: Arc::new(LogState::new(1)),
         power: false,
         refuse: true,
-        snapshots: stx,
+        snapshots: Some(stx),
         start: Some(0),
         good_len: len,
         written: len + 5,

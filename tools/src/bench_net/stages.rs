@@ -43,7 +43,7 @@ fn meaning(stage: &str) -> &'static str {
         "ingress" => "Zenoh callback: decode, key check, queue hand-off",
         "queue" => "until its worker runs (thread wake-up; none if stepped in the callback)",
         "check" => "log state, retry rule, validation",
-        "log_record" => "frame the log record, hand it to the writer",
+        "log_record" => "frame the log record, write it (or hand it to the writer)",
         "engine" => "the controller's step (not the daemon's own)",
         "encode" => "make the command and encode it",
         "log_wait" => "wait until the record is logged",
