@@ -364,7 +364,8 @@ impl Worker {
     }
 
     fn send(&self, w: ToWriter) {
-        // The writer only goes away after a Stop, which ends this loop first.
+        // The writer only goes away after a Stop, which ends this loop first (or after a
+        // panic in an append, which stopped the session).
         let _ = self.writer.send(w);
     }
 

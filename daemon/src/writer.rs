@@ -240,9 +240,10 @@ fn run(core: &Core, rx: Receiver<ToWriter>, snapshotter: JoinHandle<()>) {
                 Err(_) => break,
             },
         };
-        // Poisoned only by a panic while writing, which ended that thread's session.
+        // Poisoned only by a panic in an append on the stepping thread, which stopped the
+        // session: take nothing more, but still wait for the snapshotter below.
         let Some(Ok(mut writer)) = core.writer.get().map(Mutex::lock) else {
-            return;
+            break;
         };
         let mut handled = 1;
         match w {
@@ -274,14 +275,19 @@ fn run(core: &Core, rx: Receiver<ToWriter>, snapshotter: JoinHandle<()>) {
                 if let Some(s) = snapshotter.take() {
                     writer.stop(delete, ack, s);
                 }
+                drop(writer);
+                core.queued.fetch_sub(1, Ordering::AcqRel);
                 return;
             }
         }
         drop(writer);
         core.queued.fetch_sub(handled, Ordering::AcqRel);
     }
-    if let (Some(Ok(mut writer)), Some(s)) =
-        (core.writer.get().map(Mutex::lock), snapshotter.take())
+    let writer = core
+        .writer
+        .get()
+        .map(|m| m.lock().unwrap_or_else(std::sync::PoisonError::into_inner));
+    if let (Some(mut writer), Some(s)) = (writer, snapshotter.take())
         && let Some(snapshots) = writer.snapshots.take()
     {
         snapshotter::finish(snapshots, s);
@@ -409,6 +415,10 @@ impl Writer {
     /// log is broken the snapshot heals it: the writer waits for it to be written, and only
     /// then does the new file take appends (its records follow the snapshot, not the hole).
     fn snapshot(&mut self, snap: Box<SnapshotFile>, ack: Option<Ack>) {
+        if self.snapshots.is_none() {
+            // Stopped: nothing is asked of a stopped writer, and no file is opened for it.
+            return;
+        }
         let heal = self.log.broken();
         let start = snap.next_index;
         let dir = self.files.dir.clone();
@@ -439,8 +449,7 @@ impl Writer {
         // A heal's ack is the writer's to send, once appends go on.
         let (ack, held) = if heal { (None, ack) } else { (ack, None) };
         let Some(snapshots) = self.snapshots.as_ref() else {
-            // Stopped: nothing is asked of a stopped writer.
-            return;
+            return; // checked above
         };
         let handed = hand_over(&mut self.files, snapshots, wal, snap, ack, done);
         if self.start.replace(start) != Some(start) {

@@ -258,16 +258,28 @@ fn in_process_mode_a_record_with_nothing_queued_before_it_is_written_by_the_send
         no_standby(),
     )
     .unwrap();
-    // Logged when the call returns: written on this thread, nobody woken.
+    // Logged when the call returns: written on this thread.
     assert!(tx.append_here(0, &framed(0)));
     assert_eq!(log.status(0), Status::Logged);
-    // A message the writer has not handled yet: the next record must not overtake it. The
-    // test holds the writer's lock, so the writer thread waits with record 1 in hand.
+    // A message the writer has not handled yet: the next record must not overtake it, and
+    // is refused here at once rather than waiting for the writer. The test holds the
+    // writer's lock, so the writer thread waits with record 1 in hand.
     let held = tx.core.writer.get().unwrap().lock().unwrap();
     tx.send(append(1)).unwrap();
-    assert!(!tx.append_here(2, &framed(2)));
-    assert_eq!(log.status(1), Status::Waiting);
-    drop(held);
+    let answer = std::thread::scope(|s| {
+        let (done, finished) = std::sync::mpsc::channel();
+        let tx = &tx;
+        s.spawn(move || done.send(tx.append_here(2, &framed(2))));
+        let answer = finished.recv_timeout(Duration::from_secs(2));
+        assert_eq!(log.status(1), Status::Waiting);
+        drop(held);
+        answer
+    });
+    assert_eq!(
+        answer,
+        Ok(false),
+        "with record 1 queued, record 2 goes to the queue at once"
+    );
     assert!(wait_for(&log.logged, 2));
     assert!(drained(&tx));
     assert!(tx.append_here(2, &framed(2)));
@@ -276,7 +288,8 @@ fn in_process_mode_a_record_with_nothing_queued_before_it_is_written_by_the_send
     assert_eq!(indices, vec![0, 1, 2]);
     assert_eq!(log.syncs.load(Ordering::Relaxed), 0);
     stop(&tx, writer, false);
-    // A stopped writer writes nothing more.
+    // A stopped writer writes nothing more (with nothing queued: the stop is handled).
+    assert_eq!(tx.core.queued.load(Ordering::Acquire), 0);
     assert!(!tx.append_here(3, &framed(3)));
     assert_eq!(dir.read_wal().unwrap().len(), 3);
     std::fs::remove_dir_all(dir.path()).unwrap();
