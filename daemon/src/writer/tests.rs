@@ -44,15 +44,20 @@ fn snapshot(next_index: u64) -> Box<SnapshotFile> {
     })
 }
 
-fn wait_for(logged: &AtomicU64, n: u64) -> bool {
+/// Whether `done` holds within 10 s (looked at every millisecond).
+fn eventually(done: impl Fn() -> bool) -> bool {
     let start = Instant::now();
-    while logged.load(Ordering::Acquire) < n {
+    while !done() {
         if start.elapsed() > Duration::from_secs(10) {
             return false;
         }
         std::thread::sleep(Duration::from_millis(1));
     }
     true
+}
+
+fn wait_for(logged: &AtomicU64, n: u64) -> bool {
+    eventually(|| logged.load(Ordering::Acquire) >= n)
 }
 
 #[test]
@@ -189,32 +194,48 @@ fn power_group_commits_what_is_queued_with_one_fsync() {
     stop(&tx, writer.unwrap(), true);
 }
 
-#[test]
-fn process_mode_does_not_sync() {
-    let dir = tmp("nosync");
-    let files = Files {
+/// A new log file in `dir`, starting at record 0.
+fn fresh(dir: &SessionDir) -> Files {
+    Files {
         dir: dir.clone(),
         wal: dir.open_wal(0).unwrap(),
         recording: None,
-    };
+    }
+}
+
+/// A writer of `files` under `policy`, its log at record 0, snapshots written as the daemon
+/// writes them.
+fn started(
+    name: &str,
+    files: Files,
+    policy: (Durability, LogFailure),
+) -> (ToLog, Arc<LogState>, JoinHandle<()>) {
     let (tx, rx) = ToLog::channel(64);
     let log = Arc::new(LogState::new(0));
     let writer = start_writer(
-        "nosync",
+        name,
         files,
         (&tx, rx),
         log.clone(),
-        PROCESS,
+        policy,
         0,
         write_snapshot,
         no_standby(),
-    );
+    )
+    .unwrap();
+    (tx, log, writer)
+}
+
+#[test]
+fn process_mode_does_not_sync() {
+    let dir = tmp("nosync");
+    let (tx, log, writer) = started("nosync", fresh(&dir), PROCESS);
     for i in 0..5 {
         tx.send(append(i)).unwrap();
     }
     assert!(wait_for(&log.logged, 5));
     assert_eq!(log.syncs.load(Ordering::Relaxed), 0);
-    stop(&tx, writer.unwrap(), true);
+    stop(&tx, writer, true);
 }
 
 /// The bytes of record `index`'s frame (a reset's).
@@ -227,37 +248,13 @@ fn framed(index: u64) -> Vec<u8> {
 
 /// Waits until the writer has handled everything sent to it.
 fn drained(tx: &ToLog) -> bool {
-    let start = Instant::now();
-    while tx.core.queued.load(Ordering::Acquire) != 0 {
-        if start.elapsed() > Duration::from_secs(10) {
-            return false;
-        }
-        std::thread::sleep(Duration::from_millis(1));
-    }
-    true
+    eventually(|| tx.core.queued.load(Ordering::Acquire) == 0)
 }
 
 #[test]
 fn in_process_mode_a_record_with_nothing_queued_before_it_is_written_by_the_sender() {
     let dir = tmp("here");
-    let files = Files {
-        dir: dir.clone(),
-        wal: dir.open_wal(0).unwrap(),
-        recording: None,
-    };
-    let (tx, rx) = ToLog::channel(16);
-    let log = Arc::new(LogState::new(0));
-    let writer = start_writer(
-        "here",
-        files,
-        (&tx, rx),
-        log.clone(),
-        PROCESS,
-        0,
-        write_snapshot,
-        no_standby(),
-    )
-    .unwrap();
+    let (tx, log, writer) = started("here", fresh(&dir), PROCESS);
     // Logged when the call returns: written on this thread.
     assert!(tx.append_here(0, &framed(0)));
     assert_eq!(log.status(0), Status::Logged);
@@ -298,25 +295,8 @@ fn in_process_mode_a_record_with_nothing_queued_before_it_is_written_by_the_send
 #[test]
 fn with_power_durability_every_record_goes_to_the_writer_for_its_group_commit() {
     let dir = tmp("here-power");
-    let files = Files {
-        dir: dir.clone(),
-        wal: dir.open_wal(0).unwrap(),
-        recording: None,
-    };
-    let (tx, rx) = ToLog::channel(16);
-    let log = Arc::new(LogState::new(0));
-    let policy = (Durability::Power, LogFailure::Refuse);
-    let writer = start_writer(
-        "power",
-        files,
-        (&tx, rx),
-        log.clone(),
-        policy,
-        0,
-        write_snapshot,
-        no_standby(),
-    )
-    .unwrap();
+    let power = (Durability::Power, LogFailure::Refuse);
+    let (tx, log, writer) = started("power", fresh(&dir), power);
     assert!(drained(&tx));
     assert!(!tx.append_here(0, &framed(0)));
     assert_eq!(log.status(0), Status::Waiting);
@@ -327,19 +307,7 @@ fn with_power_durability_every_record_goes_to_the_writer_for_its_group_commit() 
 #[test]
 fn a_record_written_by_the_sender_on_a_full_disk_is_refused_and_breaks_the_log() {
     let dir = tmp("here-full");
-    let (tx, rx) = ToLog::channel(16);
-    let log = Arc::new(LogState::new(0));
-    let writer = start_writer(
-        "full",
-        full_disk(&dir),
-        (&tx, rx),
-        log.clone(),
-        PROCESS,
-        0,
-        write_snapshot,
-        no_standby(),
-    )
-    .unwrap();
+    let (tx, log, writer) = started("full", full_disk(&dir), PROCESS);
     // Handled here, as the writer would: refused, the log broken, the reason kept.
     assert!(tx.append_here(0, &framed(0)));
     assert_eq!(log.status(0), Status::Refused);
