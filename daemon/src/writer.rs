@@ -5,8 +5,9 @@
 //! **Durability.** With `durability = "process"` a record counts as logged once it is in
 //! the kernel (it survives `kill -9`, not a power cut). Then a record the writer has nothing
 //! queued before is written by the thread that steps the session, under the writer's lock
-//! ([`ToLog::append_here`]): a write to the kernel (1-2 us) instead of waking the writer
-//! (4-5 us at p50 on the project's VM, 17 us at p90), and the order of the log is kept. With `"power"` the writer group-
+//! ([`ToLog::append_here`]), and the order of the log is kept: the write costs that thread
+//! about what waking the writer did (3-4 us on the project's VM), but the command no longer
+//! waits for the writer to be scheduled (docs/BENCHMARKS.md). With `"power"` the writer group-
 //! commits: it writes every append already queued, one fdatasync, then marks them all logged;
 //! meanwhile the worker steps the states that arrive (their commands wait in order behind
 //! the ones being synced), so states arriving during an fsync share the next one. A new log
