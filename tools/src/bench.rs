@@ -51,8 +51,8 @@ pub enum Which {
         steps: usize,
     },
     /// The control step of Table II's 6D cases and Fig. 4's 15D case with the TT controller
-    /// (fast and reference W(t) updates) and the dense one, beside the authors' library
-    /// (ttpy) when given its CSV (`scripts/ttpy_peer.py`).
+    /// (fast, reference and splitting W(t) updates) and the dense one, beside the authors'
+    /// library (ttpy) when given its CSV (`scripts/ttpy_peer.py`).
     Peers(crate::bench_peers::Peers),
     /// ergodicd's round trip against a bare Zenoh echo, 16 sessions at 100 Hz, memory.
     Roundtrip(crate::bench_net::RoundTrip),
