@@ -176,14 +176,23 @@ impl Handle {
         cell: Option<&Arc<dyn StepInPlace>>,
         job: Job,
     ) -> bool {
+        Self::counted(cell, || tx.send(job).map_err(drop)).is_ok()
+    }
+
+    /// Runs `send`, a hand-off to the worker's queue, counted as queued in `cell` unless it
+    /// fails (every job into the queue goes through here).
+    pub(crate) fn counted<E>(
+        cell: Option<&Arc<dyn StepInPlace>>,
+        send: impl FnOnce() -> Result<(), E>,
+    ) -> Result<(), E> {
         if let Some(c) = cell {
             c.queue_one();
         }
-        let sent = tx.send(job).is_ok();
-        if let (false, Some(c)) = (sent, cell) {
-            c.done_one();
-        }
-        sent
+        send().inspect_err(|_| {
+            if let Some(c) = cell {
+                c.done_one();
+            }
+        })
     }
 
     /// Waits for the threads to end.

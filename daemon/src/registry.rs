@@ -69,15 +69,9 @@ impl Registry {
         let Some(h) = self.sessions.get(session) else {
             return Err((unknown(session), query_of(job)));
         };
-        if let Some(c) = &h.cell {
-            c.queue_one();
-        }
-        match h.tx.try_send(job) {
+        match Handle::counted(h.cell.as_ref(), || h.tx.try_send(job)) {
             Ok(()) => Ok(()),
             Err(TrySendError::Full(job) | TrySendError::Disconnected(job)) => {
-                if let Some(c) = &h.cell {
-                    c.done_one();
-                }
                 Counters::bump(&counters.dropped);
                 Err((
                     ErrorReply::new(

@@ -416,10 +416,10 @@ impl Writer {
     /// log is broken the snapshot heals it: the writer waits for it to be written, and only
     /// then does the new file take appends (its records follow the snapshot, not the hole).
     fn snapshot(&mut self, snap: Box<SnapshotFile>, ack: Option<Ack>) {
-        if self.snapshots.is_none() {
+        let Some(snapshots) = self.snapshots.clone() else {
             // Stopped: nothing is asked of a stopped writer, and no file is opened for it.
             return;
-        }
+        };
         let heal = self.log.broken();
         let start = snap.next_index;
         let dir = self.files.dir.clone();
@@ -449,10 +449,7 @@ impl Writer {
         };
         // A heal's ack is the writer's to send, once appends go on.
         let (ack, held) = if heal { (None, ack) } else { (ack, None) };
-        let Some(snapshots) = self.snapshots.as_ref() else {
-            return; // checked above
-        };
-        let handed = hand_over(&mut self.files, snapshots, wal, snap, ack, done);
+        let handed = hand_over(&mut self.files, &snapshots, wal, snap, ack, done);
         if self.start.replace(start) != Some(start) {
             self.good_len = 0;
             self.written = 0;
