@@ -139,6 +139,9 @@ pub fn endpoint_list(items: &[String]) -> String {
 pub type CommandSubscriber =
     zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
 
+/// How long [`Client::step`] waits for one attempt's reply before it asks again.
+pub const STEP_ATTEMPT: Duration = Duration::from_secs(1);
+
 /// A connection to the daemons under one prefix. Admin requests go to whichever daemon owns
 /// their session (the daemons settle it among themselves), or to one named daemon with
 /// [`Client::with_node`]; `list` and `stats_all` gather every daemon's answer.
@@ -505,12 +508,31 @@ impl Client {
         }
     }
 
-    /// One request/response control step: the state in, its command out.
+    /// One request/response control step: the state in, its command out. A state with no
+    /// reply within [`STEP_ATTEMPT`] is asked again, with the same seq, until the timeout:
+    /// a query routed to a daemon that died may never be answered, and the daemon (or its
+    /// standby) applies a seq at most once, answering a repeat with the logged command.
     pub async fn step(&self, state: State) -> Result<Command, ClientError> {
         let key = self.keys.step(&state.session);
-        match self.query(&key, Message::State(state)).await? {
-            Message::Command(c) => Ok(c),
-            m => Err(unexpected(&m)),
+        let message = Message::State(state);
+        let deadline = tokio::time::Instant::now() + self.timeout;
+        loop {
+            let left = deadline.saturating_duration_since(tokio::time::Instant::now());
+            let ask = self.ask(&key, message.clone(), false, left.min(STEP_ATTEMPT));
+            match ask.await {
+                Ok(mut replies) => match replies.remove(0) {
+                    Message::Command(c) => return Ok(c),
+                    m => return Err(unexpected(&m)),
+                },
+                Err(ClientError::NoReply { .. }) if tokio::time::Instant::now() < deadline => {}
+                Err(ClientError::NoReply { .. }) => {
+                    return Err(ClientError::NoReply {
+                        key,
+                        timeout: self.timeout,
+                    });
+                }
+                Err(e) => return Err(e),
+            }
         }
     }
 
@@ -615,6 +637,104 @@ mod tests {
                 dir.join("certs/ca.pem").to_str().unwrap()
             );
         }
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+
+    /// A Zenoh session on a unix socket under a fresh directory, nothing else.
+    fn local(dir: &std::path::Path, listen: bool) -> zenoh::Config {
+        let socket = format!("[\"unixsock-stream/{}\"]", dir.join("z.sock").display());
+        let mut z = zenoh::Config::default();
+        z.insert_json5("mode", "\"peer\"").unwrap();
+        let (l, c) = if listen {
+            (socket.as_str(), "[]")
+        } else {
+            ("[]", socket.as_str())
+        };
+        z.insert_json5("listen/endpoints", l).unwrap();
+        z.insert_json5("connect/endpoints", c).unwrap();
+        z.insert_json5("scouting/multicast/enabled", "false")
+            .unwrap();
+        z
+    }
+
+    #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+    async fn a_step_whose_query_is_never_answered_is_asked_again_with_the_same_seq() {
+        let dir = std::env::temp_dir().join(format!("ergodic-client-step-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        // A daemon that dies with the first query in hand: it holds it, never answering
+        // and never finalising, and answers the next one.
+        let daemon = zenoh::open(local(&dir, true)).await.unwrap();
+        let queryable = daemon.declare_queryable("lab/arm/step").await.unwrap();
+        let client = Client::open(local(&dir, false), "lab")
+            .await
+            .unwrap()
+            .with_timeout(Duration::from_secs(6));
+        let serve = tokio::spawn(async move {
+            let mut held = Vec::new();
+            let mut seqs = Vec::new();
+            while let Ok(query) = queryable.recv_async().await {
+                let bytes = query.payload().unwrap().to_bytes();
+                let Message::State(s) = decode(&bytes, Encoding::Bincode).unwrap().message else {
+                    panic!("not a state");
+                };
+                seqs.push(s.seq);
+                if seqs.len() == 1 {
+                    held.push(query);
+                    continue;
+                }
+                let c = Command {
+                    session: s.session,
+                    agent: s.agent,
+                    seq: s.seq,
+                    stamp_ns: s.stamp_ns,
+                    velocity: vec![0.0],
+                    next: vec![0.5],
+                    pose: None,
+                    metric: 1.0,
+                    compute_us: 1,
+                    acceleration: None,
+                };
+                let bytes = encode(&Envelope::new(Message::Command(c)), Encoding::Bincode).unwrap();
+                query
+                    .reply(query.key_expr().clone(), bytes)
+                    .encoding(mime(Encoding::Bincode))
+                    .await
+                    .unwrap();
+                return seqs;
+            }
+            seqs
+        });
+        // The queryable's declaration reaches the client first.
+        tokio::time::sleep(Duration::from_millis(500)).await;
+        let state = State {
+            session: "arm".into(),
+            agent: 0,
+            seq: 41,
+            stamp_ns: 7,
+            observation: ergodic_protocol::Observation::Point(vec![0.5]),
+            velocity: None,
+        };
+        let t = std::time::Instant::now();
+        let c = client
+            .step(state)
+            .await
+            .expect("the second attempt is answered");
+        let waited = t.elapsed();
+        assert_eq!(c.seq, 41);
+        assert_eq!(
+            serve.await.unwrap(),
+            vec![41, 41],
+            "the same seq, asked twice"
+        );
+        assert!(
+            waited >= STEP_ATTEMPT,
+            "{waited:?}: asked again before an attempt ran out"
+        );
+        assert!(
+            waited < Duration::from_secs(4),
+            "{waited:?}: waited for the whole timeout"
+        );
         let _ = std::fs::remove_dir_all(&dir);
     }
 }
