@@ -80,6 +80,90 @@ pub(super) fn gradient(
     }
 }
 
+/// As [`gradient`], for a train whose left interfaces with `L (.) phi` are known: `lefts[j]`
+/// (r_j x l_j, row-major) is `scale` times the contraction of cores 0..j-1 with L's and phi
+/// (the splitting update leaves them, `scale` its step weight). One right-to-left sweep then
+/// gives every b_i: at core i the right interface's products are weighted by dphi_i as well
+/// as phi_i, so the left sweep's work (two thirds of the gradient's) is not done again.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn gradient_from_left(
+    a: &TensorTrain,
+    l: &TensorTrain,
+    lefts: &[Vec<f64>],
+    scale: f64,
+    phi: &[Vec<f64>],
+    dphi: &[Vec<f64>],
+    b: &mut [f64],
+    sign: f64,
+    s: &mut Sweeps,
+) {
+    let d = a.ndim();
+    let (ac, lc) = (a.cores(), l.cores());
+    s.right[d].clear();
+    s.right[d].push(1.0);
+    for j in (0..d).rev() {
+        let (head, tail) = s.right.split_at_mut(j + 1);
+        let out = (j > 0).then_some(&mut head[j]);
+        right_step_both(
+            &ac[j], &lc[j], &phi[j], &dphi[j], &tail[0], out, &mut s.tmp, &mut s.mid,
+        );
+        // mid (l x r, weight rank first) against lefts[j] (r x l).
+        let (ra, rl) = (ac[j].r0(), lc[j].r0());
+        let left = &lefts[j];
+        let mut val = 0.0;
+        for p in 0..ra {
+            for al in 0..rl {
+                val += left[p * rl + al] * s.mid[al * ra + p];
+            }
+        }
+        b[j] += sign * val / scale;
+    }
+}
+
+/// `right_step` with phi into `out` (when wanted) and with dphi into `mid`, from the same
+/// products of A's fibres with `right` and L's.
+#[allow(clippy::too_many_arguments)]
+fn right_step_both(
+    a: &Core,
+    l: &Core,
+    phi: &[f64],
+    dphi: &[f64],
+    right: &[f64],
+    mut out: Option<&mut Vec<f64>>,
+    tmp: &mut Vec<f64>,
+    mid: &mut Vec<f64>,
+) {
+    let (ra, n, nb) = (a.r0(), a.n(), a.r1());
+    let (rl, nl) = (l.r0(), l.r1());
+    tmp.clear();
+    tmp.resize(nl, 0.0);
+    mid.clear();
+    mid.resize(rl * ra, 0.0);
+    if let Some(o) = out.as_deref_mut() {
+        o.clear();
+        o.resize(rl * ra, 0.0);
+    }
+    for p in 0..ra {
+        for k in 0..n {
+            let (vk, dk) = (phi[k], dphi[k]);
+            if vk == 0.0 && dk == 0.0 {
+                continue;
+            }
+            let fib = a.fiber(p, k);
+            for (be, t) in tmp.iter_mut().enumerate() {
+                *t = dot(fib, &right[be * nb..(be + 1) * nb]);
+            }
+            for al in 0..rl {
+                let s: f64 = tmp.iter().zip(l.fiber(al, k)).map(|(x, y)| x * y).sum();
+                mid[al * ra + p] += dk * s;
+                if let Some(o) = out.as_deref_mut() {
+                    o[al * ra + p] += vk * s;
+                }
+            }
+        }
+    }
+}
+
 /// out[be, b] = sum_k v[k] sum_al L[al, k, be] tmp[k, al, b].
 fn close(tmp: &[f64], l: &Core, v: &[f64], rl: usize, nl: usize, nb: usize, out: &mut Vec<f64>) {
     out.clear();
@@ -132,6 +216,87 @@ fn right_step(
                 let s: f64 = tmp.iter().zip(l.fiber(al, k)).map(|(x, y)| x * y).sum();
                 out[al * ra + p] += vk * s;
             }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::Rng;
+    use crate::tt::tests::random_tt;
+    use crate::tt::{RoundWorkspace, SplittingScratch, Truncation, unravel};
+
+    /// b_i = <L (.) A, dPhi / dy_i> on full tensors: the independent reference.
+    fn full_gradient(
+        a: &TensorTrain,
+        l: &TensorTrain,
+        phi: &[Vec<f64>],
+        dphi: &[Vec<f64>],
+    ) -> Vec<f64> {
+        let shape = a.shape();
+        let (af, lf) = (a.to_full(), l.to_full());
+        let mut b = vec![0.0; shape.len()];
+        for (lin, (x, w)) in af.iter().zip(&lf).enumerate() {
+            let idx = unravel(lin, &shape);
+            for (i, bi) in b.iter_mut().enumerate() {
+                let f: f64 = (0..shape.len())
+                    .map(|j| {
+                        if j == i {
+                            dphi[j][idx[j]]
+                        } else {
+                            phi[j][idx[j]]
+                        }
+                    })
+                    .product();
+                *bi += x * w * f;
+            }
+        }
+        b
+    }
+
+    /// After a splitting step, the gradient from its left interfaces is the full tensors'
+    /// and the two-sweep one's, to 1e-12 of the largest entry (each entry sums a few hundred
+    /// products of O(1) numbers; the division by the step weight is one more rounding).
+    #[test]
+    fn the_gradient_from_a_splitting_steps_left_interfaces_is_the_full_tensors() {
+        let mut rng = Rng::new(5);
+        let shape = [4, 5, 3, 4];
+        let mut y = random_tt(&mut rng, &shape, &[3, 4, 3]);
+        y.round_in_place(
+            Truncation::tolerance(1e-14),
+            &mut RoundWorkspace::new(32, 8),
+        )
+        .unwrap();
+        // Cores 1..d-1 right-orthonormal, as the splitting update takes them.
+        y.reverse_in_place(&mut Vec::new());
+        let l = random_tt(&mut rng, &y.shape(), &[2, 3, 2]);
+        let vectors = |rng: &mut Rng| -> Vec<Vec<f64>> {
+            y.shape()
+                .iter()
+                .map(|&n| (0..n).map(|_| rng.normal()).collect())
+                .collect()
+        };
+        let (phi, dphi) = (vectors(&mut rng), vectors(&mut rng));
+        let weight = 0.3;
+        let mut split = SplittingScratch::new(4, 4, 5, 3);
+        y.add_splitting(0.7, weight, &l, &phi, &mut split).unwrap();
+        let mut s = Sweeps::new(4, 4, 3, 5);
+        let mut got = vec![0.0; 4];
+        let lefts = split.left_interfaces();
+        gradient_from_left(&y, &l, lefts, weight, &phi, &dphi, &mut got, 1.0, &mut s);
+        let mut two_sweeps = vec![0.0; 4];
+        gradient(&y, &l, &phi, &dphi, &mut two_sweeps, 1.0, &mut s);
+        let want = full_gradient(&y, &l, &phi, &dphi);
+        let scale = want.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+        for i in 0..4 {
+            assert!(
+                (got[i] - want[i]).abs() <= 1e-12 * scale,
+                "b_{i}: {} vs {}",
+                got[i],
+                want[i]
+            );
+            assert!((two_sweeps[i] - want[i]).abs() <= 1e-12 * scale, "{i}");
         }
     }
 }

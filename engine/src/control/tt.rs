@@ -512,7 +512,9 @@ impl Controller for TtController {
         } else {
             (&self.fwd, &self.kin.phi)
         };
-        if self.canonical && self.options.update == WUpdate::Splitting && self.at_full_bonds() {
+        let split =
+            self.canonical && self.options.update == WUpdate::Splitting && self.at_full_bonds();
+        if split {
             // Y is left-orthogonal: reversing the mode order makes it right-orthogonal, as
             // the splitting sweep needs; the fixed trains and phi then in the new order.
             self.y.reverse_in_place(&mut self.buf.scratch);
@@ -583,7 +585,17 @@ impl Controller for TtController {
             }
             WUpdate::Fast | WUpdate::Splitting => {
                 let s = &mut self.sweeps;
-                super::gradient::gradient(&self.y, &fixed.half, phi, dphi, b, 1.0, s);
+                if split {
+                    // The sweep left Y's left interfaces with Lambda^(1/2) (.) Phi(x), alpha
+                    // times over.
+                    let lefts = self.split.left_interfaces();
+                    let (y, half) = (&self.y, &fixed.half);
+                    super::gradient::gradient_from_left(
+                        y, half, lefts, alpha, phi, dphi, b, 1.0, s,
+                    );
+                } else {
+                    super::gradient::gradient(&self.y, &fixed.half, phi, dphi, b, 1.0, s);
+                }
                 super::gradient::gradient(&fixed.g, &fixed.ones, phi, dphi, b, -1.0, s);
             }
         }

@@ -68,6 +68,7 @@ pub enum TtError {
 
 /// A dot product in four interleaved lanes, which the compiler vectorises; a fixed order of
 /// additions, so the same bits on every run (the hot path's kernels use it).
+#[inline(always)]
 pub(crate) fn dot(x: &[f64], y: &[f64]) -> f64 {
     let mut acc = [0.0; 4];
     let (xc, yc) = (x.chunks_exact(4), y.chunks_exact(4));

@@ -12,9 +12,9 @@ pub struct SplittingScratch {
     /// Right interfaces q[j] (l_j x r_j): the term's cores j..d-1 contracted with the old
     /// right-orthonormal cores j..d-1 (q[d] = [1]).
     q: Vec<Vec<f64>>,
-    /// Left interface (r_j x l_j): the term's cores 0..j-1 on the new left frame, times b.
-    p: Vec<f64>,
-    p_next: Vec<f64>,
+    /// Left interfaces p[j] (r_j x l_j): the term's cores 0..j-1 contracted with the new
+    /// left-orthonormal cores 0..j-1, times b (p[0] = [b]).
+    p: Vec<Vec<f64>>,
     /// g[c][(al, i)] = sum_a p[al, a] L_j[a, i, c] v_j[i]: the term's part through core j,
     /// column-major.
     g: Vec<f64>,
@@ -44,8 +44,7 @@ impl SplittingScratch {
         let core = rank * n * rank;
         Self {
             q: vec![Vec::with_capacity(term * rank); d + 1],
-            p: Vec::with_capacity(rank * term),
-            p_next: Vec::with_capacity(rank * term),
+            p: vec![Vec::with_capacity(rank * term); d],
             g: Vec::with_capacity(rank * n * term),
             t: Vec::with_capacity(rank * n * term),
             qr: QrScratch {
@@ -57,6 +56,15 @@ impl SplittingScratch {
             s: Vec::with_capacity(rank * rank),
             next: Vec::with_capacity(core),
         }
+    }
+}
+
+impl SplittingScratch {
+    /// After [`TensorTrain::add_splitting`], `b` times the left interfaces of the result
+    /// with the term's cores: entry j (r_j x l_j, row-major; entry 0 is `[b]`) contracts the
+    /// new cores 0..j-1 with the weight's and the vectors, as a gradient's left sweep would.
+    pub fn left_interfaces(&self) -> &[Vec<f64>] {
+        &self.p
     }
 }
 
@@ -102,8 +110,8 @@ impl TensorTrain {
             );
         }
         self.cores_mut()[0].scale(a);
-        s.p.clear();
-        s.p.push(b);
+        s.p[0].clear();
+        s.p[0].push(b);
         for j in 0..d {
             let (r0, n, r1) = {
                 let c = &self.cores()[j];
@@ -116,7 +124,7 @@ impl TensorTrain {
             s.g.clear();
             s.g.resize(l1 * m, 0.0);
             for al in 0..r0 {
-                for (aa, &pv) in s.p[al * l0..(al + 1) * l0].iter().enumerate() {
+                for (aa, &pv) in s.p[j][al * l0..(al + 1) * l0].iter().enumerate() {
                     if pv == 0.0 {
                         continue;
                     }
@@ -169,17 +177,17 @@ impl TensorTrain {
                 }
             }
             // p'[be, c] = sum_row U[row, be] g[row, c]
-            s.p_next.clear();
+            let p_next = &mut s.p[j + 1];
+            p_next.clear();
             for u in s.qr.ut.chunks_exact(m) {
-                s.p_next
-                    .extend(s.g.chunks_exact(m).map(|gcol| dot(u, gcol)));
+                p_next.extend(s.g.chunks_exact(m).map(|gcol| dot(u, gcol)));
             }
             // S-step: s = R - p' q[j+1]  (r1 x r1)
             s.s.clear();
             s.s.extend_from_slice(&s.qr.r);
             for be in 0..r1 {
                 let dst = &mut s.s[be * r1..(be + 1) * r1];
-                for (c, &pv) in s.p_next[be * l1..(be + 1) * l1].iter().enumerate() {
+                for (c, &pv) in p_next[be * l1..(be + 1) * l1].iter().enumerate() {
                     for (o, &x) in dst.iter_mut().zip(&q[c * r1..(c + 1) * r1]) {
                         *o -= pv * x;
                     }
@@ -203,7 +211,6 @@ impl TensorTrain {
                     }
                 }
             }
-            std::mem::swap(&mut s.p, &mut s.p_next);
         }
         unreachable!("the last core returns")
     }
