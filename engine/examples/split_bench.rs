@@ -2,7 +2,7 @@
 //! splitting W(t) updates timed in the same process (the 6D insertion spec and the 15D case
 //! of `bench targets`), and the paths' true metric (6D, and 3D on the controller tests' references).
 //! `cargo run --release -p ergodic-engine --example split_bench [-- MODE]`, MODE one of
-//! timing (the default), timing-caps, quality, quality-caps, quality-starts, quality-3d,
+//! timing (the default), timing-caps, timing-cold, quality, quality-caps, quality-starts, quality-3d,
 //! profile.
 #![allow(clippy::unwrap_used, clippy::print_stdout)]
 
@@ -99,6 +99,52 @@ fn summary(t: &mut [f64]) -> Times {
         median: t[t.len() / 2],
         p99: t[rank - 1],
         max: t[t.len() - 1],
+    }
+}
+
+/// Each update alone on the 6D spec, its steps back to back ("warm"), each after a pass
+/// that writes 16 MiB ("cold": the data caches emptied, as in a daemon that does other work
+/// between a robot's states), or each after a 1 ms sleep ("paced", a 1 kHz robot); in turn,
+/// twice.
+fn timing_cold(spec: &ValidSpec, what: &ergodic_engine::tt::TensorTrain) {
+    let mut junk = vec![0u8; 16 << 20];
+    println!("| update | metric_every | between steps | step median / p99 / max |");
+    println!("|---|---|---|---|");
+    for (u, every) in [
+        (WUpdate::Fast, 1),
+        (WUpdate::Splitting, 1),
+        (WUpdate::Splitting, 10),
+    ] {
+        for mode in ["warm", "cold", "paced", "warm", "cold", "paced"] {
+            let mut s = spec.clone();
+            s.update = u;
+            s.metric_every = every;
+            let mut c = tt_controller(&s, what.clone()).unwrap();
+            let mut x = spec.x0.clone();
+            let mut t = Vec::with_capacity(3000);
+            for k in 0..3050 {
+                if mode == "cold" {
+                    for (i, b) in junk.iter_mut().step_by(64).enumerate() {
+                        *b = b.wrapping_add(i as u8);
+                    }
+                    std::hint::black_box(&junk);
+                } else if mode == "paced" {
+                    std::thread::sleep(std::time::Duration::from_millis(1));
+                }
+                let t0 = Instant::now();
+                let st = c.step(&x).unwrap();
+                let dt = t0.elapsed().as_secs_f64() * 1e6;
+                x.copy_from_slice(st.next);
+                if k >= 50 {
+                    t.push(dt);
+                }
+            }
+            let t = summary(&mut t);
+            println!(
+                "| {u:?} | {every} | {mode} | {:.1} / {:.1} / {:.1} us |",
+                t.median, t.p99, t.max
+            );
+        }
     }
 }
 
@@ -322,6 +368,7 @@ fn main() {
     println!("6D W-hat ranks {:?}", pre.what.ranks());
     match arg.as_str() {
         "timing" => timing(&spec, &pre.what),
+        "timing-cold" => timing_cold(&spec, &pre.what),
         "quality" => quality(&spec, &pre.what, &[8], std::slice::from_ref(&spec.x0)),
         "quality-caps" => quality(
             &spec,
