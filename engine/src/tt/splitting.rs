@@ -73,7 +73,8 @@ impl TensorTrain {
     /// whose cores 1..d-1 are right-orthonormal: P is the projector-splitting integrator's
     /// projection onto the tangent space of the fixed-rank manifold (exact when the sum has
     /// these ranks). Leaves cores 0..d-2 left-orthonormal (even where the sum is
-    /// rank-deficient: Householder QR completes the frames) and returns the norm.
+    /// rank-deficient: the QR falls back to Householder, which completes the frames) and
+    /// returns the norm.
     /// Allocation-free once `s` has the capacity of the ranks met.
     pub fn add_splitting(
         &mut self,
@@ -166,7 +167,7 @@ impl TensorTrain {
                     }
                 }
             }
-            householder_qr(m, r1, &mut s.qr);
+            qr(m, r1, &mut s.qr);
             // core j <- U (from column-major ut)
             {
                 let core = self.cores_mut()[j].data_mut();
@@ -259,6 +260,54 @@ fn right_interface(
             }
         }
     }
+}
+
+/// Below this share of its norm left after the projections, a column makes [`qr`] fall back
+/// from Gram-Schmidt to Householder: modified Gram-Schmidt loses orthogonality in proportion
+/// to the condition of the (column-scaled) matrix, which a column mostly in the span of the
+/// others shows.
+const MGS_GUARD: f64 = 1e-3;
+
+/// The QR of the K-step's unfolding: modified Gram-Schmidt (about half of Householder's
+/// multiply-adds, with Q formed on the way) when every column keeps at least
+/// [`MGS_GUARD`] of its norm, as in a control step, whose unfolding is nearly orthogonal
+/// already (the previous step's frames); Householder otherwise, which also completes the
+/// frame of a rank-deficient unfolding.
+fn qr(m: usize, k: usize, s: &mut QrScratch) {
+    if !gram_schmidt(m, k, s) {
+        householder_qr(m, k, s);
+    }
+}
+
+/// Modified Gram-Schmidt of the m x k matrix in `s.at` (column-major, left as it is) into
+/// `s.ut` (Q, column-major) and `s.r` (R, row-major, a positive diagonal); false, with the
+/// outputs unspecified, if a column keeps less than [`MGS_GUARD`] of its norm.
+fn gram_schmidt(m: usize, k: usize, s: &mut QrScratch) -> bool {
+    let tiny = f64::MIN_POSITIVE.sqrt();
+    s.r.clear();
+    s.r.resize(k * k, 0.0);
+    s.ut.clear();
+    s.ut.extend_from_slice(&s.at[..k * m]);
+    for c in 0..k {
+        let (done, rest) = s.ut.split_at_mut(c * m);
+        let col = &mut rest[..m];
+        let before = dot(col, col).sqrt();
+        for (p, q) in done.chunks_exact(m).enumerate() {
+            let w = dot(q, col);
+            s.r[p * k + c] = w;
+            for (o, &qv) in col.iter_mut().zip(q) {
+                *o -= w * qv;
+            }
+        }
+        let norm = dot(col, col).sqrt();
+        if norm <= tiny || norm < MGS_GUARD * before {
+            return false;
+        }
+        s.r[c * k + c] = norm;
+        let inv = 1.0 / norm;
+        col.iter_mut().for_each(|x| *x *= inv);
+    }
+    true
 }
 
 /// Householder QR of the m x k matrix in `s.at` (column-major, m >= k): `s.ut` gets the first k
@@ -541,5 +590,63 @@ mod tests {
         let mut s = SplittingScratch::new(2, 3, 5, 1);
         assert!(y.add_splitting(0.9, 0.1, &ones, &vs, &mut s).is_err());
         assert_eq!(y, before);
+    }
+
+    /// max |Q^T Q - I| and max |Q R - A| / max |A| of a QR's outputs (A column-major m x k).
+    fn qr_errors(m: usize, k: usize, a: &[f64], s: &QrScratch) -> (f64, f64) {
+        let mut ortho = 0.0f64;
+        for c in 0..k {
+            for c2 in 0..k {
+                let g = dot(&s.ut[c * m..(c + 1) * m], &s.ut[c2 * m..(c2 + 1) * m]);
+                ortho = ortho.max((g - if c == c2 { 1.0 } else { 0.0 }).abs());
+            }
+        }
+        let scale = a.iter().fold(0.0f64, |x, v| x.max(v.abs()));
+        let mut fit = 0.0f64;
+        for c in 0..k {
+            for row in 0..m {
+                let qr: f64 = (0..k).map(|p| s.ut[p * m + row] * s.r[p * k + c]).sum();
+                fit = fit.max((qr - a[c * m + row]).abs() / scale);
+            }
+        }
+        (ortho, fit)
+    }
+
+    fn scratch_with(a: &[f64]) -> QrScratch {
+        QrScratch {
+            at: a.to_vec(),
+            ..QrScratch::default()
+        }
+    }
+
+    /// A full-rank unfolding takes Gram-Schmidt and leaves it unchanged; one whose last
+    /// column is nearly in the span of the others (a millionth off it) is refused there and
+    /// gets Householder's frame; an exactly rank-deficient one too. Every Q is orthonormal
+    /// and Q R the matrix, to 1e-13 (each entry a sum of 8-80 products of O(1) numbers).
+    #[test]
+    fn the_qr_takes_gram_schmidt_unless_a_column_is_nearly_dependent() {
+        let (m, k) = (80, 8);
+        let mut rng = Rng::new(17);
+        let full: Vec<f64> = (0..m * k).map(|_| rng.normal()).collect();
+        let mut s = scratch_with(&full);
+        assert!(
+            gram_schmidt(m, k, &mut s),
+            "a random matrix keeps its columns"
+        );
+        assert_eq!(s.at, full, "Gram-Schmidt leaves the input for a fallback");
+        let (ortho, fit) = qr_errors(m, k, &full, &s);
+        assert!(ortho < 1e-13 && fit < 1e-13, "{ortho:e} {fit:e}");
+        for off in [1e-6, 0.0] {
+            let mut a = full.clone();
+            for row in 0..m {
+                a[(k - 1) * m + row] = a[row] - 2.0 * a[m + row] + off * rng.normal();
+            }
+            let mut s = scratch_with(&a);
+            assert!(!gram_schmidt(m, k, &mut s), "off the span by {off}");
+            let mut s = scratch_with(&a);
+            qr(m, k, &mut s);
+            let (ortho, fit) = qr_errors(m, k, &a, &s);
+            assert!(ortho < 1e-13 && fit < 1e-13, "{off}: {ortho:e} {fit:e}");
+        }
     }
 }
