@@ -46,7 +46,8 @@ pub(super) fn gradient(
     s.right[d].push(1.0);
     for j in (1..d).rev() {
         let (head, tail) = s.right.split_at_mut(j + 1);
-        right_step(&ac[j], &lc[j], &phi[j], &tail[0], &mut s.tmp, &mut head[j]);
+        let out = Some(&mut head[j]);
+        right_step(&ac[j], &lc[j], &phi[j], &tail[0], &mut s.tmp, out, None);
     }
     s.left.clear();
     s.left.push(1.0);
@@ -104,9 +105,8 @@ pub(super) fn gradient_from_left(
     for j in (0..d).rev() {
         let (head, tail) = s.right.split_at_mut(j + 1);
         let out = (j > 0).then_some(&mut head[j]);
-        right_step_both(
-            &ac[j], &lc[j], &phi[j], &dphi[j], &tail[0], out, &mut s.tmp, &mut s.mid,
-        );
+        let with_d = Some((dphi[j].as_slice(), &mut s.mid));
+        right_step(&ac[j], &lc[j], &phi[j], &tail[0], &mut s.tmp, out, with_d);
         // mid (l x r, weight rank first) against lefts[j] (r x l).
         let (ra, rl) = (ac[j].r0(), lc[j].r0());
         let left = &lefts[j];
@@ -117,50 +117,6 @@ pub(super) fn gradient_from_left(
             }
         }
         b[j] += sign * val / scale;
-    }
-}
-
-/// `right_step` with phi into `out` (when wanted) and with dphi into `mid`, from the same
-/// products of A's fibres with `right` and L's.
-#[allow(clippy::too_many_arguments)]
-fn right_step_both(
-    a: &Core,
-    l: &Core,
-    phi: &[f64],
-    dphi: &[f64],
-    right: &[f64],
-    mut out: Option<&mut Vec<f64>>,
-    tmp: &mut Vec<f64>,
-    mid: &mut Vec<f64>,
-) {
-    let (ra, n, nb) = (a.r0(), a.n(), a.r1());
-    let (rl, nl) = (l.r0(), l.r1());
-    tmp.clear();
-    tmp.resize(nl, 0.0);
-    mid.clear();
-    mid.resize(rl * ra, 0.0);
-    if let Some(o) = out.as_deref_mut() {
-        o.clear();
-        o.resize(rl * ra, 0.0);
-    }
-    for p in 0..ra {
-        for k in 0..n {
-            let (vk, dk) = (phi[k], dphi[k]);
-            if vk == 0.0 && dk == 0.0 {
-                continue;
-            }
-            let fib = a.fiber(p, k);
-            for (be, t) in tmp.iter_mut().enumerate() {
-                *t = dot(fib, &right[be * nb..(be + 1) * nb]);
-            }
-            for al in 0..rl {
-                let s: f64 = tmp.iter().zip(l.fiber(al, k)).map(|(x, y)| x * y).sum();
-                mid[al * ra + p] += dk * s;
-                if let Some(o) = out.as_deref_mut() {
-                    o[al * ra + p] += vk * s;
-                }
-            }
-        }
     }
 }
 
@@ -187,25 +143,35 @@ fn close(tmp: &[f64], l: &Core, v: &[f64], rl: usize, nl: usize, nb: usize, out:
     }
 }
 
-/// out[al, a] = sum_k v[k] sum_{b, be} A[a, k, b] L[al, k, be] right[be, b].
+/// out[al, a] = sum_k phi[k] sum_{b, be} A[a, k, b] L[al, k, be] right[be, b] when `out` is
+/// given, and the same with dphi into the output paired with it when `with_d` is: both from
+/// one pass over the products of A's fibres with `right` and L's.
 fn right_step(
     a: &Core,
     l: &Core,
-    v: &[f64],
+    phi: &[f64],
     right: &[f64],
     tmp: &mut Vec<f64>,
-    out: &mut Vec<f64>,
+    mut out: Option<&mut Vec<f64>>,
+    mut with_d: Option<(&[f64], &mut Vec<f64>)>,
 ) {
     let (ra, n, nb) = (a.r0(), a.n(), a.r1());
     let (rl, nl) = (l.r0(), l.r1());
-    // tmp[be] = sum_b A[a, k, b] right[be, b], then folded into out for each (a, k).
+    // tmp[be] = sum_b A[a, k, b] right[be, b], then folded into the outputs for each (a, k).
     tmp.clear();
     tmp.resize(nl, 0.0);
-    out.clear();
-    out.resize(rl * ra, 0.0);
+    for o in out
+        .iter_mut()
+        .map(|o| &mut **o)
+        .chain(with_d.iter_mut().map(|(_, o)| &mut **o))
+    {
+        o.clear();
+        o.resize(rl * ra, 0.0);
+    }
     for p in 0..ra {
-        for (k, &vk) in v.iter().enumerate().take(n) {
-            if vk == 0.0 {
+        for (k, &vk) in phi.iter().enumerate().take(n) {
+            let dk = with_d.as_ref().map_or(0.0, |(dphi, _)| dphi[k]);
+            if vk == 0.0 && dk == 0.0 {
                 continue;
             }
             let fib = a.fiber(p, k);
@@ -214,7 +180,12 @@ fn right_step(
             }
             for al in 0..rl {
                 let s: f64 = tmp.iter().zip(l.fiber(al, k)).map(|(x, y)| x * y).sum();
-                out[al * ra + p] += vk * s;
+                if let Some(o) = out.as_deref_mut() {
+                    o[al * ra + p] += vk * s;
+                }
+                if let Some((_, o)) = with_d.as_mut() {
+                    o[al * ra + p] += dk * s;
+                }
             }
         }
     }
