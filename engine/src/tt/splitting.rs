@@ -57,9 +57,7 @@ impl SplittingScratch {
             next: Vec::with_capacity(core),
         }
     }
-}
 
-impl SplittingScratch {
     /// After [`TensorTrain::add_splitting`], `b` times the left interfaces of the result
     /// with the term's cores: entry j (r_j x l_j, row-major; entry 0 is `[b]`) contracts the
     /// new cores 0..j-1 with the weight's and the vectors, as a gradient's left sweep would.
