@@ -5,7 +5,7 @@
 use std::path::PathBuf;
 use std::process::{Command, Output};
 
-use crate::common::{Daemon, bin, ok, python_with, scratch, workspace};
+use crate::common::{Daemon, bin, free_port, ok, python_with, scratch, workspace};
 
 fn ergodic(d: &Daemon, args: &[&str]) -> Output {
     Command::new(bin("ergodic"))
@@ -143,6 +143,32 @@ fn session_commands_drive_and_a_recording_that_replays_exactly() {
     assert!(!d.state_dir().join("sessions/arm1").exists());
     let list = ok(ergodic(&d, &["session", "list"]));
     assert!(!list.contains("arm1"));
+}
+
+/// The Python example client's step, against a fake daemon (in the script) that holds the
+/// first query without answering it, as a daemon that died would: it asks again with the
+/// same seq after about a second and gets its command, well within its 6 s timeout.
+#[test]
+fn the_python_clients_step_is_asked_again_after_a_second_without_a_reply() {
+    let dir = scratch("python-retry");
+    let env = python_with(&dir, "zenoh", "zenoh", &["eclipse-zenoh==1.10.2"]);
+    let script = workspace().join("e2e/tests/fixtures/python/step_retry.py");
+    let out = Command::new("python3")
+        .arg(script)
+        .arg(format!("tcp/127.0.0.1:{}", free_port()))
+        .envs(env)
+        .output()
+        .unwrap();
+    let text = ok(out);
+    let v: serde_json::Value = serde_json::from_str(text.lines().last().unwrap()).unwrap();
+    assert_eq!(v["seq"], 41);
+    assert_eq!(
+        v["seqs"],
+        serde_json::json!([41, 41]),
+        "the same seq, twice"
+    );
+    let waited = v["waited_s"].as_f64().unwrap();
+    assert!((1.0..4.0).contains(&waited), "{waited} s");
 }
 
 #[test]

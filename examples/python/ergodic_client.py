@@ -53,10 +53,11 @@ class ErgodicClient:
     def close(self):
         self.session.close()
 
-    def _query(self, key, message):
+    def _query(self, key, message, attempt=None):
         """Sends `message` to `key` and returns the first reply's message. No reply yet (the
         daemon is starting) and `unavailable` (it is restoring its sessions) are retried every
-        0.1 s until the timeout."""
+        0.1 s until the timeout; with `attempt` (seconds), so is a query left unanswered that
+        long (one routed to a daemon that died may never be answered)."""
         payload = json.dumps({"version": VERSION, "message": message})
         deadline = time.monotonic() + self.timeout
         while True:
@@ -64,9 +65,12 @@ class ErgodicClient:
             replies = self.session.get(key, payload=payload, encoding=zenoh.Encoding(JSON),
                                        target=zenoh.QueryTarget.ALL,
                                        consolidation=zenoh.ConsolidationMode.NONE,
-                                       timeout=left)
+                                       timeout=left if attempt is None else min(left, attempt))
             for reply in replies:
                 if reply.ok is None:
+                    # Zenoh's answer to a query routed but not answered within its timeout.
+                    if reply.err.payload.to_string() == "Timeout":
+                        break
                     raise RuntimeError(f"zenoh error reply on {key}: {reply.err.payload.to_string()}")
                 env = json.loads(reply.ok.payload.to_string())
                 if env.get("version") != VERSION:
@@ -108,8 +112,11 @@ class ErgodicClient:
         return self._admin("stats", "get_stats")["stats"]
 
     def step(self, session, seq, point=None, pose=None, agent=0, stamp_ns=0):
-        """One request/response step; give `point` (a list) or `pose` ({position, orientation})."""
+        """One request/response step; give `point` (a list) or `pose` ({position, orientation}).
+        Unanswered for 1 s, the same state (same seq) is sent again: the daemon applies a seq
+        once and answers a repeat with the same command."""
         observation = {"point": list(point)} if pose is None else {"pose": pose}
         state = {"session": session, "agent": agent, "seq": seq, "stamp_ns": stamp_ns,
                  "observation": observation}
-        return self._query(f"{self.prefix}/{session}/step", {"state": state})["command"]
+        key = f"{self.prefix}/{session}/step"
+        return self._query(key, {"state": state}, attempt=1.0)["command"]
