@@ -238,6 +238,7 @@ impl Client {
                 Message::GetStats,
                 false,
                 left.min(Duration::from_secs(1)),
+                None,
             );
             match ask.await {
                 Ok(_) => return Ok(()),
@@ -262,19 +263,22 @@ impl Client {
     /// no queryable (the daemon is starting, or its declarations have not reached this peer
     /// yet) is sent again every 50 ms until the timeout.
     pub async fn query(&self, key: &str, message: Message) -> Result<Message, ClientError> {
-        let mut replies = self.ask(key, message, false, self.timeout).await?;
+        let mut replies = self.ask(key, message, false, self.timeout, None).await?;
         Ok(replies.remove(0))
     }
 
     /// Sends `message` to every queryable on `key` and decodes the first reply, or (`all`)
     /// every reply that comes within `timeout`; at least one, or an error. An error reply
-    /// from any daemon is the answer.
+    /// from any daemon is the answer. With `attempt`, a query waits at most that long for
+    /// its reply before it is sent again (one routed to a daemon that died may never be
+    /// answered); only for requests that may be repeated.
     async fn ask(
         &self,
         key: &str,
         message: Message,
         all: bool,
         timeout: Duration,
+        attempt: Option<Duration>,
     ) -> Result<Vec<Message>, ClientError> {
         let bytes = encode(&Envelope::new(message), self.encoding)?;
         let deadline = tokio::time::Instant::now() + timeout;
@@ -293,7 +297,11 @@ impl Client {
                 .encoding(mime(self.encoding))
                 .target(zenoh::query::QueryTarget::All)
                 .consolidation(zenoh::query::ConsolidationMode::None)
-                .timeout(left.max(Duration::from_millis(1)))
+                .timeout(
+                    attempt
+                        .map_or(left, |a| a.min(left))
+                        .max(Duration::from_millis(1)),
+                )
                 .await
                 .map_err(zerr)?;
             let mut got = Vec::new();
@@ -413,7 +421,7 @@ impl Client {
         };
         if nodes.is_empty() {
             return self
-                .ask(&self.keys.admin(op), message, true, self.timeout)
+                .ask(&self.keys.admin(op), message, true, self.timeout, None)
                 .await;
         }
         let mut all = Vec::with_capacity(nodes.len());
@@ -515,24 +523,10 @@ impl Client {
     pub async fn step(&self, state: State) -> Result<Command, ClientError> {
         let key = self.keys.step(&state.session);
         let message = Message::State(state);
-        let deadline = tokio::time::Instant::now() + self.timeout;
-        loop {
-            let left = deadline.saturating_duration_since(tokio::time::Instant::now());
-            let ask = self.ask(&key, message.clone(), false, left.min(STEP_ATTEMPT));
-            match ask.await {
-                Ok(mut replies) => match replies.remove(0) {
-                    Message::Command(c) => return Ok(c),
-                    m => return Err(unexpected(&m)),
-                },
-                Err(ClientError::NoReply { .. }) if tokio::time::Instant::now() < deadline => {}
-                Err(ClientError::NoReply { .. }) => {
-                    return Err(ClientError::NoReply {
-                        key,
-                        timeout: self.timeout,
-                    });
-                }
-                Err(e) => return Err(e),
-            }
+        let ask = self.ask(&key, message, false, self.timeout, Some(STEP_ATTEMPT));
+        match ask.await?.remove(0) {
+            Message::Command(c) => Ok(c),
+            m => Err(unexpected(&m)),
         }
     }
 

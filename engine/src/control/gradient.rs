@@ -1,7 +1,9 @@
-//! The fast update's gradient: every b_i = <L (.) A, dPhi / dy_i> with one right and one left
-//! sweep of partial contractions, as the first phase's does, but with the partial results
-//! stored transposed (the weight's rank first) so that each inner loop runs over a core's
-//! right rank, contiguous in memory, instead of over the weight's rank (3 for Lambda^(1/2)).
+//! The fast and splitting updates' gradient: every b_i = <L (.) A, dPhi / dy_i> with one
+//! right and one left sweep of partial contractions, as the first phase's does, but with the
+//! partial results stored transposed (the weight's rank first) so that each inner loop runs
+//! over a core's right rank, contiguous in memory, instead of over the weight's rank (3 for
+//! Lambda^(1/2)); after a splitting step, whose sweep leaves the left interfaces, the right
+//! sweep alone.
 
 use crate::tt::{Core, TensorTrain, dot};
 
