@@ -3,7 +3,7 @@
 //! of `bench targets`), and the paths' true metric (6D, and 3D on the controller tests' references).
 //! `cargo run --release -p ergodic-engine --example split_bench [-- MODE]`, MODE one of
 //! timing (the default), timing-caps, timing-cold, quality, quality-caps, quality-starts, quality-3d,
-//! profile.
+//! quality-15d, profile.
 #![allow(clippy::unwrap_used, clippy::print_stdout)]
 
 use std::time::Instant;
@@ -238,6 +238,73 @@ fn timing(spec: &ValidSpec, what: &ergodic_engine::tt::TensorTrain) {
     });
 }
 
+/// Fig. 4's 15D case (K = 5, N = 10, one centred Gaussian of variance 0.015; W-hat and
+/// Lambda^(1/2) at 1e-2, as `bench peers`): the fast and splitting paths of 5000 steps from
+/// three starts, each path's metric judged by a controller fed its states that rounds W(t)
+/// at 1e-10 under a cap of `REF_CAP` with Lambda^(1/2) at 1e-4 (no dense reference exists in
+/// 15D), over the last 10 % of the steps; with the step's median beside.
+fn quality15() {
+    const REF_CAP: [usize; 2] = [32, 48];
+    let d = 15;
+    let basis = CosineBasis::new(vec![5; d]).unwrap();
+    let g = Gmm::isotropic(vec![1.0], vec![vec![0.5; d]], 0.015).unwrap();
+    let opts = CrossOptions {
+        tolerance: 1e-2,
+        seeds: vec![vec![5; d]],
+        ..CrossOptions::default()
+    };
+    let (what, _) = method2_quadrature(&|y: &[f64]| g.pdf(y), &basis, 10, &opts).unwrap();
+    let motion = Motion::new(Domain::unit(d), 0.1, 0.01).unwrap();
+    let make = |update, cap: Option<usize>, w_tol: f64, l_tol: f64| {
+        let o = TtControllerOptions {
+            w_max_rank: cap,
+            w_tolerance: w_tol,
+            lambda_tolerance: l_tol,
+            update,
+            ..TtControllerOptions::default()
+        };
+        TtController::new(motion.clone(), &basis, what.clone(), &o).unwrap()
+    };
+    let steps = 5000;
+    let tail = steps - steps / 10..;
+    println!(
+        "| x0 | update | step median | own metric | judged, cap {} | judged, cap {} | final W(t) ranks |",
+        REF_CAP[0], REF_CAP[1]
+    );
+    println!("|---|---|---|---|---|---|---|");
+    let starts: [Vec<f64>; 3] = [
+        (0..d).map(|i| 0.3 + 0.4 * (i % 2) as f64).collect(),
+        vec![0.5; d],
+        (0..d).map(|i| 0.2 + 0.6 * ((i * 7) % 5) as f64 / 4.0).collect(),
+    ];
+    for x0 in &starts {
+        for update in [WUpdate::Fast, WUpdate::Splitting] {
+            let mut c = make(update, None, 1e-6, 1e-2);
+            let t0 = Instant::now();
+            let (path, own) = closed_loop(&mut c, x0, steps);
+            let wall = t0.elapsed().as_secs_f64() * 1e6 / steps as f64;
+            let mut c2 = make(update, None, 1e-6, 1e-2);
+            let med = time(&mut c2, x0, 100, 2000).median;
+            let judged: Vec<f64> = REF_CAP
+                .iter()
+                .map(|&cap| {
+                    let mut r = make(WUpdate::Fast, Some(cap), 1e-10, 1e-4);
+                    let m: Vec<f64> = path.iter().map(|x| r.step(x).unwrap().metric).collect();
+                    mean(&m[tail.clone()])
+                })
+                .collect();
+            println!(
+                "| {:.2?} | {update:?} | {med:.1} us (mean {wall:.1} us) | {:.3e} | {:.3e} | {:.3e} | {:?} |",
+                &x0[..3],
+                mean(&own[tail.clone()]),
+                judged[0],
+                judged[1],
+                c.w_ranks()
+            );
+        }
+    }
+}
+
 fn closed_loop(c: &mut dyn Controller, x0: &[f64], steps: usize) -> (Vec<Vec<f64>>, Vec<f64>) {
     let mut x = x0.to_vec();
     let (mut path, mut metric) = (Vec::new(), Vec::new());
@@ -358,9 +425,10 @@ fn quality3() {
 }
 
 fn main() {
-    if std::env::args().nth(1).as_deref() == Some("quality-3d") {
-        quality3();
-        return;
+    match std::env::args().nth(1).as_deref() {
+        Some("quality-3d") => return quality3(),
+        Some("quality-15d") => return quality15(),
+        _ => {}
     }
     let arg = std::env::args().nth(1).unwrap_or_else(|| "timing".into());
     let spec = spec6();
@@ -413,4 +481,8 @@ fn main() {
         }
         other => panic!("unknown mode {other}"),
     }
+}
+
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len() as f64
 }

@@ -14,7 +14,10 @@ mod gradient;
 mod tt;
 
 pub use dense::{DENSE_MAX_DIM, DenseController};
-pub use tt::{TtController, TtControllerOptions, TtState, WUpdate, default_w_rank};
+pub use tt::{
+    SPLIT_EXACT_TOLERANCE, SPLIT_ROUND_EVERY, TtController, TtControllerOptions, TtState, WUpdate,
+    default_w_rank,
+};
 
 use serde::{Deserialize, Serialize};
 use thiserror::Error;

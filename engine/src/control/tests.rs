@@ -147,7 +147,7 @@ fn metric_curve(c: &mut dyn Controller, x0: &[f64], steps: usize) -> Vec<f64> {
 /// The true metric of a path (exact Lambda, no truncation): the path's states fed through a
 /// fresh dense controller, whose metric is computed on full tensors. The TT controller's own
 /// metric is that of its rounded W(t), which can read lower than the path deserves.
-fn true_metric(s: &Setup, x0: &[f64], path: &[Vec<f64>]) -> Vec<f64> {
+pub(super) fn true_metric(s: &Setup, x0: &[f64], path: &[Vec<f64>]) -> Vec<f64> {
     let mut dense = s.dense();
     std::iter::once(x0)
         .chain(path.iter().map(|p| p.as_slice()))
@@ -157,7 +157,7 @@ fn true_metric(s: &Setup, x0: &[f64], path: &[Vec<f64>]) -> Vec<f64> {
 }
 
 /// Mean of a slice of the curve.
-fn mean(v: &[f64]) -> f64 {
+pub(super) fn mean(v: &[f64]) -> f64 {
     v.iter().sum::<f64>() / v.len() as f64
 }
 

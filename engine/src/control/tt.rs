@@ -10,7 +10,7 @@
 //! Nothing is allocated after construction. Two updates compute that step: the fast one
 //! (`tt/block_add.rs`, `tt/gram.rs`, `control/gradient.rs`) and the first phase's, kept as
 //! the reference it is tested against and for sessions stored before it (`WUpdate`); a
-//! third, `splitting` (`tt/splitting.rs`), keeps the ranks fixed once they reach the cap.
+//! third, `splitting` (`tt/splitting.rs`), keeps the ranks fixed between roundings.
 
 use super::gradient::Sweeps;
 use super::{ControlError, Controller, Kinematics, Motion, Step};
@@ -53,12 +53,24 @@ pub enum WUpdate {
     /// matrix (Jacobi), the gradient's sweeps transposed: the same rounding up to roundoff.
     #[default]
     Fast,
-    /// Fixed ranks by projector splitting (`tt/splitting.rs`): once every bond of W(t) is at
-    /// its largest (the cap, or the full rank of a smaller unfolding), a step adds the new
-    /// sample's tangent-space part in one QR sweep and the rounding tolerance no longer
-    /// applies; until then, the fast update, which lets the ranks grow.
+    /// Fixed ranks by projector splitting (`tt/splitting.rs`): a step adds the new sample's
+    /// tangent-space part in one QR sweep at the ranks W(t) has. Once every bond is at its
+    /// largest (the cap, or the full rank of a smaller unfolding), every step; below that,
+    /// every step but each [`SPLIT_ROUND_EVERY`]-th, a fast update that lets the ranks
+    /// follow the tolerance (and with `w_tolerance` under [`SPLIT_EXACT_TOLERANCE`], an
+    /// exact path asked for, none: the fast update until the full ranks).
     Splitting,
 }
+
+/// Below its full ranks, the splitting update rounds W(t) with the fast update every this
+/// many steps (counted from the start): often enough that the ranks grow as the tolerance
+/// asks within a few steps of it, rarely enough to leave most steps at the splitting cost.
+pub const SPLIT_ROUND_EVERY: u64 = 10;
+
+/// Under this `w_tolerance` the splitting update waits for the full ranks (the fast update
+/// until then): a tolerance that tight asks for W(t) to roundoff, which a fixed-rank step
+/// below the full ranks does not give.
+pub const SPLIT_EXACT_TOLERANCE: f64 = 1e-10;
 
 impl Default for TtControllerOptions {
     fn default() -> Self {
@@ -105,7 +117,7 @@ pub struct TtController {
     blocks: BlockAddScratch,
     split: SplittingScratch,
     /// The largest rank of each bond of W(t) in the modes' own order: min(cap, the product
-    /// of the mode sizes on either side). The splitting update steps once every bond is there.
+    /// of the mode sizes on either side). Once every bond is there the splitting update no longer rounds.
     full_bonds: Vec<usize>,
     buf: Buffers,
     sweeps: Sweeps,
@@ -475,12 +487,23 @@ impl TtController {
     }
 
     /// Whether every bond of Y is at its largest rank (`full_bonds`), in either mode order.
-    fn at_full_bonds(&self) -> bool {
+    pub(super) fn at_full_bonds(&self) -> bool {
         let d = self.full_bonds.len() + 1;
         self.y.cores()[..d - 1].iter().enumerate().all(|(j, c)| {
             let k = if self.reversed { d - 2 - j } else { j };
             c.r1() == self.full_bonds[k]
         })
+    }
+
+    /// Whether the `step`-th step (counted from 1) is a splitting one, given Y's ranks now:
+    /// see [`WUpdate::Splitting`]. A function of the options, the step count and Y's ranks
+    /// alone, so that a restored state steps as the controller it came from.
+    pub(super) fn splits_at(&self, step: u64) -> bool {
+        self.options.update == WUpdate::Splitting
+            && self.canonical
+            && (self.at_full_bonds()
+                || (self.options.w_tolerance >= SPLIT_EXACT_TOLERANCE
+                    && !step.is_multiple_of(SPLIT_ROUND_EVERY)))
     }
 
     /// ||Y - Y-hat||^2 = ||Y||^2 - 2 <Y, Y-hat> + ||Y-hat||^2 (allocation-free).
@@ -512,8 +535,7 @@ impl Controller for TtController {
         } else {
             (&self.fwd, &self.kin.phi)
         };
-        let split =
-            self.canonical && self.options.update == WUpdate::Splitting && self.at_full_bonds();
+        let split = self.splits_at(self.kin.steps());
         if split {
             // Y is left-orthogonal: reversing the mode order makes it right-orthogonal, as
             // the splitting sweep needs; the fixed trains and phi then in the new order.
