@@ -275,7 +275,9 @@ fn quality15() {
     let starts: [Vec<f64>; 3] = [
         (0..d).map(|i| 0.3 + 0.4 * (i % 2) as f64).collect(),
         vec![0.5; d],
-        (0..d).map(|i| 0.2 + 0.6 * ((i * 7) % 5) as f64 / 4.0).collect(),
+        (0..d)
+            .map(|i| 0.2 + 0.6 * ((i * 7) % 5) as f64 / 4.0)
+            .collect(),
     ];
     for x0 in &starts {
         for update in [WUpdate::Fast, WUpdate::Splitting] {

@@ -88,6 +88,24 @@ fn tt_and_dense_steps_do_not_allocate() {
             assert_eq!(tt.w_ranks(), vec![6; 3]);
         }
     }
+    // Below the cap (40: the middle bond grows for hundreds of steps), with ranks that grow
+    // during the counted steps: the fast update, and the splitting one's steps with the
+    // fast ones between.
+    for update in [WUpdate::Fast, WUpdate::Splitting] {
+        let opts = TtControllerOptions {
+            update,
+            w_max_rank: Some(40),
+            ..TtControllerOptions::default()
+        };
+        let mut tt = TtController::new(motion.clone(), &basis, what.clone(), &opts).unwrap();
+        assert_eq!(
+            steps_allocate(&mut tt, &[0.5; 4], 500),
+            0,
+            "{update:?} below the cap"
+        );
+        // After the 50 warm-up steps the middle bond is at 6-7; it grew in the counted ones.
+        assert!((10..40).contains(&tt.w_ranks()[1]), "{:?}", tt.w_ranks());
+    }
     let second = motion
         .clone()
         .with_dynamics(Dynamics::second_order(2.0, 1.0).unwrap());

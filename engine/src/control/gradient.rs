@@ -5,7 +5,7 @@
 //! Lambda^(1/2)); after a splitting step, whose sweep leaves the left interfaces, the right
 //! sweep alone.
 
-use crate::tt::{Core, TensorTrain, dot};
+use crate::tt::{Core, TensorTrain, dot, scratch_vecs};
 
 /// Preallocated sweep storage.
 #[derive(Debug)]
@@ -22,7 +22,7 @@ impl Sweeps {
     pub(super) fn new(d: usize, r: usize, rl: usize, n: usize) -> Self {
         let mat = r * rl;
         Self {
-            right: vec![Vec::with_capacity(mat); d + 1],
+            right: scratch_vecs(d + 1, mat),
             left: Vec::with_capacity(mat),
             left_next: Vec::with_capacity(mat),
             tmp: Vec::with_capacity(n * mat),

@@ -17,7 +17,7 @@ use super::{ControlError, Controller, Kinematics, Motion, Step};
 use crate::spectral::{CosineBasis, SpectralError, lambda_power_tt};
 use crate::tt::{
     BlockAddScratch, Core, CrossReport, GramWorkspace, OrthoScratch, RoundWorkspace,
-    SplittingScratch, TensorTrain, Truncation,
+    SplittingScratch, TensorTrain, Truncation, scratch_vecs,
 };
 
 /// Accuracy and size settings of the TT controller.
@@ -184,8 +184,8 @@ impl Buffers {
         let mat = r * rl;
         Self {
             scratch: Vec::with_capacity(n * r * r),
-            left: vec![Vec::with_capacity(mat); d + 1],
-            right: vec![Vec::with_capacity(mat); d + 1],
+            left: scratch_vecs(d + 1, mat),
+            right: scratch_vecs(d + 1, mat),
             tmp: Vec::with_capacity(n * mat),
             mid: Vec::with_capacity(mat),
             m: Vec::with_capacity(r * r),

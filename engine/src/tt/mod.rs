@@ -66,6 +66,12 @@ pub enum TtError {
     Stopped(#[from] crate::cancel::Stopped),
 }
 
+/// `count` empty vectors, each with room for `capacity` numbers: the scratch of a sweep.
+/// (`vec![Vec::with_capacity(c); n]` would not do: a clone of an empty vector has none.)
+pub(crate) fn scratch_vecs(count: usize, capacity: usize) -> Vec<Vec<f64>> {
+    (0..count).map(|_| Vec::with_capacity(capacity)).collect()
+}
+
 /// A dot product in four interleaved lanes, which the compiler vectorises; a fixed order of
 /// additions, so the same bits on every run (the hot path's kernels use it).
 #[inline(always)]

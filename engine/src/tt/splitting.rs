@@ -4,7 +4,7 @@
 //! are. Each bond costs a QR of an r0 n x r1 unfolding and products with r x r and r x r_L
 //! matrices, O(n r^3 + n r^2 r_L), instead of a truncation of an r0 n x (r1 + r_L) one.
 
-use super::{TensorTrain, TtError, dot};
+use super::{TensorTrain, TtError, dot, scratch_vecs};
 
 /// Preallocated storage of [`TensorTrain::add_splitting`].
 #[derive(Debug, Default)]
@@ -43,8 +43,8 @@ impl SplittingScratch {
     pub fn new(d: usize, rank: usize, n: usize, term: usize) -> Self {
         let core = rank * n * rank;
         Self {
-            q: vec![Vec::with_capacity(term * rank); d + 1],
-            p: vec![Vec::with_capacity(rank * term); d],
+            q: scratch_vecs(d + 1, term * rank),
+            p: scratch_vecs(d, rank * term),
             g: Vec::with_capacity(rank * n * term),
             t: Vec::with_capacity(rank * n * term),
             qr: QrScratch {
