@@ -15,8 +15,8 @@ mod tt;
 
 pub use dense::{DENSE_MAX_DIM, DenseController};
 pub use tt::{
-    SPLIT_EXACT_TOLERANCE, SPLIT_ROUND_EVERY, TtController, TtControllerOptions, TtState, WUpdate,
-    default_w_rank,
+    SPLIT_EXACT_TOLERANCE, SPLIT_ROUND_EVERY, SPLIT_ROUNDS_FIRST, TtController,
+    TtControllerOptions, TtState, WUpdate, default_w_rank,
 };
 
 use serde::{Deserialize, Serialize};

@@ -82,9 +82,10 @@ fn log_steps(c: &mut TtController, x0: &[f64], steps: usize) -> (StepLog, Vec<Ve
 }
 
 /// 4D, K = 6, cap 30 (full bonds 6, 30, 6), default tolerances: W(t)'s middle bond grows
-/// for hundreds of steps. Below its full ranks the splitting update takes a splitting step
-/// (which keeps the ranks) on every step but each tenth, where the fast update lets the
-/// ranks follow the tolerance: they grow there, and only there. A state restored between
+/// for hundreds of steps. Below its full ranks and after its first 100 steps, the splitting
+/// update takes a splitting step (which keeps the ranks) on every step but each tenth,
+/// where the fast update lets the ranks follow the tolerance: they grow there, and only
+/// there. A state restored between
 /// two rounding steps continues bit for bit. The path is not starved: its true metric over
 /// the last quarter of 4000 steps within 2x of the dense controller's own (the bound of the
 /// shared metric-curve test); the fast update's path is printed beside it.
@@ -107,7 +108,9 @@ fn below_its_full_ranks_splitting_rounds_every_tenth_step() {
         let step = i as u64 + 1;
         assert_eq!(
             *split,
-            step > 1 && (*full || !step.is_multiple_of(SPLIT_ROUND_EVERY)),
+            step > 1
+                && (*full
+                    || (step > SPLIT_ROUNDS_FIRST && !step.is_multiple_of(SPLIT_ROUND_EVERY))),
             "step {step}"
         );
         if *split {

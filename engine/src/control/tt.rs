@@ -56,9 +56,10 @@ pub enum WUpdate {
     /// Fixed ranks by projector splitting (`tt/splitting.rs`): a step adds the new sample's
     /// tangent-space part in one QR sweep at the ranks W(t) has. Once every bond is at its
     /// largest (the cap, or the full rank of a smaller unfolding), every step; below that,
-    /// every step but each [`SPLIT_ROUND_EVERY`]-th, a fast update that lets the ranks
-    /// follow the tolerance (and with `w_tolerance` under [`SPLIT_EXACT_TOLERANCE`], an
-    /// exact path asked for, none: the fast update until the full ranks).
+    /// after the first [`SPLIT_ROUNDS_FIRST`] steps, every step but each
+    /// [`SPLIT_ROUND_EVERY`]-th, a fast update that lets the ranks follow the tolerance
+    /// (and with `w_tolerance` under [`SPLIT_EXACT_TOLERANCE`], an exact path asked for,
+    /// none: the fast update until the full ranks).
     Splitting,
 }
 
@@ -66,6 +67,11 @@ pub enum WUpdate {
 /// many steps (counted from the start): often enough that the ranks grow as the tolerance
 /// asks within a few steps of it, rarely enough to leave most steps at the splitting cost.
 pub const SPLIT_ROUND_EVERY: u64 = 10;
+
+/// Below its full ranks, the splitting update rounds each of the first this many steps: a
+/// sample then still carries at least 1 % of W(t) (its weight is 1 / steps), too much to
+/// drop what of it lies outside the tangent space.
+pub const SPLIT_ROUNDS_FIRST: u64 = 100;
 
 /// Under this `w_tolerance` the splitting update waits for the full ranks (the fast update
 /// until then): a tolerance that tight asks for W(t) to roundoff, which a fixed-rank step
@@ -503,6 +509,7 @@ impl TtController {
             && self.canonical
             && (self.at_full_bonds()
                 || (self.options.w_tolerance >= SPLIT_EXACT_TOLERANCE
+                    && step > SPLIT_ROUNDS_FIRST
                     && !step.is_multiple_of(SPLIT_ROUND_EVERY)))
     }
 
