@@ -3,7 +3,7 @@
 //! of `bench targets`), and the paths' true metric (6D, and 3D on the controller tests' references).
 //! `cargo run --release -p ergodic-engine --example split_bench [-- MODE]`, MODE one of
 //! timing (the default), timing-caps, timing-cold, quality, quality-caps, quality-starts, quality-3d,
-//! quality-15d, profile.
+//! quality-many, quality-15d, profile.
 #![allow(clippy::unwrap_used, clippy::print_stdout)]
 
 use std::time::Instant;
@@ -347,7 +347,7 @@ fn quality(
                 let truth: Vec<f64> = path.iter().map(|x| judge.step(x).unwrap().metric).collect();
                 let tt_tail = tail(&truth);
                 println!(
-                    "| {x0:?} | {u:?} | {cap} | {tt_tail:.3e} | {dense_tail:.3e} | {:.3} | {:.3e} |",
+                    "| {x0:.2?} | {u:?} | {cap} | {tt_tail:.3e} | {dense_tail:.3e} | {:.3} | {:.3e} |",
                     tt_tail / dense_tail,
                     tail(&own)
                 );
@@ -480,6 +480,13 @@ fn main() {
             let mut c = tt_controller(&s, pre.what.clone()).unwrap();
             let t = time(&mut c, &spec.x0, 50, 40000);
             println!("splitting median {:.1} us", t.median);
+        }
+        "quality-many" => {
+            let mut rng = Rng::new(6);
+            let starts: Vec<Vec<f64>> = (0..8)
+                .map(|_| (0..6).map(|_| rng.uniform_in(0.1, 0.9)).collect())
+                .collect();
+            quality(&spec, &pre.what, &[8], &starts);
         }
         other => panic!("unknown mode {other}"),
     }
