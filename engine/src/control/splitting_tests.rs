@@ -85,10 +85,9 @@ fn log_steps(c: &mut TtController, x0: &[f64], steps: usize) -> (StepLog, Vec<Ve
 /// for hundreds of steps. Below its full ranks and after its first 100 steps, the splitting
 /// update takes a splitting step (which keeps the ranks) on every step but each tenth,
 /// where the fast update lets the ranks follow the tolerance: they grow there, and only
-/// there. A state restored between
-/// two rounding steps continues bit for bit. The path is not starved: its true metric over
-/// the last quarter of 4000 steps within 2x of the dense controller's own (the bound of the
-/// shared metric-curve test); the fast update's path is printed beside it.
+/// there. A state restored between two rounding steps continues bit for bit. The path is
+/// not starved: its true metric over the last quarter of 4000 steps within 2x of the dense
+/// controller's own (the bound of the shared metric-curve test).
 #[test]
 fn below_its_full_ranks_splitting_rounds_every_tenth_step() {
     let g = super::tests::mixture(4);
@@ -144,15 +143,8 @@ fn below_its_full_ranks_splitting_rounds_every_tenth_step() {
 
     let tail = steps - steps / 4..;
     let split_true = super::tests::mean(&super::tests::true_metric(&s, &x0, &path)[tail.clone()]);
-    let (fast_path, _) = run(&mut s.tt(&opts(WUpdate::Fast)), &x0, steps);
-    let fast_true =
-        super::tests::mean(&super::tests::true_metric(&s, &x0, &fast_path)[tail.clone()]);
     let (_, dense) = run(&mut s.dense(), &x0, steps);
     let dense_own = super::tests::mean(&dense[tail]);
-    println!(
-        "true metric, last quarter: splitting {split_true:.3e}, fast {fast_true:.3e}, dense {dense_own:.3e}; final ranks {:?}",
-        c.w_ranks()
-    );
     assert!(
         split_true < 2.0 * dense_own,
         "{split_true:.3e} against dense {dense_own:.3e}"

@@ -123,7 +123,8 @@ pub struct TtController {
     blocks: BlockAddScratch,
     split: SplittingScratch,
     /// The largest rank of each bond of W(t) in the modes' own order: min(cap, the product
-    /// of the mode sizes on either side). Once every bond is there the splitting update no longer rounds.
+    /// of the mode sizes on either side). Once every bond is there, the splitting update no
+    /// longer rounds.
     full_bonds: Vec<usize>,
     buf: Buffers,
     sweeps: Sweeps,
