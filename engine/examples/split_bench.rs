@@ -1,6 +1,7 @@
 //! The measurements of docs/BENCHMARKS.md's splitting section: the reference, fast and
 //! splitting W(t) updates timed in the same process (the 6D insertion spec and the 15D case
-//! of `bench targets`), and the paths' true metric (6D, and 3D on the controller tests' references).
+//! of `bench targets`), and the paths' true metric (6D, and 3D on the controller tests' references;
+//! in Fig. 4's 15D case, judged by a TT controller of tight tolerance and a generous cap).
 //! `cargo run --release -p ergodic-engine --example split_bench [-- MODE]`, MODE one of
 //! timing (the default), timing-caps, timing-cold, quality, quality-caps, quality-starts, quality-3d,
 //! quality-many, quality-15d, profile.
