@@ -128,16 +128,23 @@ fn below_its_full_ranks_splitting_rounds_every_tenth_step() {
     assert!(below > 1000, "{below} splitting steps below the full ranks");
     assert!(grew >= 5, "the ranks changed at {grew} rounding steps");
 
-    // Restore after step 1003, between two rounding steps.
+    // Restore after step 1003, between two rounding steps. And what each step does, against
+    // the fast update from the same state: a rounding step is the fast update's bit for bit,
+    // a splitting step is not.
     let mut a = s.tt(&opts(WUpdate::Splitting));
     let (_, p) = log_steps(&mut a, &x0, 1003);
     assert!(!a.at_full_bonds());
     let mut b = s.tt(&opts(WUpdate::Splitting));
     b.restore(a.state()).unwrap();
+    let mut fast = s.tt(&opts(WUpdate::Fast));
     let mut x = p[p.len() - 1].clone();
     for _ in 0..30 {
+        fast.restore(a.state()).unwrap();
+        let rounds = (a.steps() + 1).is_multiple_of(SPLIT_ROUND_EVERY);
         let na = a.step(&x).unwrap().next.to_vec();
         assert_eq!(na, b.step(&x).unwrap().next, "bit for bit after restore");
+        let as_fast = fast.step(&x).unwrap().next == na.as_slice();
+        assert_eq!(as_fast, rounds, "step {}", a.steps());
         x = na;
     }
 
