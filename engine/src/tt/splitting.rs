@@ -82,6 +82,22 @@ impl TensorTrain {
         vectors: &[Vec<f64>],
         s: &mut SplittingScratch,
     ) -> Result<f64, TtError> {
+        self.add_splitting_terms(a, &[b], weight, |_, j| &vectors[j], s)
+    }
+
+    /// As [`Self::add_splitting`] for a sum of terms, `self <- a * self + P(sum_t b[t] * L (.)
+    /// (v(t, 0) o ... o v(t, d-1)))`, in one sweep: the QR and the S-step are done once
+    /// whatever the number of terms, only the products with the terms' columns grow with it.
+    /// The term of rank `b.len() * L`'s is block diagonal, and the sweep keeps to its blocks.
+    /// With one term it is [`Self::add_splitting`], operation for operation.
+    pub fn add_splitting_terms<'v>(
+        &mut self,
+        a: f64,
+        b: &[f64],
+        weight: &TensorTrain,
+        vectors: impl Fn(usize, usize) -> &'v [f64],
+        s: &mut SplittingScratch,
+    ) -> Result<f64, TtError> {
         let d = self.ndim();
         for (j, c) in self.cores()[..d - 1].iter().enumerate() {
             if c.r1() > c.r0() * c.n() {
@@ -92,16 +108,18 @@ impl TensorTrain {
                 )));
             }
         }
+        let terms = b.len();
         let lc = weight.cores();
         // Right interfaces from the old cores, right to left.
         s.q[d].clear();
-        s.q[d].push(1.0);
+        s.q[d].resize(terms, 1.0);
         for j in (1..d).rev() {
             let (head, tail) = s.q.split_at_mut(j + 1);
             right_interface(
                 self,
                 weight,
-                &vectors[j],
+                |t| vectors(t, j),
+                terms,
                 j,
                 &tail[0],
                 &mut s.t,
@@ -110,27 +128,32 @@ impl TensorTrain {
         }
         self.cores_mut()[0].scale(a);
         s.p[0].clear();
-        s.p[0].push(b);
+        s.p[0].extend_from_slice(b);
         for j in 0..d {
             let (r0, n, r1) = {
                 let c = &self.cores()[j];
                 (c.r0(), c.n(), c.r1())
             };
             let (l0, l1) = (lc[j].r0(), lc[j].r1());
-            let v = &vectors[j];
-            // g (column-major, m = r0 n rows): g[c][(al, i)] = v[i] sum_a p[al, a] L_j[a, i, c]
+            let (tl0, tl1) = (terms * l0, terms * l1);
+            // g (column-major, m = r0 n rows): g[(t, c)][(al, i)] = v(t, j)[i] sum_a
+            // p[al, (t, a)] L_j[a, i, c]
             let m = r0 * n;
             s.g.clear();
-            s.g.resize(l1 * m, 0.0);
+            s.g.resize(tl1 * m, 0.0);
             for al in 0..r0 {
-                for (aa, &pv) in s.p[j][al * l0..(al + 1) * l0].iter().enumerate() {
-                    if pv == 0.0 {
-                        continue;
-                    }
-                    for (i, &vi) in v.iter().enumerate() {
-                        let w = pv * vi;
-                        for (c, &x) in lc[j].fiber(aa, i).iter().enumerate() {
-                            s.g[c * m + al * n + i] += w * x;
+                for t in 0..terms {
+                    let v = vectors(t, j);
+                    let prow = &s.p[j][al * tl0 + t * l0..al * tl0 + (t + 1) * l0];
+                    for (aa, &pv) in prow.iter().enumerate() {
+                        if pv == 0.0 {
+                            continue;
+                        }
+                        for (i, &vi) in v.iter().enumerate() {
+                            let w = pv * vi;
+                            for (c, &x) in lc[j].fiber(aa, i).iter().enumerate() {
+                                s.g[(t * l1 + c) * m + al * n + i] += w * x;
+                            }
                         }
                     }
                 }
@@ -186,7 +209,7 @@ impl TensorTrain {
             s.s.extend_from_slice(&s.qr.r);
             for be in 0..r1 {
                 let dst = &mut s.s[be * r1..(be + 1) * r1];
-                for (c, &pv) in p_next[be * l1..(be + 1) * l1].iter().enumerate() {
+                for (c, &pv) in p_next[be * tl1..(be + 1) * tl1].iter().enumerate() {
                     for (o, &x) in dst.iter_mut().zip(&q[c * r1..(c + 1) * r1]) {
                         *o -= pv * x;
                     }
@@ -215,11 +238,14 @@ impl TensorTrain {
     }
 }
 
-/// out[a, al] (l0 x r0) = sum_{i, c, be} L_j[a, i, c] v[i] Y_j[al, i, be] q[c, be].
-fn right_interface(
+/// out[(t, a), al] (terms l0 x r0) = sum_{i, c, be} L_j[a, i, c] v(t)[i] Y_j[al, i, be]
+/// q[(t, c), be].
+#[allow(clippy::too_many_arguments)]
+fn right_interface<'v>(
     y: &TensorTrain,
     weight: &TensorTrain,
-    v: &[f64],
+    v: impl Fn(usize) -> &'v [f64],
+    terms: usize,
     j: usize,
     q: &[f64],
     t: &mut Vec<f64>,
@@ -228,32 +254,34 @@ fn right_interface(
     let (yc, lc) = (&y.cores()[j], &weight.cores()[j]);
     let (r0, n, r1) = (yc.r0(), yc.n(), yc.r1());
     let (l0, l1) = (lc.r0(), lc.r1());
-    // t[(i, c, al)] = sum_be Y[al, i, be] q[c, be]
+    let tl1 = terms * l1;
+    // t[(i, (t, c), al)] = sum_be Y[al, i, be] q[(t, c), be]
     t.clear();
-    t.resize(n * l1 * r0, 0.0);
+    t.resize(n * tl1 * r0, 0.0);
     for al in 0..r0 {
         for i in 0..n {
             let yrow = yc.fiber(al, i);
-            for c in 0..l1 {
-                t[(i * l1 + c) * r0 + al] = dot(yrow, &q[c * r1..(c + 1) * r1]);
+            for c in 0..tl1 {
+                t[(i * tl1 + c) * r0 + al] = dot(yrow, &q[c * r1..(c + 1) * r1]);
             }
         }
     }
     out.clear();
-    out.resize(l0 * r0, 0.0);
-    for aa in 0..l0 {
-        let dst = &mut out[aa * r0..(aa + 1) * r0];
-        for (i, &vi) in v.iter().enumerate() {
-            if vi == 0.0 {
-                continue;
-            }
-            for (c, &lv) in lc.fiber(aa, i).iter().enumerate() {
-                let w = vi * lv;
-                for (o, &x) in dst
-                    .iter_mut()
-                    .zip(&t[(i * l1 + c) * r0..(i * l1 + c + 1) * r0])
-                {
-                    *o += w * x;
+    out.resize(terms * l0 * r0, 0.0);
+    for term in 0..terms {
+        let v = v(term);
+        for aa in 0..l0 {
+            let dst = &mut out[(term * l0 + aa) * r0..(term * l0 + aa + 1) * r0];
+            for (i, &vi) in v.iter().enumerate() {
+                if vi == 0.0 {
+                    continue;
+                }
+                for (c, &lv) in lc.fiber(aa, i).iter().enumerate() {
+                    let w = vi * lv;
+                    let row = (i * tl1 + term * l1 + c) * r0;
+                    for (o, &x) in dst.iter_mut().zip(&t[row..row + r0]) {
+                        *o += w * x;
+                    }
                 }
             }
         }
@@ -506,6 +534,106 @@ mod tests {
             let err = rel(&fwd.to_full(), &want);
             assert!(err < 1e-10, "step {step}: err {err}");
         }
+    }
+
+    /// Several terms in one sweep at full ranks: exact too. 50 sweeps of four terms each (their
+    /// weights unequal), the mode order flipping each sweep, track the sum on full tensors to
+    /// 1e-10; and one term through `add_splitting_terms` gives `add_splitting`'s bits.
+    #[test]
+    fn at_full_ranks_a_sweep_of_several_terms_is_exact() {
+        let mut rng = Rng::new(18);
+        let shape = [4, 4, 4];
+        let mut y = left_orthogonal(&mut rng, &shape, &[4, 4]);
+        let mut want = y.to_full();
+        let l = random_tt(&mut rng, &shape, &[3, 3]);
+        let mut l_rev = l.clone();
+        l_rev.reverse_in_place(&mut Vec::new());
+        let mut s = SplittingScratch::new(3, 4, 4, 12);
+        let mut reversed = false;
+        let a = 0.97;
+        for sweep in 0..50 {
+            let b: Vec<f64> = (0..4).map(|t| 0.05 * (t + 1) as f64).collect();
+            let vs: Vec<Vec<Vec<f64>>> = (0..4).map(|_| random_vectors(&mut rng, &shape)).collect();
+            want.iter_mut().for_each(|w| *w *= a);
+            for (bt, v) in b.iter().zip(&vs) {
+                for (w, t) in want.iter_mut().zip(term_full(&l, v, *bt)) {
+                    *w += t;
+                }
+            }
+            y.reverse_in_place(&mut Vec::new());
+            reversed = !reversed;
+            let lw = if reversed { &l_rev } else { &l };
+            let at =
+                |t: usize, j: usize| -> &[f64] { if reversed { &vs[t][2 - j] } else { &vs[t][j] } };
+            y.add_splitting_terms(a, &b, lw, at, &mut s).unwrap();
+            assert!(left_orthonormality(&y) < 1e-12, "sweep {sweep}");
+            let mut fwd = y.clone();
+            if reversed {
+                fwd.reverse_in_place(&mut Vec::new());
+            }
+            let err = rel(&fwd.to_full(), &want);
+            assert!(err < 1e-10, "sweep {sweep}: err {err}");
+        }
+        let vs = random_vectors(&mut rng, &y.shape());
+        let mut one = y.clone();
+        y.add_splitting(0.9, 0.3, &l, &vs, &mut s).unwrap();
+        one.add_splitting_terms(0.9, &[0.3], &l, |_, j| &vs[j], &mut s)
+            .unwrap();
+        assert_eq!(one, y);
+    }
+
+    /// Matrices (d = 2), a sum of three terms below full rank: the sweep is Y + P_T(D) for D
+    /// the sum, at the new left frame U and the old right frame V, computed densely (1e-12).
+    #[test]
+    fn a_matrix_sweep_of_several_terms_is_the_tangent_projection_of_their_sum() {
+        let mut rng = Rng::new(22);
+        let mut y = left_orthogonal(&mut rng, &[6, 7], &[3]);
+        y.reverse_in_place(&mut Vec::new());
+        let (m, n, r) = (7, 6, 3);
+        let v = y.cores()[1].data().to_vec();
+        let before = y.to_full();
+        let l = random_tt(&mut rng, &[m, n], &[2]);
+        let b = [0.3, -0.2, 0.1];
+        let vs: Vec<Vec<Vec<f64>>> = (0..3).map(|_| random_vectors(&mut rng, &[m, n])).collect();
+        let mut dmat = vec![0.0; m * n];
+        for (bt, vt) in b.iter().zip(&vs) {
+            for (o, t) in dmat.iter_mut().zip(term_full(&l, vt, *bt)) {
+                *o += t;
+            }
+        }
+        let a = 0.9;
+        let mut s = SplittingScratch::new(2, r, m, 6);
+        y.add_splitting_terms(a, &b, &l, |t, j| &vs[t][j], &mut s)
+            .unwrap();
+        let u = y.cores()[0].data().to_vec();
+        // U U^T D + D V^T V - U U^T D V^T V
+        let mut pu = vec![0.0; m * n];
+        for i in 0..m {
+            for k in 0..m {
+                let w: f64 = (0..r).map(|c| u[i * r + c] * u[k * r + c]).sum();
+                for jj in 0..n {
+                    pu[i * n + jj] += w * dmat[k * n + jj];
+                }
+            }
+        }
+        let proj_v = |x: &[f64]| {
+            let mut out = vec![0.0; m * n];
+            for jj in 0..n {
+                for k in 0..n {
+                    let w: f64 = (0..r).map(|c| v[c * n + jj] * v[c * n + k]).sum();
+                    for i in 0..m {
+                        out[i * n + jj] += x[i * n + k] * w;
+                    }
+                }
+            }
+            out
+        };
+        let (pv, puv) = (proj_v(&dmat), proj_v(&pu));
+        let want: Vec<f64> = (0..m * n)
+            .map(|e| a * before[e] + pu[e] + pv[e] - puv[e])
+            .collect();
+        let err = rel(&y.to_full(), &want);
+        assert!(err < 1e-12, "err {err}");
     }
 
     /// Orthonormal cores after a step (1e-12) and the norm returned is the tensor's, over 20
