@@ -149,12 +149,14 @@ fn timing_cold(spec: &ValidSpec, what: &ergodic_engine::tt::TensorTrain) {
     }
 }
 
-const UPDATES: [(WUpdate, u32); 5] = [
+const UPDATES: [(WUpdate, u32); 7] = [
     (WUpdate::Reference, 1),
     (WUpdate::Fast, 1),
     (WUpdate::Splitting, 1),
     (WUpdate::Fast, 10),
     (WUpdate::Splitting, 10),
+    (WUpdate::Batched, 1),
+    (WUpdate::Batched, 10),
 ];
 
 /// The controllers of `UPDATES` stepped in turn, one step each per round (so that the load
@@ -281,7 +283,7 @@ fn quality15() {
             .collect(),
     ];
     for x0 in &starts {
-        for update in [WUpdate::Fast, WUpdate::Splitting] {
+        for update in [WUpdate::Fast, WUpdate::Splitting, WUpdate::Batched] {
             let mut c = make(update, None, 1e-6, 1e-2);
             let t0 = Instant::now();
             let (path, own) = closed_loop(&mut c, x0, steps);
@@ -338,7 +340,7 @@ fn quality(
         let mut dense = dense_controller(spec, 8 << 30).unwrap();
         let dense_tail = tail(&closed_loop(&mut dense, x0, steps).1);
         for &cap in caps {
-            for u in [WUpdate::Fast, WUpdate::Splitting] {
+            for u in [WUpdate::Fast, WUpdate::Splitting, WUpdate::Batched] {
                 let mut s = spec.clone();
                 s.update = u;
                 s.w_max_rank = Some(cap);
@@ -407,7 +409,7 @@ fn quality3() {
             let dl = tail(&closed_loop(&mut dense(), &x0, steps).1);
             let mut line = format!("| {name} | {x0:?} |");
             for cap in [5, 8] {
-                for update in [WUpdate::Fast, WUpdate::Splitting] {
+                for update in [WUpdate::Fast, WUpdate::Splitting, WUpdate::Batched] {
                     let o = TtControllerOptions {
                         update,
                         w_max_rank: Some(cap),

@@ -132,8 +132,9 @@ pub struct ControllerSpec {
     #[serde(default)]
     pub metric_every: Option<u32>,
     /// How each step rounds W(t): `fast` (the default), `reference` (the first update, which
-    /// sessions stored before `update` existed continue with) or `splitting` (fixed ranks,
-    /// rounded every tenth step until they reach the cap); see `control::WUpdate`.
+    /// sessions stored before `update` existed continue with), `splitting` (fixed ranks,
+    /// rounded every tenth step until they reach the cap) or `batched` (samples held exactly
+    /// and folded in with one splitting sweep every tenth step); see `control::WUpdate`.
     #[serde(default)]
     pub update: Option<WUpdate>,
     /// `first_order` (the default: the command is a velocity) or `second_order` (the command

@@ -71,6 +71,7 @@ fn tt_and_dense_steps_do_not_allocate() {
         (WUpdate::Fast, 7),
         (WUpdate::Reference, 1),
         (WUpdate::Splitting, 1),
+        (WUpdate::Batched, 1),
     ] {
         let opts = TtControllerOptions {
             update,
@@ -83,15 +84,16 @@ fn tt_and_dense_steps_do_not_allocate() {
             0,
             "TT step allocated ({update:?}, metric every {metric_every})"
         );
-        if update == WUpdate::Splitting {
-            // every bond at the cap (6): the splitting sweep took the counted steps
+        if matches!(update, WUpdate::Splitting | WUpdate::Batched) {
+            // every bond at the cap (6): the splitting sweep took the counted steps (the
+            // batched update's folds and the steps that hold a sample)
             assert_eq!(tt.w_ranks(), vec![6; 3]);
         }
     }
     // Below the cap (40: the middle bond grows for hundreds of steps), with ranks that grow
     // during the counted steps: the fast update, and the splitting one's steps with the
-    // fast ones between.
-    for update in [WUpdate::Fast, WUpdate::Splitting] {
+    // fast ones between; the batched one's held samples and folds among them.
+    for update in [WUpdate::Fast, WUpdate::Splitting, WUpdate::Batched] {
         let opts = TtControllerOptions {
             update,
             w_max_rank: Some(40),

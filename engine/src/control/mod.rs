@@ -11,11 +11,13 @@
 
 mod dense;
 mod gradient;
+mod held;
 mod tt;
 
 pub use dense::{DENSE_MAX_DIM, DenseController};
+pub use held::HeldTerm;
 pub use tt::{
-    SPLIT_EXACT_TOLERANCE, SPLIT_ROUND_EVERY, SPLIT_ROUNDS_FIRST, TtController,
+    BATCH_STEPS, SPLIT_EXACT_TOLERANCE, SPLIT_ROUND_EVERY, SPLIT_ROUNDS_FIRST, TtController,
     TtControllerOptions, TtState, WUpdate, default_w_rank,
 };
 
@@ -475,6 +477,8 @@ impl Kinematics {
     }
 }
 
+#[cfg(test)]
+mod batched_tests;
 #[cfg(test)]
 mod dynamics_tests;
 #[cfg(test)]

@@ -22,6 +22,7 @@ fn update_names_parse() {
     assert_eq!(parse("fast"), Ok(WUpdate::Fast));
     assert_eq!(parse("reference"), Ok(WUpdate::Reference));
     assert_eq!(parse("splitting"), Ok(WUpdate::Splitting));
+    assert_eq!(parse("batched"), Ok(WUpdate::Batched));
     assert!(parse("ksl").is_err());
 }
 

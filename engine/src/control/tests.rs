@@ -85,6 +85,8 @@ fn tight_tt_and_dense_trajectories_agree_step_by_step() {
         (3, WUpdate::Reference),
         (2, WUpdate::Splitting),
         (3, WUpdate::Splitting),
+        (2, WUpdate::Batched),
+        (3, WUpdate::Batched),
     ] {
         let g = mixture(d);
         let pdf = |y: &[f64]| g.pdf(y);
@@ -103,9 +105,10 @@ fn tight_tt_and_dense_trajectories_agree_step_by_step() {
         let steps = 2000;
         let (pd, md) = run(&mut dense, &x0, steps);
         let (pt, mt) = run(&mut tt, &x0, steps);
-        if update == WUpdate::Splitting {
+        if matches!(update, WUpdate::Splitting | WUpdate::Batched) {
             // The bonds reached their full rank (8), so the splitting update took the steps
-            // from then on (it keeps the ranks; below full rank the fast one steps).
+            // from then on (it keeps the ranks; below full rank the fast one steps), and the
+            // batched one held samples and folded them.
             assert_eq!(
                 tt.w_ranks(),
                 vec![8; d - 1],
@@ -130,10 +133,19 @@ fn tight_tt_and_dense_trajectories_agree_step_by_step() {
             .map(|(a, b)| (a - b).abs())
             .fold(0.0, f64::max);
         assert!(err < 1e-8, "d {d}, {update:?}: W(t) differs by {err}");
-        for (a, b) in md.iter().zip(&mt) {
+        for (k, b) in mt.iter().enumerate() {
+            // The batched update reports W(t)'s metric as of its last fold, at most
+            // BATCH_STEPS - 1 steps back; the others each step's own.
+            let back = if update == WUpdate::Batched {
+                BATCH_STEPS - 1
+            } else {
+                0
+            };
+            let close = |a: &f64| (a - b).abs() <= 1e-8 * (1.0 + a.abs());
             assert!(
-                (a - b).abs() <= 1e-8 * (1.0 + a.abs()),
-                "d {d}: metric {a} vs {b}"
+                md[k.saturating_sub(back)..=k].iter().any(close),
+                "d {d}, {update:?}, step {k}: metric {b} vs {}",
+                md[k]
             );
         }
     }
@@ -168,6 +180,8 @@ fn default_tt_metric_curve_follows_the_dense_one() {
         (3, WUpdate::Fast),
         (2, WUpdate::Splitting),
         (3, WUpdate::Splitting),
+        (2, WUpdate::Batched),
+        (3, WUpdate::Batched),
     ] {
         let g = mixture(d);
         let pdf = |y: &[f64]| g.pdf(y);

@@ -10,9 +10,12 @@
 //! Nothing is allocated after construction. Two updates compute that step: the fast one
 //! (`tt/block_add.rs`, `tt/gram.rs`, `control/gradient.rs`) and the first phase's, kept as
 //! the reference it is tested against and for sessions stored before it (`WUpdate`); a
-//! third, `splitting` (`tt/splitting.rs`), keeps the ranks fixed between roundings.
+//! third, `splitting` (`tt/splitting.rs`), keeps the ranks fixed between roundings, and a
+//! fourth, `batched`, holds the samples of [`BATCH_STEPS`] steps exactly (`control/held.rs`)
+//! and folds them in with one splitting sweep.
 
-use super::gradient::Sweeps;
+use super::gradient::{Dots, Sweeps};
+use super::held::{Held, HeldTerm};
 use super::{ControlError, Controller, Kinematics, Motion, Step};
 use crate::spectral::{CosineBasis, SpectralError, lambda_power_tt};
 use crate::tt::{
@@ -42,7 +45,7 @@ pub struct TtControllerOptions {
 }
 
 /// How a step rounds W(t) back under its rank cap after adding the new sample (the spec's
-/// `[controller] update`: `fast`, the default, `reference` or `splitting`).
+/// `[controller] update`: `fast`, the default, `reference`, `splitting` or `batched`).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum WUpdate {
@@ -61,7 +64,20 @@ pub enum WUpdate {
     /// (and with `w_tolerance` under [`SPLIT_EXACT_TOLERANCE`], an exact path asked for,
     /// none: the fast update until the full ranks).
     Splitting,
+    /// The splitting update every [`BATCH_STEPS`] steps: in between, a step holds its sample
+    /// exactly (Y is only scaled) and the gradient adds each held sample's part to Y's, so
+    /// the control law sees W(t) whole; the [`BATCH_STEPS`]-th step folds the held samples
+    /// into Y with one splitting sweep. Where the splitting update would round (below the
+    /// full ranks, after the first [`SPLIT_ROUNDS_FIRST`] steps), each
+    /// [`SPLIT_ROUND_EVERY`]-th fold takes its last sample with the fast update instead;
+    /// the first steps, and every step of a tight tolerance below the full ranks, are fast
+    /// updates. The metric is W(t)'s as of the last fold, computed there when one of the
+    /// batch's steps was due by `metric_every` (so it lags by at most a batch).
+    Batched,
 }
+
+/// The batched update's batch: a fold every this many steps.
+pub const BATCH_STEPS: usize = 10;
 
 /// Below its full ranks, the splitting update rounds W(t) with the fast update every this
 /// many steps (counted from the start): often enough that the ranks grow as the tolerance
@@ -128,6 +144,8 @@ pub struct TtController {
     full_bonds: Vec<usize>,
     buf: Buffers,
     sweeps: Sweeps,
+    dots: Dots,
+    held: Held,
     /// phi, dphi and b in reversed mode order.
     phi_rev: Vec<Vec<f64>>,
     dphi_rev: Vec<Vec<f64>>,
@@ -138,19 +156,21 @@ pub struct TtController {
     options: TtControllerOptions,
 }
 
-/// Lambda^(1/2), the all-ones train, Y-hat = Lambda^(1/2) (.) W-hat and G = Lambda (.) W-hat.
+/// Lambda^(1/2), the all-ones train, Y-hat = Lambda^(1/2) (.) W-hat, G = Lambda (.) W-hat
+/// and L2 = Lambda^(1/2) (.) Lambda^(1/2) (the held samples' weight).
 #[derive(Debug, Clone)]
 struct Fixed {
     half: TensorTrain,
     ones: TensorTrain,
     yhat: TensorTrain,
     g: TensorTrain,
+    l2: TensorTrain,
 }
 
 impl Fixed {
     fn reversed(&self, scratch: &mut Vec<f64>) -> Self {
         let mut r = self.clone();
-        for t in [&mut r.half, &mut r.ones, &mut r.yhat, &mut r.g] {
+        for t in [&mut r.half, &mut r.ones, &mut r.yhat, &mut r.g, &mut r.l2] {
             t.reverse_in_place(scratch);
         }
         r
@@ -171,6 +191,8 @@ pub struct TtState {
     /// The metric as last computed (`None`: recompute it from `y`, as a state taken before
     /// `metric_every` existed, when the metric was computed every step, needs).
     pub metric: Option<f64>,
+    /// The batched update's samples not yet folded into `y` (empty for the other updates).
+    pub held: Vec<HeldTerm>,
 }
 
 /// Preallocated sweep storage.
@@ -298,6 +320,10 @@ impl TtController {
             .and_then(|p| p.round(prod))
             .map_err(tt_err)?;
         let yhat_norm2 = yhat.dot(&yhat).map_err(tt_err)?;
+        let l2 = half
+            .hadamard(&half)
+            .and_then(|p| p.round(prod))
+            .map_err(tt_err)?;
         let ones = TensorTrain::rank1(
             &basis
                 .sizes()
@@ -311,11 +337,26 @@ impl TtController {
         let r = (cap + rl).max(g.max_rank()).max(yhat.max_rank());
         let mut y = TensorTrain::zeros(basis.sizes()).map_err(tt_err)?;
         y.reserve_ranks(cap + rl);
+        let held = Held::new(
+            basis.sizes(),
+            if options.update == WUpdate::Batched {
+                BATCH_STEPS
+            } else {
+                0
+            },
+            l2.max_rank(),
+        );
+        let term = if options.update == WUpdate::Batched {
+            BATCH_STEPS * rl
+        } else {
+            rl
+        };
         let fwd = Fixed {
             half,
             ones,
             yhat,
             g,
+            l2,
         };
         let mut scratch = Vec::new();
         let rev = fwd.reversed(&mut scratch);
@@ -338,10 +379,12 @@ impl TtController {
             gram: GramWorkspace::new(cap + rl, n),
             ortho: OrthoScratch::new(d, cap + rl, n),
             blocks: BlockAddScratch::new(cap + rl, n, rl),
-            split: SplittingScratch::new(d, cap, n, rl),
+            split: SplittingScratch::new(d, cap, n, term),
             full_bonds,
             buf: Buffers::new(d, r, rl, n),
             sweeps: Sweeps::new(d, r, rl, n),
+            dots: Dots::new(d, r, rl, n),
+            held,
             trunc: Truncation::new(options.w_tolerance, cap),
             what,
             half_report,
@@ -374,9 +417,15 @@ impl TtController {
     pub fn w(&self, tolerance: f64) -> Result<TensorTrain, ControlError> {
         let sizes = self.what.shape();
         let (inv, _) = lambda_power_tt(&sizes, -0.5, tolerance.max(1e-12), 64)?;
-        inv.hadamard(&self.y_forward())
-            .and_then(|p| p.round(Truncation::tolerance(tolerance)))
-            .map_err(tt_err)
+        let mut w = inv.hadamard(&self.y_forward()).map_err(tt_err)?;
+        // The held samples: W(t) = Lambda^(-1/2) (.) Y + sum_s w_s Phi(x_s).
+        for t in self.held.terms() {
+            let mut phi = t.phi;
+            phi[0].iter_mut().for_each(|x| *x *= t.weight);
+            let term = TensorTrain::rank1(&phi).map_err(tt_err)?;
+            w = w.add(&term).map_err(tt_err)?;
+        }
+        w.round(Truncation::tolerance(tolerance)).map_err(tt_err)
     }
 
     /// Everything a snapshot needs to continue this controller bit for bit.
@@ -387,6 +436,7 @@ impl TtController {
             reversed: self.reversed,
             canonical: self.canonical,
             metric: Some(self.metric),
+            held: self.held.terms(),
         }
     }
 
@@ -402,6 +452,29 @@ impl TtController {
                 got: state.y.ndim(),
             });
         }
+        let sizes = self.what.shape();
+        if state.held.len() >= self.held.capacity().max(1)
+            || (!state.held.is_empty() && !state.canonical)
+        {
+            return Err(ControlError::Setting {
+                field: "held",
+                value: state.held.len() as f64,
+                why: "a state holds fewer samples than a batch, and only for the batched update, whose Y is left-orthogonal",
+            });
+        }
+        for t in &state.held {
+            let shape_ok =
+                t.phi.len() == sizes.len() && t.phi.iter().zip(&sizes).all(|(p, &n)| p.len() == n);
+            if !shape_ok || !t.weight.is_finite() || t.phi.iter().flatten().any(|x| !x.is_finite())
+            {
+                return Err(ControlError::Setting {
+                    field: "held",
+                    value: t.weight,
+                    why: "a held sample has the basis's shape and finite values",
+                });
+            }
+        }
+        self.held.set(&state.held);
         self.y = state.y;
         self.reversed = state.reversed;
         self.canonical = state.canonical;
@@ -451,6 +524,7 @@ impl TtController {
         std::mem::swap(&mut self.reversed, &mut old.reversed);
         std::mem::swap(&mut self.canonical, &mut old.canonical);
         std::mem::swap(&mut self.y_norm, &mut old.y_norm);
+        std::mem::swap(&mut self.held, &mut old.held);
         self.metric = if self.kin.steps() == 0 {
             f64::NAN
         } else {
@@ -514,6 +588,136 @@ impl TtController {
                     && !step.is_multiple_of(SPLIT_ROUND_EVERY)))
     }
 
+    /// The fast (or reference) update: adds alpha Lambda^(1/2) (.) Phi(x) and rounds.
+    fn round_update(&mut self, alpha: f64) -> Result<(), ControlError> {
+        let (fixed, phi) = if self.reversed {
+            (&self.rev, &self.phi_rev)
+        } else {
+            (&self.fwd, &self.kin.phi)
+        };
+        if self.canonical {
+            // Y is left-orthogonal: orthogonalise only the new columns, then reversing the
+            // mode order makes it right-orthogonal, ready for the truncating sweep.
+            match self.options.update {
+                WUpdate::Reference => self.y.add_left_orthogonal(
+                    1.0 - alpha,
+                    alpha,
+                    Some(&fixed.half),
+                    phi,
+                    &mut self.ortho,
+                ),
+                WUpdate::Fast | WUpdate::Splitting | WUpdate::Batched => {
+                    self.y.add_left_orthogonal_blocks(
+                        1.0 - alpha,
+                        alpha,
+                        Some(&fixed.half),
+                        phi,
+                        &mut self.blocks,
+                    )
+                }
+            }
+            self.y.reverse_in_place(&mut self.buf.scratch);
+            self.reversed = !self.reversed;
+            self.y_norm = match self.options.update {
+                WUpdate::Reference => self.y.truncate_sweep(self.trunc, &mut self.ws),
+                WUpdate::Fast | WUpdate::Splitting | WUpdate::Batched => {
+                    self.y.truncate_sweep_gram(self.trunc, &mut self.gram)
+                }
+            }
+            .map_err(tt_err)?;
+        } else {
+            self.y.axpby_weighted(
+                1.0 - alpha,
+                alpha,
+                Some(&fixed.half),
+                phi,
+                &mut self.buf.scratch,
+            );
+            self.y_norm = self
+                .y
+                .round_in_place(self.trunc, &mut self.ws)
+                .map_err(tt_err)?;
+            self.canonical = true;
+        }
+        Ok(())
+    }
+
+    /// Whether this step is one of the batched update's (a function of the options, the
+    /// step count, Y's ranks and the samples held, all of which a snapshot carries).
+    fn batches(&self, step: u64) -> bool {
+        self.options.update == WUpdate::Batched
+            && (!self.held.is_empty()
+                || (self.canonical
+                    && (self.at_full_bonds()
+                        || (self.options.w_tolerance >= SPLIT_EXACT_TOLERANCE
+                            && step > SPLIT_ROUNDS_FIRST))))
+    }
+
+    /// A batched step: holds the sample and scales Y, and at the batch's last sample folds
+    /// them all into Y with one splitting sweep (below the full ranks, each
+    /// [`SPLIT_ROUND_EVERY`]-th fold takes its last sample with the fast update, so the
+    /// ranks can grow). True when it folded.
+    fn step_batched(&mut self, alpha: f64, step: u64) -> Result<bool, ControlError> {
+        let folds = self.held.len() + 1 == self.held.capacity();
+        let grows = folds
+            && !self.at_full_bonds()
+            && step.is_multiple_of(SPLIT_ROUND_EVERY * BATCH_STEPS as u64);
+        if grows {
+            self.fold()?;
+            self.round_update(alpha)?;
+            return Ok(true);
+        }
+        let d = self.y.ndim();
+        // Y is left-orthogonal: its last stored core carries the scale.
+        self.y.cores_mut()[d - 1].scale(1.0 - alpha);
+        self.y_norm *= (1.0 - alpha).abs();
+        self.held.scale(1.0 - alpha);
+        self.held.push(alpha, &self.kin.phi);
+        if folds {
+            self.fold()?;
+        }
+        Ok(folds)
+    }
+
+    /// Folds the held samples into Y (one splitting sweep; Y ends left-orthogonal in the
+    /// other mode order).
+    fn fold(&mut self) -> Result<(), ControlError> {
+        if self.held.is_empty() {
+            return Ok(());
+        }
+        self.y.reverse_in_place(&mut self.buf.scratch);
+        self.reversed = !self.reversed;
+        let fixed = if self.reversed { &self.rev } else { &self.fwd };
+        let (held, reversed) = (&self.held, self.reversed);
+        self.y_norm = self
+            .y
+            .add_splitting_terms(
+                1.0,
+                held.weights(),
+                &fixed.half,
+                |t, j| held.phi(t, j, reversed),
+                &mut self.split,
+            )
+            .map_err(tt_err)?;
+        self.held.clear();
+        Ok(())
+    }
+
+    /// Whether step `step` recomputes the metric: every `metric_every` steps from the
+    /// first; with the batched update only when nothing is held, at a fold when one of the
+    /// batch's steps was due (the metric is then W(t)'s as folded).
+    fn metric_due(&self, step: u64, folded: bool) -> bool {
+        let every = u64::from(self.options.metric_every);
+        let due = |s: u64| s >= 1 && (s - 1).is_multiple_of(every);
+        if !self.held.is_empty() {
+            false
+        } else if folded {
+            (step.saturating_sub(BATCH_STEPS as u64 - 1)..=step).any(due)
+        } else {
+            due(step)
+        }
+    }
+
     /// ||Y - Y-hat||^2 = ||Y||^2 - 2 <Y, Y-hat> + ||Y-hat||^2 (allocation-free).
     fn current_metric(&mut self) -> f64 {
         let yhat = if self.reversed {
@@ -538,12 +742,9 @@ impl Controller for TtController {
             self.phi_rev[d - 1 - j].copy_from_slice(&self.kin.phi[j]);
             self.dphi_rev[d - 1 - j].copy_from_slice(&self.kin.dphi[j]);
         }
-        let (fixed, phi) = if self.reversed {
-            (&self.rev, &self.phi_rev)
-        } else {
-            (&self.fwd, &self.kin.phi)
-        };
-        let split = self.splits_at(self.kin.steps());
+        let step = self.kin.steps();
+        let split = self.splits_at(step);
+        let mut folded = false;
         if split {
             // Y is left-orthogonal: reversing the mode order makes it right-orthogonal, as
             // the splitting sweep needs; the fixed trains and phi then in the new order.
@@ -558,47 +759,10 @@ impl Controller for TtController {
                 .y
                 .add_splitting(1.0 - alpha, alpha, &fixed.half, phi, &mut self.split)
                 .map_err(tt_err)?;
-        } else if self.canonical {
-            // Y is left-orthogonal: orthogonalise only the new columns, then reversing the
-            // mode order makes it right-orthogonal, ready for the truncating sweep.
-            match self.options.update {
-                WUpdate::Reference => self.y.add_left_orthogonal(
-                    1.0 - alpha,
-                    alpha,
-                    Some(&fixed.half),
-                    phi,
-                    &mut self.ortho,
-                ),
-                WUpdate::Fast | WUpdate::Splitting => self.y.add_left_orthogonal_blocks(
-                    1.0 - alpha,
-                    alpha,
-                    Some(&fixed.half),
-                    phi,
-                    &mut self.blocks,
-                ),
-            }
-            self.y.reverse_in_place(&mut self.buf.scratch);
-            self.reversed = !self.reversed;
-            self.y_norm = match self.options.update {
-                WUpdate::Reference => self.y.truncate_sweep(self.trunc, &mut self.ws),
-                WUpdate::Fast | WUpdate::Splitting => {
-                    self.y.truncate_sweep_gram(self.trunc, &mut self.gram)
-                }
-            }
-            .map_err(tt_err)?;
+        } else if self.batches(step) {
+            folded = self.step_batched(alpha, step)?;
         } else {
-            self.y.axpby_weighted(
-                1.0 - alpha,
-                alpha,
-                Some(&fixed.half),
-                phi,
-                &mut self.buf.scratch,
-            );
-            self.y_norm = self
-                .y
-                .round_in_place(self.trunc, &mut self.ws)
-                .map_err(tt_err)?;
-            self.canonical = true;
+            self.round_update(alpha)?;
         }
         let (fixed, phi, dphi) = if self.reversed {
             (&self.rev, &self.phi_rev, &self.dphi_rev)
@@ -628,11 +792,17 @@ impl Controller for TtController {
                 }
                 super::gradient::gradient(&fixed.g, &fixed.ones, phi, dphi, b, -1.0, s);
             }
+            WUpdate::Batched => {
+                let s = &mut self.dots;
+                super::gradient::gradient_dots(&self.y, &fixed.half, phi, dphi, b, 1.0, s);
+                self.held.gradient(&fixed.l2, self.reversed, phi, dphi, b);
+                super::gradient::gradient_dots(&fixed.g, &fixed.ones, phi, dphi, b, -1.0, s);
+            }
         }
         for j in 0..d {
             self.kin.b[j] = if self.reversed { b[d - 1 - j] } else { b[j] };
         }
-        if (self.kin.steps() - 1).is_multiple_of(u64::from(self.options.metric_every)) {
+        if self.metric_due(step, folded) {
             self.metric = self.current_metric();
         }
         Ok(self.kin.command(self.metric))
@@ -653,6 +823,7 @@ impl Controller for TtController {
             self.reversed = false;
         }
         self.y.set_zero();
+        self.held.clear();
         self.canonical = false;
         self.y_norm = 0.0;
         self.metric = f64::NAN;

@@ -1,0 +1,184 @@
+//! The batched update's held terms: the last steps' samples, kept exactly until one
+//! splitting sweep folds them into Y together, and their part of the gradient (each
+//! sample's <L2 (.) Phi(x_s), dPhi(x) / dy_i>, L2 = Lambda^(1/2) (.) Lambda^(1/2) rounded,
+//! the weight a folded term gets from the gradient of Y: O(d K R^2) a term).
+
+use crate::tt::{TensorTrain, scratch_vecs};
+
+/// One held sample of a snapshot: its weight in W(t) and its basis values on each axis, in
+/// the modes' own order.
+#[derive(Debug, Clone, PartialEq)]
+pub struct HeldTerm {
+    /// The sample's weight in W(t) now (its step's alpha times each later (1 - alpha)).
+    pub weight: f64,
+    /// phi_j(x_s) for each axis j.
+    pub phi: Vec<Vec<f64>>,
+}
+
+/// Up to `batch` samples and the gradient's scratch.
+#[derive(Debug)]
+pub(super) struct Held {
+    weights: Vec<f64>,
+    /// phi[t][j]: sample t's basis values on axis j (modes' own order); the first
+    /// `weights.len()` are in use.
+    phi: Vec<Vec<Vec<f64>>>,
+    /// Per core: the weight's core contracted with phi_s (.) phi (e) and phi_s (.) dphi (g).
+    e: Vec<Vec<f64>>,
+    g: Vec<Vec<f64>>,
+    right: Vec<Vec<f64>>,
+    left: Vec<f64>,
+    left_next: Vec<f64>,
+}
+
+impl Held {
+    /// Room for `batch` samples on axes of these sizes and a weight of rank up to `rank`.
+    pub(super) fn new(sizes: &[usize], batch: usize, rank: usize) -> Self {
+        let d = sizes.len();
+        Self {
+            weights: Vec::with_capacity(batch),
+            phi: (0..batch)
+                .map(|_| sizes.iter().map(|&n| vec![0.0; n]).collect())
+                .collect(),
+            e: scratch_vecs(d, rank * rank),
+            g: scratch_vecs(d, rank * rank),
+            right: scratch_vecs(d + 1, rank),
+            left: Vec::with_capacity(rank),
+            left_next: Vec::with_capacity(rank),
+        }
+    }
+
+    pub(super) fn len(&self) -> usize {
+        self.weights.len()
+    }
+
+    pub(super) fn is_empty(&self) -> bool {
+        self.weights.is_empty()
+    }
+
+    pub(super) fn capacity(&self) -> usize {
+        self.phi.len()
+    }
+
+    pub(super) fn clear(&mut self) {
+        self.weights.clear();
+    }
+
+    pub(super) fn weights(&self) -> &[f64] {
+        &self.weights
+    }
+
+    /// Every held weight times `a` (a step's 1 - alpha).
+    pub(super) fn scale(&mut self, a: f64) {
+        self.weights.iter_mut().for_each(|w| *w *= a);
+    }
+
+    /// Holds one more sample (there must be room).
+    pub(super) fn push(&mut self, weight: f64, phi: &[Vec<f64>]) {
+        let t = self.weights.len();
+        for (dst, src) in self.phi[t].iter_mut().zip(phi) {
+            dst.copy_from_slice(src);
+        }
+        self.weights.push(weight);
+    }
+
+    /// Sample t's values on axis j of a train stored in reversed mode order when `reversed`.
+    pub(super) fn phi(&self, t: usize, j: usize, reversed: bool) -> &[f64] {
+        let p = &self.phi[t];
+        if reversed { &p[p.len() - 1 - j] } else { &p[j] }
+    }
+
+    /// The samples as a snapshot keeps them.
+    pub(super) fn terms(&self) -> Vec<HeldTerm> {
+        self.weights
+            .iter()
+            .zip(&self.phi)
+            .map(|(&weight, phi)| HeldTerm {
+                weight,
+                phi: phi.clone(),
+            })
+            .collect()
+    }
+
+    /// Takes a snapshot's samples; the caller has checked their count and shapes.
+    pub(super) fn set(&mut self, terms: &[HeldTerm]) {
+        self.clear();
+        for t in terms {
+            self.push(t.weight, &t.phi);
+        }
+    }
+
+    /// Adds sum_s w_s <L2 (.) Phi(x_s), dPhi(x) / dy_i> to b_i for every i; `l2`, `phi`,
+    /// `dphi` and `b` in the stored mode order (`reversed` as Y's).
+    pub(super) fn gradient(
+        &mut self,
+        l2: &TensorTrain,
+        reversed: bool,
+        phi: &[Vec<f64>],
+        dphi: &[Vec<f64>],
+        b: &mut [f64],
+    ) {
+        let d = l2.ndim();
+        for t in 0..self.weights.len() {
+            for (j, core) in l2.cores().iter().enumerate() {
+                let (r0, n, r1) = (core.r0(), core.n(), core.r1());
+                let u = {
+                    let p = &self.phi[t];
+                    if reversed { &p[d - 1 - j] } else { &p[j] }
+                };
+                let (e, g) = (&mut self.e[j], &mut self.g[j]);
+                e.clear();
+                e.resize(r0 * r1, 0.0);
+                g.clear();
+                g.resize(r0 * r1, 0.0);
+                for a in 0..r0 {
+                    let (erow, grow) = (&mut e[a * r1..(a + 1) * r1], &mut g[a * r1..(a + 1) * r1]);
+                    for i in 0..n {
+                        let (we, wg) = (u[i] * phi[j][i], u[i] * dphi[j][i]);
+                        for ((oe, og), &x) in
+                            erow.iter_mut().zip(grow.iter_mut()).zip(core.fiber(a, i))
+                        {
+                            *oe += we * x;
+                            *og += wg * x;
+                        }
+                    }
+                }
+            }
+            // right[j] = e_j ... e_{d-1} 1 (a column of r_j).
+            self.right[d].clear();
+            self.right[d].push(1.0);
+            for j in (1..d).rev() {
+                let (head, tail) = self.right.split_at_mut(j + 1);
+                let r1 = tail[0].len();
+                head[j].clear();
+                head[j].extend(
+                    self.e[j]
+                        .chunks_exact(r1)
+                        .map(|row| row.iter().zip(&tail[0]).map(|(x, y)| x * y).sum::<f64>()),
+                );
+            }
+            let w = self.weights[t];
+            self.left.clear();
+            self.left.push(1.0);
+            for j in 0..d {
+                let r1 = self.right[j + 1].len();
+                let (mut val, e, g) = (0.0, &self.e[j], &self.g[j]);
+                self.left_next.clear();
+                self.left_next.resize(r1, 0.0);
+                for (a, &lv) in self.left.iter().enumerate() {
+                    let grow = &g[a * r1..(a + 1) * r1];
+                    val += lv
+                        * grow
+                            .iter()
+                            .zip(&self.right[j + 1])
+                            .map(|(x, y)| x * y)
+                            .sum::<f64>();
+                    for (o, &x) in self.left_next.iter_mut().zip(&e[a * r1..(a + 1) * r1]) {
+                        *o += lv * x;
+                    }
+                }
+                b[j] += w * val;
+                std::mem::swap(&mut self.left, &mut self.left_next);
+            }
+        }
+    }
+}
