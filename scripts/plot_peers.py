@@ -24,6 +24,7 @@ CONTROLLERS = [
     ("tt-reference", "TT, reference update", "#9ecae1"),
     ("tt-fast", "TT, fast update (default)", "#3182bd"),
     ("tt-splitting", "TT, splitting update", "#08519c"),
+    ("tt-batched", "TT, batched update", "#08306b"),
 ]
 
 

@@ -31,6 +31,17 @@ fn code_of(r: Result<impl std::fmt::Debug, ClientError>) -> ErrorCode {
 
 #[test]
 fn kill_9_at_random_instants_loses_nothing_and_changes_no_command() {
+    kill_9_at_random_instants(None);
+}
+
+/// The same with the batched update: nine steps in ten hold their sample, so most
+/// snapshots and log restores carry held samples (snapshot version 6).
+#[test]
+fn kill_9_at_random_instants_of_a_batched_session_changes_no_command() {
+    kill_9_at_random_instants(Some(ergodic_engine::control::WUpdate::Batched));
+}
+
+fn kill_9_at_random_instants(update: Option<ergodic_engine::control::WUpdate>) {
     let rt = runtime();
     const STEPS: u64 = 400;
     // The metric every 3rd step: a restore between two computations (from a snapshot or
@@ -38,11 +49,12 @@ fn kill_9_at_random_instants_loses_nothing_and_changes_no_command() {
     let create = |id: &str| {
         let mut req = create(id);
         req.spec.controller.metric_every = Some(3);
+        req.spec.controller.update = update;
         req
     };
     // The reference: a daemon that never stops.
     let reference = {
-        let dir = scratch("kill-ref");
+        let dir = scratch(&format!("kill-ref-{update:?}"));
         let d = Daemon::start(&dir, "");
         rt.block_on(async {
             let c = d.client(Encoding::Bincode).await;
@@ -53,7 +65,7 @@ fn kill_9_at_random_instants_loses_nothing_and_changes_no_command() {
 
     // The same robot against a daemon killed with SIGKILL at random moments mid-request;
     // snapshots every 50 ms, so kills also land during snapshot writes and log rotation.
-    let dir = scratch("kill");
+    let dir = scratch(&format!("kill-{update:?}"));
     let mut d = Daemon::start(&dir, "snapshot_interval_s = 0.05\n");
     let mut seed = 0x2545_f491_4f6c_dd1du64;
     let mut rand = move || {

@@ -405,9 +405,9 @@ fn targets(spec_path: &Path, steps: usize) -> Result<()> {
     );
     println!("|---|---|---|---|---|---|---|");
     let default_cap = tt.w_max_rank();
-    let rows = [4, default_cap, 16]
-        .into_iter()
-        .flat_map(|cap| [(cap, WUpdate::Fast), (cap, WUpdate::Splitting)]);
+    let rows = [4, default_cap, 16].into_iter().flat_map(|cap| {
+        [WUpdate::Fast, WUpdate::Splitting, WUpdate::Batched].map(|update| (cap, update))
+    });
     for (cap, update) in rows {
         let mut s2 = spec.clone();
         s2.w_max_rank = Some(cap);
@@ -437,8 +437,8 @@ fn targets(spec_path: &Path, steps: usize) -> Result<()> {
     Ok(())
 }
 
-/// One row per update and metric schedule compared (the reference update, the fast one and
-/// the splitting one, each fast one also with the metric every 10 steps): the step of the
+/// One row per update and metric schedule compared (the reference update, then the fast,
+/// splitting and batched ones, each also with the metric every 10 steps): the step of the
 /// controller `make` builds for it, and its median against the first row's.
 fn schedule_rows(
     case: &str,
@@ -453,6 +453,8 @@ fn schedule_rows(
         (WUpdate::Fast, 10),
         (WUpdate::Splitting, 1),
         (WUpdate::Splitting, 10),
+        (WUpdate::Batched, 1),
+        (WUpdate::Batched, 10),
     ] {
         let t = time_steps(&mut make(update, every)?, x0, steps.min(50), steps)?;
         let base = *base.get_or_insert(t.median);

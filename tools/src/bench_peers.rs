@@ -1,7 +1,8 @@
 //! `ergodic bench peers`: the control step of the paper's Table II 6D cases (K = 10, N = 10:
 //! GMMs of 2, 4, 6 spherical components of variance 0.005, and uniform) and Fig. 4's 15D case
 //! (K = 5, N = 10, one centred Gaussian of variance 0.015), in one run, with the TT controller
-//! (the fast W(t) update, the reference one and the splitting one) and, for d <= 7, the
+//! (the fast W(t) update, the reference one, the splitting one and the batched one) and,
+//! for d <= 7, the
 //! dense controller; with
 //! `--ttpy FILE`, beside the authors' library's step on the same cases as measured by
 //! `scripts/ttpy_peer.py`, and the speed-up over it.
@@ -212,6 +213,7 @@ struct Row {
     fast: StepTimes,
     reference: StepTimes,
     splitting: StepTimes,
+    batched: StepTimes,
     dense: Option<StepTimes>,
 }
 
@@ -219,7 +221,7 @@ struct Row {
 pub fn run(args: &Peers) -> Result<()> {
     // Read the peer's file first: a bad file fails before minutes of measuring.
     let peer = args.ttpy.as_deref().map(read_peer_csv).transpose()?;
-    let per_case = |c: &Case| 3 + u64::from(c.d <= 7);
+    let per_case = |c: &Case| 4 + u64::from(c.d <= 7);
     let pb = progress::bar(CASES.iter().map(per_case).sum(), "bench peers");
     let mut rows = Vec::new();
     for case in &CASES {
@@ -245,6 +247,7 @@ pub fn run(args: &Peers) -> Result<()> {
             ("tt-fast", &row.fast),
             ("tt-reference", &row.reference),
             ("tt-splitting", &row.splitting),
+            ("tt-batched", &row.batched),
         ] {
             line(who, args.steps, &PeerStep::from(t));
         }
@@ -292,6 +295,7 @@ fn measure(case: &Case, args: &Peers, done: &dyn Fn()) -> Result<Row> {
     };
     let ref_t = other(WUpdate::Reference)?;
     let split_t = other(WUpdate::Splitting)?;
+    let batched_t = other(WUpdate::Batched)?;
     let dense = if case.d <= 7 {
         let mut dense = DenseController::new(motion, &basis, what.to_full(), 8 << 30)?;
         let t = time_steps(&mut dense, &x0, args.warmup.min(20), args.dense_steps)?;
@@ -306,6 +310,7 @@ fn measure(case: &Case, args: &Peers, done: &dyn Fn()) -> Result<Row> {
         fast: fast_t,
         reference: ref_t,
         splitting: split_t,
+        batched: batched_t,
         dense,
     })
 }
@@ -316,19 +321,19 @@ fn speedup(theirs: f64, ours: f64) -> String {
 }
 
 fn print_table(rows: &[Row], peer: Option<&BTreeMap<String, PeerStep>>) {
-    let mut head = "| case | d, K, N | W-hat ranks | W(t) cap | TT, fast update (median / p99 / max) | TT, reference update (median / p99 / max) | TT, splitting update (median / p99 / max) | dense (median / p99 / max) |".to_string();
-    let mut rule = "|---|---|---|---|---|---|---|---|".to_string();
+    let mut head = "| case | d, K, N | W-hat ranks | W(t) cap | TT, fast update (median / p99 / max) | TT, reference update (median / p99 / max) | TT, splitting update (median / p99 / max) | TT, batched update (median / p99 / max) | dense (median / p99 / max) |".to_string();
+    let mut rule = "|---|---|---|---|---|---|---|---|---|".to_string();
     if peer.is_some() {
         head.push_str(
-            " ttpy (median / p99 / max) | ttpy / TT fast (median) | ttpy / TT reference (median) | ttpy / TT splitting (median) |",
+            " ttpy (median / p99 / max) | ttpy / TT fast (median) | ttpy / TT reference (median) | ttpy / TT splitting (median) | ttpy / TT batched (median) |",
         );
-        rule.push_str("---|---|---|---|");
+        rule.push_str("---|---|---|---|---|");
     }
     println!("{head}\n{rule}");
     for (case, row) in CASES.iter().zip(rows) {
         let dense = row.dense.as_ref().map_or("-".to_string(), fmt_times);
         let mut line = format!(
-            "| {} | {}, {}, {NODES} | {:?} | {} | {} | {} | {} | {dense} |",
+            "| {} | {}, {}, {NODES} | {:?} | {} | {} | {} | {} | {} | {dense} |",
             case.name,
             case.d,
             case.k,
@@ -337,26 +342,28 @@ fn print_table(rows: &[Row], peer: Option<&BTreeMap<String, PeerStep>>) {
             fmt_times(&row.fast),
             fmt_times(&row.reference),
             fmt_times(&row.splitting),
+            fmt_times(&row.batched),
         );
         if let Some(peer) = peer {
             match peer.get(case.name) {
                 Some(p) => line.push_str(&format!(
-                    " {} / {} / {} | {} | {} | {} |",
+                    " {} / {} / {} | {} | {} | {} | {} |",
                     fmt_s(p.median),
                     fmt_s(p.p99),
                     fmt_s(p.max),
                     speedup(p.median, row.fast.median),
                     speedup(p.median, row.reference.median),
-                    speedup(p.median, row.splitting.median)
+                    speedup(p.median, row.splitting.median),
+                    speedup(p.median, row.batched.median)
                 )),
-                None => line.push_str(" - | - | - | - |"),
+                None => line.push_str(" - | - | - | - | - |"),
             }
         }
         println!("{line}");
     }
     if let Some(peer) = peer {
         // The targets: the smallest speed-up over the 6D cases, and the 15D one, for the
-        // default update and the splitting one.
+        // default update, the splitting one and the batched one.
         let worst = |dims: usize, ours: fn(&Row) -> &StepTimes| {
             CASES
                 .iter()
@@ -367,7 +374,12 @@ fn print_table(rows: &[Row], peer: Option<&BTreeMap<String, PeerStep>>) {
         };
         let fast: fn(&Row) -> &StepTimes = |r| &r.fast;
         let splitting: fn(&Row) -> &StepTimes = |r| &r.splitting;
-        let updates = [("fast", fast), ("splitting", splitting)];
+        let batched: fn(&Row) -> &StepTimes = |r| &r.batched;
+        let updates = [
+            ("fast", fast),
+            ("splitting", splitting),
+            ("batched", batched),
+        ];
         println!();
         for (dims, target) in [(6, 100.0), (15, 50.0)] {
             for (name, ours) in updates {

@@ -116,6 +116,7 @@ fn a_short_run_prints_every_case_beside_ttpy_and_writes_its_csv() {
     let stdout = String::from_utf8_lossy(&o.stdout);
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     assert!(stdout.contains("ttpy / TT splitting (median)"), "{stdout}");
+    assert!(stdout.contains("ttpy / TT batched (median)"), "{stdout}");
     for case in ["6d-gmm2", "6d-gmm4", "6d-gmm6", "6d-uniform", "15d-gauss"] {
         let line = stdout
             .lines()
@@ -127,9 +128,9 @@ fn a_short_run_prints_every_case_beside_ttpy_and_writes_its_csv() {
             case == "6d-gmm2",
             "{line}"
         );
-        assert_eq!(line.ends_with(" - | - | - | - |"), !given, "{line}");
+        assert_eq!(line.ends_with(" - | - | - | - | - |"), !given, "{line}");
     }
-    for update in ["fast", "splitting"] {
+    for update in ["fast", "splitting", "batched"] {
         assert!(
             stdout.contains(&format!("6D: the {update} TT step is at least")),
             "{stdout}"
@@ -147,6 +148,7 @@ fn a_short_run_prints_every_case_beside_ttpy_and_writes_its_csv() {
     assert_eq!(count("tt-fast"), 5);
     assert_eq!(count("tt-reference"), 5);
     assert_eq!(count("tt-splitting"), 5);
+    assert_eq!(count("tt-batched"), 5);
     assert_eq!(count("dense"), 4, "no dense controller in 15D");
     assert_eq!(count("ttpy"), 2);
     for r in &rows {

@@ -73,6 +73,7 @@ fn a_copy_then_records_and_snapshots_keep_the_copy_up_to_date_and_a_gap_asks_for
         agents: vec![],
         metric: None,
         reference: None,
+        held: Vec::new(),
     };
     let bytes = snap.to_bytes().unwrap();
     let snapshot = |b: &Vec<u8>| Item::Snapshot {

@@ -201,7 +201,8 @@ mod tests {
     }
 
     #[test]
-    fn snapshots_of_versions_1_to_3_still_read_and_version_5_keeps_velocities_and_references() {
+    fn snapshots_of_versions_1_to_3_still_read_and_version_6_keeps_velocities_references_and_held_samples()
+     {
         let dir = SessionDir::at(tmpdir("snapv1"));
         let y = TrainData::of(&TensorTrain::zeros(&[2, 3]).unwrap());
         // The bytes version 1 wrote: its struct, no magic.
@@ -261,9 +262,13 @@ mod tests {
         fs::write(dir.path().join("snapshot.bin"), &bytes).unwrap();
         let got = dir.read_snapshot().unwrap().unwrap();
         assert_eq!((got.agents, got.metric), (vec![agent(seen)], Some(0.5)));
-        // Version 5, the one written, round-trips observations, velocities, accelerations,
-        // the metric and a changed reference, magic first.
+        // Version 6, the one written, round-trips observations, velocities, accelerations,
+        // the metric, a changed reference and held samples, magic first.
         let mut v5 = dir.read_snapshot().unwrap().unwrap();
+        v5.held = vec![super::super::StoredHeld {
+            weight: 0.25,
+            phi: vec![vec![1.0, -0.0], vec![1.0, 0.5]],
+        }];
         v5.agents[0].observation = Some(Observation::Point(vec![-0.0, 0.5]));
         v5.agents[0].velocity = Some(vec![0.125, -0.0]);
         v5.agents[0].command.acceleration = Some(vec![1.5, -2.0]);
@@ -277,8 +282,8 @@ mod tests {
         assert_eq!(written[..8], SNAPSHOT_MAGIC);
         let back = dir.read_snapshot().unwrap().unwrap();
         assert_eq!((back.agents, back.metric), (v5.agents, Some(0.125)));
-        assert_eq!(back.reference, v5.reference);
-        // A damaged version-5 payload is an error naming the file, not a version-1 read.
+        assert_eq!((back.reference, back.held), (v5.reference, v5.held));
+        // A damaged version-6 payload is an error naming the file, not a version-1 read.
         fs::write(
             dir.path().join("snapshot.bin"),
             &written[..written.len() - 1],
@@ -291,7 +296,7 @@ mod tests {
                     matches!(
                         error,
                         SnapshotError::Decode {
-                            layout: SnapshotLayout::V5,
+                            layout: SnapshotLayout::V6,
                             ..
                         }
                     ),

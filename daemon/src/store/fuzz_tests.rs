@@ -13,10 +13,13 @@ use proptest::prelude::*;
 
 use super::codec::{bincode_config, decode_bounded};
 use super::snapshot::{
-    AgentLast, SNAPSHOT_MAGIC, SNAPSHOT_MAGIC_V2, SNAPSHOT_MAGIC_V3, SnapshotError, SnapshotLayout,
+    AgentLast, SNAPSHOT_MAGIC, SNAPSHOT_MAGIC_V2, SNAPSHOT_MAGIC_V3, SNAPSHOT_MAGIC_V5,
+    SnapshotError, SnapshotLayout,
 };
 use super::wal::parse_record;
-use super::{SessionDir, SnapshotFile, StoreError, StoredReference, TrainData, WalRecord, frame};
+use super::{
+    SessionDir, SnapshotFile, StoreError, StoredHeld, StoredReference, TrainData, WalRecord, frame,
+};
 
 /// An empty directory for one test (cleared at every call).
 fn tmpdir(name: &str) -> PathBuf {
@@ -26,8 +29,8 @@ fn tmpdir(name: &str) -> PathBuf {
     p
 }
 
-/// A version-5 snapshot (the layout written) with one agent whose command's session id
-/// claims `len` bytes (and has four). Versions 4, 3, 2 and 1 share these first fields.
+/// A version-6 snapshot (the layout written) with one agent whose command's session id
+/// claims `len` bytes (and has four). Versions 5, 4, 3, 2 and 1 share these first fields.
 fn snapshot_claiming(len: u64) -> Vec<u8> {
     let mut b = SNAPSHOT_MAGIC.to_vec();
     b.extend(0u64.to_le_bytes()); // next_index
@@ -69,7 +72,13 @@ fn a_snapshot_claiming_a_huge_string_is_corrupt_not_an_abort() {
     };
     for len in [1u64 << 62, 1 << 33, 2 << 20] {
         let r = SnapshotFile::from_bytes(&snapshot_claiming(len));
-        assert!(limit_exceeded(r, SnapshotLayout::V5), "{len}");
+        assert!(limit_exceeded(r, SnapshotLayout::V6), "{len}");
+        let mut v5 = snapshot_claiming(len);
+        v5[..8].copy_from_slice(&SNAPSHOT_MAGIC_V5);
+        assert!(
+            limit_exceeded(SnapshotFile::from_bytes(&v5), SnapshotLayout::V5),
+            "{len}"
+        );
         let mut v3 = snapshot_claiming(len);
         v3[..8].copy_from_slice(&SNAPSHOT_MAGIC_V3);
         assert!(
@@ -139,6 +148,7 @@ fn a_stored_core_whose_size_overflows_is_an_error() {
         agents: Vec::new(),
         metric: None,
         reference: None,
+        held: Vec::new(),
     };
     let back = SnapshotFile::from_bytes(&snap.to_bytes().unwrap()).unwrap();
     assert!(back.tt_state().is_err());
@@ -300,9 +310,16 @@ fn snapshot() -> impl Strategy<Value = SnapshotFile> {
         prop::collection::vec(agent, 0..3),
         any::<Option<f64>>(),
         prop::option::of(prop::collection::vec(core(), 0..3)),
+        prop::collection::vec(
+            (
+                any::<f64>(),
+                prop::collection::vec(prop::collection::vec(any::<f64>(), 0..3), 0..3),
+            ),
+            0..3,
+        ),
     )
         .prop_map(
-            |((next_index, steps, reversed, canonical), cores, agents, metric, what)| {
+            |((next_index, steps, reversed, canonical), cores, agents, metric, what, held)| {
                 SnapshotFile {
                     next_index,
                     y: TrainData { cores },
@@ -315,6 +332,10 @@ fn snapshot() -> impl Strategy<Value = SnapshotFile> {
                         reference: r#"{"kind":"uniform"}"#.into(),
                         what: TrainData { cores },
                     }),
+                    held: held
+                        .into_iter()
+                        .map(|(weight, phi)| StoredHeld { weight, phi })
+                        .collect(),
                 }
             },
         )

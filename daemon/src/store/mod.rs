@@ -36,7 +36,7 @@ pub(crate) use codec::{bincode_config, decode_bounded};
 pub use copy::{CopyError, SessionCopy};
 pub use dir::{SessionDir, WhatFile, sessions_dir};
 pub use error::StoreError;
-pub use snapshot::{SnapshotFile, StoredReference};
+pub use snapshot::{SnapshotFile, StoredHeld, StoredReference};
 pub use train::TrainData;
 pub use wal::{WalRecord, frame};
 

@@ -1,22 +1,28 @@
-//! `snapshot.bin`: the controller state after `next_index` records. Version 5 starts with
-//! [`SNAPSHOT_MAGIC`] and keeps the session's reference and W-hat when a change made them
+//! `snapshot.bin`: the controller state after `next_index` records. Version 6 starts with
+//! [`SNAPSHOT_MAGIC`] and keeps the batched update's samples not yet folded into Y; version
+//! 5 ([`SNAPSHOT_MAGIC_V5`]) the session's reference and W-hat when a change made them
 //! differ from its stored request's (an update or a look that saw nothing); version 4
 //! ([`SNAPSHOT_MAGIC_V4`]) each agent's last velocity and acceleration (second-order
 //! dynamics); version 3 ([`SNAPSHOT_MAGIC_V3`]) the last metric computed (a session with
 //! `metric_every` > 1 carries it between two computations); version 2
-//! ([`SNAPSHOT_MAGIC_V2`]) each agent's last observation; version 1 has no magic. All five
+//! ([`SNAPSHOT_MAGIC_V2`]) each agent's last observation; version 1 has no magic. All six
 //! restore; the older layouts are in `snapshot_old.rs`.
 
-use ergodic_engine::control::TtState;
+use ergodic_engine::control::{HeldTerm, TtState};
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
 use super::codec::{bincode_config, decode_bounded};
-pub use super::snapshot_old::{SnapshotFileV1, SnapshotFileV2, SnapshotFileV3, SnapshotFileV4};
+pub use super::snapshot_old::{
+    SnapshotFileV1, SnapshotFileV2, SnapshotFileV3, SnapshotFileV4, SnapshotFileV5,
+};
 use super::train::{TrainData, TrainError};
 
-/// The first bytes of a version-5 `snapshot.bin`, the one written.
-pub const SNAPSHOT_MAGIC: [u8; 8] = *b"ergsnap5";
+/// The first bytes of a version-6 `snapshot.bin`, the one written.
+pub const SNAPSHOT_MAGIC: [u8; 8] = *b"ergsnap6";
+
+/// The first bytes of a version-5 `snapshot.bin`.
+pub const SNAPSHOT_MAGIC_V5: [u8; 8] = *b"ergsnap5";
 
 /// The first bytes of a version-4 `snapshot.bin`.
 pub const SNAPSHOT_MAGIC_V4: [u8; 8] = *b"ergsnap4";
@@ -42,8 +48,10 @@ pub enum SnapshotLayout {
     V3,
     /// After [`SNAPSHOT_MAGIC_V4`]: version 4.
     V4,
-    /// After [`SNAPSHOT_MAGIC`]: version 5.
+    /// After [`SNAPSHOT_MAGIC_V5`]: version 5.
     V5,
+    /// After [`SNAPSHOT_MAGIC`]: version 6.
+    V6,
 }
 
 impl SnapshotLayout {
@@ -54,7 +62,8 @@ impl SnapshotLayout {
             Self::V2 => " (read as a version-2 snapshot)",
             Self::V3 => " (read as a version-3 snapshot)",
             Self::V4 => " (read as a version-4 snapshot)",
-            Self::V5 => "",
+            Self::V5 => " (read as a version-5 snapshot)",
+            Self::V6 => "",
         }
     }
 }
@@ -89,7 +98,16 @@ pub struct StoredReference {
     pub what: TrainData,
 }
 
-/// `snapshot.bin`, version 5 (after [`SNAPSHOT_MAGIC`]).
+/// A batched session's sample not yet folded into Y, as a snapshot keeps it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct StoredHeld {
+    /// Its weight in W(t).
+    pub weight: f64,
+    /// Its basis values on each axis, in the modes' own order.
+    pub phi: Vec<Vec<f64>>,
+}
+
+/// `snapshot.bin`, version 6 (after [`SNAPSHOT_MAGIC`]).
 #[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct SnapshotFile {
     /// Records applied before this snapshot.
@@ -110,6 +128,25 @@ pub struct SnapshotFile {
     /// The reference and W-hat, when a change made them differ from the stored request's
     /// (`None` in a file of an earlier version, which had no changes).
     pub reference: Option<StoredReference>,
+    /// The batched update's samples not yet folded into `y` (empty for the other updates
+    /// and in a file of an earlier version).
+    pub held: Vec<StoredHeld>,
+}
+
+impl From<SnapshotFileV5> for SnapshotFile {
+    fn from(v5: SnapshotFileV5) -> Self {
+        Self {
+            next_index: v5.next_index,
+            y: v5.y,
+            steps: v5.steps,
+            reversed: v5.reversed,
+            canonical: v5.canonical,
+            agents: v5.agents,
+            metric: v5.metric,
+            reference: v5.reference,
+            held: Vec::new(),
+        }
+    }
 }
 
 impl From<SnapshotFileV4> for SnapshotFile {
@@ -123,6 +160,7 @@ impl From<SnapshotFileV4> for SnapshotFile {
             agents: v4.agents,
             metric: v4.metric,
             reference: None,
+            held: Vec::new(),
         }
     }
 }
@@ -138,6 +176,7 @@ impl From<SnapshotFileV3> for SnapshotFile {
             agents: v3.agents.into_iter().map(AgentLast::from).collect(),
             metric: v3.metric,
             reference: None,
+            held: Vec::new(),
         }
     }
 }
@@ -153,6 +192,7 @@ impl From<SnapshotFileV2> for SnapshotFile {
             agents: v2.agents.into_iter().map(AgentLast::from).collect(),
             metric: None,
             reference: None,
+            held: Vec::new(),
         }
     }
 }
@@ -177,6 +217,7 @@ impl From<SnapshotFileV1> for SnapshotFile {
                 .collect(),
             metric: None,
             reference: None,
+            held: Vec::new(),
         }
     }
 }
@@ -206,7 +247,9 @@ impl SnapshotFile {
             Ok(v)
         }
         if let Some(rest) = bytes.strip_prefix(&SNAPSHOT_MAGIC) {
-            whole::<SnapshotFile>(rest, SnapshotLayout::V5)
+            whole::<SnapshotFile>(rest, SnapshotLayout::V6)
+        } else if let Some(rest) = bytes.strip_prefix(&SNAPSHOT_MAGIC_V5) {
+            whole::<SnapshotFileV5>(rest, SnapshotLayout::V5).map(Self::from)
         } else if let Some(rest) = bytes.strip_prefix(&SNAPSHOT_MAGIC_V4) {
             whole::<SnapshotFileV4>(rest, SnapshotLayout::V4).map(Self::from)
         } else if let Some(rest) = bytes.strip_prefix(&SNAPSHOT_MAGIC_V3) {
@@ -226,6 +269,14 @@ impl SnapshotFile {
             reversed: self.reversed,
             canonical: self.canonical,
             metric: self.metric,
+            held: self
+                .held
+                .iter()
+                .map(|h| HeldTerm {
+                    weight: h.weight,
+                    phi: h.phi.clone(),
+                })
+                .collect(),
         })
     }
 }
@@ -272,6 +323,25 @@ mod tests {
             }],
             metric: Some(0.0625),
             reference,
+            held: Vec::new(),
+        }
+    }
+
+    /// `fixtures/snapshot-v6.bin` (written by this code at the commit that made version 6):
+    /// `pinned` with a changed reference and two held samples.
+    fn pinned_v6() -> SnapshotFile {
+        SnapshotFile {
+            held: vec![
+                StoredHeld {
+                    weight: 0.125,
+                    phi: vec![vec![1.0, 0.5], vec![1.0, -0.5]],
+                },
+                StoredHeld {
+                    weight: 0.25,
+                    phi: vec![vec![1.0, -0.25], vec![1.0, 0.75]],
+                },
+            ],
+            ..pinned(Some(changed()))
         }
     }
 
@@ -283,14 +353,20 @@ mod tests {
     }
 
     #[test]
-    fn the_version_5_layout_is_pinned_by_a_file_and_version_4_still_reads() {
+    fn the_version_6_layout_is_pinned_by_a_file_and_versions_5_and_4_still_read() {
         // A field added to the protocol's `Command` or the session's `AgentLast` changes these
-        // bytes: the change needs a version 6, with this file still read as version 5.
-        let want = pinned(Some(changed()));
-        let file = include_bytes!("fixtures/snapshot-v5.bin");
+        // bytes: the change needs a version 7, with this file still read as version 6.
+        let want = pinned_v6();
+        let file = include_bytes!("fixtures/snapshot-v6.bin");
         assert_eq!(want.to_bytes().unwrap(), file.to_vec());
         let got = SnapshotFile::from_bytes(file).unwrap();
-        assert_eq!((got.agents, got.reference), (want.agents, want.reference));
+        assert_eq!(
+            (got.agents, got.reference, got.held),
+            (want.agents, want.reference, want.held)
+        );
+        let v5 = SnapshotFile::from_bytes(include_bytes!("fixtures/snapshot-v5.bin")).unwrap();
+        assert_eq!(v5.reference, Some(changed()));
+        assert!(v5.held.is_empty());
         let v4 = SnapshotFile::from_bytes(include_bytes!("fixtures/snapshot-v4.bin")).unwrap();
         let old = pinned(None);
         assert_eq!((v4.agents, v4.metric), (old.agents, old.metric));

@@ -1,5 +1,5 @@
-//! The layouts `snapshot.bin` had before version 5, read and converted, never written:
-//! version 4 (`ergsnap4`: no changed reference), version 3 (`ergsnap3`: the last metric), version 2 (`ergsnap2`: each agent's last
+//! The layouts `snapshot.bin` had before version 6, read and converted, never written:
+//! version 5 (`ergsnap5`: no held samples), version 4 (`ergsnap4`: no changed reference), version 3 (`ergsnap3`: the last metric), version 2 (`ergsnap2`: each agent's last
 //! observation) and version 1 (no magic). Their agents' commands have no `acceleration` and
 //! their agents no `velocity` (second-order dynamics came with version 4), so they keep the
 //! command's layout of then, [`CommandV3`]. `snapshot.rs` converts each into the current
@@ -91,6 +91,28 @@ pub struct SnapshotFileV3 {
     pub agents: Vec<AgentV3>,
     /// The metric as last computed.
     pub metric: Option<f64>,
+}
+
+/// `snapshot.bin`, version 5 (after `ergsnap5`; no held samples: the batched update came
+/// with version 6).
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct SnapshotFileV5 {
+    /// Records applied before this snapshot.
+    pub next_index: u64,
+    /// Y(t) as stored.
+    pub y: TrainData,
+    /// Controller steps.
+    pub steps: u64,
+    /// Storage order of `y`.
+    pub reversed: bool,
+    /// Whether `y` is left-orthogonal.
+    pub canonical: bool,
+    /// What each agent was last answered.
+    pub agents: Vec<AgentLast>,
+    /// The metric as last computed.
+    pub metric: Option<f64>,
+    /// The reference and W-hat, when a change made them differ from the stored request's.
+    pub reference: Option<super::snapshot::StoredReference>,
 }
 
 /// `snapshot.bin`, version 4 (after `ergsnap4`; no changed reference: references did not

@@ -9,7 +9,7 @@ use ergodic_session::Prepared;
 
 use super::Worker;
 use crate::job::Ack;
-use crate::store::{SnapshotFile, StoredReference, TrainData, WalRecord, frame};
+use crate::store::{SnapshotFile, StoredHeld, StoredReference, TrainData, WalRecord, frame};
 use crate::writer::ToWriter;
 
 impl Worker {
@@ -83,6 +83,14 @@ impl Worker {
             agents: self.session.agents(),
             metric: st.metric,
             reference,
+            held: st
+                .held
+                .into_iter()
+                .map(|h| StoredHeld {
+                    weight: h.weight,
+                    phi: h.phi,
+                })
+                .collect(),
         };
         self.last_snapshot = Instant::now();
         self.dirty = false;

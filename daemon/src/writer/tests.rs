@@ -41,6 +41,7 @@ fn snapshot(next_index: u64) -> Box<SnapshotFile> {
         agents: Vec::new(),
         metric: None,
         reference: None,
+        held: Vec::new(),
     })
 }
 
