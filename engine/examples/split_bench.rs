@@ -362,7 +362,8 @@ fn quality(
 /// 3D, K = 10, the controller tests' references (`control/tests.rs`: the 3-component
 /// mixture, a mixture fitted by EM to 400 of its samples, uniform), three starts each: the
 /// true metric of each path over the last 2000 of 20,000 steps against the dense
-/// controller's own, at caps 5 (the default in 3D) and 8, for both updates.
+/// controller's own, at caps 5 (the default in 3D) and 8, for the fast, splitting and batched
+/// updates.
 fn quality3() {
     let d = 3;
     let means = vec![
@@ -394,8 +395,10 @@ fn quality3() {
     let motion = Motion::new(Domain::unit(d), 0.2, 0.01).unwrap();
     let steps = 20_000;
     let tail = |v: &[f64]| v[steps - 2000..].iter().sum::<f64>() / 2000.0;
-    println!("| reference | x0 | cap 5 Fast | cap 5 Splitting | cap 8 Fast | cap 8 Splitting |");
-    println!("|---|---|---|---|---|---|");
+    println!(
+        "| reference | x0 | cap 5 Fast | cap 5 Splitting | cap 5 Batched | cap 8 Fast | cap 8 Splitting | cap 8 Batched |"
+    );
+    println!("|---|---|---|---|---|---|---|---|");
     for (name, pdf) in kinds {
         let dense_what = dense_quadrature(pdf, &basis, 24, 1 << 30).unwrap();
         let opts = CrossOptions {
