@@ -439,26 +439,10 @@ mod tests {
         (e / want.iter().map(|y| y * y).sum::<f64>()).sqrt()
     }
 
-    /// Matrices (d = 2): the step is a Y + P_T(D), the tangent projection at the new left
-    /// frame U and the old right frame V, UU^T D + D VV^T - UU^T D VV^T, computed densely
-    /// (1e-12 of the norm: a few dozen roundings per entry).
-    #[test]
-    fn a_matrix_step_is_the_tangent_projection() {
-        let mut rng = Rng::new(21);
-        let mut y = left_orthogonal(&mut rng, &[6, 7], &[3]);
-        y.reverse_in_place(&mut Vec::new());
-        // y: 7 x 6, core 1 (3 x 6) has orthonormal rows.
-        let (m, n, r) = (7, 6, 3);
-        let v = y.cores()[1].data().to_vec();
-        let before = y.to_full();
-        let l = random_tt(&mut rng, &[m, n], &[2]);
-        let vs = random_vectors(&mut rng, &[m, n]);
-        let (a, b) = (0.9, 0.3);
-        let dmat = term_full(&l, &vs, b);
-        let mut s = SplittingScratch::new(2, r, m, 2);
-        let norm = y.add_splitting(a, b, &l, &vs, &mut s).unwrap();
-        let u = y.cores()[0].data().to_vec(); // 7 x 3, orthonormal columns
-        // Projections: pu = U U^T D, pv = D V^T V, puv = U U^T D V^T V.
+    /// a * Y + U U^T D + D V^T V - U U^T D V^T V for an m x n matrix Y (`before`), the
+    /// step's D, its new left frame U (m x r) and its old right frame V (r x n), densely.
+    fn tangent_step(a: f64, before: &[f64], d: &[f64], u: &[f64], v: &[f64], r: usize) -> Vec<f64> {
+        let (m, n) = (u.len() / r, v.len() / r);
         let proj_u = |x: &[f64]| {
             let mut out = vec![0.0; m * n];
             for i in 0..m {
@@ -483,11 +467,33 @@ mod tests {
             }
             out
         };
-        let (pu, pv) = (proj_u(&dmat), proj_v(&dmat));
+        let (pu, pv) = (proj_u(d), proj_v(d));
         let puv = proj_v(&pu);
-        let want: Vec<f64> = (0..m * n)
+        (0..m * n)
             .map(|e| a * before[e] + pu[e] + pv[e] - puv[e])
-            .collect();
+            .collect()
+    }
+
+    /// Matrices (d = 2): the step is a Y + P_T(D), the tangent projection at the new left
+    /// frame U and the old right frame V, UU^T D + D VV^T - UU^T D VV^T, computed densely
+    /// (1e-12 of the norm: a few dozen roundings per entry).
+    #[test]
+    fn a_matrix_step_is_the_tangent_projection() {
+        let mut rng = Rng::new(21);
+        let mut y = left_orthogonal(&mut rng, &[6, 7], &[3]);
+        y.reverse_in_place(&mut Vec::new());
+        // y: 7 x 6, core 1 (3 x 6) has orthonormal rows.
+        let (m, n, r) = (7, 6, 3);
+        let v = y.cores()[1].data().to_vec();
+        let before = y.to_full();
+        let l = random_tt(&mut rng, &[m, n], &[2]);
+        let vs = random_vectors(&mut rng, &[m, n]);
+        let (a, b) = (0.9, 0.3);
+        let dmat = term_full(&l, &vs, b);
+        let mut s = SplittingScratch::new(2, r, m, 2);
+        let norm = y.add_splitting(a, b, &l, &vs, &mut s).unwrap();
+        let u = y.cores()[0].data().to_vec(); // 7 x 3, orthonormal columns
+        let want = tangent_step(a, &before, &dmat, &u, &v, r);
         let got = y.to_full();
         let err = rel(&got, &want);
         assert!(err < 1e-12, "err {err}");
@@ -606,32 +612,7 @@ mod tests {
         y.add_splitting_terms(a, &b, &l, |t, j| &vs[t][j], &mut s)
             .unwrap();
         let u = y.cores()[0].data().to_vec();
-        // U U^T D + D V^T V - U U^T D V^T V
-        let mut pu = vec![0.0; m * n];
-        for i in 0..m {
-            for k in 0..m {
-                let w: f64 = (0..r).map(|c| u[i * r + c] * u[k * r + c]).sum();
-                for jj in 0..n {
-                    pu[i * n + jj] += w * dmat[k * n + jj];
-                }
-            }
-        }
-        let proj_v = |x: &[f64]| {
-            let mut out = vec![0.0; m * n];
-            for jj in 0..n {
-                for k in 0..n {
-                    let w: f64 = (0..r).map(|c| v[c * n + jj] * v[c * n + k]).sum();
-                    for i in 0..m {
-                        out[i * n + jj] += x[i * n + k] * w;
-                    }
-                }
-            }
-            out
-        };
-        let (pv, puv) = (proj_v(&dmat), proj_v(&pu));
-        let want: Vec<f64> = (0..m * n)
-            .map(|e| a * before[e] + pu[e] + pv[e] - puv[e])
-            .collect();
+        let want = tangent_step(a, &before, &dmat, &u, &v, r);
         let err = rel(&y.to_full(), &want);
         assert!(err < 1e-12, "err {err}");
     }
