@@ -15,7 +15,12 @@ use crate::common::{bin, tmpdir};
 
 /// The metric every 3rd step, so a replay must follow the schedule across the reset too.
 fn request() -> CreateSession {
-    serde_json::from_str(
+    request_with(None)
+}
+
+/// [`request`] with its `[controller] update` set.
+fn request_with(update: Option<ergodic_engine::control::WUpdate>) -> CreateSession {
+    let mut req: CreateSession = serde_json::from_str(
         r#"{"session": "arm", "orientation": null, "spec": {
             "domain": {"lower": [0.0, 0.0], "upper": [2.0, 1.0]},
             "basis": {"k": 6, "quadrature": 12},
@@ -24,15 +29,22 @@ fn request() -> CreateSession {
                 "covariances": [[[0.02, 0.0], [0.0, 0.01]], [[0.04, 0.0], [0.0, 0.008]]]},
             "controller": {"u_max": 0.2, "dt": 0.01, "x0": [1.0, 0.5], "metric_every": 3}}}"#,
     )
-    .unwrap()
+    .unwrap();
+    req.spec.controller.update = update;
+    req
 }
 
 /// Runs a session as the daemon's worker does (two agents taking turns, a reset after
 /// `steps / 2`), recording it in `dir` in parts of `max_file_bytes`, gzipped; part 0.
 fn record(dir: &Path, steps: u64, max_file_bytes: u64) -> PathBuf {
+    record_with(dir, steps, max_file_bytes, request())
+}
+
+/// [`record`] of a given request.
+fn record_with(dir: &Path, steps: u64, max_file_bytes: u64, request: CreateSession) -> PathBuf {
     let _ = std::fs::remove_dir_all(dir);
     // Stored as the daemon stores a new request: with its update method named.
-    let req = ergodic_session::pin_new(request());
+    let req = ergodic_session::pin_new(request);
     let checked = check_create(&req, &Limits::default()).unwrap();
     let (what, us) = compute_what(&checked, &ergodic_engine::cancel::Cancel::new()).unwrap();
     let mut session = Session::new(checked, req.clone(), what, us).unwrap();
@@ -204,6 +216,26 @@ fn a_rotated_gzipped_series_replays_as_one_recording_bit_for_bit() {
     );
     // Any part names the series.
     assert!(replay(&parts[3]).status.success());
+}
+
+/// A batched session (its samples held between folds, its metric as of the last fold)
+/// replays bit for bit too: 300 steps, so that folds, held samples and the reset all occur.
+#[test]
+fn a_batched_recording_replays_bit_for_bit() {
+    let dir = tmpdir("replay-batched");
+    let req = request_with(Some(ergodic_engine::control::WUpdate::Batched));
+    let first = record_with(&dir.join("rec"), 300, 4 << 20, req);
+    let out = replay(&first);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        stdout.contains("300 steps and 1 resets replayed"),
+        "{stdout}"
+    );
 }
 
 #[test]
