@@ -4,10 +4,10 @@
 //! - `what.bin`: W-hat's TT cores and the preprocessing time (restores skip the cross);
 //! - `snapshot.bin`: the controller state after `next_index` records (atomic: temp, fsync,
 //!   rename, fsync of the directory). It starts with [`snapshot::SNAPSHOT_MAGIC`]
-//!   (`ergsnap5`) and keeps each agent's last observation, velocity and command (with its
-//!   acceleration), the last metric computed, and the reference and W-hat when a change made
-//!   them differ from `create.json` and `what.bin`; the layouts before it (`ergsnap4`: no
-//!   changed reference; `ergsnap3`: no velocity or acceleration either; `ergsnap2`: no metric
+//!   (`ergsnap6`) and keeps each agent's last observation, velocity and command (with its
+//!   acceleration), the last metric computed, the reference and W-hat when a change made
+//!   them differ from `create.json` and `what.bin`, and a batched session's held samples;
+//!   the layouts before it (`ergsnap5`: no held samples; `ergsnap4`: no changed reference; `ergsnap3`: no velocity or acceleration either; `ergsnap2`: no metric
 //!   either; no magic: no observations) still restore;
 //! - `wal-<first index>.log`: the write-ahead log, one framed record per accepted state or
 //!   reset or reference change: `u32 length | u32 crc32 | bincode payload`, little-endian. A torn last record
@@ -19,7 +19,8 @@
 //!   on restore).
 //!
 //! Files: `dir.rs` (the directory, `create.json`, `what.bin`, writing and reading the
-//! snapshot), `snapshot.rs` (its layout) and `snapshot_old.rs` (the four before it), `wal.rs` (the log's records, framing and
+//! snapshot), `snapshot.rs` (its layout), `snapshot_old.rs` (the five before it) and
+//! `stored.rs` (the changed reference and held samples they keep), `wal.rs` (the log's records, framing and
 //! files), `train.rs` (a tensor train as stored), `codec.rs` (the bounded bincode decoder),
 //! `error.rs`. docs/ARCHITECTURE.md describes the format with the rest of the persistence.
 
@@ -29,6 +30,7 @@ mod dir;
 mod error;
 mod snapshot;
 mod snapshot_old;
+mod stored;
 mod train;
 mod wal;
 

@@ -16,6 +16,7 @@ use super::codec::{bincode_config, decode_bounded};
 pub use super::snapshot_old::{
     SnapshotFileV1, SnapshotFileV2, SnapshotFileV3, SnapshotFileV4, SnapshotFileV5,
 };
+pub use super::stored::{StoredHeld, StoredReference};
 use super::train::{TrainData, TrainError};
 
 /// The first bytes of a version-6 `snapshot.bin`, the one written.
@@ -87,24 +88,6 @@ pub enum SnapshotError {
         /// How many.
         count: usize,
     },
-}
-
-/// A reference that differs from the stored request's, as a snapshot keeps it.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct StoredReference {
-    /// The reference, as the JSON of a spec's `[reference]` table.
-    pub reference: String,
-    /// W-hat after every change so far.
-    pub what: TrainData,
-}
-
-/// A batched session's sample not yet folded into Y, as a snapshot keeps it.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct StoredHeld {
-    /// Its weight in W(t).
-    pub weight: f64,
-    /// Its basis values on each axis, in the modes' own order.
-    pub phi: Vec<Vec<f64>>,
 }
 
 /// `snapshot.bin`, version 6 (after [`SNAPSHOT_MAGIC`]).

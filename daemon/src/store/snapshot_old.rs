@@ -9,6 +9,7 @@ use ergodic_protocol::{Command, Observation, Pose};
 use ergodic_session::AgentLast;
 use serde::{Deserialize, Serialize};
 
+use super::stored::StoredReference;
 use super::train::TrainData;
 
 /// A command as snapshots before version 4 stored it (the protocol's `Command` without
@@ -112,7 +113,7 @@ pub struct SnapshotFileV5 {
     /// The metric as last computed.
     pub metric: Option<f64>,
     /// The reference and W-hat, when a change made them differ from the stored request's.
-    pub reference: Option<super::snapshot::StoredReference>,
+    pub reference: Option<StoredReference>,
 }
 
 /// `snapshot.bin`, version 4 (after `ergsnap4`; no changed reference: references did not
