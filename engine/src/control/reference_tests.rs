@@ -7,12 +7,13 @@ use crate::density::Density;
 use crate::spectral::{Absence, Domain, absence_dense, absence_tt};
 use crate::tt::Truncation;
 
-fn tight() -> TtControllerOptions {
+fn tight(update: WUpdate) -> TtControllerOptions {
     TtControllerOptions {
         w_max_rank: Some(64),
         w_tolerance: 1e-14,
         lambda_tolerance: 1e-13,
         product_tolerance: 1e-14,
+        update,
         ..TtControllerOptions::default()
     }
 }
@@ -46,8 +47,19 @@ fn an_update_on_an_empty_history_is_a_fresh_controller_bit_for_bit() {
 
 #[test]
 fn tt_and_dense_agree_step_by_step_across_an_update_and_an_absence() {
-    // 2D, tolerances at roundoff: 400 steps on one mixture, then another (history kept), then
-    // a look that saw nothing around the current point, 400 steps each. As in
+    tt_and_dense_across_an_update_and_an_absence(WUpdate::Fast, 400);
+}
+
+/// The batched update, its changes made with samples held (after steps 397 and 794): they
+/// fold at the change, and the metric then is W(t)'s against the new reference.
+#[test]
+fn a_batched_controller_agrees_with_the_dense_one_across_an_update_and_an_absence() {
+    tt_and_dense_across_an_update_and_an_absence(WUpdate::Batched, 397);
+}
+
+fn tt_and_dense_across_an_update_and_an_absence(update: WUpdate, n: usize) {
+    // 2D, tolerances at roundoff: n steps on one mixture, then another (history kept), then
+    // a look that saw nothing around the current point, n steps each. As in
     // `tight_tt_and_dense_trajectories_agree_step_by_step`, 1e-6 means the same path.
     let (a, b) = (
         mixture(2),
@@ -55,7 +67,7 @@ fn tt_and_dense_agree_step_by_step_across_an_update_and_an_absence() {
     );
     let (pa, pb) = (|y: &[f64]| a.pdf(y), |y: &[f64]| b.pdf(y));
     let (sa, sb) = (setup(2, 8, &pa, 1e-12), setup(2, 8, &pb, 1e-12));
-    let (mut tt, mut dense) = (sa.tt(&tight()), sa.dense());
+    let (mut tt, mut dense) = (sa.tt(&tight(update)), sa.dense());
     let (mut xt, mut xd) = (vec![0.5; 2], vec![0.5; 2]);
     let mut worst = 0.0f64;
     let mut compare = |t: &[(Vec<f64>, u64)], d: &[(Vec<f64>, u64)]| {
@@ -65,18 +77,19 @@ fn tt_and_dense_agree_step_by_step_across_an_update_and_an_absence() {
             }
         }
     };
-    compare(
-        &steps(&mut tt, &mut xt, 400),
-        &steps(&mut dense, &mut xd, 400),
-    );
-    let (mut tt2, mut dense2) = (sb.tt(&tight()), sb.dense());
+    compare(&steps(&mut tt, &mut xt, n), &steps(&mut dense, &mut xd, n));
+    let (mut tt2, mut dense2) = (sb.tt(&tight(update)), sb.dense());
+    if update == WUpdate::Batched {
+        assert!(!tt.state().held.is_empty(), "samples held at the change");
+    }
     tt2.take_history(&mut tt).unwrap();
+    assert!(tt2.state().held.is_empty());
     dense2.take_history(&mut dense).unwrap();
     assert_eq!(tt2.time(), dense2.time());
     assert!((tt2.metric() - dense2.metric()).abs() < 1e-8 * dense2.metric());
     compare(
-        &steps(&mut tt2, &mut xt, 400),
-        &steps(&mut dense2, &mut xd, 400),
+        &steps(&mut tt2, &mut xt, n),
+        &steps(&mut dense2, &mut xd, n),
     );
     let domain = Domain::unit(2);
     let look = Absence::new(xt.clone(), vec![0.08, 0.08], 0.9, &domain).unwrap();
@@ -87,14 +100,18 @@ fn tt_and_dense_agree_step_by_step_across_an_update_and_an_absence() {
         &sb.basis,
         Truncation::tolerance(1e-13),
     );
-    let mut tt3 = TtController::new(sb.motion.clone(), &sb.basis, what.unwrap(), &tight()).unwrap();
+    let mut tt3 =
+        TtController::new(sb.motion.clone(), &sb.basis, what.unwrap(), &tight(update)).unwrap();
     let dw = absence_dense(dense2.what(), &look, &domain, &sb.basis).unwrap();
     let mut dense3 = DenseController::new(sb.motion.clone(), &sb.basis, dw, 1 << 30).unwrap();
+    if update == WUpdate::Batched {
+        assert!(!tt2.state().held.is_empty(), "samples held at the look");
+    }
     tt3.take_history(&mut tt2).unwrap();
     dense3.take_history(&mut dense2).unwrap();
     compare(
-        &steps(&mut tt3, &mut xt, 400),
-        &steps(&mut dense3, &mut xd, 400),
+        &steps(&mut tt3, &mut xt, n),
+        &steps(&mut dense3, &mut xd, n),
     );
     assert!(worst < 1e-6, "paths differ by {worst}");
 }

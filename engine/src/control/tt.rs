@@ -66,8 +66,8 @@ pub enum WUpdate {
     Splitting,
     /// The splitting update every [`BATCH_STEPS`] steps: in between, a step holds its sample
     /// exactly (Y is only scaled) and the gradient adds each held sample's part to Y's, so
-    /// the control law sees W(t) whole; the [`BATCH_STEPS`]-th step folds the held samples
-    /// into Y with one splitting sweep. Where the splitting update would round (below the
+    /// the control law sees W(t) whole; each step that is a multiple of [`BATCH_STEPS`] folds
+    /// the held samples into Y with one splitting sweep (and a reference change at once). Where the splitting update would round (below the
     /// full ranks, after the first [`SPLIT_ROUNDS_FIRST`] steps), each
     /// [`SPLIT_ROUND_EVERY`]-th fold takes its last sample with the fast update instead;
     /// the first steps, and every step of a tight tolerance below the full ranks, are fast
@@ -525,6 +525,10 @@ impl TtController {
         std::mem::swap(&mut self.canonical, &mut old.canonical);
         std::mem::swap(&mut self.y_norm, &mut old.y_norm);
         std::mem::swap(&mut self.held, &mut old.held);
+        // A batched history folds its held samples now, so that the metric below is W(t)'s
+        // against the new reference (the next fold is still on the next multiple of
+        // BATCH_STEPS).
+        self.fold()?;
         self.metric = if self.kin.steps() == 0 {
             f64::NAN
         } else {
@@ -653,12 +657,16 @@ impl TtController {
                             && step > SPLIT_ROUNDS_FIRST))))
     }
 
-    /// A batched step: holds the sample and scales Y, and at the batch's last sample folds
-    /// them all into Y with one splitting sweep (below the full ranks, each
+    /// A batched step: holds the sample and scales Y, and on a multiple of [`BATCH_STEPS`]
+    /// folds the samples into Y with one splitting sweep (below the full ranks, each
     /// [`SPLIT_ROUND_EVERY`]-th fold takes its last sample with the fast update, so the
     /// ranks can grow). True when it folded.
     fn step_batched(&mut self, alpha: f64, step: u64) -> Result<bool, ControlError> {
-        let folds = self.held.len() + 1 == self.held.capacity();
+        // Folds fall on the multiples of BATCH_STEPS, whenever the batch began (at the full
+        // ranks, or after a reference change folded early), so that every
+        // SPLIT_ROUND_EVERY-th of them can take its last sample with the fast update.
+        let folds =
+            step.is_multiple_of(BATCH_STEPS as u64) || self.held.len() + 1 == self.held.capacity();
         let grows = folds
             && !self.at_full_bonds()
             && step.is_multiple_of(SPLIT_ROUND_EVERY * BATCH_STEPS as u64);
