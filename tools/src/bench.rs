@@ -51,7 +51,7 @@ pub enum Which {
         steps: usize,
     },
     /// The control step of Table II's 6D cases and Fig. 4's 15D case with the TT controller
-    /// (fast, reference and splitting W(t) updates) and the dense one, beside the authors'
+    /// (fast, reference, splitting and batched W(t) updates) and the dense one, beside the authors'
     /// library (ttpy) when given its CSV (`scripts/ttpy_peer.py`).
     Peers(crate::bench_peers::Peers),
     /// ergodicd's round trip against a bare Zenoh echo, 16 sessions at 100 Hz, memory.

@@ -111,7 +111,8 @@ fn a_fold_recomputes_the_metric_when_its_batch_was_due() {
 }
 
 /// A restore refuses held samples it cannot continue: as many as a batch, any for another
-/// update, a wrong shape or a value that is not finite; a good state restores as it was.
+/// update, a wrong shape or a value that is not finite, and a Y a fold could not sweep; a
+/// good state restores as it was.
 #[test]
 fn a_restore_refuses_held_samples_it_cannot_continue() {
     let g = mixture(4);
@@ -137,6 +138,14 @@ fn a_restore_refuses_held_samples_it_cannot_continue() {
         let mut t = s.tt(&opts(WUpdate::Batched));
         assert!(t.restore(st).is_err(), "{what}");
     }
+    // Y with its first bond (7) above its unfolding's rank (1 x 6), within the cap: the
+    // fold's sweep could not take it.
+    let mut rng = crate::rng::Rng::new(2);
+    let mut wide = good.clone();
+    wide.y = crate::tt::tests::random_tt(&mut rng, &[6; 4], &[7, 7, 7]);
+    wide.reversed = false;
+    let mut t = s.tt(&opts(WUpdate::Batched));
+    assert!(t.restore(wide).is_err(), "a bond above its unfolding");
     let mut fast = s.tt(&opts(WUpdate::Fast));
     assert!(
         fast.restore(good.clone()).is_err(),

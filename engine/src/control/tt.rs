@@ -320,10 +320,22 @@ impl TtController {
             .and_then(|p| p.round(prod))
             .map_err(tt_err)?;
         let yhat_norm2 = yhat.dot(&yhat).map_err(tt_err)?;
-        let l2 = half
-            .hadamard(&half)
-            .and_then(|p| p.round(prod))
-            .map_err(tt_err)?;
+        let batched = options.update == WUpdate::Batched;
+        // The held samples' weight, for the batched update only (a rank-1 stand-in else).
+        let l2 = if batched {
+            half.hadamard(&half)
+                .and_then(|p| p.round(prod))
+                .map_err(tt_err)?
+        } else {
+            TensorTrain::rank1(
+                &basis
+                    .sizes()
+                    .iter()
+                    .map(|&k| vec![0.0; k])
+                    .collect::<Vec<_>>(),
+            )
+            .map_err(tt_err)?
+        };
         let ones = TensorTrain::rank1(
             &basis
                 .sizes()
@@ -339,18 +351,10 @@ impl TtController {
         y.reserve_ranks(cap + rl);
         let held = Held::new(
             basis.sizes(),
-            if options.update == WUpdate::Batched {
-                BATCH_STEPS
-            } else {
-                0
-            },
+            if batched { BATCH_STEPS } else { 0 },
             l2.max_rank(),
         );
-        let term = if options.update == WUpdate::Batched {
-            BATCH_STEPS * rl
-        } else {
-            rl
-        };
+        let term = if batched { BATCH_STEPS * rl } else { rl };
         let fwd = Fixed {
             half,
             ones,
@@ -452,6 +456,21 @@ impl TtController {
                 got: state.y.ndim(),
             });
         }
+        // The splitting sweep of a fold needs every bond within the ranks of its unfoldings
+        // (which any rounded train is): a state above them is refused, not failed on later.
+        if self.options.update == WUpdate::Batched {
+            let cores = state.y.cores();
+            for (j, pair) in cores.windows(2).enumerate() {
+                let r = pair[0].r1();
+                if r > pair[0].r0() * pair[0].n() || r > pair[1].n() * pair[1].r1() {
+                    return Err(ControlError::Setting {
+                        field: "y",
+                        value: j as f64,
+                        why: "a batched state's bond is above the rank of its unfoldings",
+                    });
+                }
+            }
+        }
         let sizes = self.what.shape();
         if state.held.len() >= self.held.capacity().max(1)
             || (!state.held.is_empty() && !state.canonical)
@@ -488,8 +507,7 @@ impl TtController {
                 .round_in_place(self.trunc, &mut self.ws)
                 .map_err(tt_err)?
         } else if self.canonical {
-            let last = &self.y.cores()[self.y.ndim() - 1];
-            last.data().iter().map(|x| x * x).sum::<f64>().sqrt()
+            self.last_core_norm()
         } else {
             self.y.norm()
         };
@@ -512,23 +530,24 @@ impl TtController {
             || old.trunc != self.trunc
             || old.fwd.half.ranks() != self.fwd.half.ranks()
             || old.kin.motion != self.kin.motion
+            || old.options.update != self.options.update
         {
             return Err(ControlError::Setting {
                 field: "reference",
                 value: self.what.ndim() as f64,
-                why: "a new reference keeps the session's basis, motion and rank caps",
+                why: "a new reference keeps the session's basis, motion, rank caps and update",
             });
         }
+        // A batched history folds its held samples first (on `old`, so that a failure leaves
+        // both controllers as they were), and the metric below is then W(t)'s against the
+        // new reference; the next fold is still on the next multiple of BATCH_STEPS.
+        old.fold()?;
         std::mem::swap(&mut self.kin, &mut old.kin);
         std::mem::swap(&mut self.y, &mut old.y);
         std::mem::swap(&mut self.reversed, &mut old.reversed);
         std::mem::swap(&mut self.canonical, &mut old.canonical);
         std::mem::swap(&mut self.y_norm, &mut old.y_norm);
         std::mem::swap(&mut self.held, &mut old.held);
-        // A batched history folds its held samples now, so that the metric below is W(t)'s
-        // against the new reference (the next fold is still on the next multiple of
-        // BATCH_STEPS).
-        self.fold()?;
         self.metric = if self.kin.steps() == 0 {
             f64::NAN
         } else {
@@ -675,6 +694,10 @@ impl TtController {
             self.round_update(alpha)?;
             return Ok(true);
         }
+        if self.held.len() >= self.held.capacity() {
+            // Only after a fold that failed: fold before holding more.
+            self.fold()?;
+        }
         let d = self.y.ndim();
         // Y is left-orthogonal: its last stored core carries the scale.
         self.y.cores_mut()[d - 1].scale(1.0 - alpha);
@@ -697,16 +720,22 @@ impl TtController {
         self.reversed = !self.reversed;
         let fixed = if self.reversed { &self.rev } else { &self.fwd };
         let (held, reversed) = (&self.held, self.reversed);
-        self.y_norm = self
-            .y
-            .add_splitting_terms(
-                1.0,
-                held.weights(),
-                &fixed.half,
-                |t, j| held.phi(t, j, reversed),
-                &mut self.split,
-            )
-            .map_err(tt_err)?;
+        let swept = self.y.add_splitting_terms(
+            1.0,
+            held.weights(),
+            &fixed.half,
+            |t, j| held.phi(t, j, reversed),
+            &mut self.split,
+        );
+        if let Err(e) = swept {
+            // The sweep checks before it changes anything: undo the reversal.
+            self.y.reverse_in_place(&mut self.buf.scratch);
+            self.reversed = !self.reversed;
+            return Err(tt_err(e));
+        }
+        // The norm as a restore computes it, so that a metric taken before the next fold
+        // (a reference change) has the same bits either way.
+        self.y_norm = self.last_core_norm();
         self.held.clear();
         Ok(())
     }
@@ -724,6 +753,12 @@ impl TtController {
         } else {
             due(step)
         }
+    }
+
+    /// ||Y|| from its last stored core, for a Y left-orthogonal in its stored order.
+    fn last_core_norm(&self) -> f64 {
+        let last = &self.y.cores()[self.y.ndim() - 1];
+        last.data().iter().map(|x| x * x).sum::<f64>().sqrt()
     }
 
     /// ||Y - Y-hat||^2 = ||Y||^2 - 2 <Y, Y-hat> + ||Y-hat||^2 (allocation-free).
