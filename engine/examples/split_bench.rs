@@ -1,7 +1,8 @@
-//! The measurements of docs/BENCHMARKS.md's splitting section: the reference, fast and
-//! splitting W(t) updates timed in the same process (the 6D insertion spec and the 15D case
-//! of `bench targets`), and the paths' true metric (6D, and 3D on the controller tests' references;
-//! in Fig. 4's 15D case, judged by a TT controller of tight tolerance and a generous cap).
+//! The measurements of docs/BENCHMARKS.md's splitting and batched sections: the reference,
+//! fast, splitting and batched W(t) updates timed in the same process (the 6D insertion spec
+//! and the 15D case of `bench targets`), and the paths' true metric (6D, and 3D on the
+//! controller tests' references; in Fig. 4's 15D case, judged by a TT controller of tight
+//! tolerance and a generous cap).
 //! `cargo run --release -p ergodic-engine --example split_bench [-- MODE]`, MODE one of
 //! timing (the default), timing-caps, timing-cold, quality, quality-caps, quality-starts, quality-3d,
 //! quality-many, quality-15d, profile.
@@ -242,10 +243,10 @@ fn timing(spec: &ValidSpec, what: &ergodic_engine::tt::TensorTrain) {
 }
 
 /// Fig. 4's 15D case (K = 5, N = 10, one centred Gaussian of variance 0.015; W-hat and
-/// Lambda^(1/2) at 1e-2, as `bench peers`): the fast and splitting paths of 5000 steps from
-/// three starts, each path's metric judged by a controller fed its states that rounds W(t)
-/// at 1e-10 under a cap of `REF_CAP` with Lambda^(1/2) at 1e-4 (no dense reference exists in
-/// 15D), over the last 10 % of the steps; with the step's median beside.
+/// Lambda^(1/2) at 1e-2, as `bench peers`): the fast, splitting and batched paths of 5000
+/// steps from three starts, each path's metric judged by a controller fed its states that
+/// rounds W(t) at 1e-10 under a cap of `REF_CAP` with Lambda^(1/2) at 1e-4 (no dense
+/// reference exists in 15D), over the last 10 % of the steps; with the step's median beside.
 fn quality15() {
     const REF_CAP: [usize; 2] = [32, 48];
     let d = 15;

@@ -1,11 +1,22 @@
 //! What the tests of the `ergodic` binary share: the binary, a scratch directory, a good spec.
 
 use std::path::{Path, PathBuf};
-use std::process::Command;
+use std::process::{Command, Output};
 
 /// The `ergodic` binary built for these tests.
 pub fn bin() -> Command {
     Command::new(env!("CARGO_BIN_EXE_ergodic"))
+}
+
+/// The stdout of a run that must succeed (its output and errors in the message if not).
+pub fn ok(out: Output) -> String {
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(
+        out.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    stdout
 }
 
 /// A scratch directory for one test, unique to this run.

@@ -19,9 +19,9 @@ use ergodic_protocol::{
 use ergodic_session::{Session, compute_what};
 use serde_json::{Value, json};
 
-use crate::common::{bin, tmpdir};
+use crate::common::{bin, ok, tmpdir};
 use crate::mcap_read::{
-    Expected, check_with_python, check_with_rust, header, ok, pose_json, python_with_mcap, xyz,
+    Expected, check_with_python, check_with_rust, header, pose_json, python_with_mcap, xyz,
 };
 
 /// The robot's stamps: 10 ms apart, from a Unix time in 2023 (its seconds fit a ROS `Time`).

@@ -4,22 +4,14 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output, Stdio};
+use std::process::{Command, Stdio};
 use std::sync::OnceLock;
 
 use ergodic_protocol::Pose;
 use ergodic_protocol::ros::{Float64, PointStamped, PoseStamped, TwistStamped, from_cdr};
 use serde_json::{Value, json};
 
-pub fn ok(out: Output) -> String {
-    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
-    assert!(
-        out.status.success(),
-        "{stdout}{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    stdout
-}
+use crate::common::ok;
 
 /// What one channel should hold: its topic and types, and per message the log and publish
 /// times and the message as ROS-shaped JSON (the fields of the ROS type, as

@@ -11,7 +11,7 @@ use ergodic_protocol::recording::{RecordLine, RecordReset, RecordStep, parse_par
 use ergodic_protocol::{CreateSession, Limits, Observation, State, check_create};
 use ergodic_session::{Seen, Session, compute_what};
 
-use crate::common::{bin, tmpdir};
+use crate::common::{bin, ok, tmpdir};
 
 /// The metric every 3rd step, so a replay must follow the schedule across the reset too.
 fn request() -> CreateSession {
@@ -127,18 +127,6 @@ fn replay(first: &Path) -> Output {
         .unwrap()
 }
 
-/// `replay --verify` of `first`, which must succeed; its stdout.
-fn replay_ok(first: &Path) -> String {
-    let out = replay(first);
-    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
-    assert!(
-        out.status.success(),
-        "{stdout}{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    stdout
-}
-
 /// The files in `dir`, by part number.
 fn files(dir: &Path) -> Vec<PathBuf> {
     let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
@@ -212,7 +200,7 @@ fn a_rotated_gzipped_series_replays_as_one_recording_bit_for_bit() {
         .iter()
         .filter(|p| p.extension().is_some_and(|e| e == "gz"));
     assert_eq!(gz.count(), parts.len() - 1, "{parts:?}");
-    let stdout = replay_ok(&first);
+    let stdout = ok(replay(&first));
     assert!(
         stdout.contains(&format!(
             "240 steps and 1 resets replayed from {} parts",
@@ -231,7 +219,7 @@ fn a_batched_recording_replays_bit_for_bit() {
     let dir = tmpdir("replay-batched");
     let req = request_with(Some(ergodic_engine::control::WUpdate::Batched));
     let first = record_with(&dir.join("rec"), 300, 4 << 20, req);
-    let stdout = replay_ok(&first);
+    let stdout = ok(replay(&first));
     assert!(
         stdout.contains("300 steps and 1 resets replayed"),
         "{stdout}"

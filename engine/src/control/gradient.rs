@@ -281,7 +281,9 @@ pub(super) struct Dots {
     right: Vec<Vec<f64>>,
     /// m[j][(al, k, b)] = sum_be L_j[al, k, be] right[j+1][be, b].
     m: Vec<Vec<f64>>,
+    /// m[j] with each (al, k) row times phi_j[k]: the right sweep's products with A's rows.
     w: Vec<f64>,
+    /// The left sweep's sum of A's rows, (al, k, b).
     tmp: Vec<f64>,
     left: Vec<f64>,
     left_next: Vec<f64>,
@@ -304,9 +306,8 @@ impl Dots {
 /// As [`gradient`] (`sign * <L (.) A, dPhi / dy_i>` added to b_i), the batched update's: the
 /// right sweep first contracts L's core with the right interface (m_j, kept), so that the
 /// products with A's rows and the left sweep's sums of them run over n r1 contiguous
-/// entries instead of r1; the same multiply-adds in longer loops (1.75x faster in 6D, K =
-/// 10, r = 8, rank-3 L, measured with a scratch timing loop); different bits, so the
-/// other updates keep [`gradient`].
+/// entries instead of r1: the same multiply-adds in longer loops (docs/BENCHMARKS.md, "The
+/// batched update"); different bits, so the other updates keep [`gradient`].
 #[allow(clippy::too_many_arguments)]
 pub(super) fn gradient_dots(
     a: &TensorTrain,

@@ -83,8 +83,7 @@ impl Held {
 
     /// Sample t's values on axis j of a train stored in reversed mode order when `reversed`.
     pub(super) fn phi(&self, t: usize, j: usize, reversed: bool) -> &[f64] {
-        let p = &self.phi[t];
-        if reversed { &p[p.len() - 1 - j] } else { &p[j] }
+        axis(&self.phi[t], j, reversed)
     }
 
     /// The samples as a snapshot keeps them.
@@ -121,10 +120,7 @@ impl Held {
         for t in 0..self.weights.len() {
             for (j, core) in l2.cores().iter().enumerate() {
                 let (r0, n, r1) = (core.r0(), core.n(), core.r1());
-                let u = {
-                    let p = &self.phi[t];
-                    if reversed { &p[d - 1 - j] } else { &p[j] }
-                };
+                let u = axis(&self.phi[t], j, reversed);
                 let (e, g) = (&mut self.e[j], &mut self.g[j]);
                 e.clear();
                 e.resize(r0 * r1, 0.0);
@@ -180,5 +176,14 @@ impl Held {
                 std::mem::swap(&mut self.left, &mut self.left_next);
             }
         }
+    }
+}
+
+/// A sample's values on axis j of a train stored in reversed mode order when `reversed`.
+fn axis(sample: &[Vec<f64>], j: usize, reversed: bool) -> &[f64] {
+    if reversed {
+        &sample[sample.len() - 1 - j]
+    } else {
+        &sample[j]
     }
 }

@@ -67,9 +67,10 @@ pub enum WUpdate {
     /// The splitting update every [`BATCH_STEPS`] steps: in between, a step holds its sample
     /// exactly (Y is only scaled) and the gradient adds each held sample's part to Y's, so
     /// the control law sees W(t) whole; each step that is a multiple of [`BATCH_STEPS`] folds
-    /// the held samples into Y with one splitting sweep (and a reference change at once). Where the splitting update would round (below the
-    /// full ranks, after the first [`SPLIT_ROUNDS_FIRST`] steps), each
-    /// [`SPLIT_ROUND_EVERY`]-th fold takes its last sample with the fast update instead;
+    /// the held samples into Y with one splitting sweep (and a reference change at once).
+    /// Where the splitting update would round (below the full ranks, after the first
+    /// [`SPLIT_ROUNDS_FIRST`] steps), each [`SPLIT_ROUND_EVERY`]-th fold takes its last
+    /// sample with the fast update instead;
     /// the first steps, and every step of a tight tolerance below the full ranks, are fast
     /// updates. The metric is W(t)'s as of the last fold, computed there when one of the
     /// batch's steps was due by `metric_every` (so it lags by at most a batch).
