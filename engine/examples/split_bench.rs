@@ -5,7 +5,8 @@
 //! tolerance and a generous cap).
 //! `cargo run --release -p ergodic-engine --example split_bench [-- MODE]`, MODE one of
 //! timing (the default), timing-caps, timing-cold, quality, quality-caps, quality-starts, quality-3d,
-//! quality-many, quality-15d, profile.
+//! quality-many, quality-15d, profile [batched|splitting|fast] (40,000 steps of one update,
+//! for `perf record`).
 #![allow(clippy::unwrap_used, clippy::print_stdout)]
 
 use std::time::Instant;
@@ -22,7 +23,7 @@ use ergodic_engine::spec::{
 use ergodic_engine::spectral::{
     CosineBasis, Domain, dense_quadrature, gauss_legendre_unit, method2_quadrature,
 };
-use ergodic_engine::tt::CrossOptions;
+use ergodic_engine::tt::{CrossOptions, Truncation};
 
 fn spec6() -> ValidSpec {
     let text = std::fs::read_to_string(concat!(
@@ -482,11 +483,63 @@ fn main() {
             }
         }
         "profile" => {
+            let update = match std::env::args().nth(2).as_deref() {
+                None | Some("batched") => WUpdate::Batched,
+                Some("splitting") => WUpdate::Splitting,
+                Some("fast") => WUpdate::Fast,
+                Some(other) => panic!("unknown update {other}"),
+            };
             let mut s = spec.clone();
-            s.update = WUpdate::Splitting;
+            s.update = update;
             let mut c = tt_controller(&s, pre.what.clone()).unwrap();
-            let t = time(&mut c, &spec.x0, 50, 40000);
-            println!("splitting median {:.1} us", t.median);
+            let n = std::env::var("STEPS").map_or(40000, |v| v.parse().unwrap());
+            let t = time(&mut c, &spec.x0, 50, n);
+            println!("{update:?} median {:.1} us", t.median);
+        }
+        "trace" => {
+            // Bits to compare builds by: every state of 3000 batched steps, hashed.
+            let mut s = spec.clone();
+            s.update = WUpdate::Batched;
+            let mut c = tt_controller(&s, pre.what.clone()).unwrap();
+            let mut x = spec.x0.clone();
+            let mut h: u64 = 0xcbf2_9ce4_8422_2325;
+            for _ in 0..3000 {
+                let st = c.step(&x).unwrap();
+                x.copy_from_slice(st.next);
+                for v in x.iter().chain([&st.metric]) {
+                    h = (h ^ v.to_bits()).wrapping_mul(0x0100_0000_01b3);
+                }
+            }
+            println!("trace {h:016x}");
+        }
+        "zrank" => {
+            // The ranks of Lambda (.) W(t) = Lambda^(1/2) (.) Y (the train the control law
+            // contracts) along a batched path, rounded at 1e-2 and 1e-3, beside Y's.
+            let mut s = spec.clone();
+            s.update = WUpdate::Batched;
+            let mut c = tt_controller(&s, pre.what.clone()).unwrap();
+            let half = c.lambda_half().0.clone();
+            let g = half.hadamard(&half).unwrap().hadamard(&pre.what).unwrap();
+            let mut x = spec.x0.clone();
+            for k in 1..=5000 {
+                let st = c.step(&x).unwrap();
+                x.copy_from_slice(st.next);
+                if k % 1000 == 0 {
+                    let z = half.hadamard(&c.y()).unwrap();
+                    let r = |tol: f64| z.round(Truncation::tolerance(tol)).unwrap().ranks();
+                    let dz = z.add(&g.scaled(-1.0)).unwrap();
+                    let rd = |tol: f64| dz.round(Truncation::tolerance(tol)).unwrap().ranks();
+                    println!(
+                        "step {k}: Y {:?}, Lambda (.) W at 1e-2 {:?}, at 1e-3 {:?}; \
+                         Lambda (.) (W - W-hat) at 1e-1 {:?}, 1e-2 {:?}",
+                        c.y().ranks(),
+                        r(1e-2),
+                        r(1e-3),
+                        rd(1e-1),
+                        rd(1e-2)
+                    );
+                }
+            }
         }
         "quality-many" => {
             let mut rng = Rng::new(6);

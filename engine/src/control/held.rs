@@ -110,32 +110,28 @@ impl Held {
     /// `dphi` and `b` in the stored mode order (`reversed` as Y's).
     pub(super) fn gradient(
         &mut self,
-        l2: &TensorTrain,
+        l2: &HeldWeight,
         reversed: bool,
         phi: &[Vec<f64>],
         dphi: &[Vec<f64>],
         b: &mut [f64],
     ) {
-        let d = l2.ndim();
+        let d = l2.cores.len();
         for t in 0..self.weights.len() {
-            for (j, core) in l2.cores().iter().enumerate() {
-                let (r0, n, r1) = (core.r0(), core.n(), core.r1());
+            for (j, core) in l2.cores.iter().enumerate() {
                 let u = axis(&self.phi[t], j, reversed);
                 let (e, g) = (&mut self.e[j], &mut self.g[j]);
+                let m = core.r0 * core.r1;
                 e.clear();
-                e.resize(r0 * r1, 0.0);
+                e.resize(m, 0.0);
                 g.clear();
-                g.resize(r0 * r1, 0.0);
-                for a in 0..r0 {
-                    let (erow, grow) = (&mut e[a * r1..(a + 1) * r1], &mut g[a * r1..(a + 1) * r1]);
-                    for i in 0..n {
-                        let (we, wg) = (u[i] * phi[j][i], u[i] * dphi[j][i]);
-                        for ((oe, og), &x) in
-                            erow.iter_mut().zip(grow.iter_mut()).zip(core.fiber(a, i))
-                        {
-                            *oe += we * x;
-                            *og += wg * x;
-                        }
+                g.resize(m, 0.0);
+                // Each entry sums over the modes in order, as a fibre-by-fibre loop would.
+                for (i, slab) in core.data.chunks_exact(m).enumerate() {
+                    let (we, wg) = (u[i] * phi[j][i], u[i] * dphi[j][i]);
+                    for ((oe, og), &x) in e.iter_mut().zip(g.iter_mut()).zip(slab) {
+                        *oe += we * x;
+                        *og += wg * x;
                     }
                 }
             }
@@ -176,6 +172,40 @@ impl Held {
                 std::mem::swap(&mut self.left, &mut self.left_next);
             }
         }
+    }
+}
+
+/// The held samples' weight L2 with each core stored mode-major, (k, a, b): a mode's
+/// r0 r1 entries contiguous, so that a sample's contraction runs over all of them at once.
+#[derive(Debug, Clone)]
+pub(super) struct HeldWeight {
+    cores: Vec<ModeMajor>,
+}
+
+#[derive(Debug, Clone)]
+struct ModeMajor {
+    r0: usize,
+    r1: usize,
+    data: Vec<f64>,
+}
+
+impl HeldWeight {
+    pub(super) fn new(l2: &TensorTrain) -> Self {
+        let cores = l2
+            .cores()
+            .iter()
+            .map(|c| {
+                let (r0, n, r1) = (c.r0(), c.n(), c.r1());
+                let mut data = Vec::with_capacity(r0 * n * r1);
+                for i in 0..n {
+                    for a in 0..r0 {
+                        data.extend_from_slice(c.fiber(a, i));
+                    }
+                }
+                ModeMajor { r0, r1, data }
+            })
+            .collect();
+        Self { cores }
     }
 }
 

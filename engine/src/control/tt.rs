@@ -15,7 +15,7 @@
 //! and folds them in with one splitting sweep.
 
 use super::gradient::{Dots, Sweeps};
-use super::held::{Held, HeldTerm};
+use super::held::{Held, HeldTerm, HeldWeight};
 use super::{ControlError, Controller, Kinematics, Motion, Step};
 use crate::spectral::{CosineBasis, SpectralError, lambda_power_tt};
 use crate::tt::{
@@ -158,7 +158,7 @@ pub struct TtController {
 }
 
 /// Lambda^(1/2), the all-ones train, Y-hat = Lambda^(1/2) (.) W-hat, G = Lambda (.) W-hat
-/// and L2 = Lambda^(1/2) (.) Lambda^(1/2) (the held samples' weight).
+/// and L2 = Lambda^(1/2) (.) Lambda^(1/2) (the held samples' weight, also mode-major).
 #[derive(Debug, Clone)]
 struct Fixed {
     half: TensorTrain,
@@ -166,6 +166,7 @@ struct Fixed {
     yhat: TensorTrain,
     g: TensorTrain,
     l2: TensorTrain,
+    l2_modes: HeldWeight,
 }
 
 impl Fixed {
@@ -174,6 +175,7 @@ impl Fixed {
         for t in [&mut r.half, &mut r.ones, &mut r.yhat, &mut r.g, &mut r.l2] {
             t.reverse_in_place(scratch);
         }
+        r.l2_modes = HeldWeight::new(&r.l2);
         r
     }
 }
@@ -361,6 +363,7 @@ impl TtController {
             ones,
             yhat,
             g,
+            l2_modes: HeldWeight::new(&l2),
             l2,
         };
         let mut scratch = Vec::new();
@@ -839,7 +842,8 @@ impl Controller for TtController {
             WUpdate::Batched => {
                 let s = &mut self.dots;
                 super::gradient::gradient_dots(&self.y, &fixed.half, phi, dphi, b, 1.0, s);
-                self.held.gradient(&fixed.l2, self.reversed, phi, dphi, b);
+                self.held
+                    .gradient(&fixed.l2_modes, self.reversed, phi, dphi, b);
                 super::gradient::gradient_dots(&fixed.g, &fixed.ones, phi, dphi, b, -1.0, s);
             }
         }
