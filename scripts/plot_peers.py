@@ -22,9 +22,9 @@ CONTROLLERS = [
     ("ttpy", "ttpy (the authors' library)", "#999999"),
     ("dense", "dense (Rust)", "#cccccc"),
     ("tt-reference", "TT, reference update", "#9ecae1"),
-    ("tt-fast", "TT, fast update (default)", "#3182bd"),
+    ("tt-fast", "TT, fast update", "#3182bd"),
     ("tt-splitting", "TT, splitting update", "#08519c"),
-    ("tt-batched", "TT, batched update", "#08306b"),
+    ("tt-batched", "TT, batched update (default)", "#08306b"),
 ]
 
 

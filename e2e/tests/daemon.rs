@@ -29,16 +29,18 @@ fn code_of(r: Result<impl std::fmt::Debug, ClientError>) -> ErrorCode {
     }
 }
 
+/// A session of the default update (batched), its daemon killed at random instants.
 #[test]
 fn kill_9_at_random_instants_loses_nothing_and_changes_no_command() {
     kill_9_at_random_instants(None);
 }
 
-/// The same with the batched update: nine steps in ten hold their sample, so most
-/// snapshots and log restores carry held samples (snapshot version 6).
+/// The same with the fast update, the default before the batched one (whose steps, nine in
+/// ten holding their sample, the test above restores: most of its snapshots and log restores
+/// carry held samples, snapshot version 6).
 #[test]
-fn kill_9_at_random_instants_of_a_batched_session_changes_no_command() {
-    kill_9_at_random_instants(Some(ergodic_engine::control::WUpdate::Batched));
+fn kill_9_at_random_instants_of_a_fast_session_changes_no_command() {
+    kill_9_at_random_instants(Some(ergodic_engine::control::WUpdate::Fast));
 }
 
 fn kill_9_at_random_instants(update: Option<ergodic_engine::control::WUpdate>) {
@@ -559,6 +561,9 @@ fn a_session_restored_between_two_metrics_sends_the_one_it_carried() {
     let rt = runtime();
     let mut req = create("m");
     req.spec.controller.metric_every = Some(3);
+    // The fast update computes the metric on this schedule from the first step; the batched
+    // one only at its folds (its restores between two: the kill -9 test's).
+    req.spec.controller.update = Some(ergodic_engine::control::WUpdate::Fast);
     // The reference: six steps on a daemon that never stops. The metric is computed after
     // steps 1 and 4, so the commands of steps 5 and 6 carry step 4's.
     let reference = {

@@ -131,10 +131,11 @@ pub struct ControllerSpec {
     /// control law never reads the metric; a command in between carries the last one.
     #[serde(default)]
     pub metric_every: Option<u32>,
-    /// How each step rounds W(t): `fast` (the default), `reference` (the first update, which
-    /// sessions stored before `update` existed continue with), `splitting` (fixed ranks,
-    /// rounded every tenth step until they reach the cap) or `batched` (samples held exactly
-    /// and folded in with one splitting sweep every tenth step); see `control::WUpdate`.
+    /// How each step rounds W(t): `batched` (the default: samples held exactly and folded in
+    /// with one splitting sweep every tenth step), `fast` (the default before 2026-12-25:
+    /// each step rounds), `reference` (the first update, which sessions stored before
+    /// `update` existed continue with) or `splitting` (fixed ranks, rounded every tenth step
+    /// until they reach the cap); see `control::WUpdate`.
     #[serde(default)]
     pub update: Option<WUpdate>,
     /// `first_order` (the default: the command is a velocity) or `second_order` (the command

@@ -34,10 +34,10 @@ mod tests {
     }
 
     #[test]
-    fn a_missing_update_is_fast_when_new_and_reference_when_stored() {
+    fn a_missing_update_is_batched_when_new_and_reference_when_stored() {
         assert_eq!(
             pin_new(request("")).spec.controller.update,
-            Some(WUpdate::Fast)
+            Some(WUpdate::Batched)
         );
         assert_eq!(
             pin_stored(request("")).spec.controller.update,

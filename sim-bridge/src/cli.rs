@@ -4,7 +4,7 @@
 use std::path::PathBuf;
 
 use clap::{Parser, Subcommand, ValueEnum};
-use ergodic_engine::control::SpeedUnits;
+use ergodic_engine::control::{SpeedUnits, WUpdate};
 
 use crate::closed_loop::{self, Lead, PlungeOrientation, Transport};
 use crate::grasp::{self, Approach};
@@ -81,6 +81,31 @@ impl From<SpeedArg> for SpeedUnits {
     }
 }
 
+/// How the session's steps round W(t) (`[controller] update`).
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum, Debug)]
+enum UpdateArg {
+    /// Each step adds its sample and rounds (the daemon's default before 2026-12-25, and
+    /// the update of every trial docs/PEG_IN_HOLE.md reports before that date).
+    Fast,
+    /// Nine steps in ten hold their sample, the tenth folds them in (the daemon's default).
+    Batched,
+    /// Fixed ranks by projector splitting.
+    Splitting,
+    /// The first phase's update.
+    Reference,
+}
+
+impl From<UpdateArg> for WUpdate {
+    fn from(a: UpdateArg) -> Self {
+        match a {
+            UpdateArg::Fast => WUpdate::Fast,
+            UpdateArg::Batched => WUpdate::Batched,
+            UpdateArg::Splitting => WUpdate::Splitting,
+            UpdateArg::Reference => WUpdate::Reference,
+        }
+    }
+}
+
 /// What the session's point mass is (`[controller] dynamics`).
 #[derive(Clone, Copy, PartialEq, Eq, ValueEnum, Debug)]
 enum DynamicsArg {
@@ -143,6 +168,11 @@ enum Cmd {
         /// `--speed-units` (default 10 u_max per second: full speed in 0.1 s).
         #[arg(long)]
         a_max: Option<f64>,
+        /// How the session's steps round W(t): `fast` (each step rounds; the update of the
+        /// trials docs/PEG_IN_HOLE.md reports, so they reproduce), `batched` (the daemon's
+        /// default: nine steps in ten hold their sample), `splitting` or `reference`.
+        #[arg(long, value_enum, default_value = "fast")]
+        update: UpdateArg,
         /// Pace by the wall clock instead of waiting for each command.
         #[arg(long)]
         realtime: bool,
@@ -295,6 +325,8 @@ pub struct Config {
     /// The acceleration bound of a second-order session (`--dynamics second-order`), per
     /// second squared in `speed_units`; `None`: first order.
     pub a_max: Option<f64>,
+    /// How the session's steps round W(t).
+    pub update: WUpdate,
     /// The closed loop's lead, leash, transport and plunge.
     pub closed_loop: closed_loop::Settings,
     /// Where each trial's trace goes (`DIR/trial-N.csv`).
@@ -333,6 +365,7 @@ impl Config {
             speed_units,
             dynamics,
             a_max,
+            update,
             realtime,
             lead,
             leash_position,
@@ -472,6 +505,7 @@ impl Config {
             u_max,
             speed_units: speed_units.into(),
             a_max,
+            update: update.into(),
             closed_loop: closed_loop::Settings {
                 lead,
                 leash: Leash {

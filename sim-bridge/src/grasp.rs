@@ -9,7 +9,7 @@
 //! reference is fitted to the recorded poses alone ([`Demo`]); the grasps the demonstrations
 //! were made with are kept apart ([`Demonstrations::grasps`]).
 
-use ergodic_engine::control::{DynamicsKind, SpeedUnits};
+use ergodic_engine::control::{DynamicsKind, SpeedUnits, WUpdate};
 use ergodic_engine::density::{FitOptions, Gmm};
 use ergodic_engine::manifold::{self, Pose};
 use ergodic_engine::rng::Rng;
@@ -325,13 +325,13 @@ impl Reference {
     }
 
     /// The session: the paper's basis (K = 10, N = 10, 1e-2), 100 Hz, speed `u_max` (`units`
-    /// per second), starting at `x0`, the orientation in dimensions 3..6; second order when
-    /// `a_max` (`units` per second squared) is given.
+    /// per second), W(t) rounded by `update`, starting at `x0`, the orientation in
+    /// dimensions 3..6; second order when `a_max` (`units` per second squared) is given.
     pub fn session(
         &self,
         id: &str,
         (u_max, a_max): (f64, Option<f64>),
-        units: SpeedUnits,
+        (units, update): (SpeedUnits, WUpdate),
         x0: &[f64; 6],
     ) -> CreateSession {
         let g = &self.gmm;
@@ -361,7 +361,7 @@ impl Reference {
                 max_rank: None,
                 speed_units: Some(units),
                 metric_every: None,
-                update: None,
+                update: Some(update),
                 dynamics: a_max.map(|_| DynamicsKind::SecondOrder),
                 a_max,
                 damping: None,
@@ -470,9 +470,14 @@ mod tests {
             r.points.iter().map(|p| r.gmm.log_pdf(p)).sum::<f64>() / r.points.len() as f64;
         assert!(mean_demo > r.gmm.log_pdf(&r.lower) + 10.0);
         assert!(
-            r.session("s", (0.05, None), SpeedUnits::Domain, &r.points[0])
-                .orientation
-                .is_some()
+            r.session(
+                "s",
+                (0.05, None),
+                (SpeedUnits::Domain, WUpdate::Fast),
+                &r.points[0],
+            )
+            .orientation
+            .is_some()
         );
     }
 

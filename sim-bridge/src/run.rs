@@ -74,7 +74,7 @@ pub fn run(config: &Config) -> Result<(), RunError> {
         let info = rt.block_on(client.create(reference.session(
             session,
             (config.u_max, config.a_max),
-            config.speed_units,
+            (config.speed_units, config.update),
             &x0,
         )))?;
         eprintln!(

@@ -279,7 +279,10 @@ fn measure(case: &Case, args: &Peers, done: &dyn Fn()) -> Result<Row> {
     };
     let motion = Motion::new(Domain::unit(case.d), 0.1, 0.01)?;
     let x0 = case.x0();
-    let fast_opts = paper_options();
+    let fast_opts = TtControllerOptions {
+        update: WUpdate::Fast,
+        ..paper_options()
+    };
     let mut fast = TtController::new(motion.clone(), &basis, what.clone(), &fast_opts)?;
     let fast_t = time_steps(&mut fast, &x0, args.warmup, args.steps)?;
     done();
@@ -363,7 +366,7 @@ fn print_table(rows: &[Row], peer: Option<&BTreeMap<String, PeerStep>>) {
     }
     if let Some(peer) = peer {
         // The targets: the smallest speed-up over the 6D cases, and the 15D one, for the
-        // default update, the splitting one and the batched one.
+        // fast update, the splitting one and the batched one (the default).
         let worst = |dims: usize, ours: fn(&Row) -> &StepTimes| {
             CASES
                 .iter()

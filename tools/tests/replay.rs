@@ -212,18 +212,21 @@ fn a_rotated_gzipped_series_replays_as_one_recording_bit_for_bit() {
     assert!(replay(&parts[3]).status.success());
 }
 
-/// A batched session (its samples held between folds, its metric as of the last fold)
-/// replays bit for bit too: 300 steps, so that folds, held samples and the reset all occur.
+/// A batched session (the default: its samples held between folds, its metric as of the
+/// last fold) and a fast one replay bit for bit: 300 steps, so that folds, held samples and
+/// the reset all occur.
 #[test]
-fn a_batched_recording_replays_bit_for_bit() {
-    let dir = tmpdir("replay-batched");
-    let req = request_with(Some(ergodic_engine::control::WUpdate::Batched));
-    let first = record_with(&dir.join("rec"), 300, 4 << 20, req);
-    let stdout = ok(replay(&first));
-    assert!(
-        stdout.contains("300 steps and 1 resets replayed"),
-        "{stdout}"
-    );
+fn batched_and_fast_recordings_replay_bit_for_bit() {
+    use ergodic_engine::control::WUpdate;
+    for update in [WUpdate::Batched, WUpdate::Fast] {
+        let dir = tmpdir(&format!("replay-{update:?}"));
+        let first = record_with(&dir.join("rec"), 300, 4 << 20, request_with(Some(update)));
+        let stdout = ok(replay(&first));
+        assert!(
+            stdout.contains("300 steps and 1 resets replayed"),
+            "{update:?}: {stdout}"
+        );
+    }
 }
 
 #[test]

@@ -181,7 +181,7 @@ async fn a_daemon_run_in_process_steps_a_session_and_its_log_carries_the_injecte
     let (stored, _) = SessionDir::new(&state_dir, "s").load().unwrap();
     assert_eq!(
         stored.spec.controller.update,
-        Some(ergodic_engine::control::WUpdate::Fast)
+        Some(ergodic_engine::control::WUpdate::Batched)
     );
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -405,7 +405,10 @@ fn fast_update_rounds_to_the_reference_train() {
             &vec![0.5; d],
             600,
         );
-        let fast = TtControllerOptions::default();
+        let fast = TtControllerOptions {
+            update: WUpdate::Fast,
+            ..TtControllerOptions::default()
+        };
         let reference = TtControllerOptions {
             update: WUpdate::Reference,
             ..fast.clone()
@@ -418,33 +421,50 @@ fn fast_update_rounds_to_the_reference_train() {
     }
 }
 
+/// For every update the metric's schedule changes no command; for those that round every
+/// step's W(t) it is recomputed after steps 1, 6, 11, ... and carried between (the batched
+/// update's schedule, tied to its folds, has its own test in `batched_tests.rs`).
 #[test]
 fn metric_every_n_steps_changes_nothing_else() {
     let g = mixture(3);
     let pdf = |y: &[f64]| g.pdf(y);
     let s = setup(3, 8, &pdf, 1e-3);
-    let every = TtControllerOptions::default();
-    let sparse = TtControllerOptions {
-        metric_every: 5,
-        ..every.clone()
-    };
-    let (mut a, mut b) = (s.tt(&every), s.tt(&sparse));
-    let mut x = vec![0.3, 0.5, 0.7];
-    let mut last = f64::NAN;
-    for step in 1..=60u64 {
-        let sa = a.step(&x).unwrap();
-        let (na, ma) = (sa.next.to_vec(), sa.metric);
-        let sb = b.step(&x).unwrap();
-        // The control law never reads the metric: the same command, bit for bit.
-        assert_eq!(na, sb.next, "step {step}");
-        if (step - 1).is_multiple_of(5) {
-            assert_eq!(sb.metric.to_bits(), ma.to_bits(), "step {step}: recomputed");
-            last = ma;
-        } else {
-            assert_eq!(sb.metric.to_bits(), last.to_bits(), "step {step}: carried");
+    for update in [
+        WUpdate::Reference,
+        WUpdate::Fast,
+        WUpdate::Splitting,
+        WUpdate::Batched,
+    ] {
+        let every = TtControllerOptions {
+            update,
+            ..TtControllerOptions::default()
+        };
+        let sparse = TtControllerOptions {
+            metric_every: 5,
+            ..every.clone()
+        };
+        let (mut a, mut b) = (s.tt(&every), s.tt(&sparse));
+        let mut x = vec![0.3, 0.5, 0.7];
+        let mut last = f64::NAN;
+        for step in 1..=60u64 {
+            let sa = a.step(&x).unwrap();
+            let (na, ma) = (sa.next.to_vec(), sa.metric);
+            let sb = b.step(&x).unwrap();
+            // The control law never reads the metric: the same command, bit for bit.
+            assert_eq!(na, sb.next, "{update:?}, step {step}");
+            if update != WUpdate::Batched {
+                let bits = sb.metric.to_bits();
+                if (step - 1).is_multiple_of(5) {
+                    assert_eq!(bits, ma.to_bits(), "{update:?}, step {step}: recomputed");
+                    last = ma;
+                } else {
+                    assert_eq!(bits, last.to_bits(), "{update:?}, step {step}: carried");
+                }
+            }
+            x = na;
         }
-        x = na;
     }
+    let every = TtControllerOptions::default();
     assert!(
         TtController::new(
             s.motion.clone(),

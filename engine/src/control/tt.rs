@@ -45,7 +45,8 @@ pub struct TtControllerOptions {
 }
 
 /// How a step rounds W(t) back under its rank cap after adding the new sample (the spec's
-/// `[controller] update`: `fast`, the default, `reference`, `splitting` or `batched`).
+/// `[controller] update`: `batched`, the default since 2026-12-25, `fast`, the default
+/// before, `reference` or `splitting`).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum WUpdate {
@@ -54,7 +55,6 @@ pub enum WUpdate {
     Reference,
     /// The new columns orthogonalised block by block, each bond truncated from its Gram
     /// matrix (Jacobi), the gradient's sweeps transposed: the same rounding up to roundoff.
-    #[default]
     Fast,
     /// Fixed ranks by projector splitting (`tt/splitting.rs`): a step adds the new sample's
     /// tangent-space part in one QR sweep at the ranks W(t) has. Once every bond is at its
@@ -74,6 +74,7 @@ pub enum WUpdate {
     /// the first steps, and every step of a tight tolerance below the full ranks, are fast
     /// updates. The metric is W(t)'s as of the last fold, computed there when one of the
     /// batch's steps was due by `metric_every` (so it lags by at most a batch).
+    #[default]
     Batched,
 }
 

@@ -26,6 +26,16 @@ fn second_order_takes_an_acceleration_bound_and_first_order_refuses_one() {
     ));
 }
 
+/// The bridge's sessions round W(t) with the fast update unless told (the update its
+/// documented trials ran with); `--update batched` asks for the daemon's default.
+#[test]
+fn the_update_is_fast_unless_named() {
+    assert_eq!(config(&[]).unwrap().update, WUpdate::Fast);
+    let c = config(&["--update", "batched"]).unwrap();
+    assert_eq!(c.update, WUpdate::Batched);
+    assert!(Cli::try_parse_from(["sim-bridge", "trials", "--update", "quick"]).is_err());
+}
+
 #[test]
 fn the_defaults_are_the_papers_closed_loop() {
     let c = config(&[]).unwrap();

@@ -18,6 +18,7 @@
 pub mod plot;
 
 use anyhow::{Result, anyhow};
+use ergodic_engine::control::WUpdate;
 use ergodic_engine::rng::Rng;
 use ergodic_engine::spec::{BasisSpec, ControllerSpec, DomainSpec, Method, PerAxis};
 use ergodic_engine::spec::{ReferenceSpec, Spec};
@@ -72,7 +73,9 @@ pub fn request(setting: &Setting, cfg: &Config) -> CreateSession {
             max_rank: cfg.w_rank.or_else(|| sim::default_w_rank(d, k)),
             speed_units: None,
             metric_every: None,
-            update: None,
+            // The update docs/STUDY.md's runs were measured with, so that they reproduce
+            // (the default is the batched update since 2026-12-25).
+            update: Some(WUpdate::Fast),
             dynamics: None,
             a_max: None,
             damping: None,

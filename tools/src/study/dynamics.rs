@@ -13,7 +13,7 @@ use std::path::{Path, PathBuf};
 
 use anyhow::{Context, Result, bail};
 use ergodic_engine::control::{
-    Controller, Dynamics, Motion, TtController, TtControllerOptions, default_damping,
+    Controller, Dynamics, Motion, TtController, TtControllerOptions, WUpdate, default_damping,
 };
 use ergodic_engine::density::{Density, Gmm};
 use ergodic_engine::rng::Rng;
@@ -89,7 +89,12 @@ struct Run {
 fn run(r: &Reference, dynamics: Dynamics, seconds: f64) -> Result<Run> {
     let d = r.basis.dim();
     let motion = Motion::new(Domain::unit(d), U_MAX, DT)?.with_dynamics(dynamics);
-    let opts = TtControllerOptions::default();
+    // The update docs/STUDY.md's runs were measured with, so that they reproduce (the
+    // default is the batched update since 2026-12-25).
+    let opts = TtControllerOptions {
+        update: WUpdate::Fast,
+        ..TtControllerOptions::default()
+    };
     let mut c = TtController::new(motion, &r.basis, r.what.clone(), &opts)?;
     let steps = (seconds / DT).round() as usize;
     let (mut x, mut v) = (vec![0.5; d], vec![0.0; d]);

@@ -10,7 +10,7 @@
 //! otherwise; success = entering the ball within the horizon (1000 s).
 
 use anyhow::{Result, bail};
-use ergodic_engine::control::TtController;
+use ergodic_engine::control::{TtController, WUpdate};
 use ergodic_engine::density::Gmm;
 use ergodic_engine::preprocess::{preprocess, tt_controller};
 use ergodic_engine::rng::Rng;
@@ -339,7 +339,9 @@ impl Setting {
                 max_rank: cfg.w_rank.or_else(|| default_w_rank(d, k)),
                 speed_units: None,
                 metric_every: None,
-                update: None,
+                // The update docs/STUDY.md's runs were measured with, so that they
+                // reproduce (the default is the batched update since 2026-12-25).
+                update: Some(WUpdate::Fast),
                 dynamics: None,
                 a_max: None,
                 damping: None,
