@@ -228,12 +228,16 @@ impl Worker {
         });
         if self.last_coverage.elapsed() >= COVERAGE_PERIOD {
             self.last_coverage = Instant::now();
-            viz.send(Frame::Coverage {
-                session: self.session.id().to_string(),
-                index,
-                steps,
-                y: ctrl.y(),
-            });
+            // Y's trains have matching shapes, so this cannot fail; if it did, the view
+            // would miss one coverage frame, nothing else.
+            if let Ok(y) = ctrl.y() {
+                viz.send(Frame::Coverage {
+                    session: self.session.id().to_string(),
+                    index,
+                    steps,
+                    y,
+                });
+            }
         }
     }
 

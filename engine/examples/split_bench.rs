@@ -4,9 +4,11 @@
 //! controller tests' references; in Fig. 4's 15D case, judged by a TT controller of tight
 //! tolerance and a generous cap).
 //! `cargo run --release -p ergodic-engine --example split_bench [-- MODE]`, MODE one of
-//! timing (the default), timing-caps, timing-cold, quality, quality-caps, quality-starts, quality-3d,
-//! quality-many, quality-15d, profile [batched|splitting|fast] (40,000 steps of one update,
-//! for `perf record`).
+//! timing (the default), timing-caps, timing-cold, quality, quality-caps, quality-starts,
+//! quality-3d, quality-many, quality-15d, profile [batched|splitting|fast] (40,000 steps of
+//! one update, or `STEPS`, for `perf record`), trace (a hash of every state and metric of
+//! 3000 batched steps, to compare builds' bits), zrank (the ranks of Lambda (.) W(t) and of
+//! Lambda (.) (W(t) - W-hat) along a batched path).
 #![allow(clippy::unwrap_used, clippy::print_stdout)]
 
 use std::time::Instant;
@@ -525,14 +527,15 @@ fn main() {
                 let st = c.step(&x).unwrap();
                 x.copy_from_slice(st.next);
                 if k % 1000 == 0 {
-                    let z = half.hadamard(&c.y()).unwrap();
+                    let y = c.y().unwrap();
+                    let z = half.hadamard(&y).unwrap();
                     let r = |tol: f64| z.round(Truncation::tolerance(tol)).unwrap().ranks();
                     let dz = z.add(&g.scaled(-1.0)).unwrap();
                     let rd = |tol: f64| dz.round(Truncation::tolerance(tol)).unwrap().ranks();
                     println!(
                         "step {k}: Y {:?}, Lambda (.) W at 1e-2 {:?}, at 1e-3 {:?}; \
                          Lambda (.) (W - W-hat) at 1e-1 {:?}, 1e-2 {:?}",
-                        c.y().ranks(),
+                        y.ranks(),
                         r(1e-2),
                         r(1e-3),
                         rd(1e-1),

@@ -472,11 +472,12 @@ pub fn replay_file(
                         w_rank: ctrl.w_ranks().into_iter().max().unwrap_or(1),
                     });
                     if steps % COVERAGE_EVERY == 0 {
+                        let y = ctrl.y().map_err(|e| anyhow!("{}: {e}", at()))?;
                         sink.send_wait(Frame::Coverage {
                             session: session.clone(),
                             index: s.index,
                             steps,
-                            y: ctrl.y(),
+                            y,
                         });
                     }
                 }

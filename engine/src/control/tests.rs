@@ -102,7 +102,8 @@ fn tight_tt_and_dense_trajectories_agree_step_by_step() {
         };
         let mut tt = s.tt(&opts);
         let x0 = vec![0.5; d];
-        let steps = 2000;
+        // Not a multiple of BATCH_STEPS: the batched controller ends holding samples.
+        let steps = 2003;
         let (pd, md) = run(&mut dense, &x0, steps);
         let (pt, mt) = run(&mut tt, &x0, steps);
         if matches!(update, WUpdate::Splitting | WUpdate::Batched) {
@@ -133,6 +134,18 @@ fn tight_tt_and_dense_trajectories_agree_step_by_step() {
             .map(|(a, b)| (a - b).abs())
             .fold(0.0, f64::max);
         assert!(err < 1e-8, "d {d}, {update:?}: W(t) differs by {err}");
+        // Y(t) as displayed, the held samples included, is Lambda^(1/2) (.) the dense W(t).
+        if update == WUpdate::Batched {
+            assert_eq!(tt.state().held.len(), 3, "d {d}: three samples held");
+        }
+        let half = tt.lambda_half().0.to_full();
+        let yt = tt.y().unwrap().to_full();
+        let err = yt
+            .iter()
+            .zip(half.iter().zip(dense.w()))
+            .map(|(a, (h, w))| (a - h * w).abs())
+            .fold(0.0, f64::max);
+        assert!(err < 1e-8, "d {d}, {update:?}: Y(t) differs by {err}");
         for (k, b) in mt.iter().enumerate() {
             // The batched update reports W(t)'s metric as of its last fold, at most
             // BATCH_STEPS - 1 steps back; the others each step's own.
@@ -382,7 +395,7 @@ fn same_states_gap(a: &mut TtController, b: &mut TtController, path: &[Vec<f64>]
         for (p, q) in va.iter().zip(&vb) {
             dv = dv.max((p - q).abs() / 0.2);
         }
-        let (ya, yb) = (a.y(), b.y());
+        let (ya, yb) = (a.y().unwrap(), b.y().unwrap());
         dy = dy.max(ya.sub(&yb).unwrap().norm() / ya.norm());
     }
     (dv, dy)

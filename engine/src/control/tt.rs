@@ -580,9 +580,19 @@ impl TtController {
         )
     }
 
-    /// Y(t) = Lambda^(1/2) (.) W(t) in the modes' own order (for display; allocates).
-    pub fn y(&self) -> TensorTrain {
-        self.y_forward()
+    /// Y(t) = Lambda^(1/2) (.) W(t) in the modes' own order, the batched update's held
+    /// samples added unrounded (for display; allocates).
+    pub fn y(&self) -> Result<TensorTrain, ControlError> {
+        let mut y = self.y_forward();
+        for t in self.held.terms() {
+            let mut phi = t.phi;
+            phi[0].iter_mut().for_each(|x| *x *= t.weight);
+            let term = TensorTrain::rank1(&phi)
+                .and_then(|r| self.fwd.half.hadamard(&r))
+                .map_err(tt_err)?;
+            y = y.add(&term).map_err(tt_err)?;
+        }
+        Ok(y)
     }
 
     /// Steps since the start or the last reset.
