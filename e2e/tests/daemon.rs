@@ -29,10 +29,11 @@ fn code_of(r: Result<impl std::fmt::Debug, ClientError>) -> ErrorCode {
     }
 }
 
-/// A session of the default update (batched), its daemon killed at random instants.
+/// A session of the batched update, the default (named, so that the test keeps restoring
+/// held samples should the default move), its daemon killed at random instants.
 #[test]
 fn kill_9_at_random_instants_loses_nothing_and_changes_no_command() {
-    kill_9_at_random_instants(None);
+    kill_9_at_random_instants(ergodic_engine::control::WUpdate::Batched);
 }
 
 /// The same with the fast update, the default before the batched one (whose steps, nine in
@@ -40,10 +41,10 @@ fn kill_9_at_random_instants_loses_nothing_and_changes_no_command() {
 /// carry held samples, snapshot version 6).
 #[test]
 fn kill_9_at_random_instants_of_a_fast_session_changes_no_command() {
-    kill_9_at_random_instants(Some(ergodic_engine::control::WUpdate::Fast));
+    kill_9_at_random_instants(ergodic_engine::control::WUpdate::Fast);
 }
 
-fn kill_9_at_random_instants(update: Option<ergodic_engine::control::WUpdate>) {
+fn kill_9_at_random_instants(update: ergodic_engine::control::WUpdate) {
     let rt = runtime();
     const STEPS: u64 = 400;
     // The metric every 3rd step: a restore between two computations (from a snapshot or
@@ -51,7 +52,7 @@ fn kill_9_at_random_instants(update: Option<ergodic_engine::control::WUpdate>) {
     let create = |id: &str| {
         let mut req = create(id);
         req.spec.controller.metric_every = Some(3);
-        req.spec.controller.update = update;
+        req.spec.controller.update = Some(update);
         req
     };
     // The reference: a daemon that never stops.

@@ -111,18 +111,18 @@ fn tt_and_dense_steps_do_not_allocate() {
     let second = motion
         .clone()
         .with_dynamics(Dynamics::second_order(2.0, 1.0).unwrap());
-    let mut tt = TtController::new(
-        second,
-        &basis,
-        what.clone(),
-        &TtControllerOptions::default(),
-    )
-    .unwrap();
-    assert_eq!(
-        steps_allocate(&mut tt, &[0.5; 4], 500),
-        0,
-        "second-order TT step allocated"
-    );
+    for update in [WUpdate::Batched, WUpdate::Fast] {
+        let opts = TtControllerOptions {
+            update,
+            ..TtControllerOptions::default()
+        };
+        let mut tt = TtController::new(second.clone(), &basis, what.clone(), &opts).unwrap();
+        assert_eq!(
+            steps_allocate(&mut tt, &[0.5; 4], 500),
+            0,
+            "second-order TT step allocated ({update:?})"
+        );
+    }
     let dw = dense_quadrature(&pdf, &basis, 16, 1 << 30).unwrap();
     let mut dense = DenseController::new(motion, &basis, dw, 1 << 30).unwrap();
     assert_eq!(

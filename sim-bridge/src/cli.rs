@@ -169,8 +169,9 @@ enum Cmd {
         #[arg(long)]
         a_max: Option<f64>,
         /// How the session's steps round W(t): `fast` (each step rounds; the update of the
-        /// trials docs/PEG_IN_HOLE.md reports, so they reproduce), `batched` (the daemon's
-        /// default: nine steps in ten hold their sample), `splitting` or `reference`.
+        /// trials docs/PEG_IN_HOLE.md reports before 2026-12-25, so they reproduce),
+        /// `batched` (the daemon's default: nine steps in ten hold their sample),
+        /// `splitting` or `reference`.
         #[arg(long, value_enum, default_value = "fast")]
         update: UpdateArg,
         /// Pace by the wall clock instead of waiting for each command.

@@ -33,7 +33,12 @@ fn follow(c: &mut dyn Controller, x0: &[f64], steps: usize) -> (Vec<Vec<f64>>, V
 
 #[test]
 fn second_order_tt_and_dense_trajectories_agree_step_by_step() {
-    for d in [2, 3] {
+    for (d, update) in [
+        (2, WUpdate::Batched),
+        (3, WUpdate::Batched),
+        (2, WUpdate::Fast),
+        (3, WUpdate::Fast),
+    ] {
         let g = mixture(d);
         let pdf = |y: &[f64]| g.pdf(y);
         let mut s = setup(d, 8, &pdf, 1e-12);
@@ -43,6 +48,7 @@ fn second_order_tt_and_dense_trajectories_agree_step_by_step() {
             w_tolerance: 1e-14,
             lambda_tolerance: 1e-13,
             product_tolerance: 1e-14,
+            update,
             ..TtControllerOptions::default()
         };
         let (pd, _) = follow(&mut s.dense(), &[0.5; 3][..d], 2000);
@@ -54,7 +60,7 @@ fn second_order_tt_and_dense_trajectories_agree_step_by_step() {
             .fold(0.0, f64::max);
         // As for first order (the same tolerance and why): the law is shared arithmetic on
         // b, which the two algorithms compute to roundoff.
-        assert!(worst < 1e-6, "d {d}: paths differ by {worst}");
+        assert!(worst < 1e-6, "d {d}, {update:?}: paths differ by {worst}");
     }
 }
 

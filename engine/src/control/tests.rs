@@ -434,9 +434,10 @@ fn fast_update_rounds_to_the_reference_train() {
     }
 }
 
-/// For every update the metric's schedule changes no command; for those that round every
-/// step's W(t) it is recomputed after steps 1, 6, 11, ... and carried between (the batched
-/// update's schedule, tied to its folds, has its own test in `batched_tests.rs`).
+/// For every update the metric's schedule changes no command; for those that hold no
+/// samples (reference, fast, splitting) it is recomputed after steps 1, 6, 11, ... and
+/// carried between (the batched update's schedule, tied to its folds, has its own test in
+/// `batched_tests.rs`).
 #[test]
 fn metric_every_n_steps_changes_nothing_else() {
     let g = mixture(3);
