@@ -7,8 +7,9 @@
 //!   (`ergsnap6`) and keeps each agent's last observation, velocity and command (with its
 //!   acceleration), the last metric computed, the reference and W-hat when a change made
 //!   them differ from `create.json` and `what.bin`, and a batched session's held samples;
-//!   the layouts before it (`ergsnap5`: no held samples; `ergsnap4`: no changed reference; `ergsnap3`: no velocity or acceleration either; `ergsnap2`: no metric
-//!   either; no magic: no observations) still restore;
+//!   the layouts before it (`ergsnap5`: no held samples; `ergsnap4`: no changed reference
+//!   either; `ergsnap3`: no velocity or acceleration either; `ergsnap2`: no metric either;
+//!   no magic: no observations) still restore;
 //! - `wal-<first index>.log`: the write-ahead log, one framed record per accepted state or
 //!   reset or reference change: `u32 length | u32 crc32 | bincode payload`, little-endian. A torn last record
 //!   (a crash mid-write) is cut off on restore; a bad record anywhere else is an error.

@@ -252,14 +252,7 @@ impl SnapshotFile {
             reversed: self.reversed,
             canonical: self.canonical,
             metric: self.metric,
-            held: self
-                .held
-                .iter()
-                .map(|h| HeldTerm {
-                    weight: h.weight,
-                    phi: h.phi.clone(),
-                })
-                .collect(),
+            held: self.held.iter().map(HeldTerm::from).collect(),
         })
     }
 }

@@ -1,5 +1,6 @@
 //! The layouts `snapshot.bin` had before version 6, read and converted, never written:
-//! version 5 (`ergsnap5`: no held samples), version 4 (`ergsnap4`: no changed reference), version 3 (`ergsnap3`: the last metric), version 2 (`ergsnap2`: each agent's last
+//! version 5 (`ergsnap5`: no held samples), version 4 (`ergsnap4`: no changed reference),
+//! version 3 (`ergsnap3`: the last metric), version 2 (`ergsnap2`: each agent's last
 //! observation) and version 1 (no magic). Their agents' commands have no `acceleration` and
 //! their agents no `velocity` (second-order dynamics came with version 4), so they keep the
 //! command's layout of then, [`CommandV3`]. `snapshot.rs` converts each into the current

@@ -2,6 +2,7 @@
 //! reference, and a batched session's samples not yet folded in. Shared by the layout
 //! written (`snapshot.rs`) and the older ones (`snapshot_old.rs`).
 
+use ergodic_engine::control::HeldTerm;
 use serde::{Deserialize, Serialize};
 
 use super::train::TrainData;
@@ -22,4 +23,22 @@ pub struct StoredHeld {
     pub weight: f64,
     /// Its basis values on each axis, in the modes' own order.
     pub phi: Vec<Vec<f64>>,
+}
+
+impl From<HeldTerm> for StoredHeld {
+    fn from(t: HeldTerm) -> Self {
+        Self {
+            weight: t.weight,
+            phi: t.phi,
+        }
+    }
+}
+
+impl From<&StoredHeld> for HeldTerm {
+    fn from(h: &StoredHeld) -> Self {
+        Self {
+            weight: h.weight,
+            phi: h.phi.clone(),
+        }
+    }
 }

@@ -83,14 +83,7 @@ impl Worker {
             agents: self.session.agents(),
             metric: st.metric,
             reference,
-            held: st
-                .held
-                .into_iter()
-                .map(|h| StoredHeld {
-                    weight: h.weight,
-                    phi: h.phi,
-                })
-                .collect(),
+            held: st.held.into_iter().map(StoredHeld::from).collect(),
         };
         self.last_snapshot = Instant::now();
         self.dirty = false;

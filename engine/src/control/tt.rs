@@ -324,22 +324,6 @@ impl TtController {
             .and_then(|p| p.round(prod))
             .map_err(tt_err)?;
         let yhat_norm2 = yhat.dot(&yhat).map_err(tt_err)?;
-        let batched = options.update == WUpdate::Batched;
-        // The held samples' weight, for the batched update only (a rank-1 stand-in else).
-        let l2 = if batched {
-            half.hadamard(&half)
-                .and_then(|p| p.round(prod))
-                .map_err(tt_err)?
-        } else {
-            TensorTrain::rank1(
-                &basis
-                    .sizes()
-                    .iter()
-                    .map(|&k| vec![0.0; k])
-                    .collect::<Vec<_>>(),
-            )
-            .map_err(tt_err)?
-        };
         let ones = TensorTrain::rank1(
             &basis
                 .sizes()
@@ -348,6 +332,16 @@ impl TtController {
                 .collect::<Vec<_>>(),
         )
         .map_err(tt_err)?;
+        let batched = options.update == WUpdate::Batched;
+        // The held samples' weight, for the batched update only (the other updates hold no
+        // samples, so a rank-1 stand-in that is never read).
+        let l2 = if batched {
+            half.hadamard(&half)
+                .and_then(|p| p.round(prod))
+                .map_err(tt_err)?
+        } else {
+            ones.clone()
+        };
         let n = basis.sizes().iter().copied().max().unwrap_or(1);
         let rl = half.max_rank();
         let r = (cap + rl).max(g.max_rank()).max(yhat.max_rank());
@@ -428,13 +422,20 @@ impl TtController {
         let (inv, _) = lambda_power_tt(&sizes, -0.5, tolerance.max(1e-12), 64)?;
         let mut w = inv.hadamard(&self.y_forward()).map_err(tt_err)?;
         // The held samples: W(t) = Lambda^(-1/2) (.) Y + sum_s w_s Phi(x_s).
-        for t in self.held.terms() {
-            let mut phi = t.phi;
-            phi[0].iter_mut().for_each(|x| *x *= t.weight);
-            let term = TensorTrain::rank1(&phi).map_err(tt_err)?;
-            w = w.add(&term).map_err(tt_err)?;
+        for term in self.held_trains() {
+            w = w.add(&term?).map_err(tt_err)?;
         }
         w.round(Truncation::tolerance(tolerance)).map_err(tt_err)
+    }
+
+    /// Each held sample as the rank-1 train w_s Phi(x_s), in the modes' own order
+    /// (allocates).
+    fn held_trains(&self) -> impl Iterator<Item = Result<TensorTrain, ControlError>> {
+        self.held.terms().into_iter().map(|t| {
+            let mut phi = t.phi;
+            phi[0].iter_mut().for_each(|x| *x *= t.weight);
+            TensorTrain::rank1(&phi).map_err(tt_err)
+        })
     }
 
     /// Everything a snapshot needs to continue this controller bit for bit.
@@ -584,12 +585,8 @@ impl TtController {
     /// samples added unrounded (for display; allocates).
     pub fn y(&self) -> Result<TensorTrain, ControlError> {
         let mut y = self.y_forward();
-        for t in self.held.terms() {
-            let mut phi = t.phi;
-            phi[0].iter_mut().for_each(|x| *x *= t.weight);
-            let term = TensorTrain::rank1(&phi)
-                .and_then(|r| self.fwd.half.hadamard(&r))
-                .map_err(tt_err)?;
+        for term in self.held_trains() {
+            let term = self.fwd.half.hadamard(&term?).map_err(tt_err)?;
             y = y.add(&term).map_err(tt_err)?;
         }
         Ok(y)
