@@ -318,6 +318,11 @@ fn measure(case: &Case, args: &Peers, done: &dyn Fn()) -> Result<Row> {
     })
 }
 
+/// `of(ttpy / ours of the medians, ttpy / ours of the means)`.
+fn of_pair(p: &PeerStep, ours: &StepTimes, of: fn(f64, f64) -> f64) -> f64 {
+    of(p.median / ours.median, p.mean / ours.mean)
+}
+
 /// `ttpy / ours` of the medians, as "123x".
 fn speedup(theirs: f64, ours: f64) -> String {
     format!("{:.0}x", theirs / ours)
@@ -366,13 +371,15 @@ fn print_table(rows: &[Row], peer: Option<&BTreeMap<String, PeerStep>>) {
     }
     if let Some(peer) = peer {
         // The targets: the smallest speed-up over the 6D cases, and the 15D one, for the
-        // fast update, the splitting one and the batched one (the default).
-        let worst = |dims: usize, ours: fn(&Row) -> &StepTimes| {
+        // fast update, the splitting one and the batched one (the default); of the medians,
+        // as the targets read, and of the means beside them, since the batched update's
+        // folds, one step in ten, are in its mean but not its median.
+        let worst = |dims: usize, ours: fn(&Row) -> &StepTimes, of: fn(f64, f64) -> f64| {
             CASES
                 .iter()
                 .zip(rows)
                 .filter(|(c, _)| c.d == dims)
-                .filter_map(|(c, r)| peer.get(c.name).map(|p| p.median / ours(r).median))
+                .filter_map(|(c, r)| peer.get(c.name).map(|p| of_pair(p, ours(r), of)))
                 .reduce(f64::min)
         };
         let fast: fn(&Row) -> &StepTimes = |r| &r.fast;
@@ -386,10 +393,13 @@ fn print_table(rows: &[Row], peer: Option<&BTreeMap<String, PeerStep>>) {
         println!();
         for (dims, target) in [(6, 100.0), (15, 50.0)] {
             for (name, ours) in updates {
-                if let Some(s) = worst(dims, ours) {
+                if let Some(s) = worst(dims, ours, |median, _| median) {
                     let met = if s >= target { "met" } else { "missed" };
+                    let mean = worst(dims, ours, |_, mean| mean)
+                        .filter(|m| m.is_finite())
+                        .map_or(String::new(), |m| format!(" (of the means: {m:.0}x)"));
                     println!(
-                        "{dims}D: the {name} TT step is at least {s:.0}x faster than ttpy's (median); target >= {target:.0}x: {met}"
+                        "{dims}D: the {name} TT step is at least {s:.0}x faster than ttpy's (median){mean}; target >= {target:.0}x: {met}"
                     );
                 }
             }
