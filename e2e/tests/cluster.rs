@@ -50,16 +50,18 @@ async fn client_of(endpoint: &str, prefix: &str, nodes: usize) -> Client {
             .timeout(Duration::from_millis(500))
             .await
             .unwrap();
-        let mut n = 0;
-        while replies.recv_async().await.is_ok() {
-            n += 1;
+        let mut up = Vec::new();
+        while let Ok(r) = replies.recv_async().await {
+            up.extend(r.result().ok().map(|s| s.key_expr().to_string()));
         }
-        if n == nodes {
+        if up.len() == nodes {
             break;
         }
+        // The tokens seen name the daemon whose token is missing, should this ever fail.
         assert!(
             t.elapsed() < Duration::from_secs(30),
-            "{n} of {nodes} nodes up"
+            "{} of {nodes} nodes up: {up:?}",
+            up.len()
         );
         tokio::time::sleep(Duration::from_millis(100)).await;
     }
