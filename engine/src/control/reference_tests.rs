@@ -176,3 +176,45 @@ fn a_reference_of_another_basis_or_motion_is_refused_and_nothing_moves() {
     assert!(d8.take_history(&mut d6).is_err());
     assert_eq!(d6.time(), 0.01);
 }
+
+/// A state restored and handed a new reference before its next step (a daemon's recovery
+/// replaying a reference change right after its snapshot) has, at that change, the metric
+/// the controller it came from has, bit for bit, and steps on alike, for every update: the
+/// norm of Y a restore computes is the one the last step left.
+#[test]
+fn a_restored_state_given_a_new_reference_has_the_metric_bits_of_its_original() {
+    let (a, b) = (mixture(3), mixture(3).affine(&[0.1; 3], &[0.8; 3]).unwrap());
+    let (pa, pb) = (|y: &[f64]| a.pdf(y), |y: &[f64]| b.pdf(y));
+    let (sa, sb) = (setup(3, 6, &pa, 1e-6), setup(3, 6, &pb, 1e-6));
+    for update in [
+        WUpdate::Reference,
+        WUpdate::Fast,
+        WUpdate::Splitting,
+        WUpdate::Batched,
+    ] {
+        let opts = TtControllerOptions {
+            update,
+            ..TtControllerOptions::default()
+        };
+        // Steps of every kind last: rounding ones, splitting ones, folds and held samples.
+        for n in [1, 9, 60, 101, 150, 203, 240, 331] {
+            let mut x = vec![0.5; 3];
+            let mut old = sa.tt(&opts);
+            steps(&mut old, &mut x, n);
+            let mut restored = sa.tt(&opts);
+            restored.restore(old.state()).unwrap();
+            let (mut na, mut nb) = (sb.tt(&opts), sb.tt(&opts));
+            na.take_history(&mut old).unwrap();
+            nb.take_history(&mut restored).unwrap();
+            assert_eq!(
+                na.metric().to_bits(),
+                nb.metric().to_bits(),
+                "{update:?}, a change after {n} steps: {} vs {}",
+                na.metric(),
+                nb.metric()
+            );
+            let mut y = x.clone();
+            assert_eq!(steps(&mut na, &mut x, 30), steps(&mut nb, &mut y, 30));
+        }
+    }
+}

@@ -168,7 +168,9 @@ impl TensorTrain {
                         *o += w * x;
                     }
                 }
-                return Ok(dot(core, core).sqrt());
+                // Summed in order, as a restore computes the norm from this core, so that a
+                // metric taken from it has the same bits either way.
+                return Ok(core.iter().map(|x| x * x).sum::<f64>().sqrt());
             }
             {
                 let at = &mut s.qr.at;
