@@ -210,6 +210,11 @@ async fn create(ctx: Arc<Context>, req: CreateSession) -> Result<Message, ErrorR
     let req = ergodic_session::pin_new(req);
     let limits = read(&ctx.limits).clone();
     let checked = check_create(&req, &limits.request)?;
+    // Stored with its quadrature nodes named too, as validation chose them.
+    let req = ergodic_session::pin_nodes(req, &checked.spec);
+    if let Some(w) = checked.spec.quadrature_warning() {
+        tracing::warn!(session = checked.session, "{w}");
+    }
     let id = checked.session.clone();
     ctx.check_ros_id(&id)?;
     if let Some(owner) = ctx.cluster.owners(&id).first() {

@@ -7,7 +7,7 @@ use thiserror::Error;
 
 use crate::control::{ControlError, Dynamics, DynamicsKind, SpeedUnits, WUpdate, default_damping};
 use crate::density::{DensityError, FitOptions, Gmm};
-use crate::spectral::{CosineBasis, Domain};
+use crate::spectral::{CosineBasis, Domain, Marginals, Resolution};
 
 /// Caps that keep any spec (from a file or the network) from allocating without bound.
 pub mod limits {
@@ -177,6 +177,84 @@ pub struct SpecError {
     pub why: String,
 }
 
+/// Above this share of a mixture's marginal mass missed on some axis, a rule of quadrature
+/// nodes gets a warning ([`ValidSpec::quadrature_warning`]): W-hat then describes another
+/// density.
+pub const MAX_MASS_MISSED: f64 = 0.25;
+
+/// The default quadrature nodes of every spec stored before the default followed the
+/// mixture (2026-12-25), and still of a spec without a mixture: max(2K, 16).
+pub fn fixed_default_nodes(k: &[usize]) -> usize {
+    (2 * k.iter().copied().max().unwrap_or(1)).max(16)
+}
+
+/// The default nodes for a mixture: the fewest from max(2K, 16) up, by quarters, that resolve
+/// its marginals' first K cosines to `tolerance` of their mass (or the most allowed), and
+/// how well they do.
+fn resolving_nodes(marginals: &Marginals<'_>, k: &[usize], tolerance: f64) -> (usize, Resolution) {
+    let mut n = fixed_default_nodes(k).min(limits::MAX_NODES);
+    let mut r = marginals.resolution(n);
+    while r.coefficient > tolerance && n < limits::MAX_NODES {
+        n = (n + n.div_ceil(4)).min(limits::MAX_NODES);
+        r = marginals.resolution(n);
+    }
+    (n, r)
+}
+
+impl ValidSpec {
+    /// For a mixture by quadrature whose nodes get its mass wrong by more than
+    /// [`MAX_MASS_MISSED`] on some axis: what is wrong, and the nodes that would do. (Not an
+    /// error: a spec stored with such nodes must still restore, and fewer nodes than a
+    /// mixture needs are the user's choice.)
+    pub fn quadrature_warning(&self) -> Option<String> {
+        let ValidReference::Gmm(g) = &self.reference else {
+            return None;
+        };
+        if self.method != Method::Quadrature {
+            return None;
+        }
+        let k = self.basis.sizes();
+        let marginals = Marginals::new(g, &self.domain, &k);
+        let at = marginals.resolution(self.nodes);
+        if at.mass <= MAX_MASS_MISSED {
+            return None;
+        }
+        let (auto, r) = resolving_nodes(&marginals, &k, self.tolerance);
+        let j = at.axis;
+        let narrowest = (0..g.n_components())
+            .map(|c| g.covariance(c)[j][j].sqrt())
+            .fold(f64::INFINITY, f64::min);
+        let fix = if r.mass <= MAX_MASS_MISSED {
+            format!(
+                "basis.quadrature = {auto} resolves its cosines to {:.0e} of its mass",
+                r.coefficient.max(self.tolerance)
+            )
+        } else {
+            format!("even {} nodes do not", limits::MAX_NODES)
+        };
+        let nodes = self.nodes;
+        Some(format!(
+            "basis.quadrature = {nodes}: a Gauss-Legendre rule of {nodes} node{} per axis gets the \
+             mixture's mass on axis {j} wrong by {:.0} % (its narrowest component there has \
+             standard deviation {} against a side of {}), so W-hat describes another density: \
+             {fix}; method = \"closed_form\" needs no nodes",
+            if nodes == 1 { "" } else { "s" },
+            100.0 * at.mass,
+            short(narrowest),
+            short(self.domain.length(j)),
+        ))
+    }
+}
+
+/// Four decimals in plain notation from 1e-3 to 1e4, scientific notation outside.
+fn short(x: f64) -> String {
+    if (1e-3..1e4).contains(&x.abs()) {
+        format!("{}", (x * 1e4).round() / 1e4)
+    } else {
+        format!("{x:.3e}")
+    }
+}
+
 fn err(
     field: impl Into<String>,
     value: impl std::fmt::Display,
@@ -256,11 +334,24 @@ fn validate_dynamics(c: &ControllerSpec) -> Result<Dynamics, SpecError> {
                     "dynamics = \"second_order\" needs an acceleration bound",
                 )
             })?;
-            Dynamics::second_order(a_max, c.damping.unwrap_or(default_damping(c.u_max, a_max)))
-                .map_err(|e| match e {
-                    ControlError::Setting { field, value, why } => err(field, value, why),
-                    other => err("controller", "", other.to_string()),
-                })
+            let damping = c.damping.unwrap_or(default_damping(c.u_max, a_max));
+            Dynamics::second_order(a_max, damping).map_err(|e| match e {
+                // A default damping out of range comes from a_max: say so, naming both.
+                ControlError::Setting { field, value, why }
+                    if field == "controller.damping" && c.damping.is_none() =>
+                {
+                    err(
+                        "controller.a_max",
+                        a_max,
+                        format!(
+                            "gives the default damping 10 u_max / a_max = {value}, which {why}; \
+                             set a larger a_max or a damping"
+                        ),
+                    )
+                }
+                ControlError::Setting { field, value, why } => err(field, value, why),
+                other => err("controller", "", other.to_string()),
+            })
         }
     }
 }
@@ -337,9 +428,9 @@ impl Spec {
             }
         }
         let basis = CosineBasis::new(k.clone()).map_err(|e| err("basis.k", "", e.to_string()))?;
-        let kmax = k.iter().copied().max().unwrap_or(1);
-        let nodes = self.basis.quadrature.unwrap_or((2 * kmax).max(16));
-        if nodes == 0 || nodes > limits::MAX_NODES {
+        if let Some(nodes) = self.basis.quadrature
+            && (nodes == 0 || nodes > limits::MAX_NODES)
+        {
             return Err(err(
                 "basis.quadrature",
                 nodes,
@@ -359,6 +450,13 @@ impl Spec {
             ));
         }
         let reference = self.validate_reference(d, &domain)?;
+        let nodes = match (self.basis.quadrature, &reference, self.basis.method) {
+            (Some(n), ..) => n,
+            (None, ValidReference::Gmm(g), Method::Quadrature) => {
+                resolving_nodes(&Marginals::new(g, &domain, &k), &k, tolerance).0
+            }
+            (None, ..) => fixed_default_nodes(&k),
+        };
         if self.basis.method == Method::ClosedForm && !matches!(reference, ValidReference::Gmm(_)) {
             return Err(err(
                 "basis.method",
@@ -568,17 +666,17 @@ fn density_err(
         ),
         E::NotSymmetric { component, .. } | E::NotPositiveDefinite { component } => err(
             format!("reference.covariances[{component}]"),
-            format!("{:?}", covs.get(*component)),
+            shown(covs.get(*component)),
             e.to_string(),
         ),
         E::CovarianceShape { component, .. } => err(
             format!("reference.covariances[{component}]"),
-            format!("{:?}", covs.get(*component)),
+            shown(covs.get(*component)),
             e.to_string(),
         ),
         E::MeanLength { component, .. } => err(
             format!("reference.means[{component}]"),
-            format!("{:?}", means.get(*component)),
+            shown(means.get(*component)),
             e.to_string(),
         ),
         E::NotFinite { what, index } => err(
@@ -586,6 +684,114 @@ fn density_err(
             "NaN or infinite",
             e.to_string(),
         ),
+        E::NoComponents => err("reference.weights", "[]", e.to_string()),
         _ => err("reference", "", e.to_string()),
+    }
+}
+
+/// A spec entry as written, or "missing" when the list is shorter.
+fn shown(v: Option<&impl std::fmt::Debug>) -> String {
+    v.map_or("missing".to_string(), |v| format!("{v:?}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::preprocess::preprocess;
+
+    /// One Gaussian of variance `var` at (0.5, 0.3) on [0, 2] x [-3, 5], K = 8.
+    fn narrow(var: f64, quadrature: Option<usize>, method: Method) -> Spec {
+        Spec {
+            domain: DomainSpec {
+                lower: vec![0.0, -3.0],
+                upper: vec![2.0, 5.0],
+            },
+            basis: BasisSpec {
+                k: PerAxis::One(8),
+                quadrature,
+                tolerance: None,
+                max_rank: None,
+                method,
+            },
+            reference: ReferenceSpec::Gmm {
+                weights: vec![1.0],
+                means: vec![vec![0.5, 0.3]],
+                covariances: vec![vec![vec![var, 0.0], vec![0.0, var]]],
+            },
+            controller: ControllerSpec {
+                u_max: 0.5,
+                dt: 0.01,
+                x0: vec![1.0, 0.5],
+                max_rank: None,
+                speed_units: None,
+                metric_every: None,
+                update: None,
+                dynamics: None,
+                a_max: None,
+                damping: None,
+            },
+        }
+    }
+
+    fn what_full(spec: &Spec) -> Vec<f64> {
+        preprocess(&spec.validate().unwrap())
+            .unwrap()
+            .what
+            .to_full()
+    }
+
+    fn rel(a: &[f64], b: &[f64]) -> f64 {
+        let diff: f64 = a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum();
+        (diff / b.iter().map(|y| y * y).sum::<f64>()).sqrt()
+    }
+
+    /// A mixture the default rule resolves keeps max(2K, 16) nodes; one of deviation 0.2 on
+    /// a side of 8 needs more for the default tolerance.
+    #[test]
+    fn a_wide_mixture_keeps_the_default_nodes() {
+        let v = narrow(1.0, None, Method::Quadrature).validate().unwrap();
+        assert_eq!(v.nodes, 16);
+        let v = narrow(0.04, None, Method::Quadrature).validate().unwrap();
+        assert!(v.nodes > 16, "{}", v.nodes);
+    }
+
+    /// A component of deviation 0.032 on a side of 8 falls between max(2K, 16) = 16 nodes:
+    /// the default then takes more, and W-hat by quadrature is W-hat in closed form (the
+    /// independent reference; the component is 12 deviations inside the box, so the closed
+    /// form's whole-space integrals are the box's) to 1e-2, the sum of both crosses' 1e-3
+    /// tolerances with room. 16 nodes given are kept, with a warning that names them.
+    #[test]
+    fn a_narrow_component_gets_the_nodes_it_needs_or_a_warning() {
+        let auto = narrow(1e-3, None, Method::Quadrature);
+        let v = auto.validate().unwrap();
+        assert!(v.nodes > 16 && v.nodes <= limits::MAX_NODES, "{}", v.nodes);
+        assert_eq!(v.quadrature_warning(), None);
+        let closed = what_full(&narrow(1e-3, None, Method::ClosedForm));
+        let e = rel(&what_full(&auto), &closed);
+        assert!(
+            e < 1e-2,
+            "quadrature at {} nodes against closed form: {e:.2e}",
+            v.nodes
+        );
+        let given = narrow(1e-3, Some(16), Method::Quadrature)
+            .validate()
+            .unwrap();
+        assert_eq!(given.nodes, 16);
+        let w = given.quadrature_warning().unwrap();
+        let auto_nodes = format!("basis.quadrature = {} resolves", v.nodes);
+        for part in [
+            "basis.quadrature = 16:",
+            "axis 1",
+            &auto_nodes,
+            "closed_form",
+        ] {
+            assert!(w.contains(part), "{part:?} in {w}");
+        }
+        // And W-hat at 16 nodes is far from the closed form's: what the warning is about.
+        let e = rel(
+            &what_full(&narrow(1e-3, Some(16), Method::Quadrature)),
+            &closed,
+        );
+        assert!(e > 0.3, "{e}");
     }
 }

@@ -19,6 +19,6 @@ mod what;
 
 pub use agent::{AgentLast, same_bits, same_floats};
 pub use change::{Current, Prepared, prepare};
-pub use pinned::{pin_new, pin_stored};
+pub use pinned::{pin_new, pin_nodes, pin_stored};
 pub use session::{Seen, Session, same_decisions};
 pub use what::compute_what;

@@ -9,7 +9,7 @@ use anyhow::{Context, Result};
 use ergodic_engine::control::{Controller, DenseController, TtController};
 use ergodic_engine::events::Event;
 use ergodic_engine::preprocess::{dense_controller, preprocess as compute_what, tt_controller};
-use ergodic_engine::spec::ValidSpec;
+use ergodic_engine::spec::{Method, ValidSpec};
 use ergodic_engine::spectral::unnormalised_cores;
 
 use crate::{npz, specfile};
@@ -33,6 +33,9 @@ pub fn run(
             steps as i64 - 1
         );
     }
+    if let Some(w) = spec.quadrature_warning() {
+        eprintln!("warning: {w}");
+    }
     let d = spec.basis.dim();
     let k = spec.basis.sizes();
     let limit_bytes = limit_mib as u128 * 1024 * 1024;
@@ -53,7 +56,11 @@ pub fn run(
         let (lambda, lrep) = c.lambda_half();
         let cr = &pre.report.cross;
         println!(
-            "W-hat: ranks {:?}, {} parameters (cross: {} evaluations, {} half sweeps, estimated error {:.1e}, {})",
+            "W-hat{}: ranks {:?}, {} parameters (cross: {} evaluations, {} half sweeps, estimated error {:.1e}, {})",
+            match spec.method {
+                Method::Quadrature => format!(" by quadrature, {} nodes per axis", spec.nodes),
+                Method::ClosedForm => " in closed form".to_string(),
+            },
             pre.what.ranks(),
             pre.what.num_params(),
             cr.evaluations,

@@ -37,6 +37,30 @@ fn bad_specs_fail_with_the_field_and_the_value() {
             &["reference.covariances[0]", "positive-definite", "0.02"],
         ),
         (
+            "default-damping-out-of-range",
+            GOOD.replace(
+                "x0 = [1.0, 0.5]",
+                "x0 = [1.0, 0.5]\ndynamics = \"second_order\"\na_max = 1e-9",
+            ),
+            &[],
+            &[
+                "controller.a_max = 0.000000001",
+                "default damping",
+                "a damping",
+            ],
+        ),
+        (
+            "empty-mixture",
+            GOOD.replace("weights = [0.6, 0.4]", "weights = []")
+                .replace("means = [[0.5, 0.3], [1.4, 0.7]]", "means = []")
+                .replace(
+                    "covariances = [[[0.02, 0.0], [0.0, 0.01]], [[0.04, 0.0], [0.0, 0.008]]]",
+                    "covariances = []",
+                ),
+            &[],
+            &["reference.weights = []", "no components"],
+        ),
+        (
             "nan",
             GOOD.replace("means = [[0.5, 0.3]", "means = [[nan, 0.3]"),
             &[],
@@ -136,6 +160,8 @@ fn bad_specs_fail_with_the_field_and_the_value() {
         for n in *needles {
             assert!(e.contains(n), "{name}: stderr lacks {n:?}: {e}");
         }
+        // Values as the spec writes them, not as Rust prints its types.
+        assert!(!e.contains("Some(") && !e.contains(" = :"), "{name}: {e}");
     }
     // An unreadable samples file.
     let samples = GOOD.replace(

@@ -23,7 +23,8 @@ fn explore_writes_the_trajectory_for_both_controllers() {
         assert!(stdout.contains("mean step"), "{stdout}");
         if !dense {
             assert!(
-                stdout.contains("W-hat: ranks") && stdout.contains("preprocessing"),
+                stdout.contains("W-hat by quadrature, 16 nodes per axis: ranks")
+                    && stdout.contains("preprocessing"),
                 "{stdout}"
             );
         }
@@ -178,4 +179,40 @@ fn explore_works_with_the_closed_form_method() {
         first[0],
         first[1]
     );
+}
+
+/// Nodes that miss most of the mixture's mass are the user's choice, but said: explore runs
+/// and warns, naming the nodes given and those that would do; the nodes it used are printed.
+#[test]
+fn explore_warns_of_quadrature_nodes_that_miss_the_mixture() {
+    let dir = tmpdir("quadrature-warning");
+    for (nodes, warned) in [(2, true), (16, false)] {
+        let text = GOOD.replace("quadrature = 16", &format!("quadrature = {nodes}"));
+        let spec = write(&dir, &format!("q{nodes}.toml"), &text);
+        let o = bin()
+            .arg("explore")
+            .arg(&spec)
+            .args(["--steps", "5", "--out"])
+            .arg(dir.join("t.csv"))
+            .output()
+            .unwrap();
+        let (out, err) = (
+            String::from_utf8_lossy(&o.stdout),
+            String::from_utf8_lossy(&o.stderr),
+        );
+        assert!(o.status.success(), "{err}");
+        let line = format!("W-hat by quadrature, {nodes} nodes per axis");
+        assert!(out.contains(&line), "{out}");
+        assert_eq!(
+            err.contains("warning: basis.quadrature = 2:"),
+            warned,
+            "{err}"
+        );
+        if warned {
+            assert!(
+                err.contains("mass on axis 0 wrong") && err.contains("= 20 resolves"),
+                "{err}"
+            );
+        }
+    }
 }

@@ -7,6 +7,7 @@ mod basis;
 mod coeffs;
 mod lambda;
 mod quadrature;
+mod resolution;
 
 pub use absence::{
     Absence, MIN_MASS_LEFT, MIN_SIGMA_FRACTION, absence_dense, absence_tt, footprint_matrix,
@@ -18,6 +19,7 @@ pub use coeffs::{
 };
 pub use lambda::{lambda_dense, lambda_entry, lambda_power_tt, lambda_tt};
 pub use quadrature::{gauss_legendre, gauss_legendre_unit};
+pub use resolution::{Marginals, Resolution, resolution};
 
 use thiserror::Error;
 
