@@ -214,12 +214,12 @@ impl ValidSpec {
             return None;
         }
         let k = self.basis.sizes();
-        let marginals = Marginals::new(g, &self.domain, &k);
+        let marginals = Marginals::new(g, &self.domain, k);
         let at = marginals.resolution(self.nodes);
         if at.mass <= MAX_MASS_MISSED {
             return None;
         }
-        let (auto, r) = resolving_nodes(&marginals, &k, self.tolerance);
+        let (auto, r) = resolving_nodes(&marginals, k, self.tolerance);
         let j = at.axis;
         let narrowest = (0..g.n_components())
             .map(|c| g.covariance(c)[j][j].sqrt())

@@ -80,7 +80,7 @@ impl<'g> Marginals<'g> {
         };
         for (j, (a, len, exact)) in self.axes.iter().enumerate() {
             let mass = exact.first().copied().unwrap_or(0.0);
-            if !(mass > 0.0) {
+            if mass.is_nan() || mass <= 0.0 {
                 continue;
             }
             let mut rule = vec![0.0; exact.len()];
