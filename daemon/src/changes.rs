@@ -104,6 +104,9 @@ async fn apply(
         .await
         .map_err(|e| ErrorReply::new(ErrorCode::Internal, e.to_string()))??;
     let next = prepared.current().clone();
+    if let Some(w) = next.checked.spec.quadrature_warning() {
+        tracing::warn!(session, "the new reference: {w}");
+    }
     let (ack, done) = oneshot::channel();
     ctx.enqueue_admin(session, Job::Change(Box::new(prepared), ack))?;
     match done.await {

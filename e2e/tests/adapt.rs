@@ -72,6 +72,8 @@ async fn walk(
 fn model(req: &CreateSession) -> Session {
     let req = ergodic_session::pin_new(req.clone());
     let checked = check_create(&req, &Limits::default()).unwrap();
+    // Pinned as the daemon stores it, so that its updates are computed on the same nodes.
+    let req = ergodic_session::pin_nodes(req, &checked.spec);
     let (what, us) = compute_what(&checked, &Cancel::never()).unwrap();
     Session::new(checked, req, what, us).unwrap()
 }

@@ -67,8 +67,9 @@ fn a_second_order_session_survives_kill_9_bit_for_bit() {
     d.restart_with(&[]);
     drive(&d, STEPS / 2, STEPS, &mut sent, &mut got);
     // The same states through the session model, in process, never stopped.
-    let req = request();
-    let checked = check_create(&ergodic_session::pin_new(req.clone()), &Limits::default()).unwrap();
+    let req = ergodic_session::pin_new(request());
+    let checked = check_create(&req, &Limits::default()).unwrap();
+    let req = ergodic_session::pin_nodes(req, &checked.spec);
     let (what, us) = compute_what(&checked, &Cancel::never()).unwrap();
     let mut model = Session::new(checked, req, what, us).unwrap();
     for (i, (st, cmd)) in sent.iter().zip(&got).enumerate() {

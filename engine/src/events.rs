@@ -115,6 +115,12 @@ pub fn validate(
     valid: &ValidSpec,
 ) -> Result<Vec<Event>, SpecError> {
     let mut out = Vec::with_capacity(events.len());
+    // An update keeps the run's quadrature nodes, as a daemon's session keeps those it was
+    // created with.
+    let mut raw = raw.clone();
+    if raw.basis.method == crate::spec::Method::Quadrature {
+        raw.basis.quadrature.get_or_insert(valid.nodes);
+    }
     for (index, e) in events.iter().enumerate() {
         let at = |f: &str| format!("events[{index}].{f}");
         let action = match e {

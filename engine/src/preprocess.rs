@@ -350,6 +350,7 @@ mod tests {
     use super::*;
     use crate::control::SpeedUnits;
     use crate::density::Gmm;
+    use crate::spec::{BasisSpec, ControllerSpec, DomainSpec, PerAxis, ReferenceSpec, Spec};
     use crate::spectral::{CosineBasis, Domain};
     use crate::tt::cross;
 
@@ -703,5 +704,98 @@ mod tests {
             .collect();
         let g = Gmm::isotropic(vec![1.0 / 6.0; 6], means, var).unwrap();
         check_cross(g, var, d, 12, 1e-3);
+    }
+
+    // The quadrature nodes a mixture gets by default (spec.rs), and what they do to W-hat.
+
+    /// One Gaussian of variance `var` at (0.5, 0.3) on [0, 2] x [-3, 5], K = 8.
+    fn narrow(var: f64, quadrature: Option<usize>, method: Method) -> Spec {
+        Spec {
+            domain: DomainSpec {
+                lower: vec![0.0, -3.0],
+                upper: vec![2.0, 5.0],
+            },
+            basis: BasisSpec {
+                k: PerAxis::One(8),
+                quadrature,
+                tolerance: None,
+                max_rank: None,
+                method,
+            },
+            reference: ReferenceSpec::Gmm {
+                weights: vec![1.0],
+                means: vec![vec![0.5, 0.3]],
+                covariances: vec![vec![vec![var, 0.0], vec![0.0, var]]],
+            },
+            controller: ControllerSpec {
+                u_max: 0.5,
+                dt: 0.01,
+                x0: vec![1.0, 0.5],
+                max_rank: None,
+                speed_units: None,
+                metric_every: None,
+                update: None,
+                dynamics: None,
+                a_max: None,
+                damping: None,
+            },
+        }
+    }
+
+    fn what_full(spec: &Spec) -> Vec<f64> {
+        preprocess(&spec.validate().unwrap())
+            .unwrap()
+            .what
+            .to_full()
+    }
+
+    /// A mixture the default rule resolves keeps max(2K, 16) nodes; one of deviation 0.2 on
+    /// a side of 8 needs more for the default tolerance.
+    #[test]
+    fn a_wide_mixture_keeps_the_default_nodes() {
+        let v = narrow(1.0, None, Method::Quadrature).validate().unwrap();
+        assert_eq!(v.nodes, 16);
+        let v = narrow(0.04, None, Method::Quadrature).validate().unwrap();
+        assert!(v.nodes > 16, "{}", v.nodes);
+    }
+
+    /// A component of deviation 0.032 on a side of 8 falls between max(2K, 16) = 16 nodes:
+    /// the default then takes more, and W-hat by quadrature is W-hat in closed form (the
+    /// independent reference; the component is 12 deviations inside the box, so the closed
+    /// form's whole-space integrals are the box's) to 1e-2, the sum of both crosses' 1e-3
+    /// tolerances with room. 16 nodes given are kept, with a warning that names them.
+    #[test]
+    fn a_narrow_component_gets_the_nodes_it_needs_or_a_warning() {
+        let auto = narrow(1e-3, None, Method::Quadrature);
+        let v = auto.validate().unwrap();
+        assert!(v.nodes > 16, "{}", v.nodes);
+        assert_eq!(v.quadrature_warning(), None);
+        let closed = what_full(&narrow(1e-3, None, Method::ClosedForm));
+        let e = rel(&what_full(&auto), &closed);
+        assert!(
+            e < 1e-2,
+            "quadrature at {} nodes against closed form: {e:.2e}",
+            v.nodes
+        );
+        let given = narrow(1e-3, Some(16), Method::Quadrature)
+            .validate()
+            .unwrap();
+        assert_eq!(given.nodes, 16);
+        let w = given.quadrature_warning().unwrap();
+        let auto_nodes = format!("basis.quadrature = {} resolves", v.nodes);
+        for part in [
+            "basis.quadrature = 16:",
+            "axis 1",
+            &auto_nodes,
+            "closed_form",
+        ] {
+            assert!(w.contains(part), "{part:?} in {w}");
+        }
+        // And W-hat at 16 nodes is far from the closed form's: what the warning is about.
+        let e = rel(
+            &what_full(&narrow(1e-3, Some(16), Method::Quadrature)),
+            &closed,
+        );
+        assert!(e > 0.3, "{e}");
     }
 }

@@ -62,7 +62,8 @@ pub enum Method {
 pub struct BasisSpec {
     /// Basis functions per axis (K).
     pub k: PerAxis,
-    /// Gauss-Legendre nodes per axis (N) for method 2; default max(2K, 16).
+    /// Gauss-Legendre nodes per axis (N) for method 2; default max(2K, 16), or for a mixture
+    /// the fewest from there up that resolve it (see [`ValidSpec::quadrature_warning`]).
     #[serde(default)]
     pub quadrature: Option<usize>,
     /// Relative tolerance of the cross and roundings of W-hat; default 1e-3.
@@ -165,9 +166,10 @@ pub struct Spec {
     pub controller: ControllerSpec,
 }
 
-/// A spec that failed validation: which field, with what value, and why.
+/// A spec that failed validation: which field, with what value (left out of the message
+/// when there is no one value to show), and why.
 #[derive(Debug, Error, Clone, PartialEq)]
-#[error("{field} = {value}: {why}")]
+#[error("{field}{}: {why}", if value.is_empty() { String::new() } else { format!(" = {value}") })]
 pub struct SpecError {
     /// Dotted path of the field, as in the TOML.
     pub field: String,
@@ -188,13 +190,16 @@ pub fn fixed_default_nodes(k: &[usize]) -> usize {
     (2 * k.iter().copied().max().unwrap_or(1)).max(16)
 }
 
+/// Below this the cosines' errors are the sums' roundoff, which more nodes do not lower.
+const ROUNDOFF: f64 = 1e-12;
+
 /// The default nodes for a mixture: the fewest from max(2K, 16) up, by quarters, that resolve
-/// its marginals' first K cosines to `tolerance` of their mass (or the most allowed), and
-/// how well they do.
+/// its marginals' first K cosines to `tolerance` of their mass (or [`ROUNDOFF`], or the most
+/// allowed), and how well they do.
 fn resolving_nodes(marginals: &Marginals<'_>, k: &[usize], tolerance: f64) -> (usize, Resolution) {
     let mut n = fixed_default_nodes(k).min(limits::MAX_NODES);
     let mut r = marginals.resolution(n);
-    while r.coefficient > tolerance && n < limits::MAX_NODES {
+    while r.coefficient > tolerance.max(ROUNDOFF) && n < limits::MAX_NODES {
         n = (n + n.div_ceil(4)).min(limits::MAX_NODES);
         r = marginals.resolution(n);
     }
@@ -221,8 +226,11 @@ impl ValidSpec {
         }
         let (auto, r) = resolving_nodes(&marginals, k, self.tolerance);
         let j = at.axis;
+        let (lo, hi) = (self.domain.lower()[j], self.domain.upper()[j]);
         let narrowest = (0..g.n_components())
-            .map(|c| g.covariance(c)[j][j].sqrt())
+            .map(|c| (g.means()[c][j], g.covariance(c)[j][j].sqrt()))
+            .filter(|&(mu, sd)| mu + 12.0 * sd > lo && mu - 12.0 * sd < hi)
+            .map(|(_, sd)| sd)
             .fold(f64::INFINITY, f64::min);
         let fix = if r.mass <= MAX_MASS_MISSED {
             format!(
@@ -692,106 +700,4 @@ fn density_err(
 /// A spec entry as written, or "missing" when the list is shorter.
 fn shown(v: Option<&impl std::fmt::Debug>) -> String {
     v.map_or("missing".to_string(), |v| format!("{v:?}"))
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::preprocess::preprocess;
-
-    /// One Gaussian of variance `var` at (0.5, 0.3) on [0, 2] x [-3, 5], K = 8.
-    fn narrow(var: f64, quadrature: Option<usize>, method: Method) -> Spec {
-        Spec {
-            domain: DomainSpec {
-                lower: vec![0.0, -3.0],
-                upper: vec![2.0, 5.0],
-            },
-            basis: BasisSpec {
-                k: PerAxis::One(8),
-                quadrature,
-                tolerance: None,
-                max_rank: None,
-                method,
-            },
-            reference: ReferenceSpec::Gmm {
-                weights: vec![1.0],
-                means: vec![vec![0.5, 0.3]],
-                covariances: vec![vec![vec![var, 0.0], vec![0.0, var]]],
-            },
-            controller: ControllerSpec {
-                u_max: 0.5,
-                dt: 0.01,
-                x0: vec![1.0, 0.5],
-                max_rank: None,
-                speed_units: None,
-                metric_every: None,
-                update: None,
-                dynamics: None,
-                a_max: None,
-                damping: None,
-            },
-        }
-    }
-
-    fn what_full(spec: &Spec) -> Vec<f64> {
-        preprocess(&spec.validate().unwrap())
-            .unwrap()
-            .what
-            .to_full()
-    }
-
-    fn rel(a: &[f64], b: &[f64]) -> f64 {
-        let diff: f64 = a.iter().zip(b).map(|(x, y)| (x - y).powi(2)).sum();
-        (diff / b.iter().map(|y| y * y).sum::<f64>()).sqrt()
-    }
-
-    /// A mixture the default rule resolves keeps max(2K, 16) nodes; one of deviation 0.2 on
-    /// a side of 8 needs more for the default tolerance.
-    #[test]
-    fn a_wide_mixture_keeps_the_default_nodes() {
-        let v = narrow(1.0, None, Method::Quadrature).validate().unwrap();
-        assert_eq!(v.nodes, 16);
-        let v = narrow(0.04, None, Method::Quadrature).validate().unwrap();
-        assert!(v.nodes > 16, "{}", v.nodes);
-    }
-
-    /// A component of deviation 0.032 on a side of 8 falls between max(2K, 16) = 16 nodes:
-    /// the default then takes more, and W-hat by quadrature is W-hat in closed form (the
-    /// independent reference; the component is 12 deviations inside the box, so the closed
-    /// form's whole-space integrals are the box's) to 1e-2, the sum of both crosses' 1e-3
-    /// tolerances with room. 16 nodes given are kept, with a warning that names them.
-    #[test]
-    fn a_narrow_component_gets_the_nodes_it_needs_or_a_warning() {
-        let auto = narrow(1e-3, None, Method::Quadrature);
-        let v = auto.validate().unwrap();
-        assert!(v.nodes > 16 && v.nodes <= limits::MAX_NODES, "{}", v.nodes);
-        assert_eq!(v.quadrature_warning(), None);
-        let closed = what_full(&narrow(1e-3, None, Method::ClosedForm));
-        let e = rel(&what_full(&auto), &closed);
-        assert!(
-            e < 1e-2,
-            "quadrature at {} nodes against closed form: {e:.2e}",
-            v.nodes
-        );
-        let given = narrow(1e-3, Some(16), Method::Quadrature)
-            .validate()
-            .unwrap();
-        assert_eq!(given.nodes, 16);
-        let w = given.quadrature_warning().unwrap();
-        let auto_nodes = format!("basis.quadrature = {} resolves", v.nodes);
-        for part in [
-            "basis.quadrature = 16:",
-            "axis 1",
-            &auto_nodes,
-            "closed_form",
-        ] {
-            assert!(w.contains(part), "{part:?} in {w}");
-        }
-        // And W-hat at 16 nodes is far from the closed form's: what the warning is about.
-        let e = rel(
-            &what_full(&narrow(1e-3, Some(16), Method::Quadrature)),
-            &closed,
-        );
-        assert!(e > 0.3, "{e}");
-    }
 }

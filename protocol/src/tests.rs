@@ -351,6 +351,26 @@ fn create_requests_are_capped_and_validated() {
             .as_deref(),
         Some("reference.file")
     );
+    // a default N over the limit (a component of deviation 0.01 in 1D needs more than the
+    // default limit's 64 nodes) says that it is the default and what to do
+    let mut s = spec(1);
+    s.basis.quadrature = None;
+    s.basis.tolerance = None;
+    s.reference = ReferenceSpec::Gmm {
+        weights: vec![1.0],
+        means: vec![vec![0.5]],
+        covariances: vec![vec![vec![1e-4]]],
+    };
+    let e = check_create(&create(s), &limits).unwrap_err();
+    assert_eq!(
+        (e.code, e.field.as_deref()),
+        (ErrorCode::TooLarge, Some("basis.quadrature"))
+    );
+    assert!(
+        e.message.contains("default follows") && e.message.contains("closed_form"),
+        "{}",
+        e.message
+    );
     // the spec's own validation: a non-positive-definite covariance, named
     let mut s = spec(2);
     s.reference = ReferenceSpec::Gmm {

@@ -194,6 +194,19 @@ pub fn check_create(req: &CreateSession, limits: &Limits) -> Result<CheckedCreat
         ErrorReply::new(ErrorCode::InvalidSpec, e.to_string()).with_field(e.field.clone())
     })?;
     // Defaults filled in by validation must respect the limits too.
+    if valid.nodes > limits.max_nodes && spec.basis.quadrature.is_none() {
+        return Err(ErrorReply::new(
+            ErrorCode::TooLarge,
+            format!(
+                "basis.quadrature: the mixture needs {} Gauss-Legendre nodes per axis (the \
+                 default follows its narrowest component), over this daemon's limit of {}: \
+                 give basis.quadrature (at most {}; W-hat then resolves the mixture less \
+                 well), or method = \"closed_form\"",
+                valid.nodes, limits.max_nodes, limits.max_nodes
+            ),
+        )
+        .with_field("basis.quadrature"));
+    }
     if valid.nodes > limits.max_nodes {
         return Err(too_large("basis.quadrature", valid.nodes, limits.max_nodes));
     }

@@ -33,9 +33,6 @@ pub fn run(
             steps as i64 - 1
         );
     }
-    if let Some(w) = spec.quadrature_warning() {
-        eprintln!("warning: {w}");
-    }
     let d = spec.basis.dim();
     let k = spec.basis.sizes();
     let limit_bytes = limit_mib as u128 * 1024 * 1024;
@@ -244,7 +241,11 @@ pub fn preprocess(spec_path: &Path, out: &Path) -> Result<()> {
         .collect();
     npz::write(out, &arrays)?;
     println!(
-        "W-hat: ranks {:?}, {} parameters, {:.3} s; written to {}",
+        "W-hat{}: ranks {:?}, {} parameters, {:.3} s; written to {}",
+        match spec.method {
+            Method::Quadrature => format!(" by quadrature, {} nodes per axis", spec.nodes),
+            Method::ClosedForm => " in closed form".to_string(),
+        },
         pre.what.ranks(),
         pre.what.num_params(),
         pre.elapsed.as_secs_f64(),

@@ -13,8 +13,19 @@ use serde::Deserialize;
 /// is refused (only `ergodic explore` applies them).
 pub fn load(path: &Path) -> Result<ValidSpec> {
     let spec = load_raw(path)?;
-    spec.validate()
-        .map_err(|e| anyhow!("{}: {e}", path.display()))
+    let valid = spec
+        .validate()
+        .map_err(|e| anyhow!("{}: {e}", path.display()))?;
+    warn(path, &valid);
+    Ok(valid)
+}
+
+/// What a valid spec should still hear about (quadrature nodes that miss its mixture), on
+/// stderr.
+fn warn(path: &Path, valid: &ValidSpec) {
+    if let Some(w) = valid.quadrature_warning() {
+        eprintln!("warning: {}: {w}", path.display());
+    }
 }
 
 /// Reads a spec and its `[[events]]`, both checked: the events sorted by step (file order
@@ -24,6 +35,7 @@ pub fn load_with_events(path: &Path) -> Result<(ValidSpec, Vec<Event>)> {
     let valid = raw
         .validate()
         .map_err(|e| anyhow!("{}: {e}", path.display()))?;
+    warn(path, &valid);
     let events =
         events::validate(&specs, &raw, &valid).map_err(|e| anyhow!("{}: {e}", path.display()))?;
     Ok((valid, events))
@@ -33,8 +45,10 @@ pub fn load_with_events(path: &Path) -> Result<(ValidSpec, Vec<Event>)> {
 /// files), and the spec is validated here first so mistakes show with the file's name.
 pub fn load_inline(path: &Path) -> Result<Spec> {
     let mut spec = load_raw(path)?;
-    spec.validate()
+    let valid = spec
+        .validate()
         .map_err(|e| anyhow!("{}: {e}", path.display()))?;
+    warn(path, &valid);
     if let ReferenceSpec::Samples { file, .. } = &mut spec.reference {
         *file = None;
     }

@@ -204,7 +204,7 @@ fn explore_warns_of_quadrature_nodes_that_miss_the_mixture() {
         let line = format!("W-hat by quadrature, {nodes} nodes per axis");
         assert!(out.contains(&line), "{out}");
         assert_eq!(
-            err.contains("warning: basis.quadrature = 2:"),
+            err.contains("warning: ") && err.contains("q2.toml: basis.quadrature = 2:"),
             warned,
             "{err}"
         );

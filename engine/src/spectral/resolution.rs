@@ -7,7 +7,8 @@
 use super::{Domain, gauss_legendre_unit};
 use crate::density::Gmm;
 
-/// The reference rule's panels per standard deviation, and the nodes of each panel.
+/// The reference rule's panels per standard deviation (or more, so that a panel spans at
+/// most half a period of the highest cosine), and the nodes of each panel.
 const PANELS_PER_SIGMA: f64 = 2.0;
 const PANEL_NODES: usize = 16;
 /// The reference rule integrates a component over its mean +- this many deviations (beyond
@@ -50,9 +51,18 @@ impl<'g> Marginals<'g> {
                     let (mu, sd) = (gmm.means()[c][j], gmm.covariance(c)[j][j].sqrt());
                     let (lo, hi) = ((mu - REACH * sd).max(a), (mu + REACH * sd).min(a + len));
                     if hi <= lo {
+                        // Narrower than the floats around its mean can show: a point mass,
+                        // if in the box.
+                        if (a..=a + len).contains(&mu) {
+                            add_cosines(&mut exact, (mu - a) / len, gmm.weights()[c]);
+                        }
                         continue;
                     }
-                    let panels = ((hi - lo) / sd * PANELS_PER_SIGMA).ceil().clamp(1.0, 64.0);
+                    // Panels that follow the component and the highest cosine (at most
+                    // half a period a panel): at most 48 and K / 2 + 1.
+                    let by_sd = (hi - lo) / sd * PANELS_PER_SIGMA;
+                    let by_k = kj as f64 * (hi - lo) / (2.0 * len);
+                    let panels = by_sd.max(by_k).ceil().max(1.0);
                     let h = (hi - lo) / panels;
                     for p in 0..panels as usize {
                         for (&xi, &wi) in px.iter().zip(&pw) {
@@ -179,6 +189,25 @@ mod tests {
         assert!(r10.mass < 0.05 && r10.coefficient > 0.1, "{r10:?}");
         let r20 = resolution(&g, &Domain::unit(1), &[10], 20);
         assert!(r20.coefficient < 1e-3, "{r20:?}");
+    }
+
+    /// A component wider than the box with K = 24: the reference rule resolves its high
+    /// cosines too (one 16-node panel over the box would be off by half the mass), so the
+    /// default 48 nodes are seen to resolve it to roundoff.
+    #[test]
+    fn a_wide_component_with_many_cosines_is_resolved() {
+        let g = one(0.4, 4.0);
+        let r = resolution(&g, &Domain::unit(1), &[24], 48);
+        assert!(r.coefficient < 1e-12, "{r:?}");
+    }
+
+    /// A component narrower than the floats around its mean is a point mass: 16 nodes miss
+    /// it (no node can sit on it).
+    #[test]
+    fn a_point_like_component_counts_as_a_point_mass() {
+        let g = one(0.3, 1e-40);
+        let r = resolution(&g, &Domain::unit(1), &[4], 16);
+        assert!(r.mass > 0.99, "{r:?}");
     }
 
     /// The worst axis is the one reported, and an axis without mass is skipped.
