@@ -8,7 +8,7 @@ use super::{Domain, gauss_legendre_unit};
 use crate::density::Gmm;
 
 /// The reference rule's panels per standard deviation (or more, so that a panel spans at
-/// most half a period of the highest cosine), and the nodes of each panel.
+/// most one period of the highest cosine), and the nodes of each panel.
 const PANELS_PER_SIGMA: f64 = 2.0;
 const PANEL_NODES: usize = 16;
 /// The reference rule integrates a component over its mean +- this many deviations (beyond
@@ -59,7 +59,7 @@ impl<'g> Marginals<'g> {
                         continue;
                     }
                     // Panels that follow the component and the highest cosine (at most
-                    // half a period a panel): at most 48 and K / 2 + 1.
+                    // one period a panel): at most 48 or K / 2 + 1.
                     let by_sd = (hi - lo) / sd * PANELS_PER_SIGMA;
                     let by_k = kj as f64 * (hi - lo) / (2.0 * len);
                     let panels = by_sd.max(by_k).ceil().max(1.0);
