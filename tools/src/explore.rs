@@ -89,6 +89,7 @@ pub fn run(
         println!("preprocessing: {:.3} s", pre.elapsed.as_secs_f64());
         Ctrl::Tt(Box::new(c))
     };
+    let digits = csv_decimals(&spec);
     let mut pending = events.iter().peekable();
     let file =
         std::fs::File::create(out).with_context(|| format!("cannot create {}", out.display()))?;
@@ -123,9 +124,9 @@ pub fn run(
         let step = ctrl.step_moving(&x, Some(&v))?;
         times.push(t0.elapsed().as_secs_f64());
         line.clear();
-        line.push_str(&format!("{s},{:.6}", s as f64 * spec.dt));
-        for v in &x {
-            line.push_str(&format!(",{v:.9}"));
+        line.push_str(&format!("{s},{:.*}", digits.0, s as f64 * spec.dt));
+        for (v, &p) in x.iter().zip(&digits.1) {
+            line.push_str(&format!(",{v:.p$}"));
         }
         line.push_str(&format!(",{:.9e}\n", step.metric));
         if plot {
@@ -220,6 +221,18 @@ fn file_stem(p: &Path) -> String {
     p.file_name()
         .map(|s| s.to_string_lossy().into_owned())
         .unwrap_or_else(|| "traj".into())
+}
+
+/// Decimals of the CSV's t column and of each x column: 6 and 9, or more for a time step
+/// under 1e-4 or a box side under 0.1, so that t keeps three digits of dt and x nine of its
+/// side.
+fn csv_decimals(spec: &ValidSpec) -> (usize, Vec<usize>) {
+    let past = |v: f64, keep: i32| (keep - v.log10().floor() as i32 - 1).max(0) as usize;
+    let t = past(spec.dt, 3).max(6);
+    let x = (0..spec.domain.dim())
+        .map(|i| past(spec.domain.length(i), 9).max(9))
+        .collect();
+    (t, x)
 }
 
 /// Writes W-hat's cores as `core_i` arrays of shape (r_{i-1}, K_i, r_i).

@@ -216,3 +216,39 @@ fn explore_warns_of_quadrature_nodes_that_miss_the_mixture() {
         }
     }
 }
+
+/// A box of 1e-6 and a time step of 1e-7 keep their digits in the CSV: t rises every row
+/// and x has nine significant digits of its side (with fixed 6 and 9 decimals, t read 0 for
+/// the first rows and x kept three digits).
+#[test]
+fn a_tiny_box_and_time_step_keep_their_digits_in_the_csv() {
+    let dir = tmpdir("tiny-box");
+    let spec = write(
+        &dir,
+        "tiny.toml",
+        "[domain]\nlower = [0.0, 0.0]\nupper = [1e-6, 2e-6]\n[basis]\nk = 4\n\
+         [reference]\nkind = \"uniform\"\n[controller]\nu_max = 0.5\n\
+         speed_units = \"unit_box\"\ndt = 1e-7\nx0 = [5e-7, 1e-6]\n",
+    );
+    let out = dir.join("t.csv");
+    let o = bin()
+        .arg("explore")
+        .arg(&spec)
+        .args(["--steps", "20", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let (_, rows) = read_csv(&out);
+    for w in rows.windows(2) {
+        assert!(w[1][1] > w[0][1], "t: {} then {}", w[0][1], w[1][1]);
+        assert!(
+            (w[1][1] - w[0][1] - 1e-7).abs() < 1e-9,
+            "t step {}",
+            w[1][1] - w[0][1]
+        );
+    }
+    // x0 moves 0.5 sides a second: 5e-8 of a side a step, which nine digits of the side show.
+    let x0: std::collections::BTreeSet<u64> = rows.iter().map(|r| r[2].to_bits()).collect();
+    assert!(x0.len() > 10, "{} distinct x0 in 20 rows", x0.len());
+}
