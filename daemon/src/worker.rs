@@ -478,8 +478,8 @@ impl Worker {
                 let e = ErrorReply::new(
                     ErrorCode::SeqReused,
                     format!(
-                        "agent {} already sent seq {} with another observation: a retry repeats \
-                         the observation bit for bit, a new state takes a new seq",
+                        "agent {} already sent seq {} with another observation or velocity: a \
+                         retry repeats both bit for bit, a new state takes a new seq",
                         state.agent, state.seq
                     ),
                 )

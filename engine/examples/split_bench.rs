@@ -58,18 +58,7 @@ fn spec6() -> ValidSpec {
             regularization: Some(5e-3),
             seed: Some(0),
         },
-        controller: ControllerSpec {
-            u_max: 0.5,
-            dt: 0.01,
-            x0: vec![0.5, 0.5, 0.9, 0.5, 0.5, 0.5],
-            max_rank: None,
-            speed_units: None,
-            metric_every: None,
-            update: None,
-            dynamics: None,
-            a_max: None,
-            damping: None,
-        },
+        controller: ControllerSpec::new(0.5, 0.01, vec![0.5, 0.5, 0.9, 0.5, 0.5, 0.5]),
     }
     .validate()
     .unwrap()

@@ -307,18 +307,7 @@ mod tests {
                 method: Method::Quadrature,
             },
             reference: gmm([[0.5, 0.3], [1.4, 0.7]]),
-            controller: ControllerSpec {
-                u_max: 0.2,
-                dt: 0.01,
-                x0: vec![1.0, 0.5],
-                max_rank: None,
-                speed_units: None,
-                metric_every: None,
-                update: None,
-                dynamics: None,
-                a_max: None,
-                damping: None,
-            },
+            controller: ControllerSpec::new(0.2, 0.01, vec![1.0, 0.5]),
         }
     }
 

@@ -727,18 +727,7 @@ mod tests {
                 means: vec![vec![0.5, 0.3]],
                 covariances: vec![vec![vec![var, 0.0], vec![0.0, var]]],
             },
-            controller: ControllerSpec {
-                u_max: 0.5,
-                dt: 0.01,
-                x0: vec![1.0, 0.5],
-                max_rank: None,
-                speed_units: None,
-                metric_every: None,
-                update: None,
-                dynamics: None,
-                a_max: None,
-                damping: None,
-            },
+            controller: ControllerSpec::new(0.5, 0.01, vec![1.0, 0.5]),
         }
     }
 

@@ -152,6 +152,24 @@ pub struct ControllerSpec {
     pub damping: Option<f64>,
 }
 
+impl ControllerSpec {
+    /// The point mass with every optional key left out (a spec's defaults).
+    pub fn new(u_max: f64, dt: f64, x0: Vec<f64>) -> Self {
+        Self {
+            u_max,
+            dt,
+            x0,
+            max_rank: None,
+            speed_units: None,
+            metric_every: None,
+            update: None,
+            dynamics: None,
+            a_max: None,
+            damping: None,
+        }
+    }
+}
+
 /// The whole spec, as written.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

@@ -395,8 +395,8 @@ pub enum ErrorCode {
     WrongKey,
     /// A failure inside the daemon.
     Internal,
-    /// A state reuses its agent's last applied seq with another observation (a client bug: a
-    /// retry repeats the observation bit for bit).
+    /// A state reuses its agent's last applied seq with another observation or velocity (a
+    /// client bug: a retry repeats both bit for bit).
     SeqReused,
 }
 

@@ -30,16 +30,8 @@ fn spec(d: usize) -> Spec {
             ],
         },
         controller: ControllerSpec {
-            u_max: 0.1,
-            dt: 0.01,
-            x0: vec![0.5; d],
             max_rank: Some(6),
-            speed_units: None,
-            metric_every: None,
-            update: None,
-            dynamics: None,
-            a_max: None,
-            damping: None,
+            ..ControllerSpec::new(0.1, 0.01, vec![0.5; d])
         },
     }
 }

@@ -199,7 +199,8 @@ pub fn check_create(req: &CreateSession, limits: &Limits) -> Result<CheckedCreat
             ErrorCode::TooLarge,
             format!(
                 "basis.quadrature: the mixture needs {} Gauss-Legendre nodes per axis (the \
-                 default follows its narrowest component), over this daemon's limit of {}: \
+                 default follows its narrowest component), over this daemon's limit of {} \
+                 (limits.max_nodes): \
                  give basis.quadrature (at most {}; W-hat then resolves the mixture less \
                  well), or method = \"closed_form\"",
                 valid.nodes, limits.max_nodes, limits.max_nodes
@@ -404,18 +405,7 @@ mod work_tests {
                     method,
                 },
                 reference,
-                controller: ControllerSpec {
-                    u_max: 0.1,
-                    dt: 0.01,
-                    x0: vec![0.5; d],
-                    max_rank: None,
-                    speed_units: None,
-                    metric_every: None,
-                    update: None,
-                    dynamics: None,
-                    a_max: None,
-                    damping: None,
-                },
+                controller: ControllerSpec::new(0.1, 0.01, vec![0.5; d]),
             },
             orientation: None,
         }

@@ -43,18 +43,7 @@ fn spec_2d() -> Spec {
             method: Method::Quadrature,
         },
         reference: ReferenceSpec::Uniform,
-        controller: ControllerSpec {
-            u_max: 0.2,
-            dt: 0.1,
-            x0: vec![0.5, 0.5],
-            max_rank: None,
-            speed_units: None,
-            metric_every: None,
-            update: None,
-            dynamics: None,
-            a_max: None,
-            damping: None,
-        },
+        controller: ControllerSpec::new(0.2, 0.1, vec![0.5, 0.5]),
     }
 }
 

@@ -111,7 +111,7 @@ impl Default for TtControllerOptions {
 
 /// The default rank cap of W(t). The paper's d x rank(W-hat) starves rank-1 references (a
 /// uniform one) and explodes for rich ones. With W(t) rounded in the metric's coordinates,
-/// d + 2 keeps the metric within a factor 2 of the dense controller's for every reference we
+/// d + 2 (at least 4) keeps the metric within a factor 2 of the dense controller's for every reference we
 /// measured, uniform included (see the controller tests and docs/BENCHMARKS.md).
 pub fn default_w_rank(d: usize) -> usize {
     (d + 2).max(4)
