@@ -187,3 +187,21 @@ fn main() -> ExitCode {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A start point with negative coordinates parses as numbers, not as flags (it failed
+    /// with "unexpected argument '-0'").
+    #[test]
+    fn drive_takes_a_negative_start() {
+        let cli =
+            Cli::try_parse_from(["ergodic", "drive", "--session", "s", "--start", "-0.5,0.2"])
+                .unwrap_or_else(|e| panic!("{e}"));
+        let Command::Drive { args, .. } = cli.command else {
+            panic!("not drive");
+        };
+        assert_eq!(args.start, Some(vec![-0.5, 0.2]));
+    }
+}

@@ -278,8 +278,8 @@ pub struct DriveArgs {
     /// First sequence number (continue a run with the next one).
     #[arg(long, default_value_t = 0)]
     pub first_seq: u64,
-    /// Start point (default: the session's x0).
-    #[arg(long, value_delimiter = ',')]
+    /// Start point (default: the session's x0; comma-separated, negative values too).
+    #[arg(long, value_delimiter = ',', allow_hyphen_values = true)]
     pub start: Option<Vec<f64>>,
     /// Request/response or publish/subscribe.
     #[arg(long, value_enum, default_value_t = DriveMode::Step)]
