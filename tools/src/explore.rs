@@ -54,10 +54,7 @@ pub fn run(
         let cr = &pre.report.cross;
         println!(
             "W-hat{}: ranks {:?}, {} parameters (cross: {} evaluations, {} half sweeps, estimated error {:.1e}, {})",
-            match spec.method {
-                Method::Quadrature => format!(" by quadrature, {} nodes per axis", spec.nodes),
-                Method::ClosedForm => " in closed form".to_string(),
-            },
+            how_what(&spec),
             pre.what.ranks(),
             pre.what.num_params(),
             cr.evaluations,
@@ -223,6 +220,15 @@ fn file_stem(p: &Path) -> String {
         .unwrap_or_else(|| "traj".into())
 }
 
+/// How W-hat was computed, for the lines that report it: " by quadrature, N nodes per axis"
+/// or " in closed form".
+fn how_what(spec: &ValidSpec) -> String {
+    match spec.method {
+        Method::Quadrature => format!(" by quadrature, {} nodes per axis", spec.nodes),
+        Method::ClosedForm => " in closed form".to_string(),
+    }
+}
+
 /// Decimals of the CSV's t column and of each x column: 6 and 9, or more for a time step
 /// under 1e-4 or a box side under 0.1, so that t keeps three digits of dt and x nine of its
 /// side.
@@ -255,10 +261,7 @@ pub fn preprocess(spec_path: &Path, out: &Path) -> Result<()> {
     npz::write(out, &arrays)?;
     println!(
         "W-hat{}: ranks {:?}, {} parameters, {:.3} s; written to {}",
-        match spec.method {
-            Method::Quadrature => format!(" by quadrature, {} nodes per axis", spec.nodes),
-            Method::ClosedForm => " in closed form".to_string(),
-        },
+        how_what(&spec),
         pre.what.ranks(),
         pre.what.num_params(),
         pre.elapsed.as_secs_f64(),
