@@ -41,6 +41,22 @@ fn session_commands_drive_and_a_recording_that_replays_exactly() {
     assert!(String::from_utf8_lossy(&dup.stderr).contains("SessionExists"));
     let ghost = ergodic(&d, &["session", "info", "ghost"]);
     assert!(String::from_utf8_lossy(&ghost.stderr).contains("UnknownSession"));
+    // A new reference from a spec for another box is refused before anything is sent.
+    let other = workspace().join("examples/uniform-3d.toml");
+    let moved = ergodic(
+        &d,
+        &[
+            "session",
+            "update-reference",
+            "arm1",
+            other.to_str().unwrap(),
+        ],
+    );
+    let err = String::from_utf8_lossy(&moved.stderr);
+    assert!(
+        !moved.status.success() && err.contains("is not session arm1's"),
+        "{err}"
+    );
 
     let csv = dir.join("drive.csv");
     let out = ok(ergodic(

@@ -110,8 +110,8 @@ pub enum SessionCmd {
         id: String,
     },
     /// Replace a session's reference with SPEC's `[reference]` table (its other tables are
-    /// not sent; a samples file is read here and sent inline). W(t) and the time are kept
-    /// unless --fresh.
+    /// not sent, and its domain must be the session's; a samples file is read here and sent
+    /// inline). W(t) and the time are kept unless --fresh.
     UpdateReference {
         /// The session id.
         id: String,
@@ -213,7 +213,23 @@ pub fn session(cmd: SessionCmd, connect: &Connect) -> Result<()> {
                 println!("deleted {id}");
             }
             SessionCmd::UpdateReference { id, spec, fresh } => {
-                let reference = crate::specfile::load_inline(&spec)?.reference;
+                let new = crate::specfile::load_inline(&spec)?;
+                // Only [reference] is sent, and read in the session's domain: a spec written
+                // for another box would be explored in the wrong place.
+                let info = client.info(&id).await?;
+                if (&new.domain.lower, &new.domain.upper) != (&info.lower, &info.upper) {
+                    anyhow::bail!(
+                        "{}: its domain {:?} to {:?} is not session {id}'s, {:?} to {:?}: \
+                         update-reference sends only [reference], which the session reads in \
+                         its own domain; write the new reference for that domain",
+                        spec.display(),
+                        new.domain.lower,
+                        new.domain.upper,
+                        info.lower,
+                        info.upper
+                    );
+                }
+                let reference = new.reference;
                 client
                     .update_reference(UpdateReference {
                         session: id.clone(),
