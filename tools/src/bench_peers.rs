@@ -318,11 +318,6 @@ fn measure(case: &Case, args: &Peers, done: &dyn Fn()) -> Result<Row> {
     })
 }
 
-/// `of(ttpy / ours of the medians, ttpy / ours of the means)`.
-fn of_pair(p: &PeerStep, ours: &StepTimes, of: fn(f64, f64) -> f64) -> f64 {
-    of(p.median / ours.median, p.mean / ours.mean)
-}
-
 /// `ttpy / ours` of the medians, as "123x".
 fn speedup(theirs: f64, ours: f64) -> String {
     format!("{:.0}x", theirs / ours)
@@ -374,14 +369,15 @@ fn print_table(rows: &[Row], peer: Option<&BTreeMap<String, PeerStep>>) {
         // fast update, the splitting one and the batched one (the default); of the medians,
         // as the targets read, and of the means beside them, since the batched update's
         // folds, one step in ten, are in its mean but not its median.
-        let worst = |dims: usize, ours: fn(&Row) -> &StepTimes, of: fn(f64, f64) -> f64| {
-            CASES
-                .iter()
-                .zip(rows)
-                .filter(|(c, _)| c.d == dims)
-                .filter_map(|(c, r)| peer.get(c.name).map(|p| of_pair(p, ours(r), of)))
-                .reduce(f64::min)
-        };
+        let worst =
+            |dims: usize, ours: fn(&Row) -> &StepTimes, ratio: fn(&PeerStep, &StepTimes) -> f64| {
+                CASES
+                    .iter()
+                    .zip(rows)
+                    .filter(|(c, _)| c.d == dims)
+                    .filter_map(|(c, r)| peer.get(c.name).map(|p| ratio(p, ours(r))))
+                    .reduce(f64::min)
+            };
         let fast: fn(&Row) -> &StepTimes = |r| &r.fast;
         let splitting: fn(&Row) -> &StepTimes = |r| &r.splitting;
         let batched: fn(&Row) -> &StepTimes = |r| &r.batched;
@@ -393,9 +389,9 @@ fn print_table(rows: &[Row], peer: Option<&BTreeMap<String, PeerStep>>) {
         println!();
         for (dims, target) in [(6, 100.0), (15, 50.0)] {
             for (name, ours) in updates {
-                if let Some(s) = worst(dims, ours, |median, _| median) {
+                if let Some(s) = worst(dims, ours, |p, t| p.median / t.median) {
                     let met = if s >= target { "met" } else { "missed" };
-                    let mean = worst(dims, ours, |_, mean| mean)
+                    let mean = worst(dims, ours, |p, t| p.mean / t.mean)
                         .filter(|m| m.is_finite())
                         .map_or(String::new(), |m| format!(" (of the means: {m:.0}x)"));
                     println!(

@@ -1,7 +1,7 @@
 //! `ergodic explore` and `ergodic preprocess` on a good spec: the trajectory, the speed
 //! units, the NumPy cores, the closed-form method.
 
-use crate::common::{GOOD, bin, read_csv, tmpdir, write};
+use crate::common::{GOOD, bin, ok, read_csv, tmpdir, write};
 
 #[test]
 fn explore_writes_the_trajectory_for_both_controllers() {
@@ -231,14 +231,13 @@ fn a_tiny_box_and_time_step_keep_their_digits_in_the_csv() {
          speed_units = \"unit_box\"\ndt = 1e-7\nx0 = [5e-7, 1e-6]\n",
     );
     let out = dir.join("t.csv");
-    let o = bin()
+    ok(bin()
         .arg("explore")
         .arg(&spec)
         .args(["--steps", "20", "--out"])
         .arg(&out)
         .output()
-        .unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        .unwrap());
     let (_, rows) = read_csv(&out);
     for w in rows.windows(2) {
         assert!(w[1][1] > w[0][1], "t: {} then {}", w[0][1], w[1][1]);

@@ -177,12 +177,12 @@ impl Held {
 
 /// The held samples' weight L2 with each core stored mode-major, (k, a, b): a mode's
 /// r0 r1 entries contiguous, so that a sample's contraction runs over all of them at once.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq)]
 pub(super) struct HeldWeight {
     cores: Vec<ModeMajor>,
 }
 
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, PartialEq)]
 struct ModeMajor {
     r0: usize,
     r1: usize,
@@ -207,6 +207,30 @@ impl HeldWeight {
             .collect();
         Self { cores }
     }
+
+    /// The same weight in reversed mode order (each core's bonds swapped, as
+    /// `TensorTrain::reverse_in_place` does).
+    pub(super) fn reversed(&self) -> Self {
+        let cores = self
+            .cores
+            .iter()
+            .rev()
+            .map(|c| {
+                let mut data = Vec::with_capacity(c.data.len());
+                for slab in c.data.chunks_exact(c.r0 * c.r1) {
+                    for b in 0..c.r1 {
+                        data.extend((0..c.r0).map(|a| slab[a * c.r1 + b]));
+                    }
+                }
+                ModeMajor {
+                    r0: c.r1,
+                    r1: c.r0,
+                    data,
+                }
+            })
+            .collect();
+        Self { cores }
+    }
 }
 
 /// A sample's values on axis j of a train stored in reversed mode order when `reversed`.
@@ -215,5 +239,23 @@ fn axis(sample: &[Vec<f64>], j: usize, reversed: bool) -> &[f64] {
         &sample[sample.len() - 1 - j]
     } else {
         &sample[j]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::rng::Rng;
+    use crate::tt::tests::random_tt;
+
+    /// Reversing the mode-major weight is laying out the reversed train: the same numbers
+    /// in the same places (so the reversed controller's gradient keeps its bits).
+    #[test]
+    fn the_reversed_weight_is_the_reversed_trains() {
+        let mut rng = Rng::new(3);
+        let t = random_tt(&mut rng, &[4, 5, 3, 2], &[2, 3, 2]);
+        let mut r = t.clone();
+        r.reverse_in_place(&mut Vec::new());
+        assert_eq!(HeldWeight::new(&t).reversed(), HeldWeight::new(&r));
     }
 }

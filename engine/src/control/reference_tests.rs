@@ -1,7 +1,7 @@
 //! A controller handed another reference mid-run: a new W-hat (a reference update) or W-hat
 //! after a look that saw nothing, each continuing the old controller's history.
 
-use super::tests::{mixture, setup};
+use super::tests::{EVERY_UPDATE, mixture, setup};
 use super::*;
 use crate::density::Density;
 use crate::spectral::{Absence, Domain, absence_dense, absence_tt};
@@ -186,12 +186,7 @@ fn a_restored_state_given_a_new_reference_has_the_metric_bits_of_its_original() 
     let (a, b) = (mixture(3), mixture(3).affine(&[0.1; 3], &[0.8; 3]).unwrap());
     let (pa, pb) = (|y: &[f64]| a.pdf(y), |y: &[f64]| b.pdf(y));
     let (sa, sb) = (setup(3, 6, &pa, 1e-6), setup(3, 6, &pb, 1e-6));
-    for update in [
-        WUpdate::Reference,
-        WUpdate::Fast,
-        WUpdate::Splitting,
-        WUpdate::Batched,
-    ] {
+    for update in EVERY_UPDATE {
         let opts = TtControllerOptions {
             update,
             ..TtControllerOptions::default()

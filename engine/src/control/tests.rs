@@ -24,6 +24,14 @@ pub(super) struct Setup {
     pub(super) motion: Motion,
 }
 
+/// Every W(t) update, for the tests that hold for all of them.
+pub(super) const EVERY_UPDATE: [WUpdate; 4] = [
+    WUpdate::Reference,
+    WUpdate::Fast,
+    WUpdate::Splitting,
+    WUpdate::Batched,
+];
+
 pub(super) fn setup(
     d: usize,
     k: usize,
@@ -443,12 +451,7 @@ fn metric_every_n_steps_changes_nothing_else() {
     let g = mixture(3);
     let pdf = |y: &[f64]| g.pdf(y);
     let s = setup(3, 8, &pdf, 1e-3);
-    for update in [
-        WUpdate::Reference,
-        WUpdate::Fast,
-        WUpdate::Splitting,
-        WUpdate::Batched,
-    ] {
+    for update in EVERY_UPDATE {
         let every = TtControllerOptions {
             update,
             ..TtControllerOptions::default()

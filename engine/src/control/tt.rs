@@ -159,24 +159,23 @@ pub struct TtController {
 }
 
 /// Lambda^(1/2), the all-ones train, Y-hat = Lambda^(1/2) (.) W-hat, G = Lambda (.) W-hat
-/// and L2 = Lambda^(1/2) (.) Lambda^(1/2) (the held samples' weight, also mode-major).
+/// and L2 = Lambda^(1/2) (.) Lambda^(1/2) (the held samples' weight, mode-major).
 #[derive(Debug, Clone)]
 struct Fixed {
     half: TensorTrain,
     ones: TensorTrain,
     yhat: TensorTrain,
     g: TensorTrain,
-    l2: TensorTrain,
-    l2_modes: HeldWeight,
+    l2: HeldWeight,
 }
 
 impl Fixed {
     fn reversed(&self, scratch: &mut Vec<f64>) -> Self {
         let mut r = self.clone();
-        for t in [&mut r.half, &mut r.ones, &mut r.yhat, &mut r.g, &mut r.l2] {
+        for t in [&mut r.half, &mut r.ones, &mut r.yhat, &mut r.g] {
             t.reverse_in_place(scratch);
         }
-        r.l2_modes = HeldWeight::new(&r.l2);
+        r.l2 = self.l2.reversed();
         r
     }
 }
@@ -358,8 +357,7 @@ impl TtController {
             ones,
             yhat,
             g,
-            l2_modes: HeldWeight::new(&l2),
-            l2,
+            l2: HeldWeight::new(&l2),
         };
         let mut scratch = Vec::new();
         let rev = fwd.reversed(&mut scratch);
@@ -850,8 +848,7 @@ impl Controller for TtController {
             WUpdate::Batched => {
                 let s = &mut self.dots;
                 super::gradient::gradient_dots(&self.y, &fixed.half, phi, dphi, b, 1.0, s);
-                self.held
-                    .gradient(&fixed.l2_modes, self.reversed, phi, dphi, b);
+                self.held.gradient(&fixed.l2, self.reversed, phi, dphi, b);
                 super::gradient::gradient_dots(&fixed.g, &fixed.ones, phi, dphi, b, -1.0, s);
             }
         }
