@@ -389,13 +389,17 @@ fn print_table(rows: &[Row], peer: Option<&BTreeMap<String, PeerStep>>) {
         println!();
         for (dims, target) in [(6, 100.0), (15, 50.0)] {
             for (name, ours) in updates {
+                // Floored, as "at least" says: 49.6x printed 50x beside "missed".
                 if let Some(s) = worst(dims, ours, |p, t| p.median / t.median) {
                     let met = if s >= target { "met" } else { "missed" };
                     let mean = worst(dims, ours, |p, t| p.mean / t.mean)
                         .filter(|m| m.is_finite())
-                        .map_or(String::new(), |m| format!(" (of the means: {m:.0}x)"));
+                        .map_or(String::new(), |m| {
+                            format!(" (of the means: {:.0}x)", m.floor())
+                        });
                     println!(
-                        "{dims}D: the {name} TT step is at least {s:.0}x faster than ttpy's (median){mean}; target >= {target:.0}x: {met}"
+                        "{dims}D: the {name} TT step is at least {:.0}x faster than ttpy's (median){mean}; target >= {target:.0}x: {met}",
+                        s.floor()
                     );
                 }
             }
