@@ -65,6 +65,7 @@ fn spec6() -> ValidSpec {
 }
 
 struct Times {
+    mean: f64,
     median: f64,
     p99: f64,
     max: f64,
@@ -90,6 +91,7 @@ fn summary(t: &mut [f64]) -> Times {
     t.sort_by(f64::total_cmp);
     let rank = ((t.len() as f64 * 0.99).ceil() as usize).clamp(1, t.len());
     Times {
+        mean: t.iter().sum::<f64>() / t.len() as f64,
         median: t[t.len() / 2],
         p99: t[rank - 1],
         max: t[t.len() - 1],
@@ -485,7 +487,10 @@ fn main() {
             let mut c = tt_controller(&s, pre.what.clone()).unwrap();
             let n = std::env::var("STEPS").map_or(40000, |v| v.parse().unwrap());
             let t = time(&mut c, &spec.x0, 50, n);
-            println!("{update:?} median {:.1} us", t.median);
+            println!(
+                "{update:?} median {:.1} us, mean {:.1}, p99 {:.0}, max {:.0}",
+                t.median, t.mean, t.p99, t.max
+            );
         }
         "trace" => {
             // Bits to compare builds by: every state of 3000 batched steps, hashed.

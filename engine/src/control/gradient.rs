@@ -285,8 +285,8 @@ pub(super) struct Dots {
     w: Vec<f64>,
     /// The left sweep's sum of A's rows, (al, k, b).
     tmp: Vec<f64>,
-    left: Vec<f64>,
-    left_next: Vec<f64>,
+    /// left[j] (l_j x r_j, weight rank first): cores 0..j-1 contracted with L's and phi.
+    left: Vec<Vec<f64>>,
 }
 
 impl Dots {
@@ -297,9 +297,14 @@ impl Dots {
             m: scratch_vecs(d, n * r * rl),
             w: Vec::with_capacity(n * r * rl),
             tmp: Vec::with_capacity(n * r * rl),
-            left: Vec::with_capacity(r * rl),
-            left_next: Vec::with_capacity(r * rl),
+            left: scratch_vecs(d, r * rl),
         }
+    }
+
+    /// After [`gradient_dots`] or [`left_interfaces`]: the left interfaces 0..d-1 of the
+    /// train with L (.) Phi(x), each l_j x r_j, weight rank first (entry 0 is `[1]`).
+    pub(super) fn lefts(&self) -> &[Vec<f64>] {
+        &self.left
     }
 }
 
@@ -359,23 +364,12 @@ pub(super) fn gradient_dots(
             }
         }
     }
-    s.left.clear();
-    s.left.push(1.0);
+    s.left[0].clear();
+    s.left[0].push(1.0);
     for j in 0..d {
-        let (ra, n, nb) = (ac[j].r0(), ac[j].n(), ac[j].r1());
-        let (rl, nl) = (lc[j].r0(), lc[j].r1());
-        let row = n * nb;
-        s.tmp.clear();
-        s.tmp.resize(rl * row, 0.0);
-        for al in 0..rl {
-            let dst = &mut s.tmp[al * row..(al + 1) * row];
-            for p in 0..ra {
-                let w = s.left[al * ra + p];
-                for (o, &x) in dst.iter_mut().zip(&ac[j].data()[p * row..(p + 1) * row]) {
-                    *o += w * x;
-                }
-            }
-        }
+        let (n, nb) = (ac[j].n(), ac[j].r1());
+        let rl = lc[j].r0();
+        row_sums(&s.left[j], &ac[j], rl, &mut s.tmp);
         let m = &s.m[j];
         let mut val = 0.0;
         for al in 0..rl {
@@ -386,21 +380,65 @@ pub(super) fn gradient_dots(
         }
         b[j] += sign * val;
         if j + 1 < d {
-            s.left_next.clear();
-            s.left_next.resize(nl * nb, 0.0);
-            for al in 0..rl {
-                for k in 0..n {
-                    let src = &s.tmp[(al * n + k) * nb..(al * n + k + 1) * nb];
-                    let v = phi[j][k];
-                    for (be, &lv) in lc[j].fiber(al, k).iter().enumerate() {
-                        let w = v * lv;
-                        for (o, &x) in s.left_next[be * nb..(be + 1) * nb].iter_mut().zip(src) {
-                            *o += w * x;
-                        }
-                    }
+            let (_, tail) = s.left.split_at_mut(j + 1);
+            next_left(&s.tmp, &ac[j], &lc[j], &phi[j], &mut tail[0]);
+        }
+    }
+}
+
+/// The left interfaces of A with L (.) Phi(x) alone, into `s` ([`Dots::lefts`]), with
+/// [`gradient_dots`]' arithmetic: the same bits as that sweep leaves for the same train.
+pub(super) fn left_interfaces<'v>(
+    a: &TensorTrain,
+    l: &TensorTrain,
+    phi: impl Fn(usize) -> &'v [f64],
+    s: &mut Dots,
+) {
+    let d = a.ndim();
+    let (ac, lc) = (a.cores(), l.cores());
+    s.left[0].clear();
+    s.left[0].push(1.0);
+    for j in 0..d - 1 {
+        row_sums(&s.left[j], &ac[j], lc[j].r0(), &mut s.tmp);
+        let (_, tail) = s.left.split_at_mut(j + 1);
+        next_left(&s.tmp, &ac[j], &lc[j], phi(j), &mut tail[0]);
+    }
+}
+
+/// tmp[(al, k, b)] = sum_a left[al, a] A[a, k, b] (left: l x r_A, weight rank first).
+#[inline(always)]
+fn row_sums(left: &[f64], a: &Core, rl: usize, tmp: &mut Vec<f64>) {
+    let (ra, row) = (a.r0(), a.n() * a.r1());
+    tmp.clear();
+    tmp.resize(rl * row, 0.0);
+    for al in 0..rl {
+        let dst = &mut tmp[al * row..(al + 1) * row];
+        for p in 0..ra {
+            let w = left[al * ra + p];
+            for (o, &x) in dst.iter_mut().zip(&a.data()[p * row..(p + 1) * row]) {
+                *o += w * x;
+            }
+        }
+    }
+}
+
+/// out[be, b] = sum_{al, k} phi[k] L[al, k, be] tmp[(al, k, b)]: the next left interface.
+#[inline(always)]
+fn next_left(tmp: &[f64], a: &Core, l: &Core, phi: &[f64], out: &mut Vec<f64>) {
+    let (n, nb) = (a.n(), a.r1());
+    let (rl, nl) = (l.r0(), l.r1());
+    out.clear();
+    out.resize(nl * nb, 0.0);
+    for al in 0..rl {
+        for k in 0..n {
+            let src = &tmp[(al * n + k) * nb..(al * n + k + 1) * nb];
+            let v = phi[k];
+            for (be, &lv) in l.fiber(al, k).iter().enumerate() {
+                let w = v * lv;
+                for (o, &x) in out[be * nb..(be + 1) * nb].iter_mut().zip(src) {
+                    *o += w * x;
                 }
             }
-            std::mem::swap(&mut s.left, &mut s.left_next);
         }
     }
 }
@@ -439,6 +477,76 @@ mod dots_tests {
                 "b_{i}: {} vs {expect}",
                 got[i]
             );
+        }
+    }
+}
+
+#[cfg(test)]
+mod lefts_tests {
+    use super::*;
+    use crate::rng::Rng;
+    use crate::tt::tests::random_tt;
+
+    /// left[j][al, a] summed over every multi-index of cores 0..j-1, one matrix product per
+    /// index: the reference the sweeps are checked against.
+    fn full_left(a: &TensorTrain, l: &TensorTrain, phi: &[Vec<f64>], j: usize) -> Vec<f64> {
+        let (ac, lc) = (a.cores(), l.cores());
+        let (ra, rl) = (ac[j].r0(), lc[j].r0());
+        let mut out = vec![0.0; rl * ra];
+        let count: usize = ac[..j].iter().map(|c| c.n()).product();
+        for flat in 0..count {
+            let (mut rest, mut w) = (flat, 1.0);
+            let (mut va, mut vl) = (vec![1.0], vec![1.0]);
+            for i in 0..j {
+                let k = rest % ac[i].n();
+                rest /= ac[i].n();
+                w *= phi[i][k];
+                let row = |v: &[f64], c: &crate::tt::Core| -> Vec<f64> {
+                    (0..c.r1())
+                        .map(|b| (0..c.r0()).map(|p| v[p] * c.fiber(p, k)[b]).sum())
+                        .collect()
+                };
+                va = row(&va, &ac[i]);
+                vl = row(&vl, &lc[i]);
+            }
+            for (al, &x) in vl.iter().enumerate() {
+                for (p, &y) in va.iter().enumerate() {
+                    out[al * ra + p] += w * x * y;
+                }
+            }
+        }
+        out
+    }
+
+    /// The gradient's sweep leaves the left interfaces of A with L (.) Phi(x) (to 1e-12 of
+    /// the largest entry: the sums differ only in order), and `left_interfaces` computes them
+    /// with the same bits, which a restored batched controller's fold relies on.
+    #[test]
+    fn the_sweeps_left_interfaces_are_the_full_contractions_with_the_same_bits_either_way() {
+        let mut rng = Rng::new(23);
+        let shape = [4, 6, 3, 5];
+        let a = random_tt(&mut rng, &shape, &[3, 5, 4]);
+        let l = random_tt(&mut rng, &shape, &[2, 3, 2]);
+        let v = |rng: &mut Rng| -> Vec<Vec<f64>> {
+            shape
+                .iter()
+                .map(|&n| (0..n).map(|_| rng.normal()).collect())
+                .collect()
+        };
+        let (phi, dphi) = (v(&mut rng), v(&mut rng));
+        let mut s = Dots::new(4, 5, 3, 6);
+        gradient_dots(&a, &l, &phi, &dphi, &mut [0.0; 4], 1.0, &mut s);
+        let from_gradient = s.lefts().to_vec();
+        let mut alone = Dots::new(4, 5, 3, 6);
+        left_interfaces(&a, &l, |j| &phi[j], &mut alone);
+        assert_eq!(alone.lefts(), &from_gradient[..]);
+        for (j, got) in from_gradient.iter().enumerate() {
+            let want = full_left(&a, &l, &phi, j);
+            let scale = want.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+            assert_eq!(got.len(), want.len(), "left {j}");
+            for (g, w) in got.iter().zip(&want) {
+                assert!((g - w).abs() <= 1e-12 * scale, "left {j}: {g} vs {w}");
+            }
         }
     }
 }

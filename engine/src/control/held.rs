@@ -28,13 +28,22 @@ pub(super) struct Held {
     right: Vec<Vec<f64>>,
     left: Vec<f64>,
     left_next: Vec<f64>,
+    /// lefts[t][j] (j in 1..d): the left interface of Y with Lambda^(1/2) (.) Phi(x_t), as
+    /// sample t's gradient left it ([`super::gradient::Dots::lefts`]); Y's cores 0..d-2 do
+    /// not change until the fold, whose right interfaces these are in the reversed order.
+    lefts: Vec<Vec<Vec<f64>>>,
+    /// Whether lefts[t] is sample t's (not after a restore, nor for a fold step's sample).
+    kept: Vec<bool>,
 }
 
 impl Held {
-    /// Room for `batch` samples on axes of these sizes and a weight of rank up to `rank`.
-    pub(super) fn new(sizes: &[usize], batch: usize, rank: usize) -> Self {
+    /// Room for `batch` samples on axes of these sizes, a weight of rank up to `rank` and
+    /// left interfaces of up to `interface` entries.
+    pub(super) fn new(sizes: &[usize], batch: usize, rank: usize, interface: usize) -> Self {
         let d = sizes.len();
         Self {
+            lefts: (0..batch).map(|_| scratch_vecs(d, interface)).collect(),
+            kept: vec![false; batch],
             weights: Vec::with_capacity(batch),
             phi: (0..batch)
                 .map(|_| sizes.iter().map(|&n| vec![0.0; n]).collect())
@@ -79,6 +88,26 @@ impl Held {
             dst.copy_from_slice(src);
         }
         self.weights.push(weight);
+        self.kept[t] = false;
+    }
+
+    /// Keeps `lefts` (a [`super::gradient::Dots::lefts`]) as sample t's left interfaces.
+    pub(super) fn keep_lefts(&mut self, t: usize, lefts: &[Vec<f64>]) {
+        for (dst, src) in self.lefts[t].iter_mut().zip(lefts).skip(1) {
+            dst.clear();
+            dst.extend_from_slice(src);
+        }
+        self.kept[t] = true;
+    }
+
+    /// Whether sample t's left interfaces are kept.
+    pub(super) fn kept(&self, t: usize) -> bool {
+        self.kept[t]
+    }
+
+    /// Sample t's left interface j (1..d), as kept.
+    pub(super) fn left(&self, t: usize, j: usize) -> &[f64] {
+        &self.lefts[t][j]
     }
 
     /// Sample t's values on axis j of a train stored in reversed mode order when `reversed`.

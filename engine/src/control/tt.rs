@@ -350,6 +350,7 @@ impl TtController {
             basis.sizes(),
             if batched { BATCH_STEPS } else { 0 },
             l2.max_rank(),
+            r * rl,
         );
         let term = if batched { BATCH_STEPS * rl } else { rl };
         let fwd = Fixed {
@@ -726,15 +727,33 @@ impl TtController {
         if self.held.is_empty() {
             return Ok(());
         }
+        // The samples whose gradient did not leave their left interfaces (this step's, or
+        // all after a restore): the same sweep's arithmetic, on the same cores 0..d-2 of Y.
+        let reversed = self.reversed;
+        let fixed = if reversed { &self.rev } else { &self.fwd };
+        for t in 0..self.held.len() {
+            if !self.held.kept(t) {
+                let held = &self.held;
+                super::gradient::left_interfaces(
+                    &self.y,
+                    &fixed.half,
+                    |j| held.phi(t, j, reversed),
+                    &mut self.dots,
+                );
+                self.held.keep_lefts(t, self.dots.lefts());
+            }
+        }
         self.y.reverse_in_place(&mut self.buf.scratch);
         self.reversed = !self.reversed;
-        let fixed = if self.reversed { &self.rev } else { &self.fwd };
-        let (held, reversed) = (&self.held, self.reversed);
-        let swept = self.y.add_splitting_terms(
+        let reversed = self.reversed;
+        let fixed = if reversed { &self.rev } else { &self.fwd };
+        let (held, d) = (&self.held, self.y.ndim());
+        let swept = self.y.add_splitting_terms_from(
             1.0,
             held.weights(),
             &fixed.half,
             |t, j| held.phi(t, j, reversed),
+            |t, j| held.left(t, d - j),
             &mut self.split,
         );
         if let Err(e) = swept {
@@ -797,7 +816,7 @@ impl Controller for TtController {
         }
         let step = self.kin.steps();
         let split = self.splits_at(step);
-        let mut folded = false;
+        let (mut folded, mut holds) = (false, false);
         if split {
             // Y is left-orthogonal: reversing the mode order makes it right-orthogonal, as
             // the splitting sweep needs; the fixed trains and phi then in the new order.
@@ -814,6 +833,8 @@ impl Controller for TtController {
                 .map_err(tt_err)?;
         } else if self.batches(step) {
             folded = self.step_batched(alpha, step)?;
+            // Without a fold, this step's sample is the newest held.
+            holds = !folded;
         } else {
             self.round_update(alpha)?;
         }
@@ -848,6 +869,10 @@ impl Controller for TtController {
             WUpdate::Batched => {
                 let s = &mut self.dots;
                 super::gradient::gradient_dots(&self.y, &fixed.half, phi, dphi, b, 1.0, s);
+                if holds {
+                    // The sweep's left interfaces are the fold's right ones for this sample.
+                    self.held.keep_lefts(self.held.len() - 1, s.lefts());
+                }
                 self.held.gradient(&fixed.l2, self.reversed, phi, dphi, b);
                 super::gradient::gradient_dots(&fixed.g, &fixed.ones, phi, dphi, b, -1.0, s);
             }

@@ -98,18 +98,8 @@ impl TensorTrain {
         vectors: impl Fn(usize, usize) -> &'v [f64],
         s: &mut SplittingScratch,
     ) -> Result<f64, TtError> {
-        let d = self.ndim();
-        for (j, c) in self.cores()[..d - 1].iter().enumerate() {
-            if c.r1() > c.r0() * c.n() {
-                return Err(TtError::Numerical(format!(
-                    "splitting update: bond {j} has rank {} above r0 n = {}",
-                    c.r1(),
-                    c.r0() * c.n()
-                )));
-            }
-        }
-        let terms = b.len();
-        let lc = weight.cores();
+        self.check_splitting_bonds()?;
+        let (d, terms) = (self.ndim(), b.len());
         // Right interfaces from the old cores, right to left.
         s.q[d].clear();
         s.q[d].resize(terms, 1.0);
@@ -126,6 +116,71 @@ impl TensorTrain {
                 &mut head[j],
             );
         }
+        self.sweep_terms(a, b, weight, vectors, s)
+    }
+
+    /// As [`Self::add_splitting_terms`], with each term's right interfaces given:
+    /// `interfaces(t, j)` for j in 1..d is term t's l_j x r_j block of q[j] (weight rank
+    /// first), the contraction of its cores j..d-1 with this train's, computed by the caller
+    /// (the batched update keeps them from each sample's gradient, where Y was the same).
+    pub fn add_splitting_terms_from<'v, 'q>(
+        &mut self,
+        a: f64,
+        b: &[f64],
+        weight: &TensorTrain,
+        vectors: impl Fn(usize, usize) -> &'v [f64],
+        interfaces: impl Fn(usize, usize) -> &'q [f64],
+        s: &mut SplittingScratch,
+    ) -> Result<f64, TtError> {
+        self.check_splitting_bonds()?;
+        let (d, terms) = (self.ndim(), b.len());
+        for j in 1..d {
+            let want = weight.cores()[j].r0() * self.cores()[j].r0();
+            let q = &mut s.q[j];
+            q.clear();
+            for t in 0..terms {
+                let block = interfaces(t, j);
+                if block.len() != want {
+                    return Err(TtError::Numerical(format!(
+                        "splitting update: term {t}'s interface at bond {j} has {} entries, not {want}",
+                        block.len()
+                    )));
+                }
+                q.extend_from_slice(block);
+            }
+        }
+        s.q[d].clear();
+        s.q[d].resize(terms, 1.0);
+        self.sweep_terms(a, b, weight, vectors, s)
+    }
+
+    /// The projector-splitting sweep needs every bond's rank at most its core's r0 n (the
+    /// K-step's QR has no more columns than rows).
+    fn check_splitting_bonds(&self) -> Result<(), TtError> {
+        let d = self.ndim();
+        for (j, c) in self.cores()[..d - 1].iter().enumerate() {
+            if c.r1() > c.r0() * c.n() {
+                return Err(TtError::Numerical(format!(
+                    "splitting update: bond {j} has rank {} above r0 n = {}",
+                    c.r1(),
+                    c.r0() * c.n()
+                )));
+            }
+        }
+        Ok(())
+    }
+
+    /// The sweep of [`Self::add_splitting_terms`], once `s.q` holds the right interfaces.
+    fn sweep_terms<'v>(
+        &mut self,
+        a: f64,
+        b: &[f64],
+        weight: &TensorTrain,
+        vectors: impl Fn(usize, usize) -> &'v [f64],
+        s: &mut SplittingScratch,
+    ) -> Result<f64, TtError> {
+        let (d, terms) = (self.ndim(), b.len());
+        let lc = weight.cores();
         self.cores_mut()[0].scale(a);
         s.p[0].clear();
         s.p[0].extend_from_slice(b);
@@ -588,6 +643,63 @@ mod tests {
         one.add_splitting_terms(0.9, &[0.3], &l, |_, j| &vs[j], &mut s)
             .unwrap();
         assert_eq!(one, y);
+    }
+
+    /// Given the right interfaces `add_splitting_terms` computes for itself, the sweep of
+    /// `add_splitting_terms_from` has its bits; given a block of the wrong size it refuses,
+    /// with the train unchanged.
+    #[test]
+    fn a_sweep_from_given_interfaces_is_the_sweep_that_computes_them() {
+        let mut rng = Rng::new(31);
+        let shape = [4, 5, 3, 4];
+        // Right-orthogonal, as the sweep needs: a left-orthogonal train of the reversed shape.
+        let mut y = left_orthogonal(&mut rng, &[4, 3, 5, 4], &[3, 4, 3]);
+        y.reverse_in_place(&mut Vec::new());
+        let l = random_tt(&mut rng, &shape, &[2, 3, 2]);
+        let b = [0.2, 0.1, 0.05];
+        let vs: Vec<Vec<Vec<f64>>> = (0..3).map(|_| random_vectors(&mut rng, &shape)).collect();
+        let at = |t: usize, j: usize| -> &[f64] { &vs[t][j] };
+        let mut s = SplittingScratch::new(4, 4, 5, 6);
+        // Each term's blocks, as add_splitting_terms' pre-pass computes them one term at a time.
+        let blocks: Vec<Vec<Vec<f64>>> = (0..3)
+            .map(|t| {
+                let mut q = vec![vec![1.0]; 5];
+                for j in (1..4).rev() {
+                    let (head, tail) = q.split_at_mut(j + 1);
+                    right_interface(&y, &l, |_| at(t, j), 1, j, &tail[0], &mut s.t, &mut head[j]);
+                }
+                q
+            })
+            .collect();
+        let mut want = y.clone();
+        want.add_splitting_terms(0.95, &b, &l, at, &mut s).unwrap();
+        let mut got = y.clone();
+        got.add_splitting_terms_from(0.95, &b, &l, at, |t, j| &blocks[t][j], &mut s)
+            .unwrap();
+        assert_eq!(got, want);
+        let short = vec![0.0; 2];
+        let mut refused = y.clone();
+        let err = refused
+            .add_splitting_terms_from(
+                0.95,
+                &b,
+                &l,
+                at,
+                |t, j| {
+                    if t == 1 && j == 2 {
+                        &short
+                    } else {
+                        &blocks[t][j]
+                    }
+                },
+                &mut s,
+            )
+            .unwrap_err();
+        assert!(
+            err.to_string().contains("term 1's interface at bond 2"),
+            "{err}"
+        );
+        assert_eq!(refused, y);
     }
 
     /// Matrices (d = 2), a sum of three terms below full rank: the sweep is Y + P_T(D) for D
