@@ -103,8 +103,9 @@ fn the_speed_stays_under_u_max_and_the_acceleration_at_a_max() {
     for _ in 0..500 {
         let st = c.step_moving(&x, Some(&v)).unwrap();
         let (speed, acc) = (norm(st.velocity), norm(st.acceleration.unwrap()));
-        assert!(speed <= 0.2 * (1.0 + 1e-12), "speed {speed}");
-        assert!((acc - 100.0).abs() < 1e-9, "|a| = {acc}");
+        // The bounds hold exactly, as a client summing the squares in order checks them.
+        assert!(speed <= 0.2, "speed {speed}");
+        assert!(acc <= 100.0 && acc > 100.0 * (1.0 - 1e-12), "|a| = {acc}");
         at_cap += usize::from(speed > 0.2 * (1.0 - 1e-12));
         assert!(st.next.iter().all(|&y| (0.0..=1.0).contains(&y)));
         x = st.next.to_vec();

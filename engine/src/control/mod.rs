@@ -440,22 +440,23 @@ impl Kinematics {
                 .sum::<f64>()
                 .sqrt();
         let scale = if big > 0.0 { -a_max / norm } else { 0.0 };
+        self.acceleration.iter_mut().for_each(|a| *a *= scale);
+        within(&mut self.acceleration, a_max);
         let mut speed = 0.0;
         for i in 0..d {
-            self.acceleration[i] *= scale;
             let v = self.v[i] / self.unit(i) + self.acceleration[i] * self.motion.dt;
             self.velocity[i] = v;
             speed += v * v;
         }
         let speed = speed.sqrt();
-        let cap = if speed > self.motion.u_max {
-            self.motion.u_max / speed
-        } else {
-            1.0
-        };
+        if speed > self.motion.u_max {
+            let cap = self.motion.u_max / speed;
+            self.velocity.iter_mut().for_each(|v| *v *= cap);
+            within(&mut self.velocity, self.motion.u_max);
+        }
         for i in 0..d {
             let unit = self.unit(i);
-            self.velocity[i] *= cap * unit;
+            self.velocity[i] *= unit;
             self.acceleration[i] *= unit;
         }
     }
@@ -474,6 +475,16 @@ impl Kinematics {
 
     pub(crate) fn reset(&mut self) {
         self.steps = 0;
+    }
+}
+
+/// Shrinks `v` (already scaled to norm `max`) by an ulp at a time until its norm, summed in
+/// order as a client would check it, is at most `max`: the scaling's rounding can leave it
+/// an ulp above (|a| = 2.0000000000000004 for a_max = 2), and a bound is a bound.
+fn within(v: &mut [f64], max: f64) {
+    let norm = |v: &[f64]| v.iter().map(|x| x * x).sum::<f64>().sqrt();
+    while norm(v) > max {
+        v.iter_mut().for_each(|x| *x *= 1.0 - f64::EPSILON);
     }
 }
 
