@@ -45,7 +45,7 @@ pub enum ClientError {
         timeout: Duration,
     },
     /// The daemon refused the request.
-    #[error("refused ({code:?}): {message}{}", field.as_ref().map(|f| format!(" [field {f}]")).unwrap_or_default())]
+    #[error("refused ({}): {message}{}", code.name(), field.as_ref().map(|f| format!(" [field {f}]")).unwrap_or_default())]
     Refused {
         /// The error code.
         code: ergodic_protocol::ErrorCode,

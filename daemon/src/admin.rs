@@ -121,7 +121,7 @@ async fn admin(ctx: Arc<Context>, op: AdminOp, msg: Message) -> Result<Message, 
     let wrong = |m: &Message| {
         ErrorReply::new(
             ErrorCode::WrongKey,
-            format!("{} is not a request on {}", short(m), ctx.keys.admin(op)),
+            format!("{} is not a request on {}", m.name(), ctx.keys.admin(op)),
         )
     };
     match (op, msg) {
@@ -331,12 +331,6 @@ async fn build(
     Ok((handle, info))
 }
 
-/// A message's variant name, for a refusal.
-fn short(m: &Message) -> String {
-    let s = format!("{m:?}");
-    s.split(['(', ' ', '{']).next().unwrap_or("").to_string()
-}
-
 /// The refusal of a request whose session stopped before answering.
 fn gone(session: &str) -> ErrorReply {
     ErrorReply::new(
@@ -354,21 +348,5 @@ async fn done(
         Ok(Ok(())) => Ok(Message::Done(r)),
         Ok(Err(e)) => Err(e),
         Err(_) => Err(gone(&r.session)),
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn a_refused_message_is_named_by_its_variant() {
-        assert_eq!(short(&Message::List), "List");
-        assert_eq!(
-            short(&Message::Info(SessionRef {
-                session: "s".into()
-            })),
-            "Info"
-        );
     }
 }

@@ -138,9 +138,14 @@ impl Context {
         }
     }
 
-    /// Waits until no admin request is in flight; at `deadline` cancels the preprocessing of
-    /// any create still running (it then fails at once) and waits for it to return.
-    pub(crate) async fn finish_admin(&self, deadline: tokio::time::Instant) {
+    /// Waits until no admin request is in flight; at `cancel_at` cancels the preprocessing of
+    /// any create still running (it then fails at once) and waits for it to return, until
+    /// `give_up_at`.
+    pub(crate) async fn finish_admin(
+        &self,
+        cancel_at: tokio::time::Instant,
+        give_up_at: tokio::time::Instant,
+    ) {
         let idle = async {
             loop {
                 // Registered before the count is read, so a request ending in between wakes it.
@@ -154,7 +159,7 @@ impl Context {
             }
         };
         tokio::pin!(idle);
-        if tokio::time::timeout_at(deadline, &mut idle).await.is_err() {
+        if tokio::time::timeout_at(cancel_at, &mut idle).await.is_err() {
             let n = self.in_flight.load(Ordering::Acquire);
             tracing::warn!(
                 requests = n,
@@ -162,7 +167,7 @@ impl Context {
             );
             self.cancel.cancel();
             // A cancelled preprocessing returns within its next check, a fraction of a second.
-            if tokio::time::timeout(Duration::from_secs(5), &mut idle)
+            if tokio::time::timeout_at(give_up_at, &mut idle)
                 .await
                 .is_err()
             {

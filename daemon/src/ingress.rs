@@ -25,9 +25,21 @@ fn state_of(
     let session = ctx.keys.session_of(key, leaf).map(str::to_string);
     let r = msg.and_then(|m| match m {
         Message::State(s) if Some(&s.session) == session.as_ref() => Ok(s),
+        Message::State(s) if session.is_none() => Err(ErrorReply::new(
+            ErrorCode::WrongKey,
+            format!(
+                "key {key} does not name a session: its chunk before /{leaf} is no session id \
+                 (1-64 of [A-Za-z0-9_-])"
+            ),
+        )
+        .with_field("session")
+        .with_seq(s.seq)),
         Message::State(s) => Err(ErrorReply::new(
             ErrorCode::WrongKey,
-            format!("state for session {:?} sent on key {key}", s.session),
+            format!(
+                "state for session {} sent on key {key}",
+                ergodic_protocol::keys::shown(&s.session)
+            ),
         )
         .with_field("session")
         .with_seq(s.seq)),

@@ -8,7 +8,8 @@ use std::sync::mpsc::TrySendError;
 use std::sync::{Arc, RwLock, RwLockReadGuard, RwLockWriteGuard};
 use std::time::Duration;
 
-use ergodic_protocol::{ErrorCode, ErrorReply, SessionSummary};
+use ergodic_protocol::keys::shown;
+use ergodic_protocol::{ErrorCode, ErrorReply, SessionSummary, check_session};
 use zenoh::query::Query;
 
 use crate::job::{Handle, Job, StepInPlace};
@@ -38,8 +39,11 @@ pub(crate) fn write<T>(l: &RwLock<T>) -> RwLockWriteGuard<'_, T> {
 
 /// The refusal of a request for a session this daemon does not hold.
 pub(crate) fn unknown(session: &str) -> ErrorReply {
-    ErrorReply::new(ErrorCode::UnknownSession, format!("no session {session:?}"))
-        .with_field("session")
+    let message = match check_session(session) {
+        Ok(()) => format!("no session {}", shown(session)),
+        Err(e) => format!("no session: {e}"),
+    };
+    ErrorReply::new(ErrorCode::UnknownSession, message).with_field("session")
 }
 
 /// The query a job carries, handed back for its refusal.
@@ -86,18 +90,32 @@ impl Registry {
 
     /// Takes `id` for a create, unless it exists or the daemon holds `max_sessions`.
     pub(crate) fn reserve(&mut self, id: &str, max_sessions: usize) -> Result<(), ErrorReply> {
-        if self.sessions.contains_key(id) || self.pending.contains(id) {
+        if self.sessions.contains_key(id) {
             return Err(ErrorReply::new(
                 ErrorCode::SessionExists,
                 format!("session {id:?} exists: delete it first or pick another id"),
             )
             .with_field("session"));
         }
+        if self.pending.contains(id) {
+            return Err(ErrorReply::new(
+                ErrorCode::SessionExists,
+                format!(
+                    "session {id:?} is being created by another request: wait for its answer, \
+                     or pick another id"
+                ),
+            )
+            .with_field("session"));
+        }
         if self.sessions.len() + self.pending.len() >= max_sessions {
             return Err(ErrorReply::new(
                 ErrorCode::TooLarge,
-                format!("this daemon holds its limit of {max_sessions} sessions"),
-            ));
+                format!(
+                    "this daemon holds its limit of {max_sessions} sessions (limits.max_sessions \
+                     in its configuration): delete one, or create it on another daemon"
+                ),
+            )
+            .with_field("limits.max_sessions"));
         }
         self.pending.insert(id.to_string());
         Ok(())
@@ -202,8 +220,13 @@ mod tests {
                 ErrorCode::SessionExists
             );
         }
+        // A create still running is named as such: a delete of it would be unknown_session.
+        let pending = reg.reserve("m", 3).unwrap_err().message;
+        assert!(pending.contains("is being created"), "{pending}");
         reg.reserve("n", 3).unwrap();
-        assert_eq!(reg.reserve("o", 3).unwrap_err().code, ErrorCode::TooLarge);
+        let full = reg.reserve("o", 3).unwrap_err();
+        assert_eq!(full.code, ErrorCode::TooLarge);
+        assert_eq!(full.field.as_deref(), Some("limits.max_sessions"));
         let (h, _rx2) = session(2, 1);
         reg.sessions.insert("a".into(), h);
         let ids: Vec<(String, u32, u64, String)> = reg
@@ -220,6 +243,24 @@ mod tests {
         );
         assert!(reg.holds("m") && reg.holds("a") && !reg.holds("q"));
         assert_eq!(reg.held(), 4);
+    }
+
+    /// A refusal quotes a huge or invalid id in bounded form (a client sent 10 MB ids and got
+    /// 10 MB replies and log lines), and says when it is no id at all.
+    #[test]
+    fn an_unknown_session_refusal_is_short_whatever_the_id() {
+        let huge = "x".repeat(10_000_000);
+        let e = unknown(&huge);
+        assert_eq!(e.code, ErrorCode::UnknownSession);
+        assert!(e.message.len() < 300, "{} bytes", e.message.len());
+        assert!(e.message.contains("10000000 bytes"), "{}", e.message);
+        let e = unknown("a b");
+        assert!(
+            e.message.contains("need 1-64 of [A-Za-z0-9_-]"),
+            "{}",
+            e.message
+        );
+        assert_eq!(unknown("arm-1").message, "no session \"arm-1\"");
     }
 
     #[test]

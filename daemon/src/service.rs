@@ -34,8 +34,8 @@ use crate::stored::{announce_stored, restore_all};
 
 /// Runs a daemon with `config` and `clock` (the wall clock of its records' timestamps) until
 /// the future `until` makes of it ends, then shuts it down: the admin requests in flight are
-/// waited for up to `shutdown_timeout_s` (then cancelled), every session is snapshotted and
-/// Zenoh is closed. `until` gets the daemon once it is listening, with every stored session
+/// waited for up to half of `shutdown_timeout_s` (then cancelled), every session is
+/// snapshotted within the rest and Zenoh is closed. `until` gets the daemon once it is listening, with every stored session
 /// restored: `ergodicd` waits there for SIGTERM (and reloads on SIGHUP); a test sends its
 /// requests, then returns.
 pub async fn run<F, Fut>(
@@ -194,9 +194,11 @@ impl Server {
     }
 
     /// Stops serving, waits for the admin requests in flight (a create's preprocessing is
-    /// cancelled once `timeout` has passed), snapshots every session and closes Zenoh.
+    /// cancelled once half of `timeout` has passed, so that the final snapshots keep the
+    /// other half), snapshots every session and closes Zenoh.
     async fn shutdown(self, timeout: Duration) -> Result<(), DaemonError> {
-        let deadline = tokio::time::Instant::now() + timeout;
+        let start = tokio::time::Instant::now();
+        let deadline = start + timeout;
         self.admin.iter().for_each(tokio::task::JoinHandle::abort);
         if let Some(f) = self.following {
             f.stop();
@@ -205,7 +207,7 @@ impl Server {
         drop(self.states);
         drop(self.poses);
         drop(self.steps);
-        self.ctx.finish_admin(deadline).await;
+        self.ctx.finish_admin(start + timeout / 2, deadline).await;
         let handles: Vec<(String, Handle)> = write(&self.ctx.registry).sessions.drain().collect();
         let mut waits = Vec::new();
         for (id, h) in handles {

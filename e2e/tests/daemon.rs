@@ -839,12 +839,16 @@ fn a_create_is_bounded_in_work_and_time_and_a_shutdown_cancels_it() {
         assert!(c.list().await.unwrap().is_empty());
     });
     drop(d);
-    // SIGTERM during a create that would run for ever: the daemon exits within its
-    // shutdown timeout (plus the cancellation), answering the create `unavailable`.
+    // SIGTERM during a create that would run for ever: the daemon cancels it after half its
+    // shutdown timeout (the create is cancelled 2 s into its cross, as before the budget was
+    // split), answers it `unavailable`, and the other half is the final snapshots': the
+    // session beside it is snapshotted (they all failed "in time" when the create took the
+    // whole budget).
     let dir = scratch("termcreate");
-    let mut d = Daemon::start(&dir, &format!("shutdown_timeout_s = 1.0\n{big}"));
+    let mut d = Daemon::start(&dir, &format!("shutdown_timeout_s = 2.0\n{big}"));
     rt.block_on(async {
         let c = d.client(Encoding::Json).await;
+        c.create(create("beside")).await.unwrap();
         let creating = c.create(huge_create("forever"));
         let stopping = async {
             // Early in the cross, before its supercores (and their uninterruptible SVDs) grow.
@@ -861,12 +865,27 @@ fn a_create_is_bounded_in_work_and_time_and_a_shutdown_cancels_it() {
             d.log_text()
         );
         assert!(took < Duration::from_secs(8), "exited only after {took:?}");
-        assert!(created.is_err(), "{created:?}");
+        match created {
+            Err(ClientError::Refused { code, .. }) => assert_eq!(code, ErrorCode::Unavailable),
+            other => panic!("expected unavailable, got {other:?}"),
+        }
     });
-    // Nothing half-made is left: the next start has no session.
+    let log = d.log_text();
+    assert!(
+        log.contains("snapshot written, stopped") && !log.contains("did not finish in time"),
+        "{log}"
+    );
+    // Nothing half-made is left: the next start has only the session beside it.
     d.restart_with(&[]);
     rt.block_on(async {
         let c = d.client(Encoding::Json).await;
-        assert!(c.list().await.unwrap().is_empty());
+        let ids: Vec<String> = c
+            .list()
+            .await
+            .unwrap()
+            .into_iter()
+            .map(|s| s.session)
+            .collect();
+        assert_eq!(ids, ["beside"]);
     });
 }

@@ -23,12 +23,25 @@ pub enum KeyError {
     BadPrefix(String),
     /// The session id is not 1-64 of `[A-Za-z0-9_-]`, or is reserved.
     #[error(
-        "session id {0:?}: need 1-64 of [A-Za-z0-9_-], and none of \"admin\", \"daemon\", \"node\", \"nodes\", \"sessions\""
+        "session id {}: need 1-64 of [A-Za-z0-9_-], and none of \"admin\", \"daemon\", \"node\", \"nodes\", \"sessions\"",
+        shown(.0)
     )]
     BadSession(String),
     /// The node name is not 1-64 of `[A-Za-z0-9_-]`.
-    #[error("node name {0:?}: need 1-64 of [A-Za-z0-9_-]")]
+    #[error("node name {}: need 1-64 of [A-Za-z0-9_-]", shown(.0))]
     BadNode(String),
+}
+
+/// An id as an error message quotes it: whole when it could be one (64 bytes or fewer), else
+/// its first 64 characters and its length, so that a huge id gets a short refusal.
+pub fn shown(id: &str) -> String {
+    const SHOWN: usize = 64;
+    if id.len() <= SHOWN {
+        format!("{id:?}")
+    } else {
+        let head: String = id.chars().take(SHOWN).collect();
+        format!("{head:?}... ({} bytes)", id.len())
+    }
 }
 
 /// Session ids that are key chunks of the daemon's own keys.

@@ -66,6 +66,49 @@ pub enum Message {
     ObserveAbsence(ObserveAbsence),
 }
 
+impl ErrorCode {
+    /// The code's name on the wire (`unknown_session`).
+    pub fn name(&self) -> &'static str {
+        match self {
+            Self::Malformed => "malformed",
+            Self::UnsupportedVersion => "unsupported_version",
+            Self::UnknownSession => "unknown_session",
+            Self::SessionExists => "session_exists",
+            Self::InvalidSpec => "invalid_spec",
+            Self::InvalidState => "invalid_state",
+            Self::TooLarge => "too_large",
+            Self::Unavailable => "unavailable",
+            Self::WrongKey => "wrong_key",
+            Self::Internal => "internal",
+            Self::SeqReused => "seq_reused",
+        }
+    }
+}
+
+impl Message {
+    /// The message's name on the wire (its JSON tag): what an error calls it.
+    pub fn name(&self) -> &'static str {
+        match self {
+            Self::CreateSession(_) => "create_session",
+            Self::SessionInfo(_) => "session_info",
+            Self::State(_) => "state",
+            Self::Command(_) => "command",
+            Self::Info(_) => "info",
+            Self::Reset(_) => "reset",
+            Self::Snapshot(_) => "snapshot",
+            Self::Delete(_) => "delete",
+            Self::List => "list",
+            Self::Sessions(_) => "sessions",
+            Self::GetStats => "get_stats",
+            Self::Stats(_) => "stats",
+            Self::Done(_) => "done",
+            Self::Error(_) => "error",
+            Self::UpdateReference(_) => "update_reference",
+            Self::ObserveAbsence(_) => "observe_absence",
+        }
+    }
+}
+
 /// Names a session.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]

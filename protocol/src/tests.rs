@@ -160,6 +160,48 @@ fn samples(rng: &mut Rng) -> Vec<Message> {
     ]
 }
 
+/// Errors name messages and codes as the wire does: each name is the JSON tag.
+#[test]
+fn every_message_and_code_is_named_by_its_json_tag() {
+    let tag = |v: serde_json::Value| match v {
+        serde_json::Value::String(s) => s,
+        serde_json::Value::Object(m) => m.keys().next().cloned().unwrap_or_default(),
+        other => panic!("{other}"),
+    };
+    let mut messages = samples(&mut Rng::new(2));
+    messages.push(Message::UpdateReference(UpdateReference {
+        session: "s".into(),
+        reference: ReferenceSpec::Uniform,
+        keep_history: true,
+    }));
+    messages.push(Message::ObserveAbsence(ObserveAbsence {
+        session: "s".into(),
+        center: vec![0.5],
+        sigma: vec![0.1],
+        p_detect: 0.9,
+    }));
+    assert_eq!(messages.len(), 16, "a sample of every message");
+    for m in messages {
+        assert_eq!(m.name(), tag(serde_json::to_value(&m).unwrap()));
+    }
+    use ErrorCode::*;
+    for c in [
+        Malformed,
+        UnsupportedVersion,
+        UnknownSession,
+        SessionExists,
+        InvalidSpec,
+        InvalidState,
+        TooLarge,
+        Unavailable,
+        WrongKey,
+        Internal,
+        SeqReused,
+    ] {
+        assert_eq!(c.name(), tag(serde_json::to_value(c).unwrap()));
+    }
+}
+
 #[test]
 fn every_message_round_trips_in_both_encodings() {
     let mut rng = Rng::new(1);
@@ -286,6 +328,12 @@ fn keys_and_session_ids() {
         assert!(keys::check_session(bad).is_err(), "{bad:?}");
     }
     assert!(keys::check_session("arm-1_a").is_ok());
+    // A refusal quotes a long id by its head and length, not whole.
+    let e = keys::check_session(&"é".repeat(100_000))
+        .unwrap_err()
+        .to_string();
+    assert!(e.len() < 400 && e.contains("(200000 bytes)"), "{e}");
+    assert_eq!(keys::shown("arm-1"), "\"arm-1\"");
 }
 
 fn create(spec: Spec) -> CreateSession {

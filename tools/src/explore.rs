@@ -100,9 +100,11 @@ pub fn run(
     let mut x = spec.x0.clone();
     // The agent's velocity, read by second-order dynamics (it follows the commands exactly).
     let mut v = vec![0.0; d];
-    let mut times = Vec::with_capacity(steps);
-    let mut path2 = Vec::with_capacity(if plot { steps } else { 0 });
-    let mut metrics = Vec::with_capacity(if plot { steps } else { 0 });
+    // Grown as the steps run rather than all at once (up to 800 MB at the steps' limit).
+    let room = steps.min(1 << 16);
+    let mut times = Vec::with_capacity(room);
+    let mut path2 = Vec::with_capacity(if plot { room } else { 0 });
+    let mut metrics = Vec::with_capacity(if plot { room } else { 0 });
     let mut line = String::new();
     for s in 0..steps {
         while let Some(e) = pending.next_if(|e| e.step == s as u64) {

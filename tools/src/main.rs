@@ -46,8 +46,9 @@ enum Command {
     Explore {
         /// The exploration spec (TOML).
         spec: PathBuf,
-        /// Number of control steps.
-        #[arg(long, default_value_t = 10_000)]
+        /// Number of control steps (at most 100,000,000: each step's time is kept for the
+        /// summary, and with --plot its point).
+        #[arg(long, default_value_t = 10_000, value_parser = parse_steps)]
         steps: usize,
         /// Output CSV: step,t,x0,...,x{d-1},metric.
         #[arg(long, default_value = "traj.csv")]
@@ -137,7 +138,30 @@ enum Command {
     },
 }
 
+/// The most steps `explore` runs: 800 MB of step times (1.6 GB more with --plot), and
+/// half an hour or more of stepping at the 6D step's speed.
+const MAX_STEPS: usize = 100_000_000;
+
+/// `--steps`, refused above [`MAX_STEPS`] before anything is allocated for them.
+fn parse_steps(s: &str) -> Result<usize, String> {
+    let n: usize = s.parse().map_err(|e| format!("{e}"))?;
+    if n > MAX_STEPS {
+        return Err(format!("{n} is over the limit of {MAX_STEPS} steps"));
+    }
+    Ok(n)
+}
+
 fn main() -> ExitCode {
+    // Output piped into a reader that stops (`| head`) ends the run quietly, as SIGPIPE ends
+    // other tools (status 141), instead of a panic.
+    let panicked = std::panic::take_hook();
+    std::panic::set_hook(Box::new(move |info| {
+        let msg = info.payload_as_str().unwrap_or("");
+        if msg.starts_with("failed printing to stdout") && msg.contains("Broken pipe") {
+            std::process::exit(141);
+        }
+        panicked(info);
+    }));
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Demo(args) => demo::run(&args),
@@ -203,5 +227,15 @@ mod tests {
             panic!("not drive");
         };
         assert_eq!(args.start, Some(vec![-0.5, 0.2]));
+    }
+
+    /// `explore --steps` over the limit is refused when parsed (it aborted allocating 80 TB of
+    /// step times for 10^13 steps); the limit itself is accepted.
+    #[test]
+    fn explore_refuses_steps_over_the_limit() {
+        let parse = |n: &str| Cli::try_parse_from(["ergodic", "explore", "s.toml", "--steps", n]);
+        let e = parse("10000000000000").err().unwrap().to_string();
+        assert!(e.contains("over the limit of 100000000 steps"), "{e}");
+        assert!(parse("100000000").is_ok());
     }
 }

@@ -104,7 +104,7 @@ pub enum SessionCmd {
         /// The session id.
         id: String,
     },
-    /// Delete a session and its files.
+    /// Delete a session and its state files (its recordings stay, for `ergodic replay`).
     Delete {
         /// The session id.
         id: String,

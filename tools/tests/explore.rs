@@ -251,3 +251,30 @@ fn a_tiny_box_and_time_step_keep_their_digits_in_the_csv() {
     let x0: std::collections::BTreeSet<u64> = rows.iter().map(|r| r[2].to_bits()).collect();
     assert!(x0.len() > 10, "{} distinct x0 in 20 rows", x0.len());
 }
+
+/// Output read by a pipe that closes early (`ergodic explore ... | head -1`) ends the run as
+/// SIGPIPE ends other tools, status 141, without a panic's message and backtrace.
+#[test]
+fn explore_into_a_closed_pipe_exits_quietly() {
+    use std::io::{BufRead, BufReader};
+    let dir = tmpdir("pipe");
+    let spec = write(&dir, "spec.toml", GOOD);
+    let mut child = bin()
+        .arg("explore")
+        .arg(&spec)
+        .args(["--steps", "300", "--out"])
+        .arg(dir.join("traj.csv"))
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut first = String::new();
+    BufReader::new(child.stdout.take().unwrap())
+        .read_line(&mut first)
+        .unwrap();
+    assert!(!first.is_empty());
+    let o = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&o.stderr);
+    assert!(!stderr.contains("panicked"), "{stderr}");
+    assert_eq!(o.status.code(), Some(141), "{stderr}");
+}
