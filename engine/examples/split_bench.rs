@@ -8,13 +8,14 @@
 //! quality-3d, quality-many, quality-15d, profile [batched|splitting|fast] (40,000 steps of
 //! one update, or `STEPS`, for `perf record`), trace (a hash of every state and metric of
 //! 3000 batched steps, to compare builds' bits), zrank (the ranks of Lambda (.) W(t) and of
-//! Lambda (.) (W(t) - W-hat) along a batched path).
+//! Lambda (.) (W(t) - W-hat) along a batched path), floor (a 3D reference's long runs: the
+//! level the rounding of G = Lambda (.) W-hat sets for the TT path's true metric).
 #![allow(clippy::unwrap_used, clippy::print_stdout)]
 
 use std::time::Instant;
 
 use ergodic_engine::control::{
-    Controller, DenseController, Motion, TtController, TtControllerOptions, WUpdate,
+    Controller, DenseController, Motion, TtController, TtControllerOptions, WUpdate, default_w_rank,
 };
 use ergodic_engine::density::{Density, Gmm};
 use ergodic_engine::preprocess::{dense_controller, preprocess, tt_controller};
@@ -305,6 +306,117 @@ fn quality15() {
     }
 }
 
+/// Long runs in 3D (4 unequal components, K = 10, N = 40, u_max 0.5, dt 0.01, from
+/// (0.5, 0.5, 0)): the control law steers Y to G = Lambda^(1/2) (.) Y-hat, both rounded at
+/// the product tolerance, so the W(t) it steers to is G / Lambda' (Lambda' = Lambda^(1/2)
+/// squared), whose true metric is sum Lambda (G / Lambda' - W-hat)^2 (exact Lambda, dense
+/// W-hat): about where a long path levels off. Prints that per product tolerance, then the
+/// true metric (the path fed through a dense controller) at 10k, 40k and 160k steps for the
+/// defaults and for cap 8 with the product tolerance 1e-4, beside the dense controller's own.
+fn floor() {
+    use ergodic_engine::spectral::{lambda_dense, lambda_power_tt};
+    use ergodic_engine::tt::Truncation;
+    let cov = |s: f64| -> Vec<Vec<f64>> {
+        (0..3)
+            .map(|i| (0..3).map(|j| if i == j { s * s } else { 0.0 }).collect())
+            .collect()
+    };
+    let spec = Spec {
+        domain: DomainSpec {
+            lower: vec![0.0; 3],
+            upper: vec![1.0; 3],
+        },
+        basis: BasisSpec {
+            k: PerAxis::One(10),
+            quadrature: Some(40),
+            tolerance: Some(1e-3),
+            max_rank: None,
+            method: Method::Quadrature,
+        },
+        reference: ReferenceSpec::Gmm {
+            weights: vec![0.4, 0.3, 0.2, 0.1],
+            means: vec![
+                vec![0.25, 0.3, 0.7],
+                vec![0.7, 0.25, 0.4],
+                vec![0.6, 0.75, 0.65],
+                vec![0.3, 0.7, 0.25],
+            ],
+            covariances: [0.08, 0.06, 0.1, 0.05].iter().map(|&s| cov(s)).collect(),
+        },
+        controller: ControllerSpec::new(0.5, 0.01, vec![0.5, 0.5, 0.0]),
+    }
+    .validate()
+    .unwrap();
+    let sizes = spec.basis.sizes().to_vec();
+    let what = preprocess(&spec).unwrap().what;
+    let dense_what = ergodic_engine::preprocess::preprocess_dense(&spec, 1 << 30).unwrap();
+    let lambda = lambda_dense(&sizes);
+    let defaults = TtControllerOptions::default();
+    let (half, _) = lambda_power_tt(&sizes, 0.5, defaults.lambda_tolerance, 32).unwrap();
+    let h = half.to_full();
+    println!("| product tolerance | G's ranks | true metric of the W(t) the law steers to |");
+    println!("|---|---|---|");
+    for prod in [1e-3, 1e-4, 1e-5, 1e-6] {
+        let t = Truncation::tolerance(prod);
+        let yhat = half.hadamard(&what).unwrap().round(t).unwrap();
+        let g = half.hadamard(&yhat).unwrap().round(t).unwrap();
+        let floor: f64 = (g.to_full().iter().zip(&h))
+            .zip(lambda.iter().zip(&dense_what))
+            .map(|((g, h), (l, w))| l * (g / (h * h) - w).powi(2))
+            .sum();
+        println!("| {prod:e} | {:?} | {floor:.2e} |", g.ranks());
+    }
+    let marks = [10_000, 40_000, 160_000];
+    let at_marks = |c: &mut dyn Controller, judged: bool| -> Vec<f64> {
+        let mut judge = dense_controller(&spec, 1 << 30).unwrap();
+        let mut x = spec.x0.clone();
+        let mut out = Vec::new();
+        for step in 1..=marks[marks.len() - 1] {
+            let s = c.step(&x).unwrap();
+            let metric = if judged {
+                judge.step(&x).unwrap().metric
+            } else {
+                s.metric
+            };
+            x.copy_from_slice(s.next);
+            if marks.contains(&step) {
+                out.push(metric);
+            }
+        }
+        out
+    };
+    let dense = at_marks(&mut dense_controller(&spec, 1 << 30).unwrap(), false);
+    println!(
+        "| W(t) cap, product tolerance | true metric at 10k / 40k / 160k steps | / the dense controller's |"
+    );
+    println!("|---|---|---|");
+    println!(
+        "| dense controller | {:.2e} / {:.2e} / {:.2e} | 1 |",
+        dense[0], dense[1], dense[2]
+    );
+    let motion = ergodic_engine::preprocess::motion(&spec).unwrap();
+    for (cap, prod) in [(None, defaults.product_tolerance), (Some(8), 1e-4)] {
+        let o = TtControllerOptions {
+            w_max_rank: cap,
+            product_tolerance: prod,
+            ..TtControllerOptions::default()
+        };
+        let mut c = TtController::new(motion.clone(), &spec.basis, what.clone(), &o).unwrap();
+        let got = at_marks(&mut c, true);
+        println!(
+            "| {}, {prod:e} | {:.2e} / {:.2e} / {:.2e} | {:.2} / {:.2} / {:.2} |",
+            cap.map_or(format!("{} (the default)", default_w_rank(3)), |c| c
+                .to_string()),
+            got[0],
+            got[1],
+            got[2],
+            got[0] / dense[0],
+            got[1] / dense[1],
+            got[2] / dense[2]
+        );
+    }
+}
+
 fn closed_loop(c: &mut dyn Controller, x0: &[f64], steps: usize) -> (Vec<Vec<f64>>, Vec<f64>) {
     let mut x = x0.to_vec();
     let (mut path, mut metric) = (Vec::new(), Vec::new());
@@ -431,6 +543,7 @@ fn main() {
     match std::env::args().nth(1).as_deref() {
         Some("quality-3d") => return quality3(),
         Some("quality-15d") => return quality15(),
+        Some("floor") => return floor(),
         _ => {}
     }
     let arg = std::env::args().nth(1).unwrap_or_else(|| "timing".into());
