@@ -81,8 +81,12 @@ fn run() -> Result<()> {
                                 Err(e) => tracing::warn!("log_level not reloaded: {e}"),
                             }
                             daemon.set_limits(new.limits.clone());
-                            if new.zenoh != config.zenoh || new.keys != config.keys || new.state_dir != config.state_dir {
-                                tracing::warn!("zenoh, prefix and state_dir changes need a restart");
+                            let restart = config.needs_restart(&new);
+                            if !restart.is_empty() {
+                                tracing::warn!(
+                                    "not reloaded, a restart applies them: {}",
+                                    restart.join(", ")
+                                );
                             }
                             tracing::info!(log_level = new.log_level, "reloaded");
                         }

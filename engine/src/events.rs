@@ -81,8 +81,9 @@ pub struct Event {
 /// Why applying an event failed.
 #[derive(Debug, Error)]
 pub enum EventError {
-    /// W-hat of the new reference, or after the look, could not be computed.
-    #[error("events[{index}]: {source}")]
+    /// W-hat of the new reference, or after the look, could not be computed (the why is
+    /// the source, which an error chain prints after this).
+    #[error("events[{index}]")]
     Spectral {
         /// Which event.
         index: usize,
@@ -90,7 +91,7 @@ pub enum EventError {
         source: SpectralError,
     },
     /// The controller on the new W-hat could not be built.
-    #[error("events[{index}]: {source}")]
+    #[error("events[{index}]")]
     Control {
         /// Which event.
         index: usize,

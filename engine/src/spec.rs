@@ -27,7 +27,10 @@ pub mod limits {
 
 /// One value for every axis, or one per axis.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(untagged)]
+#[serde(
+    untagged,
+    expecting = "a positive integer, or a list of them (one per axis)"
+)]
 pub enum PerAxis {
     /// The same for every axis.
     One(usize),
@@ -688,7 +691,8 @@ fn density_err(
         E::WeightSum { sum } => err(
             "reference.weights",
             format!("{weights:?} (sum {sum})"),
-            "must sum to 1",
+            "must sum to 1 within 1e-9 (they are used as given, not normalised: write them \
+             to 9 digits or more)",
         ),
         E::NotSymmetric { component, .. } | E::NotPositiveDefinite { component } => err(
             format!("reference.covariances[{component}]"),

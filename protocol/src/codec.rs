@@ -106,6 +106,29 @@ pub fn encode(env: &Envelope, encoding: Encoding) -> Result<Vec<u8>, CodecError>
     Ok(bytes)
 }
 
+/// What a bincode decoder's error means for a person writing a client (its own `Display`
+/// is a Rust value: `UnexpectedEnd { additional: 2 }`).
+fn bincode_why(e: &bincode::error::DecodeError) -> String {
+    use bincode::error::DecodeError as E;
+    match e {
+        E::UnexpectedEnd { additional } => {
+            format!("the bytes end {additional} byte(s) before the message does (truncated?)")
+        }
+        E::LimitExceeded => {
+            format!("a length prefix asks for more than the {MAX_MESSAGE_BYTES}-byte limit")
+        }
+        E::Utf8 { inner } => format!("a string is not UTF-8 ({inner})"),
+        E::InvalidBooleanValue(v) => format!("a bool is the byte {v}, not 0 or 1"),
+        E::UnexpectedVariant {
+            type_name, found, ..
+        } => format!("variant index {found} of {type_name} does not exist"),
+        E::InvalidCharEncoding(b) => format!("a char is not UTF-8 ({b:02x?})"),
+        E::OutsideUsizeRange(v) => format!("a length of {v} does not fit this machine"),
+        E::OtherString(s) => s.clone(),
+        other => other.to_string(),
+    }
+}
+
 /// Decodes an envelope strictly.
 pub fn decode(bytes: &[u8], encoding: Encoding) -> Result<Envelope, CodecError> {
     if bytes.len() > MAX_MESSAGE_BYTES {
@@ -127,7 +150,7 @@ pub fn decode(bytes: &[u8], encoding: Encoding) -> Result<Envelope, CodecError> 
                 });
             }
             let (env, used): (Envelope, usize) = bincode::serde::decode_from_slice(bytes, config())
-                .map_err(|e| CodecError::Malformed(e.to_string()))?;
+                .map_err(|e| CodecError::Malformed(bincode_why(&e)))?;
             if used != bytes.len() {
                 return Err(CodecError::TrailingBytes {
                     extra: bytes.len() - used,

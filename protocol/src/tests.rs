@@ -160,6 +160,28 @@ fn samples(rng: &mut Rng) -> Vec<Message> {
     ]
 }
 
+/// A bincode payload that does not decode is refused with what is wrong in words, not the
+/// decoder's Rust value (`UnexpectedEnd { additional: 2 }`).
+#[test]
+fn bincode_refusals_say_what_is_wrong() {
+    let why = |bytes: &[u8]| match decode(bytes, Encoding::Bincode) {
+        Err(CodecError::Malformed(m)) => m,
+        other => panic!("{other:?}"),
+    };
+    // version 2, Info (variant 4), then a string length of 8 and no string.
+    let truncated = why(&[2, 0, 4, 0, 0, 0, 8, 0, 0, 0, 0, 0, 0, 0]);
+    assert!(
+        truncated.contains("byte(s) before the message does"),
+        "{truncated}"
+    );
+    let unknown = why(&[2, 0, 16, 0, 0, 0]);
+    assert!(unknown.contains("16"), "{unknown}");
+    assert!(!unknown.contains("{ "), "{unknown}");
+    // Info with the one-byte string "\xff".
+    let utf8 = why(&[2, 0, 4, 0, 0, 0, 1, 0, 0, 0, 0, 0, 0, 0, 0xff]);
+    assert!(utf8.starts_with("a string is not UTF-8"), "{utf8}");
+}
+
 /// Errors name messages and codes as the wire does: each name is the JSON tag.
 #[test]
 fn every_message_and_code_is_named_by_its_json_tag() {

@@ -68,7 +68,7 @@ pub enum Which {
     /// The project's targets: the 6D insertion spec (8 full-covariance components, K = 10)
     /// and 15D with K = 5.
     Targets {
-        /// The 6D spec.
+        /// The 6D spec (the default is relative: run from the repository's root, or name it).
         #[arg(long, default_value = "examples/insertion-6d.toml")]
         spec: PathBuf,
         /// TT control steps timed.

@@ -25,7 +25,8 @@ use zenoh::qos::CongestionControl;
 /// Options of the benchmark.
 #[derive(clap::Args, Debug)]
 pub struct RoundTrip {
-    /// The 6D session's spec.
+    /// The 6D session's spec (the default is relative: run from the repository's root, or
+    /// name it).
     #[arg(long, default_value = "examples/insertion-6d.toml")]
     pub spec: PathBuf,
     /// Round trips per pattern and target.

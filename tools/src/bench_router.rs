@@ -17,7 +17,8 @@ use crate::remote::runtime;
 /// Options of `ergodic bench router`.
 #[derive(clap::Args, Debug)]
 pub struct RouterBench {
-    /// The sessions' spec (one session on each daemon).
+    /// The sessions' spec, one session on each daemon (the default is relative: run from the
+    /// repository's root, or name it).
     #[arg(long, default_value = "examples/insertion-6d.toml")]
     pub spec: PathBuf,
     /// Round trips per path and daemon.

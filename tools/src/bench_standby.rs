@@ -19,7 +19,8 @@ use crate::remote::runtime;
 /// Options of `ergodic bench standby`.
 #[derive(clap::Args, Debug)]
 pub struct StandbyBench {
-    /// The sessions' spec.
+    /// The sessions' spec (the default is relative: run from the repository's root, or name
+    /// it).
     #[arg(long, default_value = "examples/insertion-6d.toml")]
     pub spec: PathBuf,
     /// Round trips per owner.

@@ -60,11 +60,7 @@ pub fn run(
             cr.evaluations,
             cr.half_sweeps,
             cr.estimated_error,
-            if cr.converged {
-                "converged"
-            } else {
-                "NOT converged: raise basis.max_rank or the tolerance"
-            }
+            cross_verdict(&spec, cr)
         );
         println!(
             "Lambda^(1/2): ranks {:?}, {} parameters (estimated error {:.1e})",
@@ -79,10 +75,15 @@ pub fn run(
             k.iter().sum::<usize>(),
             c.w_max_rank()
         );
-        println!(
-            "dense equivalent: {} coefficients per tensor",
-            k.iter().map(|&v| v as f64).product::<f64>()
-        );
+        let dense = k.iter().map(|&v| v as f64).product::<f64>();
+        // Exact while it fits a double's integers; beyond, three digits (10^19.3 printed as
+        // 18446744073709552000 read as exact).
+        let dense = if dense < 2f64.powi(53) {
+            format!("{dense}")
+        } else {
+            format!("{dense:.2e}")
+        };
+        println!("dense equivalent: {dense} coefficients per tensor");
         println!("preprocessing: {:.3} s", pre.elapsed.as_secs_f64());
         Ctrl::Tt(Box::new(c))
     };
@@ -109,7 +110,8 @@ pub fn run(
     for s in 0..steps {
         while let Some(e) = pending.next_if(|e| e.step == s as u64) {
             let t0 = Instant::now();
-            ctrl.apply(e, &spec, limit_bytes)?;
+            ctrl.apply(e, &spec, limit_bytes)
+                .with_context(|| format!("{}", spec_path.display()))?;
             println!(
                 "{}: {:.3} s{}",
                 e.describe(),
@@ -261,13 +263,40 @@ pub fn preprocess(spec_path: &Path, out: &Path) -> Result<()> {
         })
         .collect();
     npz::write(out, &arrays)?;
+    let cr = &pre.report.cross;
     println!(
-        "W-hat{}: ranks {:?}, {} parameters, {:.3} s; written to {}",
+        "W-hat{}: ranks {:?}, {} parameters, {:.3} s (cross: estimated error {:.1e}, {}); written to {}",
         how_what(&spec),
         pre.what.ranks(),
         pre.what.num_params(),
         pre.elapsed.as_secs_f64(),
+        cr.estimated_error,
+        cross_verdict(&spec, cr),
         out.display()
     );
     Ok(())
+}
+
+/// Whether the cross reached `basis.tolerance`, and if not what to change: the rank cap only
+/// when a bond reached it (else the sweeps ran out first, and only a looser tolerance helps).
+fn cross_verdict(spec: &ValidSpec, cr: &ergodic_engine::tt::CrossReport) -> String {
+    if cr.converged {
+        return "converged".into();
+    }
+    let at_cap = cr.ranks.iter().any(|&r| r >= spec.max_rank);
+    let fix = if at_cap {
+        format!(
+            "a rank reached basis.max_rank = {}: raise it",
+            spec.max_rank
+        )
+    } else {
+        format!(
+            "the ranks are under basis.max_rank = {}: loosen basis.tolerance",
+            spec.max_rank
+        )
+    };
+    format!(
+        "NOT converged to basis.tolerance = {:e} ({fix})",
+        spec.tolerance
+    )
 }

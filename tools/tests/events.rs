@@ -270,6 +270,23 @@ fn bad_events_are_refused_naming_the_file_and_the_field() {
             assert!(e.contains(n), "{name}: stderr lacks {n:?}: {e}");
         }
     }
+    // A new reference with no mass in the box is refused when the event is applied, the
+    // file and the event named and the reason said once (it was said twice, without the file).
+    let far = UPDATE
+        .replace("step = 200", "step = 5")
+        .replace("[[1.5, 0.3], [0.4, 0.8]]", "[[90.0, 90.0], [80.0, 80.0]]");
+    let spec = write(&dir, "no-mass.toml", &format!("{GOOD}{good_look}{far}"));
+    let o = bin()
+        .arg("explore")
+        .arg(&spec)
+        .args(["--steps", "10", "--out"])
+        .arg(dir.join("t.csv"))
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(!o.status.success(), "{e}");
+    assert!(e.contains("no-mass.toml: events[1]: "), "{e}");
+    assert_eq!(e.matches("no mass on the domain").count(), 1, "{e}");
     // The commands that read the spec alone refuse a file with events, saying why.
     let spec = write(&dir, "with-events.toml", &format!("{GOOD}{good_look}"));
     let o = bin()

@@ -190,6 +190,46 @@ impl Config {
         })
     }
 
+    /// The keys of `new` that differ from this configuration's and that a reload (SIGHUP)
+    /// does not apply: all but `log_level` and `[limits]`, which need a restart.
+    pub fn needs_restart(&self, new: &Config) -> Vec<&'static str> {
+        let mut keys = Vec::new();
+        let mut differs = |key, changed: bool| {
+            if changed {
+                keys.push(key);
+            }
+        };
+        differs("node", self.node != new.node);
+        differs("claim_window_s", self.claim_window != new.claim_window);
+        differs("prefix", self.keys != new.keys);
+        differs("state_dir", self.state_dir != new.state_dir);
+        differs(
+            "snapshot_interval_s",
+            self.snapshot_interval != new.snapshot_interval,
+        );
+        differs(
+            "shutdown_timeout_s",
+            self.shutdown_timeout != new.shutdown_timeout,
+        );
+        differs("record", self.record != new.record);
+        differs("[recording]", self.recording != new.recording);
+        differs("durability", self.durability != new.durability);
+        differs("log_failure", self.log_failure != new.log_failure);
+        differs(
+            "step_in_callback",
+            self.step_in_callback != new.step_in_callback,
+        );
+        differs("rerun", self.rerun != new.rerun);
+        differs(
+            "rerun_recording_id",
+            self.rerun_recording_id != new.rerun_recording_id,
+        );
+        differs("[zenoh]", self.zenoh != new.zenoh);
+        differs("[ros2]", self.ros2 != new.ros2);
+        differs("[standby]", self.standby != new.standby);
+        keys
+    }
+
     /// The Zenoh configuration: `config_file` first, then this file's keys over it.
     pub fn zenoh_config(&self) -> Result<zenoh::Config, ConfigError> {
         self.zenoh.zenoh_config()
@@ -221,6 +261,20 @@ mod tests {
         assert_eq!(c.zenoh.mode, ZenohMode::Peer);
         assert_eq!(c.keys.prefix(), "ergodic");
         assert!(c.zenoh_config().is_ok());
+    }
+
+    /// A reload names every changed key it cannot apply (it said nothing of `node`).
+    #[test]
+    fn a_reload_names_the_keys_that_need_a_restart() {
+        let old = parse("node = \"a\"\nlog_level = \"info\"").unwrap();
+        let same =
+            parse("node = \"a\"\nlog_level = \"debug\"\n[limits]\nmax_sessions = 3").unwrap();
+        assert!(old.needs_restart(&same).is_empty());
+        let new = parse("node = \"b\"\nrecord = true\nsnapshot_interval_s = 3").unwrap();
+        assert_eq!(
+            old.needs_restart(&new),
+            ["node", "snapshot_interval_s", "record"]
+        );
     }
 
     #[test]
