@@ -38,6 +38,14 @@ pub fn load_with_events(path: &Path) -> Result<(ValidSpec, Vec<Event>)> {
     warn(path, &valid);
     let events =
         events::validate(&specs, &raw, &valid).map_err(|e| anyhow!("{}: {e}", path.display()))?;
+    // An update keeps the run's nodes, which may miss the new mixture as a spec's could.
+    for e in &events {
+        if let events::Action::Update { spec, .. } = &e.action
+            && let Some(w) = spec.quadrature_warning()
+        {
+            eprintln!("warning: {}: events[{}]: {w}", path.display(), e.index);
+        }
+    }
     Ok((valid, events))
 }
 

@@ -302,3 +302,31 @@ fn bad_events_are_refused_naming_the_file_and_the_field() {
         "{e}"
     );
 }
+
+/// An update keeps the run's quadrature nodes; a new mixture they miss is warned of at load,
+/// naming the event, as a spec's own reference is (it was not).
+#[test]
+fn an_update_whose_mixture_the_nodes_miss_is_warned_of() {
+    let dir = tmpdir("events-narrow");
+    let narrow = UPDATE.replace(
+        "covariances = [[[0.02, 0.0], [0.0, 0.01]], [[0.04, 0.0], [0.0, 0.008]]]",
+        "covariances = [[[0.00001, 0.0], [0.0, 0.00001]], [[0.00001, 0.0], [0.0, 0.00001]]]",
+    );
+    assert_ne!(narrow, UPDATE);
+    let spec = write(&dir, "narrow.toml", &format!("{GOOD}{narrow}"));
+    let o = bin()
+        .arg("explore")
+        .arg(&spec)
+        .args(["--steps", "201", "--out"])
+        .arg(dir.join("t.csv"))
+        .output()
+        .unwrap();
+    let e = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{e}");
+    assert!(
+        e.contains("warning: ") && e.contains("narrow.toml: events[0]: basis.quadrature = 16"),
+        "{e}"
+    );
+    // The spec's own reference is resolved: no warning for it.
+    assert_eq!(e.matches("warning: ").count(), 1, "{e}");
+}
