@@ -287,6 +287,7 @@ pub fn tt_controller(spec: &ValidSpec, what: TensorTrain) -> Result<TtController
         w_max_rank: spec.w_max_rank,
         metric_every: spec.metric_every,
         update: spec.update,
+        product_tolerance: spec.product_tolerance,
         ..TtControllerOptions::default()
     };
     TtController::new(motion(spec)?, &spec.basis, what, &opts)
@@ -371,6 +372,7 @@ mod tests {
             metric_every: 1,
             update: Default::default(),
             dynamics: Default::default(),
+            product_tolerance: crate::spec::DEFAULT_PRODUCT_TOLERANCE,
         }
     }
 

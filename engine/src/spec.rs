@@ -153,7 +153,20 @@ pub struct ControllerSpec {
     /// 10 u_max / a_max).
     #[serde(default)]
     pub damping: Option<f64>,
+    /// Relative tolerance of the products the TT control law steers by, G = Lambda (.) W-hat
+    /// and Y-hat (default [`DEFAULT_PRODUCT_TOLERANCE`]). Its rounding sets the level a long
+    /// path's metric levels off at; 1e-4 with `max_rank = 8` tracks the dense controller
+    /// over 160,000 steps in 3D, at a slower step.
+    #[serde(default)]
+    pub product_tolerance: Option<f64>,
 }
+
+/// The product tolerance of a spec that names none (`controller.product_tolerance`).
+pub const DEFAULT_PRODUCT_TOLERANCE: f64 = 1e-3;
+
+/// The product tolerances a spec may name: tighter than 1e-12 the roundings keep roundoff,
+/// looser than 1e-1 the law steers to another density.
+pub const PRODUCT_TOLERANCE_RANGE: (f64, f64) = (1e-12, 1e-1);
 
 impl ControllerSpec {
     /// The point mass with every optional key left out (a spec's defaults).
@@ -169,6 +182,7 @@ impl ControllerSpec {
             dynamics: None,
             a_max: None,
             damping: None,
+            product_tolerance: None,
         }
     }
 }
@@ -338,6 +352,8 @@ pub struct ValidSpec {
     pub update: WUpdate,
     /// First or second order.
     pub dynamics: Dynamics,
+    /// The TT control law's product tolerance (`controller.product_tolerance`).
+    pub product_tolerance: f64,
 }
 
 /// `dynamics`, `a_max` and `damping`: `a_max` is needed by second order and, like `damping`,
@@ -535,6 +551,15 @@ impl Spec {
             return Err(err("controller.metric_every", 0, "must be >= 1"));
         }
         let dynamics = validate_dynamics(c)?;
+        let product_tolerance = c.product_tolerance.unwrap_or(DEFAULT_PRODUCT_TOLERANCE);
+        let (lo, hi) = PRODUCT_TOLERANCE_RANGE;
+        if !(lo..=hi).contains(&product_tolerance) {
+            return Err(err(
+                "controller.product_tolerance",
+                product_tolerance,
+                format!("must be in [{lo:e}, {hi:e}]"),
+            ));
+        }
         Ok(ValidSpec {
             domain,
             basis,
@@ -551,6 +576,7 @@ impl Spec {
             metric_every,
             update: c.update.unwrap_or_default(),
             dynamics,
+            product_tolerance,
         })
     }
 

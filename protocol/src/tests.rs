@@ -31,6 +31,7 @@ fn spec(d: usize) -> Spec {
         },
         controller: ControllerSpec {
             max_rank: Some(6),
+            product_tolerance: Some(1e-4),
             ..ControllerSpec::new(0.1, 0.01, vec![0.5; d])
         },
     }

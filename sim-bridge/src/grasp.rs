@@ -365,6 +365,7 @@ impl Reference {
                 dynamics: a_max.map(|_| DynamicsKind::SecondOrder),
                 a_max,
                 damping: None,
+                product_tolerance: None,
             },
         };
         let q = self.base;

@@ -115,6 +115,18 @@ fn bad_specs_fail_with_the_field_and_the_value() {
             &["controller.metric_every", "0", ">= 1"],
         ),
         (
+            "product-tolerance",
+            GOOD.replace("dt = 0.01", "dt = 0.01\nproduct_tolerance = 0.5"),
+            &[],
+            &["controller.product_tolerance", "0.5", "[1e-12, 1e-1]"],
+        ),
+        (
+            "product-tolerance-zero",
+            GOOD.replace("dt = 0.01", "dt = 0.01\nproduct_tolerance = 0.0"),
+            &[],
+            &["controller.product_tolerance", "0", "[1e-12, 1e-1]"],
+        ),
+        (
             "update",
             GOOD.replace("dt = 0.01", "dt = 0.01\nupdate = \"quick\""),
             &[],

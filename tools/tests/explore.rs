@@ -278,3 +278,36 @@ fn explore_into_a_closed_pipe_exits_quietly() {
     assert!(!stderr.contains("panicked"), "{stderr}");
     assert_eq!(o.status.code(), Some(141), "{stderr}");
 }
+
+/// `controller.product_tolerance` reaches the controller: tighter, the reference products the
+/// law steers by keep more of W-hat (a larger rank of Lambda (.) W-hat than the default's).
+#[test]
+fn the_product_tolerance_of_a_spec_sets_the_reference_products_ranks() {
+    let dir = tmpdir("product-tolerance");
+    let g_rank = |name: &str, extra: &str| -> usize {
+        let spec = write(
+            &dir,
+            name,
+            &GOOD.replace("dt = 0.01", &format!("dt = 0.01\n{extra}")),
+        );
+        let o = bin()
+            .arg("explore")
+            .arg(&spec)
+            .args(["--steps", "5", "--out"])
+            .arg(dir.join("t.csv"))
+            .output()
+            .unwrap();
+        let out = String::from_utf8_lossy(&o.stdout).to_string();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        let line = out
+            .lines()
+            .find(|l| l.starts_with("max ranks:"))
+            .unwrap_or_else(|| panic!("{out}"));
+        line.rsplit(' ').next().unwrap().parse().unwrap()
+    };
+    let default = g_rank("default.toml", "");
+    let named = g_rank("same.toml", "product_tolerance = 1e-3");
+    let tight = g_rank("tight.toml", "product_tolerance = 1e-8");
+    assert_eq!(default, named);
+    assert!(tight > default, "{tight} against {default}");
+}

@@ -102,7 +102,7 @@ impl Default for TtControllerOptions {
             w_max_rank: None,
             w_tolerance: 1e-6,
             lambda_tolerance: 5e-2,
-            product_tolerance: 1e-3,
+            product_tolerance: crate::spec::DEFAULT_PRODUCT_TOLERANCE,
             update: WUpdate::default(),
             metric_every: 1,
         }

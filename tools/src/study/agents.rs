@@ -79,6 +79,7 @@ pub fn request(setting: &Setting, cfg: &Config) -> CreateSession {
             dynamics: None,
             a_max: None,
             damping: None,
+            product_tolerance: None,
         },
     };
     CreateSession {

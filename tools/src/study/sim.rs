@@ -345,6 +345,7 @@ impl Setting {
                 dynamics: None,
                 a_max: None,
                 damping: None,
+                product_tolerance: None,
             },
         }
         .validate()?;
