@@ -38,9 +38,9 @@ fn session_commands_drive_and_a_recording_that_replays_exactly() {
     // Mistakes name what is wrong.
     let dup = ergodic(&d, &["session", "create", "arm1", spec]);
     assert!(!dup.status.success());
-    assert!(String::from_utf8_lossy(&dup.stderr).contains("SessionExists"));
+    assert!(String::from_utf8_lossy(&dup.stderr).contains("refused (session_exists)"));
     let ghost = ergodic(&d, &["session", "info", "ghost"]);
-    assert!(String::from_utf8_lossy(&ghost.stderr).contains("UnknownSession"));
+    assert!(String::from_utf8_lossy(&ghost.stderr).contains("refused (unknown_session)"));
     // A new reference from a spec for another box is refused before anything is sent.
     let other = workspace().join("examples/uniform-3d.toml");
     let moved = ergodic(
