@@ -379,6 +379,9 @@ pub fn roundtrip(args: &RoundTrip) -> Result<()> {
         agents,
         stats,
     } = summary;
+    // The daemon is killed before its files go: removed under it, its snapshotter logged
+    // `snapshot failed: ... No such file or directory`.
+    drop(daemon);
     let _ = std::fs::remove_dir_all(&dir);
     let _ = std::fs::remove_dir_all(&state_dir);
 
