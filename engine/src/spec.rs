@@ -38,6 +38,16 @@ pub enum PerAxis {
     Many(Vec<usize>),
 }
 
+impl PerAxis {
+    /// The values as written: one for every axis, or one per axis.
+    pub fn values(&self) -> &[usize] {
+        match self {
+            Self::One(k) => std::slice::from_ref(k),
+            Self::Many(v) => v,
+        }
+    }
+}
+
 /// `[domain]`: the box explored, in the user's units.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -261,12 +271,7 @@ impl ValidSpec {
         }
         let (auto, r) = resolving_nodes(&marginals, k, self.tolerance);
         let j = at.axis;
-        let (lo, hi) = (self.domain.lower()[j], self.domain.upper()[j]);
-        let narrowest = (0..g.n_components())
-            .map(|c| (g.means()[c][j], g.covariance(c)[j][j].sqrt()))
-            .filter(|&(mu, sd)| mu + 12.0 * sd > lo && mu - 12.0 * sd < hi)
-            .map(|(_, sd)| sd)
-            .fold(f64::INFINITY, f64::min);
+        let narrowest = marginals.narrowest(j);
         let fix = if r.mass <= MAX_MASS_MISSED {
             format!(
                 "basis.quadrature = {auto} resolves its cosines to {:.0e} of its mass",

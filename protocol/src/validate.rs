@@ -3,7 +3,7 @@
 
 use ergodic_engine::manifold::{Pose as EnginePose, pose_to_r6};
 use ergodic_engine::preprocess::{WorkEstimate, estimate};
-use ergodic_engine::spec::{PerAxis, ReferenceSpec, ValidSpec};
+use ergodic_engine::spec::{ReferenceSpec, ValidSpec};
 use ergodic_engine::spectral::Domain;
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 
@@ -141,10 +141,7 @@ pub fn check_create(req: &CreateSession, limits: &Limits) -> Result<CheckedCreat
     if d > limits.max_dim {
         return Err(too_large("domain.lower", d, limits.max_dim));
     }
-    let ks: Vec<usize> = match &spec.basis.k {
-        PerAxis::One(k) => vec![*k],
-        PerAxis::Many(v) => v.clone(),
-    };
+    let ks = spec.basis.k.values();
     if ks.len() > limits.max_dim {
         return Err(too_large("basis.k", ks.len(), limits.max_dim));
     }
@@ -366,7 +363,7 @@ pub fn check_state(
 #[cfg(test)]
 mod work_tests {
     use super::*;
-    use ergodic_engine::spec::{BasisSpec, ControllerSpec, DomainSpec, Method, Spec};
+    use ergodic_engine::spec::{BasisSpec, ControllerSpec, DomainSpec, Method, PerAxis, Spec};
 
     /// A spec of the given shape: `comps` isotropic components (0: uniform).
     fn shaped(d: usize, k: usize, n: Option<usize>, comps: usize, method: Method) -> CreateSession {

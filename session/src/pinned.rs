@@ -5,7 +5,7 @@
 //! pinning and used the defaults of then, which its restore and replay keep.
 
 use ergodic_engine::control::WUpdate;
-use ergodic_engine::spec::{Method, PerAxis, ValidSpec, fixed_default_nodes};
+use ergodic_engine::spec::{Method, ValidSpec, fixed_default_nodes};
 use ergodic_protocol::CreateSession;
 
 /// A new request as it is stored: a missing `controller.update` becomes today's default.
@@ -22,11 +22,7 @@ pub fn pin_stored(mut req: CreateSession) -> CreateSession {
     req.spec.controller.update.get_or_insert(WUpdate::Reference);
     let basis = &mut req.spec.basis;
     if basis.method == Method::Quadrature && basis.quadrature.is_none() {
-        let k = match &basis.k {
-            PerAxis::One(k) => vec![*k],
-            PerAxis::Many(k) => k.clone(),
-        };
-        basis.quadrature = Some(fixed_default_nodes(&k));
+        basis.quadrature = Some(fixed_default_nodes(basis.k.values()));
     }
     req
 }

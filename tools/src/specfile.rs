@@ -16,15 +16,15 @@ pub fn load(path: &Path) -> Result<ValidSpec> {
     let valid = spec
         .validate()
         .map_err(|e| anyhow!("{}: {e}", path.display()))?;
-    warn(path, &valid);
+    warn(path, "", &valid);
     Ok(valid)
 }
 
 /// What a valid spec should still hear about (quadrature nodes that miss its mixture), on
-/// stderr.
-fn warn(path: &Path, valid: &ValidSpec) {
+/// stderr; `at` names the part of the file it is about ("" for the spec itself).
+fn warn(path: &Path, at: &str, valid: &ValidSpec) {
     if let Some(w) = valid.quadrature_warning() {
-        eprintln!("warning: {}: {w}", path.display());
+        eprintln!("warning: {}: {at}{w}", path.display());
     }
 }
 
@@ -35,15 +35,13 @@ pub fn load_with_events(path: &Path) -> Result<(ValidSpec, Vec<Event>)> {
     let valid = raw
         .validate()
         .map_err(|e| anyhow!("{}: {e}", path.display()))?;
-    warn(path, &valid);
+    warn(path, "", &valid);
     let events =
         events::validate(&specs, &raw, &valid).map_err(|e| anyhow!("{}: {e}", path.display()))?;
     // An update keeps the run's nodes, which may miss the new mixture as a spec's could.
     for e in &events {
-        if let events::Action::Update { spec, .. } = &e.action
-            && let Some(w) = spec.quadrature_warning()
-        {
-            eprintln!("warning: {}: events[{}]: {w}", path.display(), e.index);
+        if let events::Action::Update { spec, .. } = &e.action {
+            warn(path, &format!("events[{}]: ", e.index), spec);
         }
     }
     Ok((valid, events))
@@ -56,7 +54,7 @@ pub fn load_inline(path: &Path) -> Result<Spec> {
     let valid = spec
         .validate()
         .map_err(|e| anyhow!("{}: {e}", path.display()))?;
-    warn(path, &valid);
+    warn(path, "", &valid);
     if let ReferenceSpec::Samples { file, .. } = &mut spec.reference {
         *file = None;
     }

@@ -4,15 +4,11 @@
 use std::path::Path;
 use std::process::Output;
 
-use crate::common::{GOOD, bin, tmpdir, write};
+use crate::common::{GOOD, bin, explore_cmd, tmpdir, write};
 
 fn run_bad(dir: &Path, name: &str, text: &str, extra: &[&str]) -> Output {
     let spec = write(dir, name, text);
-    let o = bin()
-        .arg("explore")
-        .arg(&spec)
-        .args(["--steps", "10", "--out"])
-        .arg(dir.join("t.csv"))
+    let o = explore_cmd(&spec, 10, &dir.join("t.csv"))
         .args(extra)
         .output()
         .unwrap();

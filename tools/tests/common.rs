@@ -8,6 +8,16 @@ pub fn bin() -> Command {
     Command::new(env!("CARGO_BIN_EXE_ergodic"))
 }
 
+/// `ergodic explore SPEC --steps STEPS --out OUT`, to add to and run.
+pub fn explore_cmd(spec: &Path, steps: usize, out: &Path) -> Command {
+    let mut cmd = bin();
+    cmd.arg("explore")
+        .arg(spec)
+        .args(["--steps", &steps.to_string(), "--out"])
+        .arg(out);
+    cmd
+}
+
 /// The stdout of a run that must succeed (its output and errors in the message if not).
 pub fn ok(out: Output) -> String {
     let stdout = String::from_utf8_lossy(&out.stdout).into_owned();

@@ -5,7 +5,7 @@
 
 use std::path::Path;
 
-use crate::common::{GOOD, bin, read_csv, tmpdir, write};
+use crate::common::{GOOD, bin, explore_cmd, read_csv, tmpdir, write};
 
 /// A look at the first component's mean, before step 150.
 const LOOK: &str = r#"
@@ -35,11 +35,7 @@ reference = { kind = "gmm", weights = [0.6, 0.4], means = [[1.5, 0.3], [0.4, 0.8
 /// Runs explore; its stdout, and the CSV's lines (header first).
 fn explore(spec: &Path, steps: usize, dense: bool) -> (String, Vec<String>) {
     let out = spec.with_extension(format!("{dense}.csv"));
-    let mut cmd = bin();
-    cmd.arg("explore")
-        .arg(spec)
-        .args(["--steps", &steps.to_string(), "--out"])
-        .arg(&out);
+    let mut cmd = explore_cmd(spec, steps, &out);
     if dense {
         cmd.arg("--dense");
     }
@@ -252,13 +248,7 @@ fn bad_events_are_refused_naming_the_file_and_the_field() {
             &format!("{name}.toml"),
             &format!("{GOOD}{good_look}{bad}"),
         );
-        let o = bin()
-            .arg("explore")
-            .arg(&spec)
-            .args(["--steps", "10", "--out"])
-            .arg(dir.join("t.csv"))
-            .output()
-            .unwrap();
+        let o = explore_cmd(&spec, 10, &dir.join("t.csv")).output().unwrap();
         let e = String::from_utf8_lossy(&o.stderr);
         assert!(!o.status.success(), "{name}: should fail");
         assert!(!e.contains("panicked"), "{name}: {e}");
@@ -276,13 +266,7 @@ fn bad_events_are_refused_naming_the_file_and_the_field() {
         .replace("step = 200", "step = 5")
         .replace("[[1.5, 0.3], [0.4, 0.8]]", "[[90.0, 90.0], [80.0, 80.0]]");
     let spec = write(&dir, "no-mass.toml", &format!("{GOOD}{good_look}{far}"));
-    let o = bin()
-        .arg("explore")
-        .arg(&spec)
-        .args(["--steps", "10", "--out"])
-        .arg(dir.join("t.csv"))
-        .output()
-        .unwrap();
+    let o = explore_cmd(&spec, 10, &dir.join("t.csv")).output().unwrap();
     let e = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success(), "{e}");
     assert!(e.contains("no-mass.toml: events[1]: "), "{e}");
@@ -314,11 +298,7 @@ fn an_update_whose_mixture_the_nodes_miss_is_warned_of() {
     );
     assert_ne!(narrow, UPDATE);
     let spec = write(&dir, "narrow.toml", &format!("{GOOD}{narrow}"));
-    let o = bin()
-        .arg("explore")
-        .arg(&spec)
-        .args(["--steps", "201", "--out"])
-        .arg(dir.join("t.csv"))
+    let o = explore_cmd(&spec, 201, &dir.join("t.csv"))
         .output()
         .unwrap();
     let e = String::from_utf8_lossy(&o.stderr);

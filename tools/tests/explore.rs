@@ -1,7 +1,7 @@
 //! `ergodic explore` and `ergodic preprocess` on a good spec: the trajectory, the speed
 //! units, the NumPy cores, the closed-form method.
 
-use crate::common::{GOOD, bin, ok, read_csv, tmpdir, write};
+use crate::common::{GOOD, bin, explore_cmd, ok, read_csv, tmpdir, write};
 
 #[test]
 fn explore_writes_the_trajectory_for_both_controllers() {
@@ -9,11 +9,7 @@ fn explore_writes_the_trajectory_for_both_controllers() {
     let spec = write(&dir, "spec.toml", GOOD);
     for dense in [false, true] {
         let out = dir.join(format!("traj-{dense}.csv"));
-        let mut cmd = bin();
-        cmd.arg("explore")
-            .arg(&spec)
-            .args(["--steps", "300", "--out"])
-            .arg(&out);
+        let mut cmd = explore_cmd(&spec, 300, &out);
         if dense {
             cmd.arg("--dense");
         }
@@ -58,13 +54,7 @@ fn unit_box_speed_measures_each_step_in_box_sides() {
         &GOOD.replace("dt = 0.01", "dt = 0.01\nspeed_units = \"unit_box\""),
     );
     let out = dir.join("traj.csv");
-    let o = bin()
-        .arg("explore")
-        .arg(&spec)
-        .args(["--steps", "300", "--out"])
-        .arg(&out)
-        .output()
-        .unwrap();
+    let o = explore_cmd(&spec, 300, &out).output().unwrap();
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let (_, rows) = read_csv(&out);
     let mut longest = 0.0f64;
@@ -156,13 +146,7 @@ fn explore_works_with_the_closed_form_method() {
     for (name, text) in [("closed.toml", closed.as_str()), ("quad.toml", GOOD)] {
         let spec = write(&dir, name, text);
         let out = dir.join(format!("{name}.csv"));
-        let o = bin()
-            .arg("explore")
-            .arg(&spec)
-            .args(["--steps", "200", "--out"])
-            .arg(&out)
-            .output()
-            .unwrap();
+        let o = explore_cmd(&spec, 200, &out).output().unwrap();
         assert!(
             o.status.success(),
             "{name}: {}",
@@ -189,13 +173,7 @@ fn explore_warns_of_quadrature_nodes_that_miss_the_mixture() {
     for (nodes, warned) in [(2, true), (16, false)] {
         let text = GOOD.replace("quadrature = 16", &format!("quadrature = {nodes}"));
         let spec = write(&dir, &format!("q{nodes}.toml"), &text);
-        let o = bin()
-            .arg("explore")
-            .arg(&spec)
-            .args(["--steps", "5", "--out"])
-            .arg(dir.join("t.csv"))
-            .output()
-            .unwrap();
+        let o = explore_cmd(&spec, 5, &dir.join("t.csv")).output().unwrap();
         let (out, err) = (
             String::from_utf8_lossy(&o.stdout),
             String::from_utf8_lossy(&o.stderr),
@@ -231,13 +209,7 @@ fn a_tiny_box_and_time_step_keep_their_digits_in_the_csv() {
          speed_units = \"unit_box\"\ndt = 1e-7\nx0 = [5e-7, 1e-6]\n",
     );
     let out = dir.join("t.csv");
-    ok(bin()
-        .arg("explore")
-        .arg(&spec)
-        .args(["--steps", "20", "--out"])
-        .arg(&out)
-        .output()
-        .unwrap());
+    ok(explore_cmd(&spec, 20, &out).output().unwrap());
     let (_, rows) = read_csv(&out);
     for w in rows.windows(2) {
         assert!(w[1][1] > w[0][1], "t: {} then {}", w[0][1], w[1][1]);
@@ -259,11 +231,8 @@ fn explore_into_a_closed_pipe_exits_quietly() {
     use std::io::{BufRead, BufReader};
     let dir = tmpdir("pipe");
     let spec = write(&dir, "spec.toml", GOOD);
-    let mut child = bin()
-        .arg("explore")
-        .arg(&spec)
-        .args(["--steps", "300", "--out"])
-        .arg(dir.join("traj.csv"))
+    // Enough steps that the summary is printed well after the reader has gone.
+    let mut child = explore_cmd(&spec, 20_000, &dir.join("traj.csv"))
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::piped())
         .spawn()
@@ -290,13 +259,7 @@ fn the_product_tolerance_of_a_spec_sets_the_reference_products_ranks() {
             name,
             &GOOD.replace("dt = 0.01", &format!("dt = 0.01\n{extra}")),
         );
-        let o = bin()
-            .arg("explore")
-            .arg(&spec)
-            .args(["--steps", "5", "--out"])
-            .arg(dir.join("t.csv"))
-            .output()
-            .unwrap();
+        let o = explore_cmd(&spec, 5, &dir.join("t.csv")).output().unwrap();
         let out = String::from_utf8_lossy(&o.stdout).to_string();
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         let line = out

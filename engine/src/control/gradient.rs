@@ -450,11 +450,10 @@ mod dots_tests {
     use crate::rng::Rng;
     use crate::tt::tests::random_tt;
 
-    /// The long-loop gradient is the full tensors' (1e-12 of the largest entry, as the
-    /// two-sweep one's test), on unequal modes and ranks, first and last cores included.
-    #[test]
-    fn the_long_loop_gradient_is_the_full_tensors() {
-        let mut rng = Rng::new(9);
+    /// A train A of ranks 3-5-4 and a weight L of ranks 2-3-2 on unequal modes (first and last
+    /// cores included), with random phi and dphi: what [`gradient_dots`] is checked on.
+    fn case(seed: u64) -> (TensorTrain, TensorTrain, Vec<Vec<f64>>, Vec<Vec<f64>>) {
+        let mut rng = Rng::new(seed);
         let shape = [4, 6, 3, 5];
         let a = random_tt(&mut rng, &shape, &[3, 5, 4]);
         let l = random_tt(&mut rng, &shape, &[2, 3, 2]);
@@ -465,6 +464,14 @@ mod dots_tests {
                 .collect()
         };
         let (phi, dphi) = (v(&mut rng), v(&mut rng));
+        (a, l, phi, dphi)
+    }
+
+    /// The long-loop gradient is the full tensors' (1e-12 of the largest entry, as the
+    /// two-sweep one's test).
+    #[test]
+    fn the_long_loop_gradient_is_the_full_tensors() {
+        let (a, l, phi, dphi) = case(9);
         let want = full_gradient(&a, &l, &phi, &dphi);
         let mut s = Dots::new(4, 5, 3, 6);
         let mut got = vec![0.5; 4];
@@ -479,13 +486,6 @@ mod dots_tests {
             );
         }
     }
-}
-
-#[cfg(test)]
-mod lefts_tests {
-    use super::*;
-    use crate::rng::Rng;
-    use crate::tt::tests::random_tt;
 
     /// left[j][al, a] summed over every multi-index of cores 0..j-1, one matrix product per
     /// index: the reference the sweeps are checked against.
@@ -523,17 +523,7 @@ mod lefts_tests {
     /// with the same bits, which a restored batched controller's fold relies on.
     #[test]
     fn the_sweeps_left_interfaces_are_the_full_contractions_with_the_same_bits_either_way() {
-        let mut rng = Rng::new(23);
-        let shape = [4, 6, 3, 5];
-        let a = random_tt(&mut rng, &shape, &[3, 5, 4]);
-        let l = random_tt(&mut rng, &shape, &[2, 3, 2]);
-        let v = |rng: &mut Rng| -> Vec<Vec<f64>> {
-            shape
-                .iter()
-                .map(|&n| (0..n).map(|_| rng.normal()).collect())
-                .collect()
-        };
-        let (phi, dphi) = (v(&mut rng), v(&mut rng));
+        let (a, l, phi, dphi) = case(23);
         let mut s = Dots::new(4, 5, 3, 6);
         gradient_dots(&a, &l, &phi, &dphi, &mut [0.0; 4], 1.0, &mut s);
         let from_gradient = s.lefts().to_vec();

@@ -19,7 +19,7 @@ pub use coeffs::{
 };
 pub use lambda::{lambda_dense, lambda_entry, lambda_power_tt, lambda_tt};
 pub use quadrature::{gauss_legendre, gauss_legendre_unit};
-pub use resolution::{Marginals, Resolution, resolution};
+pub use resolution::{Marginals, Resolution};
 
 use thiserror::Error;
 

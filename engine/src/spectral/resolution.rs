@@ -78,6 +78,18 @@ impl<'g> Marginals<'g> {
         Self { gmm, axes }
     }
 
+    /// The smallest standard deviation on axis `j` of the components that reach into the
+    /// box there (within [`REACH`] deviations of it); infinite if none does.
+    pub fn narrowest(&self, j: usize) -> f64 {
+        let (a, len, _) = &self.axes[j];
+        let g = self.gmm;
+        (0..g.n_components())
+            .map(|c| (g.means()[c][j], g.covariance(c)[j][j].sqrt()))
+            .filter(|&(mu, sd)| mu + REACH * sd > *a && mu - REACH * sd < a + len)
+            .map(|(_, sd)| sd)
+            .fold(f64::INFINITY, f64::min)
+    }
+
     /// The `nodes`-node rule against the reference on each axis; axes on which the mixture
     /// has no mass are skipped.
     pub fn resolution(&self, nodes: usize) -> Resolution {
@@ -119,12 +131,6 @@ impl<'g> Marginals<'g> {
     }
 }
 
-/// The `nodes`-node rule on each axis of `domain` against the mixture's marginals and the
-/// first `k[j]` cosines of axis j (one [`Marginals::resolution`]).
-pub fn resolution(gmm: &Gmm, domain: &Domain, k: &[usize], nodes: usize) -> Resolution {
-    Marginals::new(gmm, domain, k).resolution(nodes)
-}
-
 /// acc[k] += weight cos(k pi u) for u in [0, 1], by the three-term recurrence.
 fn add_cosines(acc: &mut [f64], u: f64, weight: f64) {
     let c1 = (std::f64::consts::PI * u).cos();
@@ -143,6 +149,11 @@ fn normal(t: f64, mu: f64, sd: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// The `nodes`-node rule against the marginals (one [`Marginals::resolution`]).
+    fn resolution(gmm: &Gmm, domain: &Domain, k: &[usize], nodes: usize) -> Resolution {
+        Marginals::new(gmm, domain, k).resolution(nodes)
+    }
 
     fn one(mean: f64, var: f64) -> Gmm {
         Gmm::new(vec![1.0], vec![vec![mean]], vec![vec![vec![var]]]).unwrap()
