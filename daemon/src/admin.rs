@@ -1,15 +1,16 @@
 //! The admin requests (`<prefix>/admin/<op>`): create, info, list, reset, snapshot, delete,
 //! stats, and the reference changes (update_reference, observe_absence: `changes.rs`). Each
 //! runs as a tracked task ([`crate::context::InFlight`]), so the shutdown waits for it; a
-//! create's preprocessing runs on the blocking pool, so it never stalls a session, and is
-//! cancelled by the shutdown past its timeout.
+//! create's checks (a samples fit) and preprocessing run on the blocking pool, so they never
+//! stall a session, within its time budget, and are cancelled by the shutdown past its
+//! timeout.
 
 use std::sync::Arc;
-use std::time::Duration;
 
+use ergodic_engine::cancel::Cancel;
 use ergodic_protocol::{
     AdminOp, CheckedCreate, CreateSession, ErrorCode, ErrorReply, Message, SessionInfo, SessionRef,
-    check_create,
+    check_create_with,
 };
 use ergodic_session::{Session, compute_what};
 use tokio::sync::oneshot;
@@ -178,7 +179,15 @@ async fn change(ctx: &Context, session: &str, ask: Ask) -> Result<(), ErrorReply
 
 /// Stops a session behind the states already queued and deletes its files.
 async fn delete(ctx: &Context, r: SessionRef) -> Result<Message, ErrorReply> {
-    let h = write(&ctx.registry).sessions.remove(&r.session);
+    let h = {
+        let mut registry = write(&ctx.registry);
+        let h = registry.sessions.remove(&r.session);
+        // Under the lock, so that a change in preparation can no longer be handed over.
+        if let Some(h) = &h {
+            h.changes.stop();
+        }
+        h
+    };
     let Some(h) = h else {
         return Err(unknown(&r.session));
     };
@@ -209,10 +218,21 @@ async fn create(ctx: Arc<Context>, req: CreateSession) -> Result<Message, ErrorR
     // Stored with its update method named, so a restore steps it the same way.
     let req = ergodic_session::pin_new(req);
     let limits = read(&ctx.limits).clone();
-    let checked = check_create(&req, &limits.request)?;
+    // The shutdown's flag, with this create's own time budget: for the samples' fit (up to a
+    // minute, so on the blocking pool) and the cross together.
+    let cancel = ctx.cancel.with_timeout(limits.max_preprocess);
+    let (request, c) = (limits.request.clone(), cancel.clone());
+    let (req, checked) = tokio::task::spawn_blocking(move || {
+        let checked = check_create_with(&req, &request, &c);
+        (req, checked)
+    })
+    .await
+    .map_err(|e| ErrorReply::new(ErrorCode::Internal, e.to_string()))?;
+    let checked = checked?;
     // Stored with its quadrature nodes named too, as validation chose them.
     let req = ergodic_session::pin_nodes(req, &checked.spec);
-    if let Some(w) = checked.spec.quadrature_warning() {
+    let samples = req.spec.reference.samples_warning(&checked.spec.domain);
+    for w in checked.spec.quadrature_warning().into_iter().chain(samples) {
         tracing::warn!(session = checked.session, "{w}");
     }
     let id = checked.session.clone();
@@ -225,14 +245,7 @@ async fn create(ctx: Arc<Context>, req: CreateSession) -> Result<Message, ErrorR
         write(&ctx.registry).pending.remove(&id);
         return Err(e);
     }
-    let result = build(
-        ctx.clone(),
-        checked,
-        req,
-        limits.queue_depth,
-        limits.max_preprocess,
-    )
-    .await;
+    let result = build(ctx.clone(), checked, req, limits.queue_depth, cancel).await;
     let mut reg = write(&ctx.registry);
     reg.pending.remove(&id);
     let (handle, info) = result.inspect_err(|_| {
@@ -281,18 +294,16 @@ fn exists_on(id: &str, node: &str) -> ErrorReply {
     .with_field("session")
 }
 
-/// Preprocesses (on the blocking pool, within `budget` and the shutdown's cancellation),
-/// writes the session's files and starts it.
+/// Preprocesses (on the blocking pool, until `cancel`: the create's time budget and the
+/// shutdown), writes the session's files and starts it.
 async fn build(
     ctx: Arc<Context>,
     checked: CheckedCreate,
     req: CreateSession,
     queue_depth: usize,
-    budget: Duration,
+    cancel: Cancel,
 ) -> Result<(Handle, SessionInfo), ErrorReply> {
     let this = ctx.clone();
-    // The shutdown's flag, with this create's own time budget.
-    let cancel = ctx.cancel.with_timeout(budget);
     let internal = |e: &dyn std::fmt::Display| ErrorReply::new(ErrorCode::Internal, e.to_string());
     let built = tokio::task::spawn_blocking(move || -> Result<_, ErrorReply> {
         let (what, preprocess_us) = compute_what(&checked, &cancel)?;

@@ -1,6 +1,7 @@
 //! The queue of a session's reference changes, as the registry's handle keeps it: what a
 //! request asks, and the bounded channel to the task that applies them (`changes.rs`).
 
+use ergodic_engine::cancel::Cancel;
 use ergodic_protocol::{ErrorCode, ErrorReply, ObserveAbsence, UpdateReference};
 use tokio::sync::{mpsc, oneshot};
 
@@ -28,12 +29,20 @@ pub(crate) struct Request {
 #[derive(Clone)]
 pub(crate) struct Changes {
     tx: mpsc::Sender<Request>,
+    /// Raised when the session is deleted: the task stops the change in hand.
+    stop: Cancel,
 }
 
 impl Changes {
-    /// The handle of a queue whose task reads the other end of `tx`.
-    pub(crate) fn new(tx: mpsc::Sender<Request>) -> Self {
-        Self { tx }
+    /// The handle of a queue whose task reads the other end of `tx` and watches `stop`.
+    pub(crate) fn new(tx: mpsc::Sender<Request>, stop: Cancel) -> Self {
+        Self { tx, stop }
+    }
+
+    /// Stops the change being prepared and refuses those waiting: the session is going, and
+    /// a change prepared from it must not reach another of its id.
+    pub(crate) fn stop(&self) {
+        self.stop.cancel();
     }
 
     /// Queues `ask` and waits until it took effect (or was refused).
@@ -60,6 +69,7 @@ impl Changes {
     pub(crate) fn detached() -> Self {
         Self {
             tx: mpsc::channel(1).0,
+            stop: Cancel::new(),
         }
     }
 }

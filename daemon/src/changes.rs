@@ -6,6 +6,7 @@
 
 use std::sync::Arc;
 
+use ergodic_engine::cancel::Cancel;
 use ergodic_protocol::recording::ReferenceChange;
 use ergodic_protocol::{ErrorCode, ErrorReply, check_absence};
 use ergodic_session::{Current, prepare};
@@ -19,8 +20,10 @@ use crate::registry::read;
 /// Starts the task that applies `session`'s changes, from its reference now.
 pub(crate) fn start(ctx: Arc<Context>, session: String, current: Current) -> Changes {
     let (tx, rx) = mpsc::channel(MAX_WAITING);
-    tokio::spawn(run(ctx, session, current, rx));
-    Changes::new(tx)
+    // Stopped by the session's delete, and with every session by the shutdown.
+    let stop = ctx.cancel.child();
+    tokio::spawn(run(ctx, session, current, rx, stop.clone()));
+    Changes::new(tx, stop)
 }
 
 async fn run(
@@ -28,6 +31,7 @@ async fn run(
     session: String,
     mut current: Current,
     mut rx: mpsc::Receiver<Request>,
+    stop: Cancel,
 ) {
     let mut held: Option<Request> = None;
     loop {
@@ -38,6 +42,10 @@ async fn run(
                 None => return,
             },
         };
+        if stop.is_cancelled() {
+            let _ = first.reply.send(Err(stopped(&session)));
+            continue;
+        }
         let (change, replies) = match first.ask {
             Ask::Update(u) => (ReferenceChange::Update(u), vec![first.reply]),
             Ask::Absence(a) => {
@@ -76,7 +84,7 @@ async fn run(
                 (ReferenceChange::Absences(looks), replies)
             }
         };
-        let answer = apply(&ctx, &session, &current, change)
+        let answer = apply(&ctx, &session, &current, change, &stop)
             .await
             .map(|next| current = next);
         for reply in replies {
@@ -85,30 +93,42 @@ async fn run(
     }
 }
 
-/// Prepares `change` from `current` on the blocking pool (within the create's time budget
-/// and the shutdown's cancellation), has the worker swap it in, and returns what the next
-/// change starts from once it is logged.
+/// Prepares `change` from `current` on the blocking pool (within the create's time budget,
+/// and until `stop`: the session's delete or the shutdown), has the worker swap it in, and
+/// returns what the next change starts from once it is logged.
 async fn apply(
     ctx: &Arc<Context>,
     session: &str,
     current: &Current,
     change: ReferenceChange,
+    stop: &Cancel,
 ) -> Result<Current, ErrorReply> {
     let (limits, budget) = {
         let l = read(&ctx.limits);
         (l.request.clone(), l.max_preprocess)
     };
-    let cancel = ctx.cancel.with_timeout(budget);
+    let cancel = stop.with_timeout(budget);
+    if let ReferenceChange::Update(u) = &change
+        && let Some(w) = u.reference.samples_warning(&current.checked.spec.domain)
+    {
+        tracing::warn!(session, "the new reference: {w}");
+    }
     let from = current.clone();
     let prepared = tokio::task::spawn_blocking(move || prepare(&from, change, &limits, &cancel))
         .await
-        .map_err(|e| ErrorReply::new(ErrorCode::Internal, e.to_string()))??;
+        .map_err(|e| ErrorReply::new(ErrorCode::Internal, e.to_string()))?
+        .map_err(
+            |e| match stop.is_cancelled() && !ctx.cancel.is_cancelled() {
+                true => stopped(session),
+                false => e,
+            },
+        )?;
     let next = prepared.current().clone();
     if let Some(w) = next.checked.spec.quadrature_warning() {
         tracing::warn!(session, "the new reference: {w}");
     }
     let (ack, done) = oneshot::channel();
-    ctx.enqueue_admin(session, Job::Change(Box::new(prepared), ack))?;
+    ctx.enqueue_change(session, stop, Job::Change(Box::new(prepared), ack))?;
     match done.await {
         Ok(Ok(())) => {
             tracing::info!(session, what_ranks = ?next.what.ranks(), "reference changed");

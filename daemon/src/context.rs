@@ -265,6 +265,24 @@ impl Context {
         self.enqueue(session, job).map_err(|(e, _)| e)
     }
 
+    /// Hands a reference change to `session`'s worker unless `stop` was raised: checked under
+    /// the registry's lock, under which a delete raises it, so that a change prepared from a
+    /// deleted session never reaches a new session of its id.
+    pub(crate) fn enqueue_change(
+        &self,
+        session: &str,
+        stop: &Cancel,
+        job: Job,
+    ) -> Result<(), ErrorReply> {
+        let registry = read(&self.registry);
+        if stop.is_cancelled() {
+            return Err(crate::change_queue::stopped(session));
+        }
+        registry
+            .enqueue(session, job, &self.counters)
+            .map_err(|(e, _)| e)
+    }
+
     /// What the ROS 2 face takes for `session` (refused if it does not exist).
     pub(crate) fn ros_shape(&self, session: &str) -> Result<RosShape, ErrorReply> {
         read(&self.registry)

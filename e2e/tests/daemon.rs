@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 use crate::common::{Daemon, bin, create, key, runtime, scratch, state};
 use ergodic_client::{Client, ClientError};
 use ergodic_protocol::{
-    Command, CreateSession, Encoding, Envelope, ErrorCode, Message, State, encode,
+    Command, CreateSession, Encoding, Envelope, ErrorCode, Message, State, UpdateReference, encode,
 };
 
 /// The closed loop of a perfect point-mass tracker: the next state is the commanded point.
@@ -766,6 +766,25 @@ fn while_it_restores_the_daemon_answers_unavailable_rather_than_nothing() {
     });
 }
 
+/// A 6D session whose reference is 50,000 scattered samples to fit with 32 components.
+fn many_samples(id: &str) -> CreateSession {
+    let mut rng = ergodic_engine::rng::Rng::new(7);
+    let samples: Vec<Vec<f64>> = (0..50_000)
+        .map(|_| (0..6).map(|_| rng.uniform()).collect())
+        .collect();
+    let spec = serde_json::json!({
+        "domain": {"lower": vec![0.0; 6], "upper": vec![1.0; 6]},
+        "basis": {"k": 6},
+        "reference": {"kind": "samples", "samples": samples, "components": 32},
+        "controller": {"u_max": 0.2, "dt": 0.1, "x0": vec![0.5; 6]}
+    });
+    CreateSession {
+        session: id.into(),
+        spec: serde_json::from_value(spec).unwrap(),
+        orientation: None,
+    }
+}
+
 /// The case: every size within the default limits, the product beyond any budget.
 fn huge_create(id: &str) -> CreateSession {
     let d = 20;
@@ -791,6 +810,67 @@ fn huge_create(id: &str) -> CreateSession {
         spec: serde_json::from_value(spec).unwrap(),
         orientation: None,
     }
+}
+
+/// A delete during an update's preprocessing stops it: the update is answered `unavailable`
+/// at once rather than after its cross, and a new session of the same id keeps its own
+/// reference (the change prepared from the old one never reaches it).
+#[test]
+fn a_delete_stops_the_update_being_prepared() {
+    let rt = runtime();
+    let dir = scratch("delete-update");
+    let big =
+        "[limits]\nmax_work = 18446744073709551615\nmax_memory_bytes = 18446744073709551615\n";
+    let d = Daemon::start(&dir, big);
+    rt.block_on(async {
+        let c = d.client(Encoding::Json).await;
+        // The huge case's basis with a uniform reference (at once), then its mixture (a cross
+        // that would run for minutes).
+        let mut uniform = huge_create("s");
+        uniform.spec.reference = ergodic_engine::spec::ReferenceSpec::Uniform {};
+        c.create(uniform).await.unwrap();
+        let update = UpdateReference {
+            session: "s".into(),
+            reference: huge_create("s").spec.reference,
+            keep_history: true,
+        };
+        let updating = c.update_reference(update);
+        let deleting = async {
+            tokio::time::sleep(Duration::from_secs(1)).await;
+            let t = Instant::now();
+            c.delete("s").await.unwrap();
+            t
+        };
+        let (updated, deleted_at) = tokio::join!(updating, deleting);
+        let after = deleted_at.elapsed();
+        match updated {
+            Err(ClientError::Refused { code, message, .. }) => {
+                assert_eq!(code, ErrorCode::Unavailable, "{message}");
+                assert!(
+                    message.contains("stopped before its reference changed"),
+                    "{message}"
+                );
+            }
+            other => panic!("expected unavailable, got {other:?}"),
+        }
+        assert!(
+            after < Duration::from_secs(5),
+            "answered {after:?} after the delete"
+        );
+        // The id again, on another spec: its reference is its own, as a twin's is.
+        c.create(create("s")).await.unwrap();
+        c.create(create("twin")).await.unwrap();
+        let (mut xs, mut xt) = (vec![0.5, 1.0], vec![0.5, 1.0]);
+        for seq in 0..30 {
+            let a = c.step(state("s", seq, &xs)).await.unwrap();
+            let b = c.step(state("twin", seq, &xt)).await.unwrap();
+            assert_eq!(key(&a), key(&b), "step {seq}");
+            (xs, xt) = (a.next, b.next);
+        }
+        let info = c.info("s").await.unwrap();
+        assert_eq!(info.what_ranks, c.info("twin").await.unwrap().what_ranks);
+    });
+    assert!(!d.log_text().contains("panicked"), "{}", d.log_text());
 }
 
 #[test]
@@ -833,6 +913,23 @@ fn a_create_is_bounded_in_work_and_time_and_a_shutdown_cancels_it() {
         }
         assert!(
             t.elapsed() < Duration::from_secs(15),
+            "stopped only after {:?}",
+            t.elapsed()
+        );
+        assert!(c.list().await.unwrap().is_empty());
+        // A samples fit counts against the budget too: 50,000 samples and 32 components take
+        // about 19 s to fit (a release build here), unstopped and on the runtime's thread
+        // before they were.
+        let t = Instant::now();
+        match c.create(many_samples("fit")).await {
+            Err(ClientError::Refused { code, field, .. }) => {
+                assert_eq!(code, ErrorCode::TooLarge);
+                assert_eq!(field.as_deref(), Some("limits.max_preprocess_s"));
+            }
+            other => panic!("expected too_large, got {other:?}"),
+        }
+        assert!(
+            t.elapsed() < Duration::from_secs(6),
             "stopped only after {:?}",
             t.elapsed()
         );

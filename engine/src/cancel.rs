@@ -19,11 +19,13 @@ pub enum Stopped {
     DeadlineExceeded,
 }
 
-/// A cancellation token: cheap to clone (an `Arc<AtomicBool>` and an optional deadline);
-/// every clone shares the flag, so cancelling one cancels all.
+/// A cancellation token: cheap to clone (an `Arc<AtomicBool>`, its parents' and an optional
+/// deadline); every clone shares the flag, so cancelling one cancels all.
 #[derive(Debug, Clone, Default)]
 pub struct Cancel {
     flag: Arc<AtomicBool>,
+    /// The flags of the tokens this one is a [`child`](Self::child) of, nearest first.
+    parents: Vec<Arc<AtomicBool>>,
     deadline: Option<Instant>,
 }
 
@@ -41,8 +43,22 @@ impl Cancel {
     /// The same flag (cancelling either cancels both) with this deadline instead.
     pub fn with_deadline(&self, deadline: Instant) -> Self {
         Self {
-            flag: Arc::clone(&self.flag),
             deadline: Some(deadline),
+            ..self.clone()
+        }
+    }
+
+    /// A token of its own flag that also stops when this one does (a session's work, which
+    /// its delete stops, inside the daemon's, which the shutdown stops); cancelling the child
+    /// leaves this token running.
+    pub fn child(&self) -> Self {
+        let mut parents = Vec::with_capacity(self.parents.len() + 1);
+        parents.push(Arc::clone(&self.flag));
+        parents.extend(self.parents.iter().cloned());
+        Self {
+            flag: Arc::default(),
+            parents,
+            deadline: self.deadline,
         }
     }
 
@@ -60,9 +76,11 @@ impl Cancel {
         self.flag.store(true, Ordering::Relaxed);
     }
 
-    /// Whether the flag is raised (the deadline aside).
+    /// Whether the flag, or a parent's, is raised (the deadline aside).
     pub fn is_cancelled(&self) -> bool {
-        self.flag.load(Ordering::Relaxed)
+        std::iter::once(&self.flag)
+            .chain(&self.parents)
+            .any(|f| f.load(Ordering::Relaxed))
     }
 
     /// The deadline, if any.
@@ -96,5 +114,27 @@ mod tests {
         let past = Cancel::never().with_deadline(Instant::now());
         assert_eq!(past.check(), Err(Stopped::DeadlineExceeded));
         assert_eq!(Cancel::never().with_timeout(Duration::MAX).check(), Ok(()));
+    }
+
+    #[test]
+    fn a_child_stops_with_its_parents_and_alone() {
+        let daemon = Cancel::new();
+        let session = daemon.child();
+        let work = session.child().with_timeout(Duration::from_secs(3600));
+        session.cancel();
+        assert_eq!(work.check(), Err(Stopped::Cancelled));
+        assert_eq!(
+            daemon.check(),
+            Ok(()),
+            "a child's cancel stays in the child"
+        );
+        let other = daemon.child().child();
+        assert_eq!(other.check(), Ok(()));
+        daemon.cancel();
+        assert_eq!(
+            other.check(),
+            Err(Stopped::Cancelled),
+            "a grandparent's cancel reaches"
+        );
     }
 }

@@ -5,6 +5,7 @@
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
+use crate::cancel::Cancel;
 use crate::control::{ControlError, Dynamics, DynamicsKind, SpeedUnits, WUpdate, default_damping};
 use crate::density::{DensityError, FitOptions, Gmm};
 use crate::spectral::{CosineBasis, Domain, Marginals, Resolution};
@@ -103,8 +104,9 @@ pub enum ReferenceSpec {
         /// Full covariance matrices.
         covariances: Vec<Vec<Vec<f64>>>,
     },
-    /// Uniform over the whole domain.
-    Uniform,
+    /// Uniform over the whole domain. (A variant of no fields rather than a unit one, so
+    /// that a field given with it is refused, not ignored.)
+    Uniform {},
     /// A mixture fitted by EM to demonstration samples.
     Samples {
         /// CSV file of samples, one point a row (read by the caller, not the engine).
@@ -294,9 +296,46 @@ impl ValidSpec {
     }
 }
 
-/// Four decimals in plain notation from 1e-3 to 1e4, scientific notation outside.
+impl ReferenceSpec {
+    /// For samples of which some lie outside `domain`: how many, the first of them, and what
+    /// that does. (Not an error: demonstrations stray past a box's edge, and a spec stored
+    /// with such samples must still restore; but samples in other units land far outside.)
+    pub fn samples_warning(&self, domain: &Domain) -> Option<String> {
+        let ReferenceSpec::Samples {
+            samples: Some(rows),
+            ..
+        } = self
+        else {
+            return None;
+        };
+        let outside = |row: &[f64]| {
+            let lo_hi = domain.lower().iter().zip(domain.upper());
+            row.iter()
+                .zip(lo_hi)
+                .position(|(v, (lo, hi))| !(lo..=hi).contains(&v))
+                .map(|j| (j, row[j]))
+        };
+        let mut out = rows
+            .iter()
+            .enumerate()
+            .filter_map(|(i, r)| Some((i, outside(r)?)));
+        let (row, (j, v)) = out.next()?;
+        let n = 1 + out.count();
+        Some(format!(
+            "reference.samples: {n} of {} rows lie outside the domain (the first, \
+             reference.samples[{row}], has x{j} = {} against [{}, {}]); the mixture is fitted to them all, and the mass it puts \
+             outside the domain is never explored: are the samples in the domain's units?",
+            rows.len(),
+            short(v),
+            short(domain.lower()[j]),
+            short(domain.upper()[j]),
+        ))
+    }
+}
+
+/// Four decimals in plain notation for 0 and from 1e-3 to 1e4, scientific notation outside.
 fn short(x: f64) -> String {
-    if (1e-3..1e4).contains(&x.abs()) {
+    if x == 0.0 || (1e-3..1e4).contains(&x.abs()) {
         format!("{}", (x * 1e4).round() / 1e4)
     } else {
         format!("{x:.3e}")
@@ -429,6 +468,13 @@ impl Spec {
 
     /// Checks every field and fits the mixture for `kind = "samples"`.
     pub fn validate(&self) -> Result<ValidSpec, SpecError> {
+        self.validate_with(&Cancel::never())
+    }
+
+    /// [`validate`](Self::validate), with the samples' fit (up to a minute for 100,000
+    /// samples and 32 components) stopped by `cancel` between two EM iterations: then the
+    /// error is on `reference.samples`, and `cancel.check()` says why it stopped.
+    pub fn validate_with(&self, cancel: &Cancel) -> Result<ValidSpec, SpecError> {
         let d = self.domain.lower.len();
         if d == 0 || d > limits::MAX_DIM {
             return Err(err(
@@ -499,7 +545,7 @@ impl Spec {
                 format!("must be in 1..={}", limits::MAX_RANK),
             ));
         }
-        let reference = self.validate_reference(d, &domain)?;
+        let reference = self.validate_reference(d, &domain, cancel)?;
         let nodes = match (self.basis.quadrature, &reference, self.basis.method) {
             (Some(n), ..) => n,
             (None, ValidReference::Gmm(g), Method::Quadrature) => {
@@ -585,9 +631,14 @@ impl Spec {
         })
     }
 
-    fn validate_reference(&self, d: usize, domain: &Domain) -> Result<ValidReference, SpecError> {
+    fn validate_reference(
+        &self,
+        d: usize,
+        domain: &Domain,
+        cancel: &Cancel,
+    ) -> Result<ValidReference, SpecError> {
         match &self.reference {
-            ReferenceSpec::Uniform => Ok(ValidReference::Uniform),
+            ReferenceSpec::Uniform {} => Ok(ValidReference::Uniform),
             ReferenceSpec::Gmm {
                 weights,
                 means,
@@ -682,6 +733,7 @@ impl Spec {
                     components: k,
                     regularization: reg,
                     seed: seed.unwrap_or(0),
+                    cancel: cancel.clone(),
                     ..FitOptions::default()
                 };
                 let (fit, _) = Gmm::fit(&unit, &opts).map_err(|e| {
@@ -753,4 +805,38 @@ fn density_err(
 /// A spec entry as written, or "missing" when the list is shorter.
 fn shown(v: Option<&impl std::fmt::Debug>) -> String {
     v.map_or("missing".to_string(), |v| format!("{v:?}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn samples(rows: Vec<Vec<f64>>) -> ReferenceSpec {
+        ReferenceSpec::Samples {
+            file: None,
+            samples: Some(rows),
+            components: None,
+            regularization: None,
+            seed: None,
+        }
+    }
+
+    #[test]
+    fn samples_outside_the_domain_are_counted_and_the_first_named() {
+        let domain = Domain::new(vec![0.0, -1.0], vec![0.5, 1.0]).unwrap();
+        let inside = samples(vec![vec![0.0, -1.0], vec![0.5, 1.0], vec![0.2, 0.3]]);
+        assert_eq!(inside.samples_warning(&domain), None);
+        let mixed = samples(vec![
+            vec![0.1, 0.0],
+            vec![0.2, 350.0],
+            vec![0.6, 0.0],
+            vec![0.3, 0.2],
+        ]);
+        let w = mixed.samples_warning(&domain).unwrap();
+        assert!(
+            w.contains("2 of 4 rows") && w.contains("samples[1], has x1 = 350 against [-1, 1]"),
+            "{w}"
+        );
+        assert_eq!(ReferenceSpec::Uniform {}.samples_warning(&domain), None);
+    }
 }

@@ -1,10 +1,11 @@
 //! Checks of the requests that change a session's reference, `update_reference` and
 //! `observe_absence`, against the session they are for. Every refusal names the field.
 
+use ergodic_engine::cancel::Cancel;
 use ergodic_engine::spectral::{Absence, Domain, SpectralError};
 
 use crate::message::{CreateSession, ErrorCode, ErrorReply, ObserveAbsence, UpdateReference};
-use crate::validate::{CheckedCreate, Limits, check_create};
+use crate::validate::{CheckedCreate, Limits, check_create_with};
 
 /// Checks an update against the session's current request: the request with the new
 /// reference must pass [`check_create`] under the same limits as a create (so an update can
@@ -14,12 +15,23 @@ pub fn check_update(
     update: &UpdateReference,
     limits: &Limits,
 ) -> Result<(CreateSession, CheckedCreate), ErrorReply> {
+    check_update_with(current, update, limits, &Cancel::never())
+}
+
+/// [`check_update`], with a samples reference's fit within `cancel` (as
+/// [`check_create_with`]).
+pub fn check_update_with(
+    current: &CreateSession,
+    update: &UpdateReference,
+    limits: &Limits,
+    cancel: &Cancel,
+) -> Result<(CreateSession, CheckedCreate), ErrorReply> {
     let request = CreateSession {
         session: current.session.clone(),
         spec: current.spec.with_reference(update.reference.clone()),
         orientation: current.orientation.clone(),
     };
-    let checked = check_create(&request, limits)?;
+    let checked = check_create_with(&request, limits, cancel)?;
     Ok((request, checked))
 }
 

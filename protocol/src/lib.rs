@@ -17,11 +17,13 @@ pub mod ros;
 mod strict_json;
 pub mod validate;
 
-pub use change::{check_absence, check_update};
+pub use change::{check_absence, check_update, check_update_with};
 pub use codec::{CodecError, Encoding, decode, encode};
 pub use keys::{AdminOp, KeyError, Keys, RESERVED_SESSION_IDS, check_node, check_session};
 pub use message::*;
-pub use validate::{CheckedCreate, Limits, check_create, check_state};
+pub use validate::{
+    CheckedCreate, Limits, check_create, check_create_with, check_state, stopped_reply,
+};
 
 #[cfg(test)]
 mod tests;

@@ -194,7 +194,7 @@ fn every_message_and_code_is_named_by_its_json_tag() {
     let mut messages = samples(&mut Rng::new(2));
     messages.push(Message::UpdateReference(UpdateReference {
         session: "s".into(),
-        reference: ReferenceSpec::Uniform,
+        reference: ReferenceSpec::Uniform {},
         keep_history: true,
     }));
     messages.push(Message::ObserveAbsence(ObserveAbsence {
@@ -525,6 +525,20 @@ fn states_are_checked_against_the_session() {
     )
     .unwrap_err();
     assert_eq!(e.field.as_deref(), Some("observation.orientation"));
+}
+
+/// A uniform reference with a field is refused (a unit variant ignored it), and reads and
+/// writes the JSON it always did, so stored specs mean what they meant.
+#[test]
+fn a_uniform_reference_refuses_fields_and_reads_as_before() {
+    let text = r#"{"kind":"uniform"}"#;
+    let r: ReferenceSpec = serde_json::from_str(text).unwrap();
+    assert_eq!(r, ReferenceSpec::Uniform {});
+    assert_eq!(serde_json::to_string(&r).unwrap(), text);
+    let e = serde_json::from_str::<ReferenceSpec>(r#"{"kind":"uniform","weights":[1.0]}"#)
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("unknown field `weights`"), "{e}");
 }
 
 // README.md's examples and edge cases are checked by tests/conformance.rs.

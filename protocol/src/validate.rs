@@ -1,6 +1,7 @@
 //! Untrusted requests become checked values here, before anything reaches the engine. Every
 //! refusal is an [`ErrorReply`] naming the field.
 
+use ergodic_engine::cancel::{Cancel, Stopped};
 use ergodic_engine::manifold::{Pose as EnginePose, pose_to_r6};
 use ergodic_engine::preprocess::{WorkEstimate, estimate};
 use ergodic_engine::spec::{ReferenceSpec, ValidSpec};
@@ -133,6 +134,35 @@ pub struct CheckedCreate {
 
 /// Checks a create request against the limits, then validates the spec.
 pub fn check_create(req: &CreateSession, limits: &Limits) -> Result<CheckedCreate, ErrorReply> {
+    check_create_with(req, limits, &Cancel::never())
+}
+
+/// The refusal of a request whose computation `cancel` stopped: at the daemon's shutdown
+/// (`unavailable`: retry on the next daemon) or past the time budget (`too_large`).
+pub fn stopped_reply(why: Stopped) -> ErrorReply {
+    match why {
+        Stopped::Cancelled => ErrorReply::new(
+            ErrorCode::Unavailable,
+            "the daemon is shutting down: preprocessing was cancelled, nothing was created \
+             or changed",
+        ),
+        Stopped::DeadlineExceeded => ErrorReply::new(
+            ErrorCode::TooLarge,
+            "preprocessing ran past its time budget (limits.max_preprocess_s): nothing was \
+             created or changed; ask for less (smaller K, N, ranks, fewer components or \
+             samples)",
+        )
+        .with_field("limits.max_preprocess_s"),
+    }
+}
+
+/// [`check_create`], with a samples reference's fit (the one long part of a check) within
+/// `cancel`: stopped, it is refused as [`stopped_reply`] says.
+pub fn check_create_with(
+    req: &CreateSession,
+    limits: &Limits,
+    cancel: &Cancel,
+) -> Result<CheckedCreate, ErrorReply> {
     check_session(&req.session).map_err(|e| {
         ErrorReply::new(ErrorCode::InvalidSpec, e.to_string()).with_field("session")
     })?;
@@ -187,9 +217,12 @@ pub fn check_create(req: &CreateSession, limits: &Limits) -> Result<CheckedCreat
         }
         _ => {}
     }
-    let valid = spec.validate().map_err(|e| {
-        ErrorReply::new(ErrorCode::InvalidSpec, e.to_string()).with_field(e.field.clone())
-    })?;
+    let valid = spec
+        .validate_with(cancel)
+        .map_err(|e| match cancel.check() {
+            Err(why) => stopped_reply(why),
+            Ok(()) => ErrorReply::new(ErrorCode::InvalidSpec, e.to_string()).with_field(e.field),
+        })?;
     // Defaults filled in by validation must respect the limits too.
     if valid.nodes > limits.max_nodes && spec.basis.quadrature.is_none() {
         return Err(ErrorReply::new(
@@ -373,7 +406,7 @@ mod work_tests {
                 .collect()
         };
         let reference = if comps == 0 {
-            ReferenceSpec::Uniform
+            ReferenceSpec::Uniform {}
         } else {
             ReferenceSpec::Gmm {
                 weights: vec![1.0 / comps as f64; comps],

@@ -42,7 +42,7 @@ fn spec_2d() -> Spec {
             max_rank: None,
             method: Method::Quadrature,
         },
-        reference: ReferenceSpec::Uniform,
+        reference: ReferenceSpec::Uniform {},
         controller: ControllerSpec::new(0.2, 0.1, vec![0.5, 0.5]),
     }
 }

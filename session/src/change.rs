@@ -11,7 +11,7 @@ use ergodic_engine::preprocess::{observe_absence, tt_controller};
 use ergodic_engine::tt::TensorTrain;
 use ergodic_protocol::recording::ReferenceChange;
 use ergodic_protocol::{
-    CheckedCreate, CreateSession, ErrorCode, ErrorReply, Limits, check_absence, check_update,
+    CheckedCreate, CreateSession, ErrorCode, ErrorReply, Limits, check_absence, check_update_with,
 };
 
 use crate::what::compute_what;
@@ -61,7 +61,7 @@ pub fn prepare(
 ) -> Result<Prepared, ErrorReply> {
     let (current, keep_history, preprocess_us) = match &change {
         ReferenceChange::Update(update) => {
-            let (request, checked) = check_update(&from.request, update, limits)?;
+            let (request, checked) = check_update_with(&from.request, update, limits, cancel)?;
             let (what, us) = compute_what(&checked, cancel)?;
             let current = Current {
                 request,

@@ -262,7 +262,7 @@ fn record() -> impl Strategy<Value = WalRecord> {
                 daemon_ns,
                 change: ReferenceChange::Update(UpdateReference {
                     session: "s".into(),
-                    reference: ReferenceSpec::Uniform,
+                    reference: ReferenceSpec::Uniform {},
                     keep_history,
                 }),
             }

@@ -6,6 +6,7 @@
 //! on few demonstration points. Everything is deterministic for a given seed.
 
 use super::{DensityError, Gmm, MAX_DIM};
+use crate::cancel::Cancel;
 use crate::rng::Rng;
 
 /// Lloyd (k-means) iterations run after the k-means++ seeding, at most.
@@ -26,6 +27,9 @@ pub struct FitOptions {
     pub max_iterations: usize,
     /// Stop when the mean log-likelihood changes by less than this, relatively.
     pub tolerance: f64,
+    /// Checked before every EM iteration: a fit of many samples can take a minute, and a
+    /// daemon must be able to stop it ([`DensityError::Stopped`]). Never, by default.
+    pub cancel: Cancel,
 }
 
 impl Default for FitOptions {
@@ -36,6 +40,7 @@ impl Default for FitOptions {
             seed: 0,
             max_iterations: 200,
             tolerance: 1e-8,
+            cancel: Cancel::never(),
         }
     }
 }
@@ -312,6 +317,7 @@ impl Gmm {
         let (mut prev, mut reseeded, mut iterations, mut converged) =
             (None::<f64>, false, 0, false);
         let log_likelihood = loop {
+            options.cancel.check().map_err(DensityError::Stopped)?;
             let ll = e_step(&g, samples, &mut resp, &mut lse);
             if let Some(p) = prev
                 && !reseeded
@@ -378,6 +384,25 @@ mod tests {
             assert!(dist(&best).sqrt() < 0.05, "mean {c}: {:?}", g.means()[best]);
             let dw = g.weights()[best] - t.weights()[c];
             assert!(dw.abs() < 0.03, "weight {c}: off by {dw}");
+        }
+    }
+
+    #[test]
+    fn a_stopped_token_stops_the_fit_and_says_why() {
+        use crate::cancel::Stopped;
+        let xs = truth().sample(&mut Rng::new(5), 500);
+        let cancelled = Cancel::new();
+        cancelled.cancel();
+        let past = Cancel::never().with_deadline(std::time::Instant::now());
+        for (cancel, why) in [
+            (cancelled, Stopped::Cancelled),
+            (past, Stopped::DeadlineExceeded),
+        ] {
+            let o = FitOptions {
+                cancel,
+                ..opts(3, 5e-3)
+            };
+            assert_eq!(Gmm::fit(&xs, &o).unwrap_err(), DensityError::Stopped(why));
         }
     }
 

@@ -142,6 +142,9 @@ pub enum DensityError {
         "the samples are degenerate: their covariance plus regularization is not positive-definite"
     )]
     DegenerateSamples,
+    /// A fit was stopped by its cancellation token ([`FitOptions::cancel`]).
+    #[error("the fit was stopped: {0}")]
+    Stopped(crate::cancel::Stopped),
     /// A box bound pair is not strictly increasing.
     #[error("lower[{axis}] = {lo} is not below upper = {hi}")]
     InvalidBound {
