@@ -12,7 +12,10 @@ use ergodic_engine::preprocess::{dense_controller, preprocess as compute_what, t
 use ergodic_engine::spec::{Method, ValidSpec};
 use ergodic_engine::spectral::unnormalised_cores;
 
-use crate::{npz, specfile};
+use crate::{npz, progress, specfile};
+
+/// Steps between two moves of the progress bar (cheap beside them, and untimed).
+const PROGRESS_EVERY: usize = 1024;
 
 /// Runs `steps` control steps from the spec's x0 and writes the trajectory.
 pub fn run(
@@ -34,63 +37,13 @@ pub fn run(
         );
     }
     let d = spec.basis.dim();
-    let k = spec.basis.sizes();
     let limit_bytes = limit_mib as u128 * 1024 * 1024;
-    let mut ctrl = if dense {
-        let t = Instant::now();
-        let c = dense_controller(&spec, limit_bytes)?;
-        let n: usize = k.iter().product();
-        println!("dense controller: {n} coefficients per tensor (W-hat, Lambda, W(t), grad Phi)");
-        println!(
-            "preprocessing (dense quadrature, {} nodes per axis): {:.3} s",
-            spec.nodes,
-            t.elapsed().as_secs_f64()
-        );
-        Ctrl::Dense(Box::new(c))
-    } else {
-        let pre = compute_what(&spec)?;
-        let c = tt_controller(&spec, pre.what.clone())?;
-        let (lambda, lrep) = c.lambda_half();
-        let cr = &pre.report.cross;
-        println!(
-            "W-hat{}: ranks {:?}, {} parameters (cross: {} evaluations, {} half sweeps, estimated error {:.1e}, {})",
-            how_what(&spec),
-            pre.what.ranks(),
-            pre.what.num_params(),
-            cr.evaluations,
-            cr.half_sweeps,
-            cr.estimated_error,
-            cross_verdict(&spec, cr)
-        );
-        println!(
-            "Lambda^(1/2): ranks {:?}, {} parameters (estimated error {:.1e})",
-            lambda.ranks(),
-            lambda.num_params(),
-            lrep.estimated_error
-        );
-        let (rl, ry, rg) = c.reference_ranks();
-        println!("max ranks: Lambda^(1/2) {rl}, Lambda^(1/2) W-hat {ry}, Lambda W-hat {rg}");
-        println!(
-            "grad Phi: rank 1, {} parameters; W(t) rank cap {}",
-            k.iter().sum::<usize>(),
-            c.w_max_rank()
-        );
-        let dense = k.iter().map(|&v| v as f64).product::<f64>();
-        // Exact while it fits a double's integers; beyond, three digits (10^19.3 printed as
-        // 18446744073709552000 read as exact).
-        let dense = if dense < 2f64.powi(53) {
-            format!("{dense}")
-        } else {
-            format!("{dense:.2e}")
-        };
-        println!("dense equivalent: {dense} coefficients per tensor");
-        println!("preprocessing: {:.3} s", pre.elapsed.as_secs_f64());
-        Ctrl::Tt(Box::new(c))
-    };
-    let digits = csv_decimals(&spec);
-    let mut pending = events.iter().peekable();
+    // Created before preprocessing, so that an unwritable path is said before the wait.
     let file =
         std::fs::File::create(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let mut ctrl = unmade(build(&spec, dense, limit_bytes), out)?;
+    let digits = csv_decimals(&spec);
+    let mut pending = events.iter().peekable();
     let mut w = BufWriter::new(file);
     let mut header = String::from("step,t");
     for i in 0..d {
@@ -107,18 +60,21 @@ pub fn run(
     let mut path2 = Vec::with_capacity(if plot { room } else { 0 });
     let mut metrics = Vec::with_capacity(if plot { room } else { 0 });
     let mut line = String::new();
+    let bar = progress::bar(steps as u64, "steps");
     for s in 0..steps {
         while let Some(e) = pending.next_if(|e| e.step == s as u64) {
             let t0 = Instant::now();
             ctrl.apply(e, &spec, limit_bytes)
                 .with_context(|| format!("{}", spec_path.display()))?;
-            println!(
-                "{}: {:.3} s{}",
-                e.describe(),
-                t0.elapsed().as_secs_f64(),
-                ctrl.what_ranks()
-                    .map_or(String::new(), |r| format!(", W-hat ranks {r:?}"))
-            );
+            bar.suspend(|| {
+                println!(
+                    "{}: {:.3} s{}",
+                    e.describe(),
+                    t0.elapsed().as_secs_f64(),
+                    ctrl.what_ranks()
+                        .map_or(String::new(), |r| format!(", W-hat ranks {r:?}"))
+                )
+            });
         }
         let ctrl = ctrl.as_dyn();
         let t0 = Instant::now();
@@ -137,7 +93,11 @@ pub fn run(
         x.copy_from_slice(step.next);
         v.copy_from_slice(step.velocity);
         w.write_all(line.as_bytes())?;
+        if s % PROGRESS_EVERY == PROGRESS_EVERY - 1 {
+            bar.inc(PROGRESS_EVERY as u64);
+        }
     }
+    bar.finish_and_clear();
     w.flush()?;
     if !times.is_empty() {
         let mean = times.iter().sum::<f64>() / times.len() as f64;
@@ -224,6 +184,76 @@ fn file_stem(p: &Path) -> String {
         .unwrap_or_else(|| "traj".into())
 }
 
+/// `r`, removing the output file created for it when it is an error: nothing was written to
+/// it yet, and an empty file would read as a run of no steps.
+fn unmade<T>(r: Result<T>, out: &Path) -> Result<T> {
+    if r.is_err() {
+        let _ = std::fs::remove_file(out);
+    }
+    r
+}
+
+/// Preprocesses the spec (a spinner on stderr meanwhile) into either controller, printing
+/// what it built.
+fn build(spec: &ValidSpec, dense: bool, limit_bytes: u128) -> Result<Ctrl> {
+    let k = spec.basis.sizes();
+    let spin = progress::spinner("preprocessing");
+    let ctrl = if dense {
+        let t = Instant::now();
+        let c = dense_controller(spec, limit_bytes)?;
+        spin.finish_and_clear();
+        let n: usize = k.iter().product();
+        println!("dense controller: {n} coefficients per tensor (W-hat, Lambda, W(t), grad Phi)");
+        println!(
+            "preprocessing (dense quadrature, {} nodes per axis): {:.3} s",
+            spec.nodes,
+            t.elapsed().as_secs_f64()
+        );
+        Ctrl::Dense(Box::new(c))
+    } else {
+        let pre = compute_what(spec)?;
+        let c = tt_controller(spec, pre.what.clone())?;
+        spin.finish_and_clear();
+        let (lambda, lrep) = c.lambda_half();
+        let cr = &pre.report.cross;
+        println!(
+            "W-hat{}: ranks {:?}, {} parameters (cross: {} evaluations, {} half sweeps, estimated error {:.1e}, {})",
+            how_what(spec),
+            pre.what.ranks(),
+            pre.what.num_params(),
+            cr.evaluations,
+            cr.half_sweeps,
+            cr.estimated_error,
+            cross_verdict(spec, cr)
+        );
+        println!(
+            "Lambda^(1/2): ranks {:?}, {} parameters (estimated error {:.1e})",
+            lambda.ranks(),
+            lambda.num_params(),
+            lrep.estimated_error
+        );
+        let (rl, ry, rg) = c.reference_ranks();
+        println!("max ranks: Lambda^(1/2) {rl}, Lambda^(1/2) W-hat {ry}, Lambda W-hat {rg}");
+        println!(
+            "grad Phi: rank 1, {} parameters; W(t) rank cap {}",
+            k.iter().sum::<usize>(),
+            c.w_max_rank()
+        );
+        let dense = k.iter().map(|&v| v as f64).product::<f64>();
+        // Exact while it fits a double's integers; beyond, three digits (10^19.3 printed as
+        // 18446744073709552000 read as exact).
+        let dense = if dense < 2f64.powi(53) {
+            format!("{dense}")
+        } else {
+            format!("{dense:.2e}")
+        };
+        println!("dense equivalent: {dense} coefficients per tensor");
+        println!("preprocessing: {:.3} s", pre.elapsed.as_secs_f64());
+        Ctrl::Tt(Box::new(c))
+    };
+    Ok(ctrl)
+}
+
 /// How W-hat was computed, for the lines that report it: " by quadrature, N nodes per axis"
 /// or " in closed form".
 fn how_what(spec: &ValidSpec) -> String {
@@ -248,7 +278,12 @@ fn csv_decimals(spec: &ValidSpec) -> (usize, Vec<usize>) {
 /// Writes W-hat's cores as `core_i` arrays of shape (r_{i-1}, K_i, r_i).
 pub fn preprocess(spec_path: &Path, out: &Path) -> Result<()> {
     let spec = specfile::load(spec_path)?;
-    let pre = compute_what(&spec)?;
+    // Created before the cross, so that an unwritable path is said before the wait.
+    let file =
+        std::fs::File::create(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let spin = progress::spinner("preprocessing");
+    let pre = unmade(compute_what(&spec).map_err(Into::into), out)?;
+    drop(spin);
     let un = unnormalised_cores(&pre.what)?;
     let arrays: Vec<(String, Vec<usize>, Vec<f64>)> = un
         .cores()
@@ -262,7 +297,7 @@ pub fn preprocess(spec_path: &Path, out: &Path) -> Result<()> {
             )
         })
         .collect();
-    npz::write(out, &arrays)?;
+    npz::write(file, &arrays).with_context(|| format!("cannot write {}", out.display()))?;
     let cr = &pre.report.cross;
     println!(
         "W-hat{}: ranks {:?}, {} parameters, {:.3} s (cross: estimated error {:.1e}, {}); written to {}",

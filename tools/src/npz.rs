@@ -1,10 +1,8 @@
 //! Minimal NumPy `.npz` writer: a zip (stored, uncompressed) of `.npy` v1.0 arrays of
 //! little-endian f64 in C order.
 
+use anyhow::Result;
 use std::io::Write;
-use std::path::Path;
-
-use anyhow::{Context, Result};
 use zip::write::SimpleFileOptions;
 
 /// One `.npy` file's bytes.
@@ -30,10 +28,8 @@ pub fn npy_bytes(shape: &[usize], data: &[f64]) -> Vec<u8> {
     out
 }
 
-/// Writes named arrays to an `.npz` file.
-pub fn write(path: &Path, arrays: &[(String, Vec<usize>, Vec<f64>)]) -> Result<()> {
-    let file =
-        std::fs::File::create(path).with_context(|| format!("cannot create {}", path.display()))?;
+/// Writes named arrays to `file` as an `.npz` archive.
+pub fn write(file: std::fs::File, arrays: &[(String, Vec<usize>, Vec<f64>)]) -> Result<()> {
     let mut zip = zip::ZipWriter::new(file);
     let opts = SimpleFileOptions::default().compression_method(zip::CompressionMethod::Stored);
     for (name, shape, data) in arrays {

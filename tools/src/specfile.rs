@@ -13,17 +13,27 @@ use serde::Deserialize;
 /// is refused (only `ergodic explore` applies them).
 pub fn load(path: &Path) -> Result<ValidSpec> {
     let spec = load_raw(path)?;
-    let valid = spec
-        .validate()
-        .map_err(|e| anyhow!("{}: {e}", path.display()))?;
-    warn(path, "", &valid);
+    let valid = validate(path, &spec)?;
+    warn(path, "", &spec.reference, &valid);
     Ok(valid)
 }
 
-/// What a valid spec should still hear about (quadrature nodes that miss its mixture), on
-/// stderr; `at` names the part of the file it is about ("" for the spec itself).
-fn warn(path: &Path, at: &str, valid: &ValidSpec) {
-    if let Some(w) = valid.quadrature_warning() {
+/// Validates a spec read from `path`, with a spinner while its samples are fitted (a minute
+/// for 100,000 of them).
+fn validate(path: &Path, spec: &Spec) -> Result<ValidSpec> {
+    let spin = matches!(spec.reference, ReferenceSpec::Samples { .. })
+        .then(|| crate::progress::spinner("fitting the samples"));
+    let valid = spec.validate();
+    drop(spin);
+    valid.map_err(|e| anyhow!("{}: {e}", path.display()))
+}
+
+/// What a valid spec should still hear about (quadrature nodes that miss its mixture,
+/// samples outside its domain), on stderr; `at` names the part of the file it is about (""
+/// for the spec itself), whose reference as written is `reference`.
+fn warn(path: &Path, at: &str, reference: &ReferenceSpec, valid: &ValidSpec) {
+    let samples = reference.samples_warning(&valid.domain);
+    for w in valid.quadrature_warning().into_iter().chain(samples) {
         eprintln!("warning: {}: {at}{w}", path.display());
     }
 }
@@ -32,16 +42,16 @@ fn warn(path: &Path, at: &str, valid: &ValidSpec) {
 /// among equal steps), every error naming the file and the field (`events[3].sigma[1]`).
 pub fn load_with_events(path: &Path) -> Result<(ValidSpec, Vec<Event>)> {
     let (raw, specs) = read_file(path)?;
-    let valid = raw
-        .validate()
-        .map_err(|e| anyhow!("{}: {e}", path.display()))?;
-    warn(path, "", &valid);
+    let valid = validate(path, &raw)?;
+    warn(path, "", &raw.reference, &valid);
     let events =
         events::validate(&specs, &raw, &valid).map_err(|e| anyhow!("{}: {e}", path.display()))?;
     // An update keeps the run's nodes, which may miss the new mixture as a spec's could.
     for e in &events {
-        if let events::Action::Update { spec, .. } = &e.action {
-            warn(path, &format!("events[{}]: ", e.index), spec);
+        if let (events::Action::Update { spec, .. }, EventSpec::Update { reference, .. }) =
+            (&e.action, &specs[e.index])
+        {
+            warn(path, &format!("events[{}]: ", e.index), reference, spec);
         }
     }
     Ok((valid, events))
@@ -51,10 +61,8 @@ pub fn load_with_events(path: &Path) -> Result<(ValidSpec, Vec<Event>)> {
 /// files), and the spec is validated here first so mistakes show with the file's name.
 pub fn load_inline(path: &Path) -> Result<Spec> {
     let mut spec = load_raw(path)?;
-    let valid = spec
-        .validate()
-        .map_err(|e| anyhow!("{}: {e}", path.display()))?;
-    warn(path, "", &valid);
+    let valid = validate(path, &spec)?;
+    warn(path, "", &spec.reference, &valid);
     if let ReferenceSpec::Samples { file, .. } = &mut spec.reference {
         *file = None;
     }

@@ -8,13 +8,13 @@ use crate::common::{GOOD, bin, explore_cmd, tmpdir, write};
 
 fn run_bad(dir: &Path, name: &str, text: &str, extra: &[&str]) -> Output {
     let spec = write(dir, name, text);
-    let o = explore_cmd(&spec, 10, &dir.join("t.csv"))
-        .args(extra)
-        .output()
-        .unwrap();
+    let out = dir.join("t.csv");
+    let o = explore_cmd(&spec, 10, &out).args(extra).output().unwrap();
     let stderr = String::from_utf8_lossy(&o.stderr);
     assert!(!o.status.success(), "{name}: should fail");
     assert!(!stderr.contains("panicked"), "{name}: {stderr}");
+    // Refused before a step, it leaves no trajectory (not even an empty one).
+    assert!(!out.exists(), "{name}: left {}", out.display());
     o
 }
 
@@ -156,6 +156,12 @@ fn bad_specs_fail_with_the_field_and_the_value() {
             &["dynamics", "third_order", "second_order"],
         ),
         (
+            "uniform-with-fields",
+            GOOD.replace("kind = \"gmm\"", "kind = \"uniform\""),
+            &[],
+            &["unknown field", "[reference]"],
+        ),
+        (
             "dense-limit",
             GOOD.replace("k = 8", "k = 200"),
             &["--dense", "--dense-limit-mib", "1"],
@@ -191,6 +197,27 @@ fn bad_specs_fail_with_the_field_and_the_value() {
         &[],
     );
     assert!(stderr(&o).contains("line 3"), "{}", stderr(&o));
+    // An output that cannot be created is said before preprocessing, not after.
+    let spec = write(&dir, "good.toml", GOOD);
+    let o = explore_cmd(&spec, 10, Path::new("/nonexistent/t.csv"))
+        .output()
+        .unwrap();
+    assert!(!o.status.success() && stderr(&o).contains("cannot create /nonexistent/t.csv"));
+    assert!(
+        !String::from_utf8_lossy(&o.stdout).contains("W-hat"),
+        "preprocessed first"
+    );
+    let o = bin()
+        .args(["preprocess"])
+        .arg(&spec)
+        .args(["--out", "/nonexistent/w.npz"])
+        .output()
+        .unwrap();
+    assert!(!o.status.success() && stderr(&o).contains("cannot create /nonexistent/w.npz"));
+    assert!(
+        !String::from_utf8_lossy(&o.stdout).contains("W-hat"),
+        "preprocessed first"
+    );
     // A spec file that does not exist.
     let o = bin()
         .args(["explore", "/nonexistent/spec.toml"])

@@ -195,6 +195,40 @@ fn explore_warns_of_quadrature_nodes_that_miss_the_mixture() {
     }
 }
 
+/// Samples outside the box run (a demonstration strays past an edge) but are said, with
+/// how many and the first; samples inside are not.
+#[test]
+fn explore_warns_of_samples_outside_the_domain() {
+    let dir = tmpdir("samples-outside");
+    let reference = GOOD
+        .split("[reference]")
+        .nth(1)
+        .and_then(|r| r.split("[controller]").next())
+        .unwrap();
+    for (name, rows, warned) in [
+        ("inside", "0.4,0.3\n1.5,0.7\n0.6,0.2\n1.3,0.8\n", false),
+        ("outside", "0.4,0.3\n1500,700\n0.6,0.2\n1.3,0.8\n", true),
+    ] {
+        std::fs::write(dir.join(format!("{name}.csv")), rows).unwrap();
+        let text = GOOD.replace(
+            reference,
+            &format!("\nkind = \"samples\"\nfile = \"{name}.csv\"\ncomponents = 2\n\n"),
+        );
+        let spec = write(&dir, &format!("{name}.toml"), &text);
+        let o = explore_cmd(&spec, 5, &dir.join("t.csv")).output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(o.status.success(), "{err}");
+        assert_eq!(err.contains("warning: "), warned, "{name}: {err}");
+        if warned {
+            assert!(
+                err.contains("reference.samples: 1 of 4 rows lie outside the domain")
+                    && err.contains("samples[1], has x0 = 1500 against [0, 2]"),
+                "{err}"
+            );
+        }
+    }
+}
+
 /// A box of 1e-6 and a time step of 1e-7 keep their digits in the CSV: t rises every row
 /// and x has nine significant digits of its side (with fixed 6 and 9 decimals, t read 0 for
 /// the first rows and x kept three digits).
