@@ -128,7 +128,8 @@ async fn apply(
         tracing::warn!(session, "the new reference: {w}");
     }
     let (ack, done) = oneshot::channel();
-    ctx.enqueue_change(session, stop, Job::Change(Box::new(prepared), ack))?;
+    ctx.enqueue_change(session, stop, Job::Change(Box::new(prepared), ack))
+        .await?;
     match done.await {
         Ok(Ok(())) => {
             tracing::info!(session, what_ranks = ?next.what.ranks(), "reference changed");

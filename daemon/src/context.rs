@@ -265,22 +265,34 @@ impl Context {
         self.enqueue(session, job).map_err(|(e, _)| e)
     }
 
-    /// Hands a reference change to `session`'s worker unless `stop` was raised: checked under
-    /// the registry's lock, under which a delete raises it, so that a change prepared from a
-    /// deleted session never reaches a new session of its id.
-    pub(crate) fn enqueue_change(
+    /// Hands a reference change to `session`'s worker unless `stop` was raised (checked under
+    /// the registry's lock, under which a delete raises it), waiting while its queue is full
+    /// (a change took seconds to prepare; a moment's burst of states must not refuse it). The
+    /// worker is the one of `stop`'s session, so the change never reaches a later session of
+    /// its id.
+    pub(crate) async fn enqueue_change(
         &self,
         session: &str,
         stop: &Cancel,
         job: Job,
     ) -> Result<(), ErrorReply> {
-        let registry = read(&self.registry);
-        if stop.is_cancelled() {
-            return Err(crate::change_queue::stopped(session));
+        let (tx, cell) = {
+            let registry = read(&self.registry);
+            let h = registry
+                .sessions
+                .get(session)
+                .filter(|_| !stop.is_cancelled());
+            let h = h.ok_or_else(|| crate::change_queue::stopped(session))?;
+            (h.tx.clone(), h.cell.clone())
+        };
+        let sent =
+            tokio::task::spawn_blocking(move || Handle::send_waiting(&tx, cell.as_ref(), job))
+                .await
+                .map_err(|e| ErrorReply::new(ErrorCode::Internal, e.to_string()))?;
+        match sent {
+            true => Ok(()),
+            false => Err(crate::change_queue::stopped(session)),
         }
-        registry
-            .enqueue(session, job, &self.counters)
-            .map_err(|(e, _)| e)
     }
 
     /// What the ROS 2 face takes for `session` (refused if it does not exist).

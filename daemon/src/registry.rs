@@ -60,8 +60,9 @@ impl Registry {
         self.sessions.get(session).and_then(|h| h.cell.clone())
     }
 
-    /// Hands `job` to `session`'s worker without waiting. A full queue drops it (counted in
-    /// `dropped`, answered `unavailable`); the refusal hands back the job's query, if any.
+    /// Hands `job` to `session`'s worker without waiting. A full queue drops it (answered
+    /// `unavailable`; a state is counted in `dropped`); the refusal hands back the job's
+    /// query, if any.
     // The error hands the query back for the refusal; boxing it would allocate per step.
     #[allow(clippy::result_large_err)]
     pub(crate) fn enqueue(
@@ -76,11 +77,15 @@ impl Registry {
         match Handle::counted(h.cell.as_ref(), || h.tx.try_send(job)) {
             Ok(()) => Ok(()),
             Err(TrySendError::Full(job) | TrySendError::Disconnected(job)) => {
-                Counters::bump(&counters.dropped);
+                let state = matches!(job, Job::State { .. });
+                if state {
+                    Counters::bump(&counters.dropped);
+                }
+                let what = if state { "state dropped" } else { "try again" };
                 Err((
                     ErrorReply::new(
                         ErrorCode::Unavailable,
-                        format!("session {session:?} has a full queue: state dropped"),
+                        format!("session {session:?} has a full queue: {what}"),
                     ),
                     query_of(job),
                 ))
@@ -188,7 +193,7 @@ mod tests {
     }
 
     #[test]
-    fn a_full_queue_drops_the_job_and_counts_it_and_an_unknown_session_is_named() {
+    fn a_full_queue_refuses_an_admin_job_and_an_unknown_session_is_named() {
         let mut reg = Registry::default();
         let (h, rx) = session(2, 1);
         reg.sessions.insert("a".into(), h);
@@ -196,15 +201,16 @@ mod tests {
         assert!(reg.enqueue("a", info(), &counters).is_ok());
         let (e, query) = reg.enqueue("a", info(), &counters).unwrap_err();
         assert_eq!(e.code, ErrorCode::Unavailable);
-        assert!(e.message.contains("full queue"), "{}", e.message);
+        assert!(e.message.contains("full queue: try again"), "{}", e.message);
         assert!(query.is_none());
-        assert_eq!(counters.dropped.load(Ordering::Relaxed), 1);
+        // `dropped` counts states only.
+        assert_eq!(counters.dropped.load(Ordering::Relaxed), 0);
         // The first job is still there for the worker.
         assert!(matches!(rx.try_recv(), Ok(Job::Info(_))));
         let (e, _) = reg.enqueue("b", info(), &counters).unwrap_err();
         assert_eq!(e.code, ErrorCode::UnknownSession);
         assert_eq!(e.field.as_deref(), Some("session"));
-        assert_eq!(counters.dropped.load(Ordering::Relaxed), 1);
+        assert_eq!(counters.dropped.load(Ordering::Relaxed), 0);
     }
 
     #[test]
