@@ -193,40 +193,62 @@ impl Config {
     /// The keys of `new` that differ from this configuration's and that a reload (SIGHUP)
     /// does not apply: all but `log_level` and `[limits]`, which need a restart.
     pub fn needs_restart(&self, new: &Config) -> Vec<&'static str> {
+        // Every field named, so that a new one fails to compile here until it is sorted into
+        // the reloaded or the restart-only keys.
+        let Config {
+            node,
+            claim_window,
+            keys: prefix,
+            state_dir,
+            snapshot_interval,
+            shutdown_timeout,
+            record,
+            recording,
+            durability,
+            log_failure,
+            step_in_callback,
+            log_level: _,
+            rerun,
+            rerun_recording_id,
+            zenoh,
+            limits: _,
+            ros2,
+            standby,
+        } = self;
         let mut keys = Vec::new();
         let mut differs = |key, changed: bool| {
             if changed {
                 keys.push(key);
             }
         };
-        differs("node", self.node != new.node);
-        differs("claim_window_s", self.claim_window != new.claim_window);
-        differs("prefix", self.keys != new.keys);
-        differs("state_dir", self.state_dir != new.state_dir);
+        differs("node", *node != new.node);
+        differs("claim_window_s", *claim_window != new.claim_window);
+        differs("prefix", *prefix != new.keys);
+        differs("state_dir", *state_dir != new.state_dir);
         differs(
             "snapshot_interval_s",
-            self.snapshot_interval != new.snapshot_interval,
+            *snapshot_interval != new.snapshot_interval,
         );
         differs(
             "shutdown_timeout_s",
-            self.shutdown_timeout != new.shutdown_timeout,
+            *shutdown_timeout != new.shutdown_timeout,
         );
-        differs("record", self.record != new.record);
-        differs("[recording]", self.recording != new.recording);
-        differs("durability", self.durability != new.durability);
-        differs("log_failure", self.log_failure != new.log_failure);
+        differs("record", *record != new.record);
+        differs("[recording]", *recording != new.recording);
+        differs("durability", *durability != new.durability);
+        differs("log_failure", *log_failure != new.log_failure);
         differs(
             "step_in_callback",
-            self.step_in_callback != new.step_in_callback,
+            *step_in_callback != new.step_in_callback,
         );
-        differs("rerun", self.rerun != new.rerun);
+        differs("rerun", *rerun != new.rerun);
         differs(
             "rerun_recording_id",
-            self.rerun_recording_id != new.rerun_recording_id,
+            *rerun_recording_id != new.rerun_recording_id,
         );
-        differs("[zenoh]", self.zenoh != new.zenoh);
-        differs("[ros2]", self.ros2 != new.ros2);
-        differs("[standby]", self.standby != new.standby);
+        differs("[zenoh]", *zenoh != new.zenoh);
+        differs("[ros2]", *ros2 != new.ros2);
+        differs("[standby]", *standby != new.standby);
         keys
     }
 
