@@ -10,7 +10,7 @@ use std::sync::Arc;
 use ergodic_engine::cancel::Cancel;
 use ergodic_protocol::{
     AdminOp, CheckedCreate, CreateSession, ErrorCode, ErrorReply, Message, SessionInfo, SessionRef,
-    check_create_with,
+    check_create_with, check_session,
 };
 use ergodic_session::{Session, compute_what};
 use tokio::sync::oneshot;
@@ -18,6 +18,7 @@ use zenoh::query::Query;
 
 use crate::change_queue::Ask;
 use crate::changes;
+use crate::config::DaemonLimits;
 use crate::context::{Context, owner_down};
 use crate::job::{Handle, Job};
 use crate::registry::{read, unknown, write};
@@ -177,7 +178,8 @@ async fn change(ctx: &Context, session: &str, ask: Ask) -> Result<(), ErrorReply
     changes.ask(session, ask).await
 }
 
-/// Stops a session behind the states already queued and deletes its files.
+/// Stops a session behind the states already queued and deletes its files. Until its
+/// files are gone its id is held, so that a create of the same id waits for the answer.
 async fn delete(ctx: &Context, r: SessionRef) -> Result<Message, ErrorReply> {
     let h = {
         let mut registry = write(&ctx.registry);
@@ -185,14 +187,27 @@ async fn delete(ctx: &Context, r: SessionRef) -> Result<Message, ErrorReply> {
         // Under the lock, so that a change in preparation can no longer be handed over.
         if let Some(h) = &h {
             h.changes.stop();
+            registry.deleting.insert(r.session.clone());
         }
         h
     };
     let Some(h) = h else {
         return Err(unknown(&r.session));
     };
+    let res = stop_deleting(h, &r).await;
+    // The network learns it is gone once its files are.
+    let mut registry = write(&ctx.registry);
+    registry.tokens.remove(&r.session);
+    registry.deleting.remove(&r.session);
+    drop(registry);
+    tracing::info!(session = r.session, "deleted");
+    res
+}
+
+/// Hands the worker its stop (waiting behind the states already queued), waits for the
+/// files to go and the threads to end.
+async fn stop_deleting(h: Handle, r: &SessionRef) -> Result<Message, ErrorReply> {
     let (tx, rx) = oneshot::channel();
-    // Blocking send: a delete waits behind the states already queued.
     let (tx2, cell) = (h.tx.clone(), h.cell.clone());
     let job = Job::Stop {
         delete: true,
@@ -206,18 +221,49 @@ async fn delete(ctx: &Context, r: SessionRef) -> Result<Message, ErrorReply> {
     }
     let res = done(rx, r.clone()).await;
     tokio::task::spawn_blocking(move || h.join()).await.ok();
-    // The network learns it is gone once its files are.
-    write(&ctx.registry).tokens.remove(&r.session);
-    tracing::info!(session = r.session, "deleted");
     res
 }
 
-/// Creates a session: checks the request, takes its id here and on the network,
-/// preprocesses, writes its files and starts its threads.
+/// Creates a session: takes its id here (so that its limit counts it from the start), checks
+/// the request, claims the id on the network, preprocesses, writes its files and starts its
+/// threads.
 async fn create(ctx: Arc<Context>, req: CreateSession) -> Result<Message, ErrorReply> {
+    let id = req.session.clone();
+    check_session(&id).map_err(|e| {
+        ErrorReply::new(ErrorCode::InvalidSpec, e.to_string()).with_field("session")
+    })?;
+    ctx.check_ros_id(&id)?;
+    if let Some(owner) = ctx.cluster.owners(&id).first() {
+        return Err(exists_on(&id, owner));
+    }
+    let limits = read(&ctx.limits).clone();
+    write(&ctx.registry).reserve(&id, limits.max_sessions)?;
+    let result = check_and_build(ctx.clone(), req, &limits).await;
+    let mut reg = write(&ctx.registry);
+    reg.pending.remove(&id);
+    let (handle, info) = result.inspect_err(|_| {
+        // The claim's, if it got that far (no other session of this id holds one).
+        reg.tokens.remove(&id);
+    })?;
+    reg.sessions.insert(id.clone(), handle);
+    tracing::info!(
+        session = id,
+        dims = info.dims,
+        what_ranks = ?info.what_ranks,
+        preprocess_ms = info.preprocess_us / 1000,
+        "created"
+    );
+    Ok(Message::SessionInfo(info))
+}
+
+/// A reserved create's checks, claim and build.
+async fn check_and_build(
+    ctx: Arc<Context>,
+    req: CreateSession,
+    limits: &DaemonLimits,
+) -> Result<(Handle, SessionInfo), ErrorReply> {
     // Stored with its update method named, so a restore steps it the same way.
     let req = ergodic_session::pin_new(req);
-    let limits = read(&ctx.limits).clone();
     // The shutdown's flag, with this create's own time budget: for the samples' fit (up to a
     // minute, so on the blocking pool) and the cross together.
     let cancel = ctx.cancel.with_timeout(limits.max_preprocess);
@@ -235,31 +281,8 @@ async fn create(ctx: Arc<Context>, req: CreateSession) -> Result<Message, ErrorR
     for w in checked.spec.quadrature_warning().into_iter().chain(samples) {
         tracing::warn!(session = checked.session, "{w}");
     }
-    let id = checked.session.clone();
-    ctx.check_ros_id(&id)?;
-    if let Some(owner) = ctx.cluster.owners(&id).first() {
-        return Err(exists_on(&id, owner));
-    }
-    write(&ctx.registry).reserve(&id, limits.max_sessions)?;
-    if let Err(e) = claim(&ctx, &id).await {
-        write(&ctx.registry).pending.remove(&id);
-        return Err(e);
-    }
-    let result = build(ctx.clone(), checked, req, limits.queue_depth, cancel).await;
-    let mut reg = write(&ctx.registry);
-    reg.pending.remove(&id);
-    let (handle, info) = result.inspect_err(|_| {
-        reg.tokens.remove(&id);
-    })?;
-    reg.sessions.insert(id.clone(), handle);
-    tracing::info!(
-        session = id,
-        dims = info.dims,
-        what_ranks = ?info.what_ranks,
-        preprocess_ms = info.preprocess_us / 1000,
-        "created"
-    );
-    Ok(Message::SessionInfo(info))
+    claim(&ctx, &checked.session).await?;
+    build(ctx.clone(), checked, req, limits.queue_depth, cancel).await
 }
 
 /// Claims `id` on the network: declares this daemon's token for it and, when other daemons

@@ -45,6 +45,11 @@ impl Changes {
         self.stop.cancel();
     }
 
+    /// Whether `stop` is this queue's token: the change it belongs to is this session's.
+    pub(crate) fn is_of(&self, stop: &Cancel) -> bool {
+        self.stop.same(stop)
+    }
+
     /// Queues `ask` and waits until it took effect (or was refused).
     pub(crate) async fn ask(&self, session: &str, ask: Ask) -> Result<(), ErrorReply> {
         let (reply, rx) = oneshot::channel();

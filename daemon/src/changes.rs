@@ -108,13 +108,13 @@ async fn apply(
         (l.request.clone(), l.max_preprocess)
     };
     let cancel = stop.with_timeout(budget);
-    if let ReferenceChange::Update(u) = &change
-        && let Some(w) = u.reference.samples_warning(&current.checked.spec.domain)
-    {
-        tracing::warn!(session, "the new reference: {w}");
-    }
-    let from = current.clone();
-    let prepared = tokio::task::spawn_blocking(move || prepare(&from, change, &limits, &cancel))
+    // Said once the update passed its checks, as a create's.
+    let samples = match &change {
+        ReferenceChange::Update(u) => u.reference.samples_warning(&current.checked.spec.domain),
+        ReferenceChange::Absences(_) => None,
+    };
+    let (from, c) = (current.clone(), cancel.clone());
+    let prepared = tokio::task::spawn_blocking(move || prepare(&from, change, &limits, &c))
         .await
         .map_err(|e| ErrorReply::new(ErrorCode::Internal, e.to_string()))?
         .map_err(
@@ -124,11 +124,17 @@ async fn apply(
             },
         )?;
     let next = prepared.current().clone();
-    if let Some(w) = next.checked.spec.quadrature_warning() {
+    for w in next
+        .checked
+        .spec
+        .quadrature_warning()
+        .into_iter()
+        .chain(samples)
+    {
         tracing::warn!(session, "the new reference: {w}");
     }
     let (ack, done) = oneshot::channel();
-    ctx.enqueue_change(session, stop, Job::Change(Box::new(prepared), ack))
+    ctx.enqueue_change(session, stop, &cancel, Job::Change(Box::new(prepared), ack))
         .await?;
     match done.await {
         Ok(Ok(())) => {

@@ -5,6 +5,7 @@
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
+use std::sync::mpsc::TrySendError;
 use std::sync::{Arc, RwLock};
 use std::time::{Duration, Instant};
 
@@ -28,6 +29,9 @@ use crate::stats::{Clock, Counters};
 use crate::wire::{Publishers, declare_ros};
 use crate::worker::spawn;
 use crate::writer::Files;
+
+/// How long a reference change waits before it tries a full queue again.
+const CHANGE_RETRY: Duration = Duration::from_millis(1);
 
 /// The daemon's shared state.
 pub(crate) struct Context {
@@ -265,33 +269,51 @@ impl Context {
         self.enqueue(session, job).map_err(|(e, _)| e)
     }
 
-    /// Hands a reference change to `session`'s worker unless `stop` was raised (checked under
-    /// the registry's lock, under which a delete raises it), waiting while its queue is full
-    /// (a change took seconds to prepare; a moment's burst of states must not refuse it). The
-    /// worker is the one of `stop`'s session, so the change never reaches a later session of
-    /// its id.
+    /// Hands a reference change to the worker of `stop`'s session (never to a later session
+    /// of its id), retrying while its queue is full: a change took seconds to prepare, and a
+    /// moment's burst of states must not refuse it. Gives up, answered `unavailable`, once
+    /// `budget` (its token, `stop` with the change's deadline) stops: at the session's delete,
+    /// the shutdown, or the deadline with the queue still full.
+    // A full queue hands the job back to retry (as `Registry::enqueue`'s refusal does).
+    #[allow(clippy::result_large_err)]
     pub(crate) async fn enqueue_change(
         &self,
         session: &str,
         stop: &Cancel,
-        job: Job,
+        budget: &Cancel,
+        mut job: Job,
     ) -> Result<(), ErrorReply> {
-        let (tx, cell) = {
-            let registry = read(&self.registry);
-            let h = registry
-                .sessions
-                .get(session)
-                .filter(|_| !stop.is_cancelled());
-            let h = h.ok_or_else(|| crate::change_queue::stopped(session))?;
-            (h.tx.clone(), h.cell.clone())
-        };
-        let sent =
-            tokio::task::spawn_blocking(move || Handle::send_waiting(&tx, cell.as_ref(), job))
-                .await
-                .map_err(|e| ErrorReply::new(ErrorCode::Internal, e.to_string()))?;
-        match sent {
-            true => Ok(()),
-            false => Err(crate::change_queue::stopped(session)),
+        loop {
+            {
+                let registry = read(&self.registry);
+                let h = registry
+                    .sessions
+                    .get(session)
+                    .filter(|h| h.changes.is_of(stop));
+                let Some(h) = h.filter(|_| !stop.is_cancelled()) else {
+                    return Err(crate::change_queue::stopped(session));
+                };
+                match Handle::counted(h.cell.as_ref(), || h.tx.try_send(job)) {
+                    Ok(()) => return Ok(()),
+                    Err(TrySendError::Full(j)) => job = j,
+                    Err(TrySendError::Disconnected(_)) => {
+                        return Err(crate::change_queue::stopped(session));
+                    }
+                }
+            }
+            if budget.check().is_err() {
+                return Err(match stop.is_cancelled() {
+                    true => crate::change_queue::stopped(session),
+                    false => ErrorReply::new(
+                        ErrorCode::Unavailable,
+                        format!(
+                            "session {session:?} kept a full queue until the change's time \
+                             budget (limits.max_preprocess_s) ran out: nothing changed, try again"
+                        ),
+                    ),
+                });
+            }
+            tokio::time::sleep(CHANGE_RETRY).await;
         }
     }
 

@@ -1,6 +1,6 @@
 //! The daemon's sessions: the running ones by id (their [`Handle`]s) and the ids being
-//! created, and handing a job to a session's bounded queue (a full queue drops the job and
-//! counts it).
+//! created or deleted, and handing a job to a session's bounded queue (a full queue refuses
+//! the job; a state dropped so is counted).
 
 use std::collections::{HashMap, HashSet};
 use std::sync::atomic::Ordering;
@@ -22,6 +22,8 @@ pub(crate) struct Registry {
     pub(crate) sessions: HashMap<String, Handle>,
     /// Ids whose create is still running (taken, and counted against the limit).
     pub(crate) pending: HashSet<String>,
+    /// Ids whose delete is still running (their files and token not yet gone).
+    pub(crate) deleting: HashSet<String>,
     /// The liveliness token that tells the network this daemon owns a session (held from a
     /// create's claim or a restore until the session is deleted or the daemon stops).
     pub(crate) tokens: HashMap<String, zenoh::liveliness::LivelinessToken>,
@@ -76,7 +78,14 @@ impl Registry {
         };
         match Handle::counted(h.cell.as_ref(), || h.tx.try_send(job)) {
             Ok(()) => Ok(()),
-            Err(TrySendError::Full(job) | TrySendError::Disconnected(job)) => {
+            Err(TrySendError::Disconnected(job)) => Err((
+                ErrorReply::new(
+                    ErrorCode::Unavailable,
+                    format!("session {session:?} stopped: its worker is gone"),
+                ),
+                query_of(job),
+            )),
+            Err(TrySendError::Full(job)) => {
                 let state = matches!(job, Job::State { .. });
                 if state {
                     Counters::bump(&counters.dropped);
@@ -108,6 +117,16 @@ impl Registry {
                 format!(
                     "session {id:?} is being created by another request: wait for its answer, \
                      or pick another id"
+                ),
+            )
+            .with_field("session"));
+        }
+        if self.deleting.contains(id) {
+            return Err(ErrorReply::new(
+                ErrorCode::SessionExists,
+                format!(
+                    "session {id:?} is being deleted: wait for the delete's answer, or pick \
+                     another id"
                 ),
             )
             .with_field("session"));
@@ -229,6 +248,15 @@ mod tests {
         // A create still running is named as such: a delete of it would be unknown_session.
         let pending = reg.reserve("m", 3).unwrap_err().message;
         assert!(pending.contains("is being created"), "{pending}");
+        // So is an id whose delete is still removing its files and token.
+        reg.deleting.insert("d".into());
+        let deleting = reg.reserve("d", 9).unwrap_err();
+        assert_eq!(deleting.code, ErrorCode::SessionExists);
+        assert!(
+            deleting.message.contains("is being deleted"),
+            "{deleting:?}"
+        );
+        reg.deleting.remove("d");
         reg.reserve("n", 3).unwrap();
         let full = reg.reserve("o", 3).unwrap_err();
         assert_eq!(full.code, ErrorCode::TooLarge);

@@ -813,8 +813,8 @@ fn huge_create(id: &str) -> CreateSession {
 }
 
 /// A delete during an update's preprocessing stops it: the update is answered `unavailable`
-/// at once rather than after its cross, and a new session of the same id keeps its own
-/// reference (the change prepared from the old one never reaches it).
+/// at once rather than after its cross (minutes), and the id can be created again at once, a
+/// session like any other.
 #[test]
 fn a_delete_stops_the_update_being_prepared() {
     let rt = runtime();

@@ -71,6 +71,11 @@ impl Cancel {
         }
     }
 
+    /// Whether `other` is this token or a clone of it (the same flag, whatever the deadline).
+    pub fn same(&self, other: &Cancel) -> bool {
+        Arc::ptr_eq(&self.flag, &other.flag)
+    }
+
     /// Raises the flag: every clone's next [`check`](Self::check) fails.
     pub fn cancel(&self) {
         self.flag.store(true, Ordering::Relaxed);

@@ -105,6 +105,7 @@ fn field_err(field: String, value: impl std::fmt::Display, why: impl Into<String
         field,
         value: value.to_string(),
         why: why.into(),
+        stopped: None,
     }
 }
 

@@ -5,7 +5,7 @@
 use serde::{Deserialize, Serialize};
 use thiserror::Error;
 
-use crate::cancel::Cancel;
+use crate::cancel::{Cancel, Stopped};
 use crate::control::{ControlError, Dynamics, DynamicsKind, SpeedUnits, WUpdate, default_damping};
 use crate::density::{DensityError, FitOptions, Gmm};
 use crate::spectral::{CosineBasis, Domain, Marginals, Resolution};
@@ -224,6 +224,9 @@ pub struct SpecError {
     pub value: String,
     /// What is wrong.
     pub why: String,
+    /// Set when nothing was wrong but the samples' fit was stopped
+    /// ([`Spec::validate_with`]'s token): why it stopped.
+    pub stopped: Option<Stopped>,
 }
 
 /// Above this share of a mixture's marginal mass missed on some axis, a rule of quadrature
@@ -351,6 +354,7 @@ fn err(
         field: field.into(),
         value: value.to_string(),
         why: why.into(),
+        stopped: None,
     }
 }
 
@@ -472,8 +476,8 @@ impl Spec {
     }
 
     /// [`validate`](Self::validate), with the samples' fit (up to a minute for 100,000
-    /// samples and 32 components) stopped by `cancel` between two EM iterations: then the
-    /// error is on `reference.samples`, and `cancel.check()` says why it stopped.
+    /// samples and 32 components) stopped by `cancel` between two of its passes: then the
+    /// error is on `reference.samples`, with [`SpecError::stopped`] saying why.
     pub fn validate_with(&self, cancel: &Cancel) -> Result<ValidSpec, SpecError> {
         let d = self.domain.lower.len();
         if d == 0 || d > limits::MAX_DIM {
@@ -736,8 +740,12 @@ impl Spec {
                     cancel: cancel.clone(),
                     ..FitOptions::default()
                 };
-                let (fit, _) = Gmm::fit(&unit, &opts).map_err(|e| {
-                    err(
+                let (fit, _) = Gmm::fit(&unit, &opts).map_err(|e| SpecError {
+                    stopped: match e {
+                        DensityError::Stopped(why) => Some(why),
+                        _ => None,
+                    },
+                    ..err(
                         "reference.samples",
                         format!("{} rows", samples.len()),
                         e.to_string(),

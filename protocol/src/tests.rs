@@ -541,4 +541,42 @@ fn a_uniform_reference_refuses_fields_and_reads_as_before() {
     assert!(e.contains("unknown field `weights`"), "{e}");
 }
 
+/// A stopped samples fit is refused as a stop (`unavailable` at a shutdown, `too_large`
+/// past the budget), and a spec that is wrong is `invalid_spec` whatever the token says.
+#[test]
+fn a_stopped_fit_is_a_stop_and_a_bad_spec_stays_invalid() {
+    use ergodic_engine::cancel::Cancel;
+    let samples = |rows: Vec<Vec<f64>>| ReferenceSpec::Samples {
+        file: None,
+        samples: Some(rows),
+        components: Some(2),
+        regularization: None,
+        seed: None,
+    };
+    let mut rng = Rng::new(3);
+    let good: Vec<Vec<f64>> = (0..200).map(|_| vecf(&mut rng, 2)).collect();
+    let req = |reference| CreateSession {
+        session: "s".into(),
+        spec: spec(2).with_reference(reference),
+        orientation: None,
+    };
+    let limits = Limits::default();
+    assert!(check_create_with(&req(samples(good.clone())), &limits, &Cancel::new()).is_ok());
+    let cancelled = Cancel::new();
+    cancelled.cancel();
+    let past = Cancel::never().with_deadline(std::time::Instant::now());
+    for (cancel, code) in [
+        (&cancelled, ErrorCode::Unavailable),
+        (&past, ErrorCode::TooLarge),
+    ] {
+        let e = check_create_with(&req(samples(good.clone())), &limits, cancel).unwrap_err();
+        assert_eq!(e.code, code, "{}", e.message);
+        let mut bad = good.clone();
+        bad[7].push(0.5);
+        let e = check_create_with(&req(samples(bad)), &limits, cancel).unwrap_err();
+        assert_eq!(e.code, ErrorCode::InvalidSpec, "{}", e.message);
+        assert_eq!(e.field.as_deref(), Some("reference.samples[7]"));
+    }
+}
+
 // README.md's examples and edge cases are checked by tests/conformance.rs.

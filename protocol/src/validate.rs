@@ -217,12 +217,10 @@ pub fn check_create_with(
         }
         _ => {}
     }
-    let valid = spec
-        .validate_with(cancel)
-        .map_err(|e| match cancel.check() {
-            Err(why) => stopped_reply(why),
-            Ok(()) => ErrorReply::new(ErrorCode::InvalidSpec, e.to_string()).with_field(e.field),
-        })?;
+    let valid = spec.validate_with(cancel).map_err(|e| match e.stopped {
+        Some(why) => stopped_reply(why),
+        None => ErrorReply::new(ErrorCode::InvalidSpec, e.to_string()).with_field(e.field),
+    })?;
     // Defaults filled in by validation must respect the limits too.
     if valid.nodes > limits.max_nodes && spec.basis.quadrature.is_none() {
         return Err(ErrorReply::new(

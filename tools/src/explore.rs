@@ -1,6 +1,7 @@
 //! `ergodic explore` and `ergodic preprocess`; explore applies the spec file's `[[events]]`
 //! (a new reference, a look that saw nothing) before their steps, to either controller.
 
+use std::fs::{File, OpenOptions};
 use std::io::{BufWriter, Write};
 use std::path::Path;
 use std::time::Instant;
@@ -38,13 +39,11 @@ pub fn run(
     }
     let d = spec.basis.dim();
     let limit_bytes = limit_mib as u128 * 1024 * 1024;
-    // Created before preprocessing, so that an unwritable path is said before the wait.
-    let file =
-        std::fs::File::create(out).with_context(|| format!("cannot create {}", out.display()))?;
-    let mut ctrl = unmade(build(&spec, dense, limit_bytes), out)?;
+    let output = Output::open(out)?;
+    let mut ctrl = output.unmade(build(&spec, dense, limit_bytes))?;
     let digits = csv_decimals(&spec);
     let mut pending = events.iter().peekable();
-    let mut w = BufWriter::new(file);
+    let mut w = BufWriter::new(output.begin()?);
     let mut header = String::from("step,t");
     for i in 0..d {
         header.push_str(&format!(",x{i}"));
@@ -184,13 +183,50 @@ fn file_stem(p: &Path) -> String {
         .unwrap_or_else(|| "traj".into())
 }
 
-/// `r`, removing the output file created for it when it is an error: nothing was written to
-/// it yet, and an empty file would read as a run of no steps.
-fn unmade<T>(r: Result<T>, out: &Path) -> Result<T> {
-    if r.is_err() {
-        let _ = std::fs::remove_file(out);
+/// An output file opened before the wait without truncating it, so that an unwritable path
+/// is said first and a run that fails before writing leaves an earlier output as it was.
+struct Output<'a> {
+    path: &'a Path,
+    file: File,
+    /// Whether this run created it (then a failure before writing removes it).
+    created: bool,
+}
+
+impl<'a> Output<'a> {
+    fn open(path: &'a Path) -> Result<Self> {
+        let existed = path.symlink_metadata().is_ok();
+        let file = OpenOptions::new()
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(path)
+            .with_context(|| format!("cannot create {}", path.display()))?;
+        Ok(Self {
+            path,
+            file,
+            created: !existed,
+        })
     }
-    r
+
+    /// `r`, or its error after removing the file if this run created it: nothing is in it,
+    /// and an empty file would read as a run of no steps.
+    fn unmade<T>(&self, r: Result<T>) -> Result<T> {
+        if r.is_err() && self.created {
+            let _ = std::fs::remove_file(self.path);
+        }
+        r
+    }
+
+    /// The file, emptied (a regular one; a pipe or a device is written as it is), for the
+    /// run's output.
+    fn begin(&self) -> Result<&File> {
+        let emptied = match self.file.metadata() {
+            Ok(m) if m.is_file() => self.file.set_len(0),
+            _ => Ok(()),
+        };
+        emptied.with_context(|| format!("cannot write {}", self.path.display()))?;
+        Ok(&self.file)
+    }
 }
 
 /// Preprocesses the spec (a spinner on stderr meanwhile) into either controller, printing
@@ -278,13 +314,11 @@ fn csv_decimals(spec: &ValidSpec) -> (usize, Vec<usize>) {
 /// Writes W-hat's cores as `core_i` arrays of shape (r_{i-1}, K_i, r_i).
 pub fn preprocess(spec_path: &Path, out: &Path) -> Result<()> {
     let spec = specfile::load(spec_path)?;
-    // Created before the cross, so that an unwritable path is said before the wait.
-    let file =
-        std::fs::File::create(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let output = Output::open(out)?;
     let spin = progress::spinner("preprocessing");
-    let pre = unmade(compute_what(&spec).map_err(Into::into), out)?;
+    let pre = output.unmade(compute_what(&spec).map_err(Into::into))?;
     drop(spin);
-    let un = unnormalised_cores(&pre.what)?;
+    let un = output.unmade(unnormalised_cores(&pre.what).map_err(Into::into))?;
     let arrays: Vec<(String, Vec<usize>, Vec<f64>)> = un
         .cores()
         .iter()
@@ -297,7 +331,8 @@ pub fn preprocess(spec_path: &Path, out: &Path) -> Result<()> {
             )
         })
         .collect();
-    npz::write(file, &arrays).with_context(|| format!("cannot write {}", out.display()))?;
+    let written = output.begin().and_then(|f| npz::write(f, &arrays));
+    output.unmade(written.with_context(|| format!("cannot write {}", out.display())))?;
     let cr = &pre.report.cross;
     println!(
         "W-hat{}: ranks {:?}, {} parameters, {:.3} s (cross: estimated error {:.1e}, {}); written to {}",

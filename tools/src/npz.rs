@@ -2,7 +2,7 @@
 //! little-endian f64 in C order.
 
 use anyhow::Result;
-use std::io::Write;
+use std::io::{Seek, Write};
 use zip::write::SimpleFileOptions;
 
 /// One `.npy` file's bytes.
@@ -29,7 +29,7 @@ pub fn npy_bytes(shape: &[usize], data: &[f64]) -> Vec<u8> {
 }
 
 /// Writes named arrays to `file` as an `.npz` archive.
-pub fn write(file: std::fs::File, arrays: &[(String, Vec<usize>, Vec<f64>)]) -> Result<()> {
+pub fn write(file: impl Write + Seek, arrays: &[(String, Vec<usize>, Vec<f64>)]) -> Result<()> {
     let mut zip = zip::ZipWriter::new(file);
     let opts = SimpleFileOptions::default().compression_method(zip::CompressionMethod::Stored);
     for (name, shape, data) in arrays {

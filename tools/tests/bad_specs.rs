@@ -218,6 +218,16 @@ fn bad_specs_fail_with_the_field_and_the_value() {
         !String::from_utf8_lossy(&o.stdout).contains("W-hat"),
         "preprocessed first"
     );
+    // A run that fails in preprocessing leaves an earlier output as it was.
+    let kept = dir.join("kept.csv");
+    std::fs::write(&kept, "an earlier run\n").unwrap();
+    let big = write(&dir, "big.toml", &GOOD.replace("k = 8", "k = 200"));
+    let o = explore_cmd(&big, 10, &kept)
+        .args(["--dense", "--dense-limit-mib", "1"])
+        .output()
+        .unwrap();
+    assert!(!o.status.success(), "{}", stderr(&o));
+    assert_eq!(std::fs::read_to_string(&kept).unwrap(), "an earlier run\n");
     // A spec file that does not exist.
     let o = bin()
         .args(["explore", "/nonexistent/spec.toml"])

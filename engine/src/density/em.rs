@@ -27,8 +27,9 @@ pub struct FitOptions {
     pub max_iterations: usize,
     /// Stop when the mean log-likelihood changes by less than this, relatively.
     pub tolerance: f64,
-    /// Checked before every EM iteration: a fit of many samples can take a minute, and a
-    /// daemon must be able to stop it ([`DensityError::Stopped`]). Never, by default.
+    /// Checked before the start's Lloyd passes and every EM iteration: a fit of many samples
+    /// can take a minute, and a daemon must be able to stop it ([`DensityError::Stopped`]).
+    /// Never, by default.
     pub cancel: Cancel,
 }
 
@@ -172,6 +173,7 @@ fn initialise(
     reg: f64,
     global: &[Vec<f64>],
     rng: &mut Rng,
+    cancel: &Cancel,
 ) -> Result<Gmm, DensityError> {
     let (n, d) = (samples.len(), global.len());
     let mut centers = vec![samples[rng.below(n)].clone()];
@@ -206,6 +208,7 @@ fn initialise(
     };
     let mut assign = vec![usize::MAX; n];
     for _ in 0..LLOYD_ITERATIONS {
+        cancel.check().map_err(DensityError::Stopped)?;
         let mut changed = false;
         for (a, x) in assign.iter_mut().zip(samples) {
             let c = nearest(x, &centers);
@@ -312,7 +315,8 @@ impl Gmm {
             return Err(DensityError::DegenerateSamples);
         }
         let mut rng = Rng::new(options.seed);
-        let mut g = initialise(samples, k, reg, &global, &mut rng)?;
+        options.cancel.check().map_err(DensityError::Stopped)?;
+        let mut g = initialise(samples, k, reg, &global, &mut rng, &options.cancel)?;
         let (mut resp, mut lse) = (vec![0.0; n * k], vec![0.0; n]);
         let (mut prev, mut reseeded, mut iterations, mut converged) =
             (None::<f64>, false, 0, false);
