@@ -21,7 +21,7 @@ use crate::changes;
 use crate::config::DaemonLimits;
 use crate::context::{Context, owner_down};
 use crate::job::{Handle, Job};
-use crate::registry::{read, unknown, write};
+use crate::registry::{in_transition, read, unknown, write};
 use crate::store::{SessionDir, TrainData, WhatFile};
 use crate::wire::{decode_payload, reply};
 use crate::writer::Files;
@@ -179,7 +179,7 @@ async fn change(ctx: &Context, session: &str, ask: Ask) -> Result<(), ErrorReply
 }
 
 /// Stops a session behind the states already queued and deletes its files. Until its
-/// files are gone its id is held, so that a create of the same id waits for the answer.
+/// files are gone its id is held: a create of the same id is refused until then.
 async fn delete(ctx: &Context, r: SessionRef) -> Result<Message, ErrorReply> {
     let h = {
         let mut registry = write(&ctx.registry);
@@ -194,7 +194,7 @@ async fn delete(ctx: &Context, r: SessionRef) -> Result<Message, ErrorReply> {
     let Some(h) = h else {
         return Err(unknown(&r.session));
     };
-    let res = stop_deleting(h, &r).await;
+    let res = stop_deleting(ctx, h, &r).await;
     // The network learns it is gone once its files are.
     let mut registry = write(&ctx.registry);
     registry.tokens.remove(&r.session);
@@ -205,8 +205,9 @@ async fn delete(ctx: &Context, r: SessionRef) -> Result<Message, ErrorReply> {
 }
 
 /// Hands the worker its stop (waiting behind the states already queued), waits for the
-/// files to go and the threads to end.
-async fn stop_deleting(h: Handle, r: &SessionRef) -> Result<Message, ErrorReply> {
+/// files to go and the threads to end. A worker already gone cannot remove them: they are
+/// removed here, so that the deleted session does not come back at the next start.
+async fn stop_deleting(ctx: &Context, h: Handle, r: &SessionRef) -> Result<Message, ErrorReply> {
     let (tx, rx) = oneshot::channel();
     let (tx2, cell) = (h.tx.clone(), h.cell.clone());
     let job = Job::Stop {
@@ -217,6 +218,14 @@ async fn stop_deleting(h: Handle, r: &SessionRef) -> Result<Message, ErrorReply>
         .await
         .map_err(|e| ErrorReply::new(ErrorCode::Internal, e.to_string()))?;
     if !sent {
+        let dir = SessionDir::new(&ctx.state_dir, &r.session);
+        let removed = tokio::task::spawn_blocking(move || dir.remove()).await;
+        if let Ok(Err(e)) = removed {
+            tracing::error!(
+                session = r.session,
+                "deleting a stopped session's files: {e}"
+            );
+        }
         return Err(gone(&r.session));
     }
     let res = done(rx, r.clone()).await;
@@ -238,11 +247,18 @@ async fn create(ctx: Arc<Context>, req: CreateSession) -> Result<Message, ErrorR
     }
     let limits = read(&ctx.limits).clone();
     write(&ctx.registry).reserve(&id, limits.max_sessions)?;
-    let result = check_and_build(ctx.clone(), req, &limits).await;
+    let (checked, req, cancel) = match check_and_claim(&ctx, req, &limits).await {
+        Ok(c) => c,
+        Err(e) => {
+            write(&ctx.registry).pending.remove(&id);
+            return Err(e);
+        }
+    };
+    let result = build(ctx.clone(), checked, req, limits.queue_depth, cancel).await;
     let mut reg = write(&ctx.registry);
     reg.pending.remove(&id);
     let (handle, info) = result.inspect_err(|_| {
-        // The claim's, if it got that far (no other session of this id holds one).
+        // The claim's token (reserve refused an id with one, and claim one it found).
         reg.tokens.remove(&id);
     })?;
     reg.sessions.insert(id.clone(), handle);
@@ -256,12 +272,13 @@ async fn create(ctx: Arc<Context>, req: CreateSession) -> Result<Message, ErrorR
     Ok(Message::SessionInfo(info))
 }
 
-/// A reserved create's checks, claim and build.
-async fn check_and_build(
-    ctx: Arc<Context>,
+/// A reserved create's checks (the samples' fit on the blocking pool) and claim: the checked
+/// request, the request as stored, and the token its preprocessing runs under.
+async fn check_and_claim(
+    ctx: &Context,
     req: CreateSession,
     limits: &DaemonLimits,
-) -> Result<(Handle, SessionInfo), ErrorReply> {
+) -> Result<(CheckedCreate, CreateSession, Cancel), ErrorReply> {
     // Stored with its update method named, so a restore steps it the same way.
     let req = ergodic_session::pin_new(req);
     // The shutdown's flag, with this create's own time budget: for the samples' fit (up to a
@@ -281,8 +298,8 @@ async fn check_and_build(
     for w in checked.spec.quadrature_warning().into_iter().chain(samples) {
         tracing::warn!(session = checked.session, "{w}");
     }
-    claim(&ctx, &checked.session).await?;
-    build(ctx.clone(), checked, req, limits.queue_depth, cancel).await
+    claim(ctx, &checked.session).await?;
+    Ok((checked, req, cancel))
 }
 
 /// Claims `id` on the network: declares this daemon's token for it and, when other daemons
@@ -304,7 +321,12 @@ async fn claim(ctx: &Context, id: &str) -> Result<(), ErrorReply> {
             return Err(exists_on(id, first));
         }
     }
-    write(&ctx.registry).tokens.insert(id.to_string(), token);
+    let mut registry = write(&ctx.registry);
+    if registry.tokens.contains_key(id) {
+        // A standby's takeover of the id began meanwhile: its token stays, this one goes.
+        return Err(in_transition(id));
+    }
+    registry.tokens.insert(id.to_string(), token);
     Ok(())
 }
 

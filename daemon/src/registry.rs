@@ -39,6 +39,16 @@ pub(crate) fn write<T>(l: &RwLock<T>) -> RwLockWriteGuard<'_, T> {
     l.write().unwrap_or_else(|e| e.into_inner())
 }
 
+/// The refusal of a create whose id has this daemon's token without a session: a restore or
+/// a standby's takeover of it is under way.
+pub(crate) fn in_transition(id: &str) -> ErrorReply {
+    ErrorReply::new(
+        ErrorCode::SessionExists,
+        format!("session {id:?} is being restored or taken over here: wait, or pick another id"),
+    )
+    .with_field("session")
+}
+
 /// The refusal of a request for a session this daemon does not hold.
 pub(crate) fn unknown(session: &str) -> ErrorReply {
     let message = match check_session(session) {
@@ -121,6 +131,9 @@ impl Registry {
             )
             .with_field("session"));
         }
+        if self.tokens.contains_key(id) {
+            return Err(in_transition(id));
+        }
         if self.deleting.contains(id) {
             return Err(ErrorReply::new(
                 ErrorCode::SessionExists,
@@ -145,9 +158,9 @@ impl Registry {
         Ok(())
     }
 
-    /// Whether `id` runs here or is being created here.
+    /// Whether `id` runs here or is being created or deleted here.
     pub(crate) fn holds(&self, id: &str) -> bool {
-        self.sessions.contains_key(id) || self.pending.contains(id)
+        self.sessions.contains_key(id) || self.pending.contains(id) || self.deleting.contains(id)
     }
 
     /// Sessions running or being created.

@@ -331,8 +331,10 @@ pub fn preprocess(spec_path: &Path, out: &Path) -> Result<()> {
             )
         })
         .collect();
-    let written = output.begin().and_then(|f| npz::write(f, &arrays));
-    output.unmade(written.with_context(|| format!("cannot write {}", out.display())))?;
+    let written = output.begin().and_then(|f| {
+        npz::write(f, &arrays).with_context(|| format!("cannot write {}", out.display()))
+    });
+    output.unmade(written)?;
     let cr = &pre.report.cross;
     println!(
         "W-hat{}: ranks {:?}, {} parameters, {:.3} s (cross: estimated error {:.1e}, {}); written to {}",

@@ -18,14 +18,10 @@ pub fn load(path: &Path) -> Result<ValidSpec> {
     Ok(valid)
 }
 
-/// Validates a spec read from `path`, with a spinner while its samples are fitted (a minute
-/// for 100,000 of them).
+/// Validates a spec read from `path`, its errors naming the file.
 fn validate(path: &Path, spec: &Spec) -> Result<ValidSpec> {
-    let spin = matches!(spec.reference, ReferenceSpec::Samples { .. })
-        .then(|| crate::progress::spinner("fitting the samples"));
-    let valid = spec.validate();
-    drop(spin);
-    valid.map_err(|e| anyhow!("{}: {e}", path.display()))
+    spec.validate()
+        .map_err(|e| anyhow!("{}: {e}", path.display()))
 }
 
 /// What a valid spec should still hear about (quadrature nodes that miss its mixture,

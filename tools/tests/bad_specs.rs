@@ -226,7 +226,11 @@ fn bad_specs_fail_with_the_field_and_the_value() {
         .args(["--dense", "--dense-limit-mib", "1"])
         .output()
         .unwrap();
-    assert!(!o.status.success(), "{}", stderr(&o));
+    assert!(
+        !o.status.success() && stderr(&o).contains("limit"),
+        "{}",
+        stderr(&o)
+    );
     assert_eq!(std::fs::read_to_string(&kept).unwrap(), "an earlier run\n");
     // A spec file that does not exist.
     let o = bin()
