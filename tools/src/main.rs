@@ -50,7 +50,8 @@ enum Command {
         /// summary, and with --plot its point).
         #[arg(long, default_value_t = 10_000, value_parser = parse_steps)]
         steps: usize,
-        /// Output CSV: step,t,x0,...,x{d-1},metric.
+        /// Output CSV: step,t,x0,...,x{d-1},metric. Opened before preprocessing; a run that
+        /// fails before its first step leaves an earlier file there as it was.
         #[arg(long, default_value = "traj.csv")]
         out: PathBuf,
         /// Run the dense Algorithm 1 instead of the TT controller (d <= 7).
