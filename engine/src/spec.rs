@@ -325,10 +325,11 @@ impl ReferenceSpec {
         let (row, (j, v)) = out.next()?;
         let n = 1 + out.count();
         Some(format!(
-            "reference.samples: {n} of {} rows lie outside the domain (the first, \
+            "reference.samples: {n} of {} rows {} outside the domain (the first, \
              reference.samples[{row}], has x{j} = {} against [{}, {}]); the mixture is fitted to them all, and the mass it puts \
              outside the domain is never explored: are the samples in the domain's units?",
             rows.len(),
+            if n == 1 { "lies" } else { "lie" },
             short(v),
             short(domain.lower()[j]),
             short(domain.upper()[j]),

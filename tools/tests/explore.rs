@@ -221,7 +221,7 @@ fn explore_warns_of_samples_outside_the_domain() {
         assert_eq!(err.contains("warning: "), warned, "{name}: {err}");
         if warned {
             assert!(
-                err.contains("reference.samples: 1 of 4 rows lie outside the domain")
+                err.contains("reference.samples: 1 of 4 rows lies outside the domain")
                     && err.contains("samples[1], has x0 = 1500 against [0, 2]"),
                 "{err}"
             );
