@@ -247,21 +247,16 @@ async fn create(ctx: Arc<Context>, req: CreateSession) -> Result<Message, ErrorR
     }
     let limits = read(&ctx.limits).clone();
     write(&ctx.registry).reserve(&id, limits.max_sessions)?;
-    let (checked, req, cancel) = match check_and_claim(&ctx, req, &limits).await {
-        Ok(c) => c,
-        Err(e) => {
-            write(&ctx.registry).pending.remove(&id);
-            return Err(e);
-        }
-    };
+    let _reserved = Reserved { ctx: &ctx, id: &id };
+    let (checked, req, cancel) = check_and_claim(&ctx, req, &limits).await?;
     let result = build(ctx.clone(), checked, req, limits.queue_depth, cancel).await;
     let mut reg = write(&ctx.registry);
-    reg.pending.remove(&id);
     let (handle, info) = result.inspect_err(|_| {
         // The claim's token (reserve refused an id with one, and claim one it found).
         reg.tokens.remove(&id);
     })?;
     reg.sessions.insert(id.clone(), handle);
+    drop(reg);
     tracing::info!(
         session = id,
         dims = info.dims,
@@ -270,6 +265,19 @@ async fn create(ctx: Arc<Context>, req: CreateSession) -> Result<Message, ErrorR
         "created"
     );
     Ok(Message::SessionInfo(info))
+}
+
+/// A create's hold on its id while it runs: released when the create ends however it ends
+/// (an error, a panic, or once the session is in the registry).
+struct Reserved<'a> {
+    ctx: &'a Context,
+    id: &'a str,
+}
+
+impl Drop for Reserved<'_> {
+    fn drop(&mut self) {
+        write(&self.ctx.registry).pending.remove(self.id);
+    }
 }
 
 /// A reserved create's checks (the samples' fit on the blocking pool) and claim: the checked
