@@ -300,6 +300,29 @@ fn bincode_string(s: &str) -> Vec<u8> {
 }
 
 /// Payloads the table describes in words rather than spells out.
+/// The create example in bincode, its spec's JSON text with `from` replaced by `to`.
+fn create_with_spec_text(from: &[u8], to: &[u8]) -> Vec<u8> {
+    let Message::CreateSession(c) = expected("create_session") else {
+        unreachable!()
+    };
+    let build = |spec: &[u8]| {
+        let mut b = vec![2, 0, 0, 0, 0, 0];
+        b.extend(bincode_string("arm1"));
+        b.extend(bincode_string(std::str::from_utf8(spec).unwrap()));
+        b.push(0);
+        b
+    };
+    let spec = serde_json::to_string(&c.spec).unwrap();
+    // Built by hand, the create request is what the encoder writes...
+    let env = Envelope::new(Message::CreateSession(c));
+    assert_eq!(
+        build(spec.as_bytes()),
+        encode(&env, Encoding::Bincode).unwrap()
+    );
+    // ...so the same bytes with `to` for `from` differ in that alone.
+    build(&replace_once(spec.as_bytes(), from, to))
+}
+
 fn described(id: &str, enc: Encoding) -> Vec<u8> {
     let text = |s: &[u8]| String::from_utf8(s.to_vec()).unwrap();
     let create = text(&json_example("create_session"));
@@ -314,30 +337,17 @@ fn described(id: &str, enc: Encoding) -> Vec<u8> {
             replace_once(create.as_bytes(), br#""k":10"#, br#""k":10,"k":12"#)
         }
         ("duplicate-key-in-spec", Encoding::Bincode) => {
-            let Message::CreateSession(c) = expected("create_session") else {
-                unreachable!()
-            };
-            let build = |spec: &[u8]| {
-                let mut b = vec![2, 0, 0, 0, 0, 0];
-                b.extend(bincode_string("arm1"));
-                b.extend(bincode_string(&text(spec)));
-                b.push(0);
-                b
-            };
-            let spec = serde_json::to_string(&c.spec).unwrap();
-            // Built by hand, the create request is what the encoder writes...
-            let env = Envelope::new(Message::CreateSession(c));
-            assert_eq!(
-                build(spec.as_bytes()),
-                encode(&env, Encoding::Bincode).unwrap()
-            );
-            // ...so the same bytes with the key repeated differ in that alone.
-            build(&replace_once(
-                spec.as_bytes(),
-                br#""k":10"#,
-                br#""k":10,"k":12"#,
-            ))
+            create_with_spec_text(br#""k":10"#, br#""k":10,"k":12"#)
         }
+        ("unknown-field-uniform", Encoding::Json) => replace_once(
+            create.as_bytes(),
+            br#""kind":"uniform""#,
+            br#""kind":"uniform","weights":[1.0]"#,
+        ),
+        ("unknown-field-uniform", Encoding::Bincode) => create_with_spec_text(
+            br#""kind":"uniform""#,
+            br#""kind":"uniform","weights":[1.0]"#,
+        ),
         ("byte-order-mark", Encoding::Json) => {
             [&[0xef, 0xbb, 0xbf][..], &json_example("list")].concat()
         }
