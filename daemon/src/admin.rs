@@ -289,8 +289,8 @@ async fn check_and_claim(
 ) -> Result<(CheckedCreate, CreateSession, Cancel), ErrorReply> {
     // Stored with its update method named, so a restore steps it the same way.
     let req = ergodic_session::pin_new(req);
-    // The shutdown's flag, with this create's own time budget: for the samples' fit (up to a
-    // minute, so on the blocking pool) and the cross together.
+    // The shutdown's flag, with this create's own time budget: for the samples' fit (51 s for
+    // 100,000 samples in 6D, so on the blocking pool) and the cross together.
     let cancel = ctx.cancel.with_timeout(limits.max_preprocess);
     let (request, c) = (limits.request.clone(), cancel.clone());
     let (req, checked) = tokio::task::spawn_blocking(move || {

@@ -35,9 +35,9 @@ use crate::stored::{announce_stored, restore_all};
 /// Runs a daemon with `config` and `clock` (the wall clock of its records' timestamps) until
 /// the future `until` makes of it ends, then shuts it down: the admin requests in flight are
 /// waited for up to half of `shutdown_timeout_s` (then cancelled), every session is
-/// snapshotted within the rest and Zenoh is closed. `until` gets the daemon once it is listening, with every stored session
-/// restored: `ergodicd` waits there for SIGTERM (and reloads on SIGHUP); a test sends its
-/// requests, then returns.
+/// snapshotted within the rest and Zenoh is closed. `until` gets the daemon once it is
+/// listening, with every stored session restored: `ergodicd` waits there for SIGTERM (and
+/// reloads on SIGHUP); a test sends its requests, then returns.
 pub async fn run<F, Fut>(
     config: &Config,
     clock: Arc<dyn Clock>,

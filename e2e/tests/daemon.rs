@@ -766,6 +766,26 @@ fn while_it_restores_the_daemon_answers_unavailable_rather_than_nothing() {
     });
 }
 
+/// A daemon's `[limits]` with the work and memory estimates lifted, so that only the time
+/// budget stops a create.
+const UNLIMITED_WORK: &str =
+    "[limits]\nmax_work = 18446744073709551615\nmax_memory_bytes = 18446744073709551615\n";
+
+/// `req` is refused `too_large` on `limits.max_preprocess_s` within `within`, and nothing is
+/// created.
+async fn refused_past_budget(c: &Client, req: CreateSession, within: Duration) {
+    let t = Instant::now();
+    match c.create(req).await {
+        Err(ClientError::Refused { code, field, .. }) => {
+            assert_eq!(code, ErrorCode::TooLarge);
+            assert_eq!(field.as_deref(), Some("limits.max_preprocess_s"));
+        }
+        other => panic!("expected too_large, got {other:?}"),
+    }
+    assert!(t.elapsed() < within, "stopped only after {:?}", t.elapsed());
+    assert!(c.list().await.unwrap().is_empty());
+}
+
 /// A 6D session whose reference is 50,000 scattered samples to fit with 32 components.
 fn many_samples(id: &str) -> CreateSession {
     let mut rng = ergodic_engine::rng::Rng::new(7);
@@ -819,9 +839,7 @@ fn huge_create(id: &str) -> CreateSession {
 fn a_delete_stops_the_update_being_prepared() {
     let rt = runtime();
     let dir = scratch("delete-update");
-    let big =
-        "[limits]\nmax_work = 18446744073709551615\nmax_memory_bytes = 18446744073709551615\n";
-    let d = Daemon::start(&dir, big);
+    let d = Daemon::start(&dir, UNLIMITED_WORK);
     rt.block_on(async {
         let c = d.client(Encoding::Json).await;
         // The huge case's basis with a uniform reference (at once), then its mixture (a cross
@@ -898,42 +916,14 @@ fn a_create_is_bounded_in_work_and_time_and_a_shutdown_cancels_it() {
     drop(d);
     // With the work limits lifted, the time budget stops it; nothing is created.
     let dir = scratch("budget");
-    let big =
-        "[limits]\nmax_work = 18446744073709551615\nmax_memory_bytes = 18446744073709551615\n";
-    let d = Daemon::start(&dir, &format!("{big}max_preprocess_s = 1.0\n"));
+    let d = Daemon::start(&dir, &format!("{UNLIMITED_WORK}max_preprocess_s = 1.0\n"));
     rt.block_on(async {
         let c = d.client(Encoding::Json).await;
-        let t = Instant::now();
-        match c.create(huge_create("slow")).await {
-            Err(ClientError::Refused { code, field, .. }) => {
-                assert_eq!(code, ErrorCode::TooLarge);
-                assert_eq!(field.as_deref(), Some("limits.max_preprocess_s"));
-            }
-            other => panic!("expected too_large, got {other:?}"),
-        }
-        assert!(
-            t.elapsed() < Duration::from_secs(15),
-            "stopped only after {:?}",
-            t.elapsed()
-        );
-        assert!(c.list().await.unwrap().is_empty());
+        refused_past_budget(&c, huge_create("slow"), Duration::from_secs(15)).await;
         // A samples fit counts against the budget too: 50,000 samples and 32 components take
         // about 19 s to fit (a release build here), unstopped and on the runtime's thread
         // before they were.
-        let t = Instant::now();
-        match c.create(many_samples("fit")).await {
-            Err(ClientError::Refused { code, field, .. }) => {
-                assert_eq!(code, ErrorCode::TooLarge);
-                assert_eq!(field.as_deref(), Some("limits.max_preprocess_s"));
-            }
-            other => panic!("expected too_large, got {other:?}"),
-        }
-        assert!(
-            t.elapsed() < Duration::from_secs(6),
-            "stopped only after {:?}",
-            t.elapsed()
-        );
-        assert!(c.list().await.unwrap().is_empty());
+        refused_past_budget(&c, many_samples("fit"), Duration::from_secs(6)).await;
     });
     drop(d);
     // SIGTERM during a create that would run for ever: the daemon cancels it after half its
@@ -942,7 +932,7 @@ fn a_create_is_bounded_in_work_and_time_and_a_shutdown_cancels_it() {
     // session beside it is snapshotted (they all failed "in time" when the create took the
     // whole budget).
     let dir = scratch("termcreate");
-    let mut d = Daemon::start(&dir, &format!("shutdown_timeout_s = 2.0\n{big}"));
+    let mut d = Daemon::start(&dir, &format!("shutdown_timeout_s = 2.0\n{UNLIMITED_WORK}"));
     rt.block_on(async {
         let c = d.client(Encoding::Json).await;
         c.create(create("beside")).await.unwrap();

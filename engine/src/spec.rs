@@ -326,8 +326,9 @@ impl ReferenceSpec {
         let n = 1 + out.count();
         Some(format!(
             "reference.samples: {n} of {} rows {} outside the domain (the first, \
-             reference.samples[{row}], has x{j} = {} against [{}, {}]); the mixture is fitted to them all, and the mass it puts \
-             outside the domain is never explored: are the samples in the domain's units?",
+             reference.samples[{row}], has x{j} = {} against [{}, {}]); the mixture is fitted \
+             to them all, and the mass it puts outside the domain is never explored: are the \
+             samples in the domain's units?",
             rows.len(),
             if n == 1 { "lies" } else { "lie" },
             short(v),
@@ -476,8 +477,8 @@ impl Spec {
         self.validate_with(&Cancel::never())
     }
 
-    /// [`validate`](Self::validate), with the samples' fit (up to a minute for 100,000
-    /// samples and 32 components) stopped by `cancel` between two of its passes: then the
+    /// [`validate`](Self::validate), with the samples' fit (51 s for 100,000 samples and 32
+    /// components in 6D on the project's machine) stopped by `cancel` between two of its passes: then the
     /// error is on `reference.samples`, with [`SpecError::stopped`] saying why.
     pub fn validate_with(&self, cancel: &Cancel) -> Result<ValidSpec, SpecError> {
         let d = self.domain.lower.len();

@@ -12,16 +12,17 @@ use serde::Deserialize;
 /// Reads, completes (samples from `file`) and validates a spec; a file with `[[events]]`
 /// is refused (only `ergodic explore` applies them).
 pub fn load(path: &Path) -> Result<ValidSpec> {
-    let spec = load_raw(path)?;
-    let valid = validate(path, &spec)?;
-    warn(path, "", &spec.reference, &valid);
-    Ok(valid)
+    checked(path, &load_raw(path)?)
 }
 
-/// Validates a spec read from `path`, its errors naming the file.
-fn validate(path: &Path, spec: &Spec) -> Result<ValidSpec> {
-    spec.validate()
-        .map_err(|e| anyhow!("{}: {e}", path.display()))
+/// Validates a spec read from `path` (its errors naming the file) and says what a valid one
+/// should still hear about.
+fn checked(path: &Path, spec: &Spec) -> Result<ValidSpec> {
+    let valid = spec
+        .validate()
+        .map_err(|e| anyhow!("{}: {e}", path.display()))?;
+    warn(path, "", &spec.reference, &valid);
+    Ok(valid)
 }
 
 /// What a valid spec should still hear about (quadrature nodes that miss its mixture,
@@ -38,8 +39,7 @@ fn warn(path: &Path, at: &str, reference: &ReferenceSpec, valid: &ValidSpec) {
 /// among equal steps), every error naming the file and the field (`events[3].sigma[1]`).
 pub fn load_with_events(path: &Path) -> Result<(ValidSpec, Vec<Event>)> {
     let (raw, specs) = read_file(path)?;
-    let valid = validate(path, &raw)?;
-    warn(path, "", &raw.reference, &valid);
+    let valid = checked(path, &raw)?;
     let events =
         events::validate(&specs, &raw, &valid).map_err(|e| anyhow!("{}: {e}", path.display()))?;
     // An update keeps the run's nodes, which may miss the new mixture as a spec's could.
@@ -57,8 +57,7 @@ pub fn load_with_events(path: &Path) -> Result<(ValidSpec, Vec<Event>)> {
 /// files), and the spec is validated here first so mistakes show with the file's name.
 pub fn load_inline(path: &Path) -> Result<Spec> {
     let mut spec = load_raw(path)?;
-    let valid = validate(path, &spec)?;
-    warn(path, "", &spec.reference, &valid);
+    checked(path, &spec)?;
     if let ReferenceSpec::Samples { file, .. } = &mut spec.reference {
         *file = None;
     }
